@@ -1,0 +1,3 @@
+"""Mechanism models: the Orthoglide chain (paper eq. 15-17), Jacobians, direct model."""
+from .kinematics import CHAIN_PARAMS, chain_inverse, chain_jacobians  # noqa: F401
+from .orthoglide import CHAINS, Orthoglide, cube_grid, parameter_names, singularity_bounded_grid  # noqa: F401

@@ -1,0 +1,29 @@
+"""ament_python build of orthocal_ros: `colcon build` on a Jazzy install, `pip install -e .` here."""
+from setuptools import find_packages, setup
+
+PACKAGE = "orthocal_ros"
+NODES = ("camera_sim", "encoder_sim", "planner", "calibrator", "bag_replay", "bringup")
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "msg_bridge", "msg_bridge.*"]),
+    package_data={PACKAGE: ["data/*.xml", "data/*.yaml"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", ["config/fastdds-loopback.xml"]),
+    ],
+    install_requires=["setuptools", "numpy", "scipy", "matplotlib", "PyYAML",
+                      "opencv-python-headless", "rosbags", "mcap", "mcap-ros2-support"],
+    zip_safe=True,
+    maintainer="orthocal developers",
+    maintainer_email="orthocal@example.com",
+    description="Online kinematic calibration of parallel mechanisms with optimal pose selection",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [f"orthocal = {PACKAGE}.cli:main"]
+        + [f"{n} = {PACKAGE}.nodes.{n}:main" for n in NODES],
+    },
+)
