@@ -21,7 +21,6 @@ setup(
     maintainer_email="orthocal@example.com",
     description="Online kinematic calibration of parallel mechanisms with optimal pose selection",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [f"orthocal = {PACKAGE}.cli:main"]
         + [f"{n} = {PACKAGE}.nodes.{n}:main" for n in NODES],

@@ -1,0 +1,95 @@
+"""The paper's two measurement configurations (sec. 4.2 and 4.3) as ready-made objects.
+
+Configuration 1: the prototype's workspace cube [-126.79, 73.21]^3 mm (an 11^3 grid of
+candidates), camera sigma_xy 0.13 mm at the cube point nearest the camera and 0.23 mm at the
+farthest (457 mm and 795 mm away).
+
+Configuration 2: a workspace bounded only by the serial singularities, with a margin: every
+chain's leg makes at most SERIAL_MARGIN_DEG with its actuator axis (|dq_j/dX| <= 1/cos 75 deg
+= 3.9). Points beyond the parallel singularities that lie along the (-,-,-) diagonal are left
+out too (smallest singular value of dq/dX at least MIN_DIRECT_TRANSMISSION): the robot cannot
+cross them from its assembly mode, and the direct model used in the validation needs them
+excluded. Candidates: a 25 mm grid of that volume (several thousand points). The distance
+slope is five times configuration 1's and sigma_xy starts at 0.18 mm at the nearest point; the
+range it reaches at the farthest point is reported (the paper's 0.18 -> 0.40 mm is not
+attainable with a 5x slope over this volume, see the report).
+"""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InvalidInputError
+from .measurement import CameraNoiseModel, EncoderNoiseModel
+from .model.orthoglide import (CUBE_HIGH, CUBE_LOW, LEG_LENGTH, Orthoglide, cube_grid,
+                               singularity_bounded_grid)
+
+SERIAL_MARGIN_DEG = 75.0
+MIN_DIRECT_TRANSMISSION = 0.2
+CONFIG2_SPACING = 0.025      # m
+CONFIG1_POINTS_PER_AXIS = 11
+
+
+@dataclass
+class Configuration:
+    """A workspace (candidate poses, base frame), the a-priori model and the noise models."""
+
+    name: str
+    model: Orthoglide
+    candidates_base: np.ndarray
+    camera_noise: CameraNoiseModel
+    encoder_noise: EncoderNoiseModel = field(default_factory=EncoderNoiseModel)
+    description: str = ""
+
+    @property
+    def candidates_cam(self):
+        return self.model.base_to_camera(self.candidates_base)
+
+    def camera_distances(self, X_base=None):
+        X = self.candidates_base if X_base is None else np.asarray(X_base, float)
+        return np.linalg.norm(X - self.model.camera_centre, axis=-1)
+
+    def sigma_range_xy(self):
+        s = self.camera_noise.sigma(self.candidates_cam)[:, 0]
+        return float(s.min()), float(s.max())
+
+
+def _cube_corner_distances(model):
+    corners = np.array([[x, y, z] for x in (CUBE_LOW, CUBE_HIGH)
+                        for y in (CUBE_LOW, CUBE_HIGH) for z in (CUBE_LOW, CUBE_HIGH)])
+    d = np.linalg.norm(corners - model.camera_centre, axis=1)
+    return d.min(), d.max()
+
+
+def configuration_1(points_per_axis=CONFIG1_POINTS_PER_AXIS, model=None):
+    model = Orthoglide.nominal() if model is None else model
+    d_near, d_far = _cube_corner_distances(model)
+    noise = CameraNoiseModel.through(d_near, 0.13e-3, d_far, 0.23e-3)
+    return Configuration("1", model, cube_grid(points_per_axis), noise,
+                         description="prototype workspace cube, sigma_xy 0.13-0.23 mm")
+
+
+def configuration_2(spacing=CONFIG2_SPACING, serial_margin_deg=SERIAL_MARGIN_DEG,
+                    min_direct_transmission=MIN_DIRECT_TRANSMISSION, model=None):
+    model = Orthoglide.nominal() if model is None else model
+    n = int(round(2 * LEG_LENGTH / spacing)) + 1
+    pts = singularity_bounded_grid(model, n, np.cos(np.radians(serial_margin_deg)))
+    _, _, J = model.jacobians(model.base_to_camera(pts))
+    keep = np.linalg.svd(J, compute_uv=False)[:, -1] >= min_direct_transmission
+    pts = pts[keep]
+    slope1 = configuration_1(model=model).camera_noise.slope
+    d_near = np.linalg.norm(pts - model.camera_centre, axis=1).min()
+    noise = CameraNoiseModel.through(d_near, 0.18e-3, slope=5.0 * slope1)
+    return Configuration(
+        "2", model, pts, noise,
+        description=(f"singularity-bounded workspace (leg/actuator angle <= {serial_margin_deg:g} deg), "
+                     "5x distance slope from 0.18 mm"))
+
+
+def configuration(name, **kwargs):
+    """Configuration '1' or '2' by name."""
+    name = str(name)
+    if name == "1":
+        return configuration_1(**kwargs)
+    if name == "2":
+        return configuration_2(**kwargs)
+    raise InvalidInputError(f"unknown measurement configuration {name!r}: use 1 or 2")
