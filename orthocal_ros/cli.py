@@ -1,0 +1,58 @@
+"""The `orthocal` command: one entry point that dispatches to the module that does the job.
+
+    orthocal study [--quick] [--out DIR]       reproduce the paper's simulation study
+    orthocal demo                              the whole simulated calibration over ROS 2
+    orthocal run NODE [--ros-args ...]         what `ros2 run orthocal_ros NODE` does
+    orthocal bringup [--params FILE]           every node in one process (or --processes)
+    orthocal replay BAG [--rate R]             what `ros2 bag play BAG` does
+    orthocal identify --bag BAG                re-identify a recorded run offline, no ROS graph
+
+Each subcommand's module is imported only when used, so `orthocal study` never loads rclpy.
+"""
+import importlib
+import sys
+
+NODES = ("camera_sim", "encoder_sim", "planner", "calibrator", "bag_replay", "bringup")
+
+# subcommand -> (module, function, one-line help)
+COMMANDS = {
+    "study": ("orthocal_ros.study.cli", "main", "reproduce the paper's Table 1, Fig. 2-3, flatness"),
+    "demo": ("orthocal_ros.demo", "main", "simulated calibration end to end over ROS 2"),
+    "bringup": ("orthocal_ros.nodes.bringup", "main", "start all nodes"),
+    "replay": ("orthocal_ros.nodes.bag_replay", "main", "republish a bag on its topics"),
+    "identify": ("orthocal_ros.offline", "main", "re-identify from a bag, offline"),
+}
+
+
+def _usage():
+    lines = ["usage: orthocal COMMAND [ARGS]", "", "commands:"]
+    lines += [f"  {name:<10} {help_}" for name, (_, _, help_) in COMMANDS.items()]
+    lines += [f"  {'run':<10} run one node: {', '.join(NODES)}"]
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0
+    cmd, rest = argv[0], argv[1:]
+    if cmd == "run":
+        if not rest or rest[0] not in NODES:
+            print(f"orthocal run: name a node: {', '.join(NODES)}", file=sys.stderr)
+            return 2
+        module, func, rest = f"orthocal_ros.nodes.{rest[0]}", "main", rest[1:]
+    elif cmd in COMMANDS:
+        module, func, _ = COMMANDS[cmd]
+    else:
+        print(f"orthocal: unknown command {cmd!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    if cmd in ("demo", "run", "bringup", "replay"):
+        from . import ros_env
+        ros_env.apply()
+    result = getattr(importlib.import_module(module), func)(rest)
+    return int(result or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
