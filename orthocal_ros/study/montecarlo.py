@@ -1,0 +1,38 @@
+"""Monte Carlo of noisy calibrations: the paper's E = Mean(||xi_identified - xi_model||) (sec. 4.2).
+
+For a pose set, each simulation draws camera noise (anisotropic, distance dependent) on the
+measured board positions and encoder noise on the joint values, identifies the chain from the
+nominal parameters by Levenberg-Marquardt (eq. 2), and measures the error of the scaled
+parameters eta = s * xi. All simulations are identified at once (batched LM).
+"""
+import numpy as np
+
+from ..identify import identify_batch
+
+
+def simulate(true_model, X_base, chains, camera_noise, encoder_noise, n_sim, rng):
+    """Measured (X_cam (n_sim, N, 3), q (n_sim, N, c)) for the true robot at poses X_base."""
+    X_true = true_model.base_to_camera(np.asarray(X_base, float))
+    q_true = true_model.inverse(X_true, chains)
+    X_meas = X_true + rng.standard_normal((n_sim,) + X_true.shape) * camera_noise.sigma(X_true)
+    q_meas = q_true + encoder_noise.sigma * rng.standard_normal((n_sim,) + q_true.shape)
+    return X_meas, q_meas
+
+
+def scaled_error(nominal, true_model, X_base, chain, scaling, camera_noise, encoder_noise,
+                 n_sim, seed):
+    """E and its spread for one chain: the norm of the scaled parameter error, per simulation."""
+    rng = np.random.default_rng(seed)
+    X_meas, q_meas = simulate(true_model, X_base, (chain,), camera_noise, encoder_noise,
+                              n_sim, rng)
+    out = identify_batch(nominal.params[chain], X_meas, q_meas[..., 0], scaling, chain)
+    params, converged = out[0], out[1]
+    err = np.linalg.norm((params - true_model.params[chain]) * scaling, axis=-1)
+    ok = converged & np.isfinite(err)
+    return {
+        "E": float(np.mean(err[ok])),
+        "E_std": float(np.std(err[ok], ddof=1)) if ok.sum() > 1 else float("nan"),
+        "E_median": float(np.median(err[ok])),
+        "n_sim": int(n_sim),
+        "n_converged": int(ok.sum()),
+    }

@@ -1,0 +1,179 @@
+"""The paper's simulation study (sec. 4, Table 1, Fig. 2-3) and experiment (sec. 5, Table 2).
+
+Everything a criterion sees is the same for C2 and C3: candidate grid, extremal scaling,
+noise models, confidence factor. Only the criterion being optimized differs.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..configurations import configuration_1, configuration_2
+from ..criteria import pose_data, per_chain_report, report
+from ..design import closest_subset, optimize
+from ..identify import identify_batch
+from ..model.perturbation import perturbed_model
+from ..progress import Progress
+from ..scaling import extremal_scaling
+from .flatness import PLANE_NORMAL_BASE, flatness, joint_readings, plane_points
+from .montecarlo import scaled_error
+
+TRUTH_SEED = 2024          # the simulated robot's geometry error (model/perturbation.py)
+CHAIN_X = 0
+
+
+@dataclass
+class StudySettings:
+    restarts: int = 40            # DETMAX restarts per optimization (then exchange polish)
+    n_sim: int = 1000             # Monte Carlo simulations per pose set (paper: 1000)
+    config2_spacing: float = 0.025
+    pool_size: int = 50           # sec. 5.2: fifty equally spaced measured poses
+    n_random_sets: int = 100      # sec. 5.2: 100 random eighteen-pose sets
+    n_campaigns: int = 20         # independent simulated measurement campaigns of the 50 poses
+    seed: int = 1
+
+    @classmethod
+    def quick(cls):
+        return cls(restarts=6, n_sim=200, config2_spacing=0.04, n_random_sets=20, n_campaigns=3)
+
+
+def _pose_set_record(cfg, data, idx, nominal, truth, scaling, settings, seed):
+    rep = report(data, idx)
+    X_base = data.X_base[idx]
+    mc = scaled_error(nominal, truth, X_base, CHAIN_X, scaling, cfg.camera_noise,
+                      cfg.encoder_noise, settings.n_sim, seed)
+    return {
+        "C1": rep["C1"], "C2": rep["C2"], "C3": rep["C3"] * 1e3,   # C3 in mm (eq. 14 in mm)
+        "D": rep["D"], "noise_bound_mm": rep["noise_bound"] * 1e3,
+        "E": mc["E"] * 1e3, "E_std": mc["E_std"] * 1e3, "E_median": mc["E_median"] * 1e3,
+        "n_sim": mc["n_sim"], "n_converged": mc["n_converged"],
+        "mean_camera_distance_mm": float(np.mean(cfg.camera_distances(X_base))) * 1e3,
+        "poses_base_mm": np.round(X_base * 1e3, 3).tolist(),
+        "indices": [int(i) for i in idx],
+    }
+
+
+def table1(settings, progress=True):
+    """Both configurations: 7-pose x-chain sets optimized with C2 and with C3 (Table 1)."""
+    out = {}
+    configs = {"1": configuration_1(), "2": configuration_2(spacing=settings.config2_spacing)}
+    for name, cfg in configs.items():
+        nominal = cfg.model
+        truth = perturbed_model(nominal, TRUTH_SEED)
+        scaling = extremal_scaling(nominal, cfg.candidates_cam, (CHAIN_X,))
+        data = pose_data(nominal, cfg.candidates_base, cfg.camera_noise, cfg.encoder_noise,
+                         (CHAIN_X,), scaling)
+        sxy = cfg.sigma_range_xy()
+        rec = {"description": cfg.description, "n_candidates": int(data.size),
+               "sigma_xy_range_mm": [sxy[0] * 1e3, sxy[1] * 1e3],
+               "camera_distance_range_mm": [float(cfg.camera_distances().min() * 1e3),
+                                            float(cfg.camera_distances().max() * 1e3)],
+               "noise_model": cfg.camera_noise.as_dict(),
+               "scaling": scaling[0].tolist()}
+        for crit in ("C2", "C3"):
+            with Progress(settings.restarts, f"config {name}: DETMAX {crit}",
+                          enabled=None if progress else False) as bar:
+                res = optimize(data, 7, crit, restarts=settings.restarts, seed=settings.seed,
+                               progress=bar.callback)
+            # the same noise draws for both sets (common random numbers)
+            rec[crit] = _pose_set_record(cfg, data, res.indices, nominal, truth, scaling,
+                                         settings, seed=settings.seed + 100)
+            rec[crit]["design_time_s"] = float(getattr(res, "time", float("nan")))
+        rec["same_sets"] = sorted(rec["C2"]["indices"]) == sorted(rec["C3"]["indices"])
+        rec["C3_reduction"] = 1 - rec["C3"]["C3"] / rec["C2"]["C3"]
+        rec["E_reduction"] = 1 - rec["C3"]["E"] / rec["C2"]["E"]
+        rec["_cfg"], rec["_data"] = cfg, data
+        out[name] = rec
+    return out
+
+
+def equally_spaced_pool(candidates_base, n, start=None):
+    """n approximately equally spaced poses: farthest-point (maximin) sampling of the grid."""
+    c = np.asarray(candidates_base, float)
+    centre = c.mean(0) if start is None else start
+    chosen = [int(np.argmin(np.linalg.norm(c - centre, axis=1)))]
+    dmin = np.linalg.norm(c - c[chosen[0]], axis=1)
+    for _ in range(n - 1):
+        k = int(np.argmax(dmin))
+        chosen.append(k)
+        dmin = np.minimum(dmin, np.linalg.norm(c - c[k], axis=1))
+    return c[np.array(chosen)]
+
+
+def _identify_sets(nominal, X_meas, q_meas, sets, scaling):
+    """Identify the three chains for each pose subset (rows of `sets`) of one campaign."""
+    params = np.repeat(nominal.params[None], len(sets), axis=0)
+    ok = np.ones(len(sets), bool)
+    for j in range(3):
+        p, conv = identify_batch(nominal.params[j], X_meas[sets], q_meas[sets][..., j],
+                                 scaling[j], j)[:2]
+        params[:, j] = p
+        ok &= conv
+    return params, ok
+
+
+def section5(settings, progress=True):
+    """Sec. 5: 18-pose 3-chain set (Table 2), 50 measured poses, closest 18 vs random 18, flatness."""
+    cfg = configuration_1()
+    nominal = cfg.model
+    truth = perturbed_model(nominal, TRUTH_SEED)
+    scaling = extremal_scaling(nominal, cfg.candidates_cam, (0, 1, 2))
+    data = pose_data(nominal, cfg.candidates_base, cfg.camera_noise, cfg.encoder_noise,
+                     (0, 1, 2), scaling)
+    with Progress(settings.restarts, "sec. 5: DETMAX C3, 18 poses",
+                  enabled=None if progress else False) as bar:
+        res = optimize(data, 18, "C3", restarts=settings.restarts, seed=settings.seed,
+                       progress=bar.callback)
+    optimum = data.X_base[res.indices]
+
+    pool = equally_spaced_pool(cfg.candidates_base, settings.pool_size)
+    pool_data = pose_data(nominal, pool, cfg.camera_noise, cfg.encoder_noise, (0, 1, 2), scaling)
+    closest = np.asarray(closest_subset(pool, optimum))
+    rng = np.random.default_rng(settings.seed + 5)
+    random_sets = np.array([rng.choice(len(pool), 18, replace=False)
+                            for _ in range(settings.n_random_sets)])
+
+    plane = plane_points()
+    q_plane = joint_readings(truth, plane, cfg.encoder_noise, np.random.default_rng(settings.seed + 6))
+    flat_apriori = flatness(nominal, q_plane)
+    flat_true = flatness(truth, q_plane)
+
+    sets = np.vstack([closest[None], random_sets])
+    flat = np.full((settings.n_campaigns, len(sets)), np.nan)
+    X_true = truth.base_to_camera(pool)
+    q_true = truth.inverse(X_true)
+    with Progress(settings.n_campaigns, "sec. 5: campaigns", enabled=None if progress else False) as bar:
+        for k in range(settings.n_campaigns):
+            crng = np.random.default_rng(settings.seed + 1000 + k)
+            X_meas = cfg.camera_noise.sample(X_true, crng)
+            q_meas = cfg.encoder_noise.sample(q_true, crng)
+            params, ok = _identify_sets(nominal, X_meas, q_meas, sets, scaling)
+            for s in np.flatnonzero(ok):
+                flat[k, s] = flatness(nominal.with_params(params[s]), q_plane)
+            bar.update()
+    flat_mm = flat * 1e3
+    c3_closest = per_chain_report(pool_data, closest, "C3")
+    c3_random = np.array([[v for v in per_chain_report(pool_data, s, "C3").values()]
+                          for s in random_sets]) * 1e3
+    from ..model.orthoglide import CHAINS
+    return {
+        "table2_C3_mm": {CHAINS[c]: v * 1e3 for c, v in per_chain_report(data, res.indices, "C3").items()},
+        "table2_C3_closest_mm": {CHAINS[c]: v * 1e3 for c, v in c3_closest.items()},
+        "random_sets_C3_mm_mean": dict(zip(CHAINS, c3_random.mean(0).tolist())),
+        "optimized_poses_base_mm": np.round(optimum * 1e3, 3).tolist(),
+        "pool_poses_base_mm": np.round(pool * 1e3, 3).tolist(),
+        "closest_indices": closest.tolist(),
+        "plane_normal_base": PLANE_NORMAL_BASE.tolist(),
+        "n_plane_points": int(len(plane)),
+        "apriori_mm": flat_apriori * 1e3,
+        "true_model_mm": flat_true * 1e3,
+        "optimized_mm": float(np.nanmean(flat_mm[:, 0])),
+        "optimized_std_mm": float(np.nanstd(flat_mm[:, 0], ddof=1)) if settings.n_campaigns > 1 else 0.0,
+        "optimized_first_campaign_mm": float(flat_mm[0, 0]),
+        "random_mean_mm": float(np.nanmean(flat_mm[:, 1:])),
+        "random_std_mm": float(np.nanmean(np.nanstd(flat_mm[:, 1:], axis=1, ddof=1))),
+        "random_first_campaign_mm": [float(np.nanmean(flat_mm[0, 1:])), float(np.nanstd(flat_mm[0, 1:], ddof=1))],
+        "optimized_better_than_random_fraction": float(np.nanmean(flat_mm[:, 1:] > flat_mm[:, :1])),
+        "n_random_sets": int(settings.n_random_sets),
+        "n_campaigns": int(settings.n_campaigns),
+        "_flat_mm": flat_mm,
+    }

@@ -1,0 +1,95 @@
+"""report.md of the study: our numbers beside the paper's, and what differs and why."""
+
+PAPER_TABLE1 = {  # paper Table 1: (C2 value, C3 value, E mm) of the set optimized with each criterion
+    "1": {"C2": (172, 192, 3.6), "C3": (172, 192, 3.6)},
+    "2": {"C2": (15.9, 110, 2.2), "C3": (16, 77, 1.3)},
+}
+PAPER_DISTANCE_CONFIG2 = {"C2": 570, "C3": 526}
+PAPER_TABLE2 = {"x_axis": 312, "y_axis": 286, "z_axis": 366}
+PAPER_FLATNESS = {"apriori": 0.23, "optimized": 0.08, "random_mean": 0.10, "random_std": 0.02}
+
+
+def _verdicts(c):
+    v1, v2 = c["1"], c["2"]
+    lines = []
+    e1 = abs(v1["C3"]["E"] - v1["C2"]["E"]) / max(v1["C2"]["E"], v1["C3"]["E"])
+    lines.append(
+        f"- Configuration 1: the C2- and C3-optimized sets are "
+        f"{'identical' if v1['same_sets'] else 'different'}; their E differ by {100 * e1:.1f} % "
+        f"({'<' if e1 < 0.15 else '>='} 15 %). Paper: identical sets, equal E.")
+    lines.append(
+        f"- Configuration 2: the C3-optimized set has a {100 * v2['C3_reduction']:.0f} % lower C3 "
+        f"(paper: 30 %), a {100 * v2['E_reduction']:.0f} % lower E (paper: 41 %), and lies "
+        f"{'closer to' if v2['C3']['mean_camera_distance_mm'] < v2['C2']['mean_camera_distance_mm'] else 'farther from'}"
+        f" the camera: {v2['C3']['mean_camera_distance_mm']:.0f} mm vs "
+        f"{v2['C2']['mean_camera_distance_mm']:.0f} mm (paper: 526 vs 570 mm).")
+    return lines
+
+
+def write_report(path, s):
+    c, f, st = s["configurations"], s["flatness"], s["settings"]
+    L = ["# orthocal study: reproduction of the pose-selection paper", ""]
+    L += [f"Settings: {st['restarts']} DETMAX restarts per optimization (then Fedorov-exchange "
+          f"polish), {st['n_sim']} Monte Carlo simulations per pose set, seed {st['seed']}, "
+          f"configuration-2 grid spacing {1e3 * st['config2_spacing']:.0f} mm. "
+          f"Run time {s['elapsed_s']:.0f} s.", ""]
+    L += ["## Findings", ""] + _verdicts(c) + [
+        f"- Flatness (sec. 5.3): a-priori model {f['apriori_mm']:.3f} mm -> calibrated with the 18 "
+        f"measured poses closest to the C3 optimum {f['optimized_mm']:.3f} +/- "
+        f"{f['optimized_std_mm']:.3f} mm; with random 18-sets {f['random_mean_mm']:.3f} +/- "
+        f"{f['random_std_mm']:.3f} mm (paper: 0.23 -> 0.08 mm; random 0.10 +/- 0.02 mm). The "
+        f"optimized set beats a random set in {100 * (1 - f['optimized_better_than_random_fraction']):.0f} % "
+        "of the comparisons.", ""]
+
+    L += ["## Table 1: pose optimization, criteria values", "",
+          "| configuration | optimized with | C1 | C2 | C3 (mm) | E (mm) | E sd (mm) | mean camera distance (mm) | paper C2 / C3 / E |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for name in ("1", "2"):
+        for crit in ("C2", "C3"):
+            r = c[name][crit]
+            p = PAPER_TABLE1[name][crit]
+            L.append(f"| {name} | {crit} | {r['C1']:.1f} | {r['C2']:.1f} | {r['C3']:.1f} | "
+                     f"{r['E']:.2f} | {r['E_std']:.2f} | {r['mean_camera_distance_mm']:.0f} | "
+                     f"{p[0]} / {p[1]} / {p[2]} |")
+    L += ["", "E = mean over the simulations of ||eta_identified - eta_true|| with the scaled "
+          "parameters eta = s * xi (extremal scaling, mm of joint effect); C3 is in mm because "
+          "its noise bound ||d eps||_sup (eq. 14) is.", ""]
+    for name in ("1", "2"):
+        r = c[name]
+        L += [f"### Configuration {name}", "",
+              f"- {r['description']}; {r['n_candidates']} candidate poses; camera distance "
+              f"{r['camera_distance_range_mm'][0]:.0f}-{r['camera_distance_range_mm'][1]:.0f} mm; "
+              f"sigma_xy {r['sigma_xy_range_mm'][0]:.3f}-{r['sigma_xy_range_mm'][1]:.3f} mm "
+              "(sigma_z twice that).",
+              f"- C2-optimized poses (mm): {r['C2']['poses_base_mm']}",
+              f"- C3-optimized poses (mm): {r['C3']['poses_base_mm']}",
+              f"- Figure: ![configuration {name}]({s['figures'][name]})", ""]
+
+    L += ["## Table 2: eighteen-pose set for the three chains (C3, mm)", "",
+          "| chain | optimized on the grid | 18 closest of the 50 measured | mean of random 18-sets | paper |",
+          "|---|---|---|---|---|"]
+    for ch in ("x_axis", "y_axis", "z_axis"):
+        L.append(f"| {ch} | {f['table2_C3_mm'][ch]:.1f} | {f['table2_C3_closest_mm'][ch]:.1f} | "
+                 f"{f['random_sets_C3_mm_mean'][ch]:.1f} | {PAPER_TABLE2[ch]} |")
+    L += ["", f"Flatness over {f['n_campaigns']} simulated measurement campaigns of the "
+          f"{len(f['pool_poses_base_mm'])} poses ({f['n_random_sets']} random 18-sets each), "
+          f"{f['n_plane_points']} plane points: ![flatness]({s['figures']['flatness']})", ""]
+
+    L += ["## Where the numbers differ from the paper, and why", "",
+          "- Absolute C2 and C3 values depend on the parameter scaling and on the units of "
+          "eq. 14; the paper does not give its scaling factors, so only the ratios between "
+          "criteria and sets are comparable. Ours: extremal scaling s_k = max over the "
+          "configuration's candidate grid of |dq/dxi_k| at the nominal model.",
+          "- Configuration 2's noise range: keeping the 5x distance slope and starting at "
+          f"0.18 mm, sigma_xy reaches {c['2']['sigma_xy_range_mm'][1]:.2f} mm at the farthest "
+          "candidate, not the paper's 0.40 mm: the paper's figure cannot hold over a "
+          "singularity-bounded volume, which spans far more than 150 mm of camera distance.",
+          "- The workspace of configuration 2 keeps a margin to the serial singularities "
+          "(leg/actuator angle at most 75 deg) and leaves out the parallel singularities on the "
+          "(-,-,-) diagonal; the paper does not state its margin.",
+          "- The simulated robot's geometry error (2 mm, 1 deg, seeded) is ours; the a-priori "
+          "flatness therefore differs from the prototype's 0.23 mm.",
+          "- E is a Monte Carlo mean, so it carries a standard error of about "
+          "E_sd / sqrt(n_sim); the sets are compared on common random numbers (the same noise "
+          "draws).", ""]
+    path.write_text("\n".join(L) + "\n")
