@@ -1,0 +1,46 @@
+#!/usr/bin/env python3
+"""All benchmarks in one run (not timed tests): DETMAX time-to-1 %, batched Monte Carlo vs a
+plain scipy loop, recorder load, vision pipeline. Prints each table; `--json FILE` saves all.
+
+    .venv/bin/python scripts/benchmark.py [--quick] [--only detmax,identify,recorder,vision]
+"""
+import argparse
+import importlib
+import json
+import os
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+SUITES = {"detmax": "bench_detmax", "identify": "bench_identify",
+          "recorder": "bench_recorder", "vision": "bench_vision"}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--only", default=",".join(SUITES))
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    from orthocal_ros import ros_env
+    ros_env.apply()
+    results = {}
+    for name in args.only.split(","):
+        mod = importlib.import_module(SUITES[name])
+        print(f"\n=== {name} ===", flush=True)
+        kwargs = {}
+        if name == "recorder":
+            kwargs = {"seconds": 5 if args.quick else 60}
+        elif "quick" in mod.run.__code__.co_varnames:
+            kwargs = {"quick": args.quick}
+        results[name] = mod.run(**kwargs)
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    sys.exit(main())
