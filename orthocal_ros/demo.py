@@ -1,0 +1,320 @@
+"""`orthocal demo`: the whole simulated calibration over ROS 2, start to end, then a report.
+
+Brings the suite up in its own processes on loopback DDS (bringup --processes), calls
+plan_poses (C3, 18 poses, 3 chains), calls calibrate, shows progress from calibration_status,
+and prints the identified parameters against the simulator's truth (read here from
+encoder_sim's seeded perturbation, for the report only: the calibrator never sees it), the
+residual RMS, the flatness (sec. 5.3) before and after calibration, and the bag path. Stops
+every process it started, whatever happens.
+"""
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .model.kinematics import CHAIN_PARAMS
+from .model.orthoglide import CHAINS
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULTS = ROOT / "config" / "orthocal.yaml"
+NODE_KEYS = {n: f"/orthocal/{n}" for n in ("encoder_sim", "camera_sim", "planner", "calibrator")}
+
+
+def load_params(path=DEFAULTS):
+    if Path(path).is_file():
+        with open(path) as f:
+            return yaml.safe_load(f)
+    return {k: {"ros__parameters": {}} for k in NODE_KEYS.values()}
+
+
+def suite_params(base=None, configuration=1, criterion="C3", poses=18, chains=(0, 1, 2),
+                 seed=0, perturbation=1.0, speed=None, restarts=None, bag_dir="bags",
+                 output_dir="results", run_name="", fast=False):
+    """The parameter YAML (dict) for one suite: `base` with the run's choices on top.
+
+    fast=True runs the simulation faster than real time (1 m/s moves, 60 Hz camera, short
+    settle) for tests and benchmarks; the calibration logic is unchanged.
+    """
+    p = load_params() if base is None else base
+    p = {k: {"ros__parameters": dict(v.get("ros__parameters", {}))} for k, v in p.items()}
+
+    def node(n):
+        return p.setdefault(NODE_KEYS[n], {"ros__parameters": {}})["ros__parameters"]
+
+    enc, cam, pla, cal = (node(n) for n in NODE_KEYS)
+    enc.update(seed=int(seed), perturbation=float(perturbation))
+    cam.update(configuration=int(configuration), seed=int(seed))
+    pla.update(configuration=int(configuration), criterion=criterion, num_poses=int(poses),
+               chains=[int(c) for c in chains])
+    cal.update(configuration=int(configuration), chains=[int(c) for c in chains],
+               bag_dir=str(bag_dir), output_dir=str(output_dir), run_name=run_name)
+    if restarts is not None:
+        pla["restarts"] = int(restarts)
+    if fast:
+        enc.update(max_speed=1.0, rate_hz=100.0)
+        cam.update(rate_hz=60.0)
+        cal.update(settle_time=0.05, samples_per_pose=6, move_timeout=3.0, topic_timeout=3.0)
+    if speed is not None:
+        enc["max_speed"] = float(speed)
+    return p
+
+
+class Suite:
+    """The nodes as child processes (`bringup --processes`); stop() kills the whole group."""
+
+    def __init__(self, params, nodes=None, processes=True, log=None):
+        self.dir = tempfile.mkdtemp(prefix="orthocal_suite_")
+        self.params_path = Path(self.dir) / "params.yaml"
+        with open(self.params_path, "w") as f:
+            yaml.safe_dump(params, f)
+        cmd = [sys.executable, "-m", "orthocal_ros.nodes.bringup", "--params", str(self.params_path)]
+        if processes:
+            cmd.append("--processes")
+        if nodes:
+            cmd += ["--nodes", ",".join(nodes)]
+        self.log = open(Path(self.dir) / "suite.log", "w") if log is None else log
+        self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT,
+                                     start_new_session=True, env=dict(os.environ))
+
+    def stop(self):
+        if self.proc.poll() is None:
+            try:
+                os.killpg(self.proc.pid, signal.SIGINT)
+                self.proc.wait(8)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+            except ProcessLookupError:
+                pass
+        if hasattr(self.log, "close") and self.log not in (sys.stdout, sys.stderr):
+            self.log.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+class Client:
+    """A small rclpy client of the suite: services, status, parameters (used by demo/tests/bench)."""
+
+    def __init__(self, name="orthocal_client"):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from rclpy.node import Node
+
+        from .nodes.common import NAMESPACE, TOPICS
+
+        if not rclpy.ok():
+            rclpy.init()
+        self.rclpy = rclpy
+        self.node = Node(name, namespace=NAMESPACE)
+        self.status = None
+        self.calibration = None
+        self.node.create_subscription(DiagnosticStatus, "calibration_status", self._on_status,
+                                      TOPICS["calibration_status"][1])
+        self.node.create_subscription(DiagnosticStatus, "calibration", self._on_cal,
+                                      TOPICS["calibration"][1])
+
+    def _on_status(self, msg):
+        from msg_bridge.convert import diagnostic_status_from_msg
+        self.status = diagnostic_status_from_msg(msg)
+
+    def _on_cal(self, msg):
+        from msg_bridge.convert import diagnostic_status_from_msg
+        self.calibration = diagnostic_status_from_msg(msg)
+
+    def spin_for(self, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.rclpy.spin_once(self.node, timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+
+    def wait_for(self, pred, timeout, what):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if pred():
+                return
+            self.rclpy.spin_once(self.node, timeout_sec=0.05)
+        raise TimeoutError(f"timed out after {timeout:g} s waiting for {what}")
+
+    def call(self, service, timeout=60.0):
+        from std_srvs.srv import Trigger
+        cli = self.node.create_client(Trigger, service)
+        try:
+            end = time.monotonic() + timeout
+            while not cli.wait_for_service(timeout_sec=0.2):
+                self.rclpy.spin_once(self.node, timeout_sec=0.0)
+                if time.monotonic() > end:
+                    raise TimeoutError(f"service {service} not available after {timeout:g} s")
+            fut = cli.call_async(Trigger.Request())
+            self.rclpy.spin_until_future_complete(self.node, fut, timeout_sec=max(1.0, end - time.monotonic()))
+            if not fut.done():
+                raise TimeoutError(f"service {service} did not answer within {timeout:g} s")
+            return fut.result()
+        finally:
+            self.node.destroy_client(cli)
+
+    def set_params(self, node_name, values, timeout=20.0):
+        """Set parameters on /orthocal/NODE; returns the SetParametersResult list."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+        cli = self.node.create_client(SetParameters, f"/orthocal/{node_name}/set_parameters")
+        try:
+            if not cli.wait_for_service(timeout_sec=timeout):
+                raise TimeoutError(f"/orthocal/{node_name}/set_parameters not available")
+            req = SetParameters.Request()
+            req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+            fut = cli.call_async(req)
+            self.rclpy.spin_until_future_complete(self.node, fut, timeout_sec=timeout)
+            return fut.result().results
+        finally:
+            self.node.destroy_client(cli)
+
+    def calibrate_until_done(self, timeout=600.0, progress=None, retry_plan=15.0):
+        """Call calibrate (retrying while the plan has not reached the calibrator) and wait for
+        the run's end; returns the final status."""
+        end = time.monotonic() + retry_plan
+        while True:
+            res = self.call("calibrate")
+            if res.success or "no planned poses" not in res.message or time.monotonic() > end:
+                break
+            self.spin_for(0.2)
+        if not res.success:
+            raise RuntimeError(f"calibrate refused: {res.message}")
+        run = res.message.split()[2].rstrip(":")
+        last = None
+
+        def done():
+            nonlocal last
+            s = self.status
+            if s is None or s.values.get("run") != run:
+                return False
+            if progress is not None and s.message != last:
+                last = s.message
+                progress(s)
+            return s.values.get("state") in ("done", "error")
+
+        self.wait_for(done, timeout, f"run {run} to end")
+        return self.status
+
+    def close(self):
+        self.node.destroy_node()
+
+
+def truth_params(seed, perturbation):
+    from .nodes.simcore import true_model
+    return true_model(seed, perturbation).params
+
+
+def flatness_report(identified, seed, perturbation):
+    """Flatness [m] of the a-priori and identified models on the simulated plane (sec. 5.3)."""
+    from .measurement import EncoderNoiseModel
+    from .model.orthoglide import Orthoglide
+    from .nodes.simcore import true_model
+    from .study.flatness import flatness, joint_readings, plane_points
+
+    nominal = Orthoglide.nominal()
+    truth = true_model(seed, perturbation, nominal)
+    q = joint_readings(truth, plane_points(), EncoderNoiseModel(), np.random.default_rng([seed, 5]))
+    return {"a_priori": flatness(nominal, q), "identified": flatness(nominal.with_params(identified), q),
+            "true_model": flatness(truth, q)}
+
+
+def print_report(result, truth, flat, out=sys.stdout):
+    from .results import parameters_array
+    P = parameters_array(result)
+    from .model.orthoglide import Orthoglide
+    nom = Orthoglide.nominal().params
+    w = out.write
+    w("\nidentified parameters vs the simulator's truth (camera frame; mm and deg)\n")
+    w(f"{'parameter':<14}{'a priori':>12}{'identified':>12}{'truth':>12}{'error':>10}{'std':>9}"
+      f"{'a-priori err':>14}\n")
+    for j, c in enumerate(CHAINS):
+        std = result["std"].get(c, {})
+        for i, p in enumerate(CHAIN_PARAMS):
+            f = 1e3 if i < 4 else np.degrees(1.0)
+            s = std.get(p, float("nan"))
+            w(f"{c + '.' + p:<14}{nom[j, i] * f:12.4f}{P[j, i] * f:12.4f}{truth[j, i] * f:12.4f}"
+              f"{(P[j, i] - truth[j, i]) * f:10.4f}{s * f:9.4f}{(nom[j, i] - truth[j, i]) * f:14.4f}\n")
+    w(f"\nresidual RMS: {result['residual_rms_m'] * 1e3:.4f} mm over "
+      f"{len(result['pose_set']['samples'])} poses (skipped: {result['pose_set']['skipped'] or 'none'})\n")
+    w(f"flatness (sec. 5.3): a priori {flat['a_priori'] * 1e3:.4f} mm -> identified "
+      f"{flat['identified'] * 1e3:.4f} mm (true model {flat['true_model'] * 1e3:.4f} mm)\n")
+    c = result.get("criteria", {})
+    if c:
+        w("criteria of the measured pose set: " + ", ".join(
+            f"{k}={c[k]:.4g}" for k in ("C1", "C2", "C3", "D") if k in c) + "\n")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="orthocal demo", description=__doc__.splitlines()[0])
+    ap.add_argument("--configuration", type=int, default=1, choices=(1, 2))
+    ap.add_argument("--criterion", default="C3", choices=("C1", "C2", "C3", "D"))
+    ap.add_argument("--poses", type=int, default=18)
+    ap.add_argument("--seed", type=int, default=0, help="the simulated robot (truth, noise)")
+    ap.add_argument("--perturbation", type=float, default=1.0)
+    ap.add_argument("--speed", type=float, default=0.25, help="peak move speed [m/s]")
+    ap.add_argument("--fast", action="store_true", help="faster-than-real-time simulation")
+    ap.add_argument("--bag-dir", default="bags")
+    ap.add_argument("--output-dir", default="results")
+    ap.add_argument("--timeout", type=float, default=600.0)
+    a = ap.parse_args(argv)
+
+    from . import ros_env
+    ros_env.apply()
+    params = suite_params(configuration=a.configuration, criterion=a.criterion, poses=a.poses,
+                          seed=a.seed, perturbation=a.perturbation, speed=a.speed,
+                          bag_dir=os.path.abspath(a.bag_dir), output_dir=os.path.abspath(a.output_dir),
+                          fast=a.fast)
+    print(f"orthocal demo: ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} (loopback), "
+          f"configuration {a.configuration}, {a.criterion}, {a.poses} poses, seed {a.seed}")
+    suite = Suite(params)
+    client = None
+    t0 = time.monotonic()
+    try:
+        client = Client("orthocal_demo")
+        print("planning (DETMAX) ...", flush=True)
+        res = client.call("plan_poses", timeout=300.0)
+        print(("  " if res.success else "  FAILED: ") + res.message)
+        if not res.success:
+            return 1
+
+        def progress(s):
+            print(f"  [{time.monotonic() - t0:6.1f} s] {s.message}", flush=True)
+
+        print("calibrating ...", flush=True)
+        status = client.calibrate_until_done(timeout=a.timeout, progress=progress)
+        if status.values.get("state") != "done":
+            print(f"run ended in {status.values.get('state')}: {status.values.get('reason')}")
+            return 1
+        from .results import load_result, parameters_array
+        result = load_result(status.values["result"])
+        truth = truth_params(a.seed, a.perturbation)
+        flat = flatness_report(parameters_array(result), a.seed, a.perturbation)
+        print_report(result, truth, flat)
+        print(f"result: {status.values['result']}\nbag:    {status.values['bag']}\n"
+              f"replay: orthocal replay {status.values['bag']}\n"
+              f"offline: orthocal identify --bag {status.values['bag']}\n"
+              f"({time.monotonic() - t0:.1f} s)")
+        return 0
+    except (TimeoutError, RuntimeError) as err:
+        print(f"orthocal demo: {err} (suite log: {suite.dir}/suite.log)", file=sys.stderr)
+        return 1
+    finally:
+        if client is not None:
+            client.close()
+        suite.stop()
+        import rclpy
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

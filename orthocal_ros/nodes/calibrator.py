@@ -1,0 +1,450 @@
+"""calibrator: runs a calibration over the planned poses; a thin shell over session/results.
+
+Services (std_srvs/Trigger):
+  calibrate  start a run and return at once (refused while a run is going or with no plan)
+  identify   identify from the samples collected so far (publishes `calibration`)
+Topics: subscribes `planned_poses` (latched), `joint_states`, `board_pose` (raw CDR, recorded
+as received); publishes `target` (PointStamped, base), `calibration_status` and `calibration`
+(DiagnosticStatus, transient local). Every run records a rosbag2 MCAP folder bag_dir/RUN with
+planned_poses, target, joint_states, board_pose, calibration_status and calibration, and
+writes output_dir/RUN.yaml (results.py schema).
+
+A run, pose by pose: publish target k; wait until session.try_extract decides sample k
+(settle test on the joints, then samples_per_pose time-aligned board/joint samples averaged);
+store it; once >= 7 samples identify all chains (session.identifiability: 6 parameters per
+chain + one redundant pose, full rank) and publish the running estimate on `calibration`.
+A pose not settled within move_timeout is skipped (WARN; the robot refused or cannot reach
+it), recorded in the status' `skipped`. No joint_states or board_pose for topic_timeout
+ends the run with ERROR and the reason; the bag is closed and keeps what was collected.
+
+`calibration_status` values (cumulative, so the latest message alone describes the run):
+state (idle, moving, done, error), run, bag, result, samples_collected, samples_planned,
+pose_index, skipped ("i,j,..."), reason, setting.* (session.RunSettings), and the last
+sample's window (sample.K.t_settle_ns, .t_first_ns, .t_last_ns, .n).
+
+follow_targets:=true (replaying a bag into a fresh calibrator) makes the run follow the
+`target` messages it receives instead of publishing its own; everything else is the same.
+"""
+import math
+import os
+import time
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PointStamped, PoseArray, PoseWithCovarianceStamped
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from msg_bridge import convert
+from msg_bridge.bag import BagRecorder
+from orthocal_ros import results
+from orthocal_ros.errors import OrthocalError
+from orthocal_ros.session import (RunSettings, SampleStore, Stream, check_settings,
+                                  identifiability, try_extract)
+
+from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
+
+PARAMS = {
+    "configuration": (1, "measurement configuration (1 or 2): a-priori model and scaling"),
+    "chains": ([0, 1, 2], "chains to identify (0 x_axis, 1 y_axis, 2 z_axis)"),
+    "samples_per_pose": (10, "board_pose samples averaged per pose"),
+    "settle_time": (0.2, "joints within settle_tolerance of the command for this long [s]"),
+    "settle_tolerance": (5.0e-5, "settle tolerance per joint [m]"),
+    "move_timeout": (15.0, "a pose not settled after this long is skipped [s]"),
+    "topic_timeout": (3.0, "no joint_states/board_pose for this long ends the run [s]"),
+    "bag_dir": ("bags", "folder of the run bags"),
+    "output_dir": ("results", "folder of the result YAML files"),
+    "run_name": ("", "name of the next run (bag folder and result file); empty: a timestamp"),
+    "follow_targets": (False, "follow received `target` messages instead of publishing them"),
+    "tick_hz": (50.0, "rate at which the run checks its streams [Hz]"),
+}
+SETTING_NAMES = ("configuration", "chains", "samples_per_pose", "settle_time", "settle_tolerance")
+RECORDED = ("planned_poses", "target", "joint_states", "board_pose", "calibration_status",
+            "calibration")
+STATUS_NAME = "orthocal/calibrator"
+CALIBRATION_NAME = "orthocal/calibration"
+
+
+def settings_from(p):
+    return RunSettings(**{k: (tuple(p[k]) if k == "chains" else p[k]) for k in SETTING_NAMES})
+
+
+def check_params(p):
+    try:
+        check_settings(settings_from(p))
+    except (OrthocalError, TypeError, ValueError) as err:
+        return str(err)
+    for k in ("move_timeout", "topic_timeout", "tick_hz"):
+        if not (isinstance(p[k], (int, float)) and math.isfinite(p[k]) and p[k] > 0):
+            return f"{k} must be a positive number, not {p[k]!r}"
+    for k in ("bag_dir", "output_dir"):
+        if not p[k]:
+            return f"{k} must be a folder path"
+    if p["run_name"] and (os.sep in p["run_name"] or p["run_name"] in (".", "..")):
+        return f"run_name must be a plain name, not {p['run_name']!r}"
+    return None
+
+
+class Run:
+    """State of one calibration run (plain data; the node drives it)."""
+
+    def __init__(self, name, settings, planned, bag, bag_path, result_path):
+        self.name, self.settings, self.planned = name, settings, planned
+        self.bag, self.bag_path, self.result_path = bag, bag_path, result_path
+        self.store = SampleStore()
+        self.joints, self.boards = Stream(3), Stream(3)
+        self.k = -1                      # current pose index
+        self.targets = []                # (t_ns, index, P)
+        self.skipped = []
+        self.state = "starting"
+        self.reason = ""
+        self.level = convert.OK
+        self.t_pose = None               # monotonic time the current pose began
+        self.q_cmd = None
+        self.last_rx = {"joint_states": time.monotonic(), "board_pose": time.monotonic()}
+        self.ident = None
+        self.active = True
+        self.last_sample = None
+
+
+class Calibrator(Node):
+    def __init__(self, **kw):
+        super().__init__("calibrator", namespace=kw.pop("namespace", NAMESPACE), **kw)
+        p = declare(self, PARAMS)
+        why = check_params(p)
+        if why:
+            raise ValueError(why)
+        validating_callback(self, self._validate)
+        self.plan = None                 # (N, 3) base
+        self.plan_raw = None             # (bytes, t_ns) of the latest planned_poses
+        self.run = None
+        pubs = {}
+        for name, cls in (("target", PointStamped), ("calibration_status", DiagnosticStatus),
+                          ("calibration", DiagnosticStatus)):
+            pubs[name] = self.create_publisher(cls, name, TOPICS[name][1])
+        self.pubs = pubs
+        self.subs = {}
+        for name, cls, cb in (("planned_poses", PoseArray, self._on_plan),
+                              ("joint_states", JointState, self._on_joints),
+                              ("board_pose", PoseWithCovarianceStamped, self._on_board),
+                              ("target", PointStamped, self._on_target)):
+            self.subs[name] = self.create_subscription(cls, name, cb, TOPICS[name][1], raw=True)
+        self.create_service(Trigger, "calibrate", self._on_calibrate)
+        self.create_service(Trigger, "identify", self._on_identify)
+        self.timer = self.create_timer(1.0 / p["tick_hz"], self._tick)
+        self._publish_status(idle=True)
+
+    # -- parameters -------------------------------------------------------------------
+    def _validate(self, new):
+        if self.run is not None and self.run.active and set(new) & set(SETTING_NAMES):
+            return "a run is in progress; change the run settings after it ends"
+        return check_params(merged(self, PARAMS, new))
+
+    def _params(self):
+        return merged(self, PARAMS, {})
+
+    def _topic(self, name):
+        return (self.pubs.get(name) or self.subs[name]).topic_name
+
+    # -- receiving ----------------------------------------------------------------------
+    def _record(self, name, raw, t_ns=None):
+        r = self.run
+        if r is not None and r.active and r.bag is not None:
+            try:
+                r.bag.write(self._topic(name), raw, time.time_ns() if t_ns is None else t_ns)
+            except OrthocalError as err:
+                self.get_logger().error(f"bag write failed: {err}", throttle_duration_sec=1.0)
+
+    def _on_plan(self, raw):
+        try:
+            self.plan = convert.pose_array_from_msg(deserialize_message(raw, PoseArray))
+            self.plan_raw = (raw, time.time_ns())
+        except OrthocalError as err:
+            self.get_logger().error(f"ignoring a bad planned_poses message: {err}")
+            return
+        self._record("planned_poses", raw)
+
+    def _on_joints(self, raw):
+        r = self.run
+        if r is None or not r.active:
+            return
+        try:
+            s = convert.joint_state_from_msg(deserialize_message(raw, JointState))
+        except OrthocalError as err:
+            self.get_logger().error(f"ignoring a bad joint_states message: {err}",
+                                    throttle_duration_sec=1.0)
+            return
+        self._record("joint_states", raw)
+        r.joints.append(s.stamp_ns, s.positions)
+        r.last_rx["joint_states"] = time.monotonic()
+
+    def _on_board(self, raw):
+        r = self.run
+        if r is None or not r.active:
+            return
+        try:
+            s = convert.pose_with_covariance_from_msg(deserialize_message(raw, PoseWithCovarianceStamped))
+        except OrthocalError as err:
+            self.get_logger().error(f"ignoring a bad board_pose message: {err}",
+                                    throttle_duration_sec=1.0)
+            return
+        self._record("board_pose", raw)
+        r.boards.append(s.stamp_ns, s.position)
+        r.last_rx["board_pose"] = time.monotonic()
+
+    def _on_target(self, raw):
+        """Only in follow_targets mode: someone else (a bag replay) drives the poses."""
+        r = self.run
+        if r is None or not r.active or not self._params()["follow_targets"]:
+            return
+        try:
+            t = convert.point_stamped_from_msg(deserialize_message(raw, PointStamped),
+                                               frame_id=convert.FRAME_BASE)
+        except OrthocalError as err:
+            self.get_logger().error(f"ignoring a bad target message: {err}")
+            return
+        self._record("target", raw)
+        if r.k >= 0 and r.q_cmd is not None:
+            self._try_sample(r)              # decide the pose before the next one begins
+            if r.q_cmd is not None:
+                self._skip(r, "the next target arrived first")
+        self._begin_pose(r, r.k + 1, t.point, t.stamp_ns)
+
+    # -- publishing ---------------------------------------------------------------------
+    def _publish(self, name, msg):
+        self.pubs[name].publish(msg)
+        # Own messages go into the bag as rclpy serializes them (rosbags decodes these types).
+        self._record(name, serialize_message(msg))
+
+    def _publish_status(self, idle=False):
+        r = self.run
+        if idle or r is None:
+            msg = convert.diagnostic_status_to_msg(convert.OK, STATUS_NAME, "idle", {"state": "idle"})
+            self.pubs["calibration_status"].publish(msg)
+            return
+        vals = {"state": r.state, "run": r.name, "bag": str(r.bag_path),
+                "result": str(r.result_path) if r.state == "done" else "",
+                "samples_collected": len(r.store), "samples_planned": len(r.planned),
+                "pose_index": r.k, "skipped": ",".join(map(str, r.skipped)), "reason": r.reason}
+        vals.update(r.settings.to_strings())
+        if r.last_sample is not None:
+            vals.update(r.last_sample.window_strings())
+        text = (f"{r.state}: {len(r.store)}/{len(r.planned)} samples"
+                + (f", {len(r.skipped)} skipped" if r.skipped else "")
+                + (f" ({r.reason})" if r.reason else ""))
+        self._publish("calibration_status",
+                      convert.diagnostic_status_to_msg(r.level, STATUS_NAME, text, vals,
+                                                       hardware_id=r.name))
+
+    def _publish_calibration(self, r, ident, final):
+        vals = results.status_values(ident)
+        vals.update({"run": r.name, "final": bool(final)})
+        text = (f"{'final' if final else 'online'} estimate from {ident.n_poses} poses, "
+                f"residual RMS {vals['residual_rms_m'] * 1e3:.4f} mm")
+        self._publish("calibration", convert.diagnostic_status_to_msg(
+            convert.OK if ident.converged else convert.WARN, CALIBRATION_NAME, text, vals,
+            hardware_id=r.name))
+
+    # -- services -----------------------------------------------------------------------
+    def _on_calibrate(self, request, response):
+        if self.run is not None and self.run.active:
+            r = self.run
+            response.success = False
+            response.message = (f"refused: run {r.name} is in progress (pose {r.k + 1}/"
+                                f"{len(r.planned)}, {len(r.store)} samples); wait for it to end")
+            return response
+        if self.plan is None or len(self.plan) == 0:
+            response.success = False
+            response.message = (f"refused: no planned poses received on "
+                                f"{self._topic('planned_poses')}; call plan_poses first")
+            return response
+        p = self._params()
+        try:
+            settings = settings_from(p)
+            name = p["run_name"] or datetime.now().strftime("orthocal_%Y%m%d_%H%M%S")
+            bag_path = Path(p["bag_dir"]) / name
+            k = 1
+            while bag_path.exists() or (Path(p["output_dir"]) / f"{bag_path.name}.yaml").exists():
+                bag_path = Path(p["bag_dir"]) / f"{name}_{k}"
+                k += 1
+            name = bag_path.name
+            topics = {self._topic(t): (TOPICS[t][0], TOPICS[t][1]) for t in RECORDED}
+            bag_path.parent.mkdir(parents=True, exist_ok=True)
+            bag = BagRecorder(bag_path, topics, custom_data={"orthocal.run": name})
+            Path(p["output_dir"]).mkdir(parents=True, exist_ok=True)
+        except (OrthocalError, OSError, ValueError) as err:
+            response.success, response.message = False, f"refused: cannot start a run: {err}"
+            self.get_logger().error(response.message)
+            return response
+        r = self.run = Run(name, settings, self.plan.copy(), bag, bag_path,
+                           Path(p["output_dir"]) / f"{name}.yaml")
+        if self.plan_raw is not None:
+            self._record("planned_poses", *self.plan_raw)
+        r.state = "moving"
+        self._publish_status()
+        if not p["follow_targets"]:
+            self._next_pose(r)
+        response.success = True
+        response.message = (f"started run {name}: {len(r.planned)} poses, bag {bag_path}; "
+                            f"progress on {self._topic('calibration_status')}")
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_identify(self, request, response):
+        r = self.run
+        if r is None or len(r.store) == 0:
+            response.success, response.message = False, "refused: no samples yet; call calibrate"
+            return response
+        ident, why = self._identify(r)
+        if ident is None:
+            response.success, response.message = False, f"refused: {why}"
+            return response
+        self._publish_calibration(r, ident, final=not r.active and r.state == "done")
+        v = results.status_values(ident)
+        response.success = True
+        response.message = (f"identified from {ident.n_poses} samples: residual RMS "
+                            f"{v['residual_rms_m'] * 1e3:.4f} mm, converged {ident.converged}")
+        return response
+
+    # -- the run --------------------------------------------------------------------------
+    def _identify(self, r):
+        cfg, s = results.configuration_context(r.settings.configuration, r.settings.chains)
+        why = identifiability(cfg.model, r.store.X_cam, r.settings.chains, s)
+        if why is not None:
+            return None, why
+        try:
+            return results.identify_samples(r.store, r.settings), None
+        except OrthocalError as err:
+            return None, str(err)
+
+    def _begin_pose(self, r, k, P, t_ns):
+        r.k = k
+        r.targets.append((t_ns, k, np.asarray(P, float)))
+        r.t_pose = time.monotonic()
+        try:
+            r.q_cmd = results.commanded_joints(r.settings.configuration, P)
+        except OrthocalError as err:
+            r.q_cmd = None
+            self._skip(r, f"pose {k} has no a-priori inverse model: {err}")
+            return
+        r.state = "moving"
+        self._publish_status()
+
+    def _next_pose(self, r):
+        k = r.k + 1
+        if k >= len(r.planned):
+            self._finish(r)
+            return
+        t_ns = self.get_clock().now().nanoseconds
+        self._publish("target", convert.point_stamped_to_msg(t_ns, r.planned[k], convert.FRAME_BASE))
+        self._begin_pose(r, k, r.planned[k], t_ns)
+
+    def _skip(self, r, why):
+        r.skipped.append(r.k)
+        r.q_cmd = None
+        r.level = convert.WARN
+        r.reason = f"pose {r.k} skipped: {why}"
+        self.get_logger().warn(r.reason)
+        self._publish_status()
+
+    def _try_sample(self, r):
+        t_ns, k, P = r.targets[-1]
+        s = try_extract(k, t_ns, P, r.q_cmd, r.joints, r.boards, r.settings)
+        if s is None:
+            return False
+        r.store.add(s)
+        r.last_sample = s
+        r.q_cmd = None
+        self._publish_status()
+        ident, _ = self._identify(r)
+        if ident is not None:
+            r.ident = ident
+            self._publish_calibration(r, ident, final=False)   # online estimate
+        return True
+
+    def _tick(self):
+        r = self.run
+        if r is None or not r.active:
+            return
+        follow = self._params()["follow_targets"]
+        now = time.monotonic()
+        p = self._params()
+        for topic in ("joint_states", "board_pose"):
+            if now - r.last_rx[topic] > p["topic_timeout"]:
+                if follow and r.k >= 0 and len(r.store) + len(r.skipped) >= len(r.planned):
+                    break
+                self._fail(r, f"no {self._topic(topic)} message for {now - r.last_rx[topic]:.1f} s "
+                              f"(topic_timeout {p['topic_timeout']:g} s); is the "
+                              f"{'encoder_sim' if topic == 'joint_states' else 'camera_sim'} running?")
+                return
+        if r.q_cmd is not None:
+            if self._try_sample(r):
+                if not follow:
+                    self._next_pose(r)
+            elif now - r.t_pose > p["move_timeout"]:
+                self._skip(r, f"not settled within move_timeout {p['move_timeout']:g} s "
+                              "(target refused or unreachable?)")
+                if not follow:
+                    self._next_pose(r)
+        elif not follow and r.k < len(r.planned) and r.state == "moving":
+            self._next_pose(r)
+        if follow and r.q_cmd is None and r.k + 1 >= len(r.planned) and r.active:
+            self._finish(r)
+
+    def _fail(self, r, reason):
+        r.state, r.level, r.reason = "error", convert.ERROR, reason
+        self.get_logger().error(f"run {r.name}: {reason}")
+        self._close(r, state="error")
+
+    def _finish(self, r):
+        ident, why = self._identify(r)
+        if ident is None:
+            self._fail(r, f"identification impossible: {why}")
+            return
+        r.ident = ident
+        r.state = "done"
+        self._close(r, state="done")
+
+    def _close(self, r, state):
+        """Write the result (when identifiable), publish the end, close the bag."""
+        ident = r.ident if state == "done" else self._identify(r)[0]
+        if ident is not None:
+            res = results.build_result(ident, r.store, r.settings, r.planned, name=r.name,
+                                       state=state, reason=r.reason, bag=str(r.bag_path),
+                                       skipped=r.skipped)
+            try:
+                results.write_result(r.result_path, res)
+            except OSError as err:
+                r.state, r.level = "error", convert.ERROR
+                r.reason = f"cannot write the result {r.result_path}: {err}"
+            self._publish_calibration(r, ident, final=(state == "done"))
+        self._publish_status()
+        r.active = False
+        try:
+            r.bag.close()
+        except OrthocalError as err:
+            self.get_logger().error(f"closing the bag {r.bag_path} failed: {err}")
+        self.get_logger().info(f"run {r.name} {r.state}: {len(r.store)} samples, bag {r.bag_path}"
+                               + (f", result {r.result_path}" if state == "done" else ""))
+
+    def close(self):
+        """On shutdown: close an open bag so it is complete."""
+        r = self.run
+        if r is not None and r.active:
+            r.active = False
+            try:
+                r.bag.close()
+            except OrthocalError:
+                pass
+
+
+def main(argv=None):
+    return run(Calibrator, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

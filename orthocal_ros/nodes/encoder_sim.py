@@ -1,0 +1,108 @@
+"""encoder_sim: the simulated Orthoglide (true geometry hidden) and its encoders.
+
+Subscribes `target` (PointStamped, base); publishes `joint_states` (x_axis, y_axis, z_axis, m,
+with encoder noise) and `sim/true_pose` (PoseStamped, base; ground truth, same stamp) at
+`rate_hz`. The motion, truth and refusal rules are in simcore.RobotSim.
+
+Parameters: seed (int, truth + encoder noise), perturbation (scale of the truth's error:
+1.0 = 2 mm on L and MB', 1 deg on psi/theta per parameter, 1 sigma), rate_hz (100),
+max_speed (m/s, 0.1), encoder_sigma (m, 1e-5). Changing seed/perturbation re-draws the truth
+in place (benchmarks run many robots on one graph).
+"""
+import math
+import time
+
+import numpy as np
+from geometry_msgs.msg import PointStamped, PoseStamped
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from msg_bridge import convert
+from orthocal_ros.errors import OrthocalError
+from orthocal_ros.measurement import ENCODER_SIGMA
+
+from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
+from .simcore import RobotSim
+
+PARAMS = {
+    "seed": (0, "seed of the true geometry and of the encoder noise"),
+    "perturbation": (1.0, "scale of the true geometry's error (1.0: 2 mm, 1 deg per parameter)"),
+    "rate_hz": (100.0, "joint_states / sim/true_pose rate [Hz]"),
+    "max_speed": (0.1, "peak Cartesian speed of a move [m/s]"),
+    "encoder_sigma": (ENCODER_SIGMA, "encoder noise, 1 sigma [m]"),
+}
+
+
+class EncoderSim(Node):
+    def __init__(self, **kw):
+        super().__init__("encoder_sim", namespace=kw.pop("namespace", NAMESPACE), **kw)
+        p = declare(self, PARAMS)
+        self._check(p)
+        self.robot = RobotSim(p["seed"], p["perturbation"], p["max_speed"], p["encoder_sigma"])
+        self.pub_joints = self.create_publisher(JointState, "joint_states", TOPICS["joint_states"][1])
+        self.pub_true = self.create_publisher(PoseStamped, "sim/true_pose", TOPICS["sim/true_pose"][1])
+        self.create_subscription(PointStamped, "target", self._on_target, TOPICS["target"][1])
+        self.timer = self.create_timer(1.0 / p["rate_hz"], self._tick)
+        validating_callback(self, self._validate)
+        self.add_post_set_parameters_callback(self._apply)
+        self.get_logger().info(
+            f"simulated Orthoglide: seed {p['seed']}, perturbation x{p['perturbation']:g}, "
+            f"{p['rate_hz']:g} Hz, max speed {p['max_speed']:g} m/s")
+
+    @staticmethod
+    def _check(p):
+        for k in ("rate_hz", "max_speed"):
+            if not (isinstance(p[k], (int, float)) and math.isfinite(p[k]) and p[k] > 0):
+                return f"{k} must be a positive number, not {p[k]!r}"
+        for k in ("perturbation", "encoder_sigma"):
+            if not (isinstance(p[k], (int, float)) and math.isfinite(p[k]) and p[k] >= 0):
+                return f"{k} must be a number >= 0, not {p[k]!r}"
+        if not isinstance(p["seed"], int) or p["seed"] < 0:
+            return f"seed must be an integer >= 0, not {p['seed']!r}"
+        return None
+
+    def _validate(self, new):
+        return self._check(merged(self, PARAMS, new))
+
+    def _apply(self, params):
+        names = {p.name for p in params}
+        p = merged(self, PARAMS, {})
+        if names & {"seed", "perturbation", "encoder_sigma"}:
+            try:
+                self.robot.reseed(p["seed"], p["perturbation"], p["encoder_sigma"])
+            except OrthocalError as err:
+                self.get_logger().error(f"new truth cannot stand at the current joints: {err}")
+        if "max_speed" in names:
+            self.robot.max_speed = float(p["max_speed"])
+        if "rate_hz" in names:
+            self.timer.cancel()
+            self.destroy_timer(self.timer)
+            self.timer = self.create_timer(1.0 / p["rate_hz"], self._tick)
+
+    def _on_target(self, msg):
+        try:
+            P = convert.point_stamped_from_msg(msg, frame_id=convert.FRAME_BASE).point
+            self.robot.command(P, time.monotonic())
+        except OrthocalError as err:
+            self.get_logger().error(f"target refused, the robot stays where it is: {err}")
+            return
+        self.get_logger().debug(f"moving to {np.round(P, 4).tolist()} m")
+
+    def _tick(self):
+        self.robot.advance(time.monotonic())
+        t = self.get_clock().now().nanoseconds
+        try:
+            X = self.robot.true_position_base()
+        except OrthocalError as err:
+            self.get_logger().error(f"simulation: {err}", throttle_duration_sec=1.0)
+            return
+        self.pub_true.publish(convert.pose_stamped_to_msg(t, X, frame_id=convert.FRAME_BASE))
+        self.pub_joints.publish(convert.joint_state_to_msg(t, self.robot.read_encoders()))
+
+
+def main(argv=None):
+    return run(EncoderSim, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,111 @@
+"""planner: optimal pose selection (DETMAX, paper sec. 3.3) as a service.
+
+Service `plan_poses` (std_srvs/Trigger): select `num_poses` poses of the configuration's
+candidate set minimizing `criterion` for `chains`, with `restarts` seeded DETMAX restarts, and
+publish them on `planned_poses` (PoseArray, frame base, transient local). The response message
+lists every criterion value of the selected set (criteria.report), e.g.
+"C3 18 poses, chains 0,1,2, configuration 2: C1=... C2=... C3=... D=... (restarts 10, 3.2 s)".
+
+Parameters (rejected at set time when invalid): criterion (C1, C2, C3, D), num_poses (>= 7),
+chains (integer array, distinct among 0 1 2), configuration (1 or 2: the candidate workspace and
+the noise model of eq. 14), restarts (>= 1), seed (>= 0).
+"""
+import time
+
+import numpy as np
+from geometry_msgs.msg import PoseArray
+from rclpy.node import Node
+from std_srvs.srv import Trigger
+
+from msg_bridge import convert
+from orthocal_ros.criteria import pose_data, report
+from orthocal_ros.errors import OrthocalError
+from orthocal_ros.results import configuration_context
+from orthocal_ros.session import MIN_SAMPLES_ONLINE
+
+from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
+
+CRITERIA = ("C1", "C2", "C3", "D")
+PARAMS = {
+    "criterion": ("C3", "pose-selection criterion: C1, C2, C3 (eq. 9, 10, 13-14) or D"),
+    "num_poses": (18, f"number of poses to select (>= {MIN_SAMPLES_ONLINE})"),
+    "chains": ([0, 1, 2], "chains the poses must identify (0 x_axis, 1 y_axis, 2 z_axis)"),
+    "configuration": (1, "candidate workspace and noise model: 1 (cube) or 2 (singularity-bounded)"),
+    "restarts": (10, "DETMAX random restarts"),
+    "seed": (0, "seed of the DETMAX restarts"),
+}
+
+
+def check_plan_params(p):
+    """None, or why these planner parameters cannot work."""
+    if p["criterion"] not in CRITERIA:
+        return f"criterion must be one of {', '.join(CRITERIA)}, not {p['criterion']!r}"
+    if not isinstance(p["num_poses"], int) or p["num_poses"] < MIN_SAMPLES_ONLINE:
+        return (f"num_poses must be an integer >= {MIN_SAMPLES_ONLINE} (6 parameters per chain "
+                f"plus one redundant pose), not {p['num_poses']!r}")
+    ch = list(p["chains"]) if not isinstance(p["chains"], (str, int)) else None
+    if not ch or any(not isinstance(c, int) or c not in (0, 1, 2) for c in ch) or len(set(ch)) != len(ch):
+        return f"chains must be distinct integers among 0, 1, 2, not {p['chains']!r}"
+    if p["configuration"] not in (1, 2):
+        return f"configuration must be 1 or 2, not {p['configuration']!r}"
+    if not isinstance(p["restarts"], int) or p["restarts"] < 1:
+        return f"restarts must be an integer >= 1, not {p['restarts']!r}"
+    if not isinstance(p["seed"], int) or p["seed"] < 0:
+        return f"seed must be an integer >= 0, not {p['seed']!r}"
+    return None
+
+
+def plan(p):
+    """(positions (N, 3) base, criteria report dict) for planner parameters p (ROS-free)."""
+    from orthocal_ros.design import detmax
+
+    chains = tuple(int(c) for c in p["chains"])
+    cfg, s = configuration_context(p["configuration"], chains)
+    if p["num_poses"] > len(cfg.candidates_base):
+        raise OrthocalError(f"num_poses {p['num_poses']} exceeds the {len(cfg.candidates_base)} candidates")
+    data = pose_data(cfg.model, cfg.candidates_base, cfg.camera_noise, cfg.encoder_noise,
+                     chains, scaling=s)
+    res = detmax(data, int(p["num_poses"]), p["criterion"], restarts=int(p["restarts"]),
+                 seed=int(p["seed"]))
+    idx = np.asarray(res.indices, int)
+    return cfg.candidates_base[idx], report(data, idx)
+
+
+class Planner(Node):
+    def __init__(self, **kw):
+        super().__init__("planner", namespace=kw.pop("namespace", NAMESPACE), **kw)
+        p = declare(self, PARAMS)
+        why = check_plan_params(p)
+        if why:
+            raise ValueError(why)
+        self.pub = self.create_publisher(PoseArray, "planned_poses", TOPICS["planned_poses"][1])
+        self.create_service(Trigger, "plan_poses", self._on_plan)
+        validating_callback(self, lambda new: check_plan_params(merged(self, PARAMS, new)))
+
+    def _on_plan(self, request, response):
+        p = merged(self, PARAMS, {})
+        t0 = time.perf_counter()
+        try:
+            X, rep = plan(p)
+        except OrthocalError as err:
+            response.success, response.message = False, f"planning failed: {err}"
+            self.get_logger().error(response.message)
+            return response
+        msg = convert.pose_array_to_msg(X, self.get_clock().now().nanoseconds, convert.FRAME_BASE)
+        self.pub.publish(msg)
+        vals = " ".join(f"{k}={rep[k]:.6g}" for k in ("C1", "C2", "C3", "D", "noise_bound"))
+        response.success = True
+        response.message = (f"{p['criterion']} {len(X)} poses, chains "
+                            f"{','.join(map(str, p['chains']))}, configuration {p['configuration']}: "
+                            f"{vals} (restarts {p['restarts']}, seed {p['seed']}, "
+                            f"{time.perf_counter() - t0:.1f} s)")
+        self.get_logger().info(response.message)
+        return response
+
+
+def main(argv=None):
+    return run(Planner, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

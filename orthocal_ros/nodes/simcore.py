@@ -1,0 +1,163 @@
+"""ROS-free core of the simulated Orthoglide and camera (the nodes only wrap it).
+
+Robot: the true geometry is `model.perturbation.perturbed_model(nominal, seed, perturbation)`
+(independent Gaussian errors, LENGTH_SIGMA = 2 mm on L and MB' and ANGLE_SIGMA = 1 deg on psi
+and theta, times `perturbation`; 0 gives the nominal robot). Like a real robot, its controller
+only knows the a-priori (nominal) model: for a target P (base frame) it drives the joints to
+q_cmd = nominal inverse model of P, so the end effector really ends at the *true* direct model
+of q_cmd, a few mm from P. That model error is what the calibration identifies.
+
+Motion: joints interpolated from where they are to q_cmd with a cosine (smooth start and stop)
+profile whose peak Cartesian speed (nominal model) is `max_speed`; duration
+T = (pi/2) |P - P_prev| / max_speed.
+
+Camera: the board origin, measured in the `camera` frame with the configuration's anisotropic,
+distance-dependent Gaussian noise (measurement.CameraNoiseModel); the board orientation is
+fixed (the Orthoglide only translates) and measured with ORIENTATION_SIGMA per axis.
+"""
+import numpy as np
+
+from ..errors import InfeasiblePoseError, InvalidInputError
+from ..measurement import EncoderNoiseModel
+from ..model.orthoglide import Orthoglide
+from ..model.perturbation import perturbed_model
+
+# Board orientation noise, per rotation axis (small-angle, camera frame). A typical pose-from-
+# target error for a board at 0.5 m; it is published in the covariance but not used in the
+# calibration (the Orthoglide only translates, so only the position is identified from).
+ORIENTATION_SIGMA = np.radians(0.05)
+# Smallest leg/actuator cosine a target may need (serial-singularity margin, 80 deg): refuse
+# targets closer to a singularity than that even if the inverse model has a root.
+MIN_LEG_COSINE = np.cos(np.radians(80.0))
+
+
+def true_model(seed, perturbation=1.0, nominal=None):
+    """The simulator's ground truth: nominal + the seeded error (for the sim and for reports)."""
+    nominal = Orthoglide.nominal() if nominal is None else nominal
+    return perturbed_model(nominal, int(seed), float(perturbation))
+
+
+class RobotSim:
+    """Joint-space motion of the true robot under a nominal-model controller."""
+
+    def __init__(self, seed=0, perturbation=1.0, max_speed=0.1, encoder_sigma=None, nominal=None):
+        self.nominal = Orthoglide.nominal() if nominal is None else nominal
+        self.max_speed = float(max_speed)
+        self.q = np.zeros(3)                       # joints now (encoder zero: isotropic point)
+        self._X_true = self._X_prev = None
+        self._move = None                          # (t0, T, q0, q1)
+        self.P_cmd = self.nominal.camera_to_base(self.nominal.direct(self.q))
+        self.reseed(seed, perturbation, encoder_sigma)
+
+    def reseed(self, seed, perturbation=1.0, encoder_sigma=None):
+        """New ground truth and encoder noise stream (the robot stays where it is)."""
+        self.seed, self.perturbation = int(seed), float(perturbation)
+        self.truth = true_model(self.seed, self.perturbation, self.nominal)
+        self.encoder = EncoderNoiseModel() if encoder_sigma is None else EncoderNoiseModel(encoder_sigma)
+        self.rng = np.random.default_rng([self.seed, 1])
+        self._X_true = self._X_prev = None
+        self.true_position_cam()                   # raises if the new truth cannot be here
+
+    def command(self, P_base, t):
+        """Start moving to P_base at time t [s]; InfeasiblePoseError/InvalidInputError if refused."""
+        P = np.asarray(P_base, float).reshape(-1)
+        if P.shape != (3,) or not np.all(np.isfinite(P)):
+            raise InvalidInputError(f"target {P_base!r} is not a finite 3D point")
+        X_nom = self.nominal.base_to_camera(P)
+        q1 = self.nominal.inverse(X_nom)           # raises InfeasiblePoseError
+        cos = self.nominal.leg_cosines(X_nom)
+        if not np.all(cos >= MIN_LEG_COSINE):
+            raise InfeasiblePoseError(
+                f"target {P.tolist()} m is within {90 - np.degrees(np.arccos(np.nanmin(cos))):.1f} "
+                "deg of a serial singularity; choose a point inside the workspace")
+        self.truth.direct(q1, X0_cam=X_nom)        # the true robot must reach it too
+        self.advance(t)
+        dist = float(np.linalg.norm(P - self.P_cmd))
+        T = 0.5 * np.pi * dist / self.max_speed if self.max_speed > 0 else 0.0
+        self._move = (float(t), T, self.q.copy(), q1)
+        self.P_cmd = P
+
+    def advance(self, t):
+        """Joints at time t (the cosine profile), updating self.q."""
+        if self._move is not None:
+            t0, T, q0, q1 = self._move
+            s = 1.0 if T <= 0 else min(max((t - t0) / T, 0.0), 1.0)
+            self.q = q0 + (0.5 - 0.5 * np.cos(np.pi * s)) * (q1 - q0)
+            self._X_true = None
+            if s >= 1.0:
+                self.q = q1.copy()
+                self._move = None
+        return self.q
+
+    @property
+    def moving(self):
+        return self._move is not None
+
+    def true_position_cam(self):
+        """Where the board really is (camera frame), the true direct model of the joints."""
+        if self._X_true is None:
+            guess = None if self._X_prev is None else self._X_prev
+            self._X_true = self.truth.direct(self.q, X0_cam=guess)
+            self._X_prev = self._X_true
+        return self._X_true
+
+    def true_position_base(self):
+        return self.nominal.camera_to_base(self.true_position_cam())
+
+    def read_encoders(self):
+        return self.encoder.sample(self.q, self.rng)
+
+
+class CameraSim:
+    """Noisy board measurements in the camera frame for one configuration's noise model."""
+
+    def __init__(self, camera_noise, seed=0, orientation_sigma=ORIENTATION_SIGMA, nominal=None):
+        self.noise = camera_noise
+        self.nominal = Orthoglide.nominal() if nominal is None else nominal
+        self.orientation_sigma = float(orientation_sigma)
+        self.rng = np.random.default_rng([int(seed), 2])
+        # Board axes = base axes (the platform translates only): R_cb = R_bc^T.
+        self.q_board = rotation_to_quaternion(self.nominal.R_bc.T)
+
+    def measure(self, X_base_true):
+        """(position (3,), quaternion xyzw (4,), covariance (6, 6)) of one measurement."""
+        X_cam = self.nominal.base_to_camera(np.asarray(X_base_true, float))
+        p = self.noise.sample(X_cam, self.rng)
+        rot = self.rng.standard_normal(3) * self.orientation_sigma
+        q = quaternion_multiply(self.q_board, small_rotation(rot))
+        cov = np.zeros((6, 6))
+        cov[:3, :3] = self.noise.covariance(X_cam)    # at the true position, the sensor's model
+        cov[3:, 3:] = np.eye(3) * self.orientation_sigma ** 2
+        return p, q, cov
+
+
+def rotation_to_quaternion(R):
+    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method)."""
+    R = np.asarray(R, float)
+    w = np.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
+    x = np.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2
+    y = np.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2
+    z = np.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2
+    x = np.copysign(x, R[2, 1] - R[1, 2])
+    y = np.copysign(y, R[0, 2] - R[2, 0])
+    z = np.copysign(z, R[1, 0] - R[0, 1])
+    q = np.array([x, y, z, w])
+    return q / np.linalg.norm(q)
+
+
+def small_rotation(v):
+    """Quaternion (x, y, z, w) of the rotation vector v."""
+    v = np.asarray(v, float)
+    a = np.linalg.norm(v)
+    if a < 1e-15:
+        return np.array([0.0, 0.0, 0.0, 1.0])
+    return np.concatenate([np.sin(a / 2) * v / a, [np.cos(a / 2)]])
+
+
+def quaternion_multiply(a, b):
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz])

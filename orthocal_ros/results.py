@@ -1,0 +1,131 @@
+"""The calibration result: one function builds it (live and offline alike), one schema, YAML I/O.
+
+Schema `orthocal.calibration/1` (every length in m, every angle in rad, stamps in ns):
+
+    schema: orthocal.calibration/1
+    run:            {name, state ("done" | "partial" | "error"), reason, bag}
+    configuration:  1 | 2                 measurement configuration (configurations.py)
+    settings:       RunSettings (session.py): chains, samples_per_pose, settle_time [s],
+                    settle_tolerance [m]
+    units:          {length: m, angle: rad}
+    identification: IdentificationResult.to_dict() (identify.py): parameters {chain: {L, mb_x,
+                    mb_y, mb_z, psi, theta}} (camera frame, SI), per identified chain:
+                    parameters, std, covariance (6x6), scaling, residuals_m, residual_rms_m, ...
+    parameters:     {chain: {name: value}}   (copy of identification.parameters, all 3 chains)
+    std:            {chain: {name: value}}   identified chains only
+    residual_rms_m: RMS of all residuals (every identified chain, every pose)
+    criteria:       every criterion of the *measured* pose set (criteria.report: C1, C2, C3, D,
+                    A, E, O1..O5, noise_bound [m], sigma_max, sigma_min), a-priori model,
+                    configuration scaling
+    pose_set:       {planned_base: [[x, y, z], ...], samples: [Sample.as_dict(), ...],
+                     skipped: [index, ...]}
+"""
+import numpy as np
+import yaml
+
+from .configurations import configuration
+from .criteria import pose_data, report
+from .identify import identify
+from .scaling import extremal_scaling
+
+SCHEMA = "orthocal.calibration/1"
+
+_CONFIG_CACHE = {}
+
+
+def configuration_context(config, chains):
+    """(Configuration, scaling (c, 6)) for a configuration and chains, cached (pure)."""
+    key = (int(config), tuple(chains))
+    if key not in _CONFIG_CACHE:
+        cfg = configuration(str(int(config)))
+        s = extremal_scaling(cfg.model, cfg.candidates_cam, tuple(chains))
+        _CONFIG_CACHE[key] = (cfg, s)
+    return _CONFIG_CACHE[key]
+
+
+def commanded_joints(config, P_base):
+    """q_cmd: what the robot's (nominal-model) controller drives the joints to for P_base."""
+    cfg, _ = configuration_context(config, (0, 1, 2))
+    return cfg.model.inverse(cfg.model.base_to_camera(np.asarray(P_base, float)))
+
+
+def identify_samples(store, settings):
+    """Identify the run's chains from a SampleStore with the configuration's scaling."""
+    cfg, s = configuration_context(settings.configuration, settings.chains)
+    return identify(cfg.model, store.X_cam, store.q, chains=settings.chains, scaling=s)
+
+
+def criterion_values(settings, X_base):
+    cfg, s = configuration_context(settings.configuration, settings.chains)
+    X_base = np.asarray(X_base, float).reshape(-1, 3)
+    if len(X_base) < 6:
+        return {}
+    data = pose_data(cfg.model, X_base, cfg.camera_noise, cfg.encoder_noise,
+                     settings.chains, scaling=s)
+    return {k: float(v) for k, v in report(data, np.arange(len(X_base))).items()}
+
+
+def build_result(ident, store, settings, planned_base, name="", state="done", reason="",
+                 bag="", skipped=()):
+    """The result dict (schema above) from an IdentificationResult and its samples."""
+    d = ident.to_dict()
+    res = np.asarray(ident.residuals, float)
+    return {
+        "schema": SCHEMA,
+        "run": {"name": str(name), "state": str(state), "reason": str(reason), "bag": str(bag)},
+        "configuration": int(settings.configuration),
+        "settings": settings.as_dict(),
+        "units": {"length": "m", "angle": "rad"},
+        "parameters": d["parameters"],
+        "std": {c: v["std"] for c, v in d["chains"].items()},
+        "residual_rms_m": float(np.sqrt(np.mean(res ** 2))),
+        "criteria": criterion_values(settings, [s.target_base for s in store.samples]),
+        "pose_set": {"planned_base": np.asarray(planned_base, float).reshape(-1, 3).tolist(),
+                     "samples": store.as_list(), "skipped": [int(i) for i in skipped]},
+        "identification": d,
+    }
+
+
+def parameters_array(result):
+    """(3, 6) parameters of a result dict (schema above), in model.params order."""
+    from .model.kinematics import CHAIN_PARAMS
+    from .model.orthoglide import CHAINS
+    return np.array([[result["parameters"][c][p] for p in CHAIN_PARAMS] for c in CHAINS])
+
+
+def write_result(path, result):
+    with open(path, "w") as f:
+        yaml.safe_dump(result, f, sort_keys=False, width=100)
+    return path
+
+
+def load_result(path):
+    with open(path) as f:
+        return yaml.safe_load(f)
+
+
+def status_values(ident):
+    """The `calibration` DiagnosticStatus values: parameters, std devs, RMS (floats via repr)."""
+    from .model.kinematics import CHAIN_PARAMS
+    from .model.orthoglide import CHAINS
+    v = {}
+    for k, j in enumerate(ident.chains):
+        for i, p in enumerate(CHAIN_PARAMS):
+            v[f"{CHAINS[j]}.{p}"] = float(ident.params[j, i])
+            v[f"{CHAINS[j]}.{p}.std"] = float(ident.std[k, i])
+        v[f"{CHAINS[j]}.rms_m"] = float(ident.rms[k])
+    v["residual_rms_m"] = float(np.sqrt(np.mean(np.asarray(ident.residuals) ** 2)))
+    v["n_poses"] = int(ident.n_poses)
+    v["converged"] = bool(ident.converged)
+    return v
+
+
+def scaled_error(params, truth, settings):
+    """Parameter error in scaled units: ||s (xi - xi_true)|| over the identified chains [m].
+
+    The paper's E (sec. 4.2) is the mean of this norm over runs.
+    """
+    _, s = configuration_context(settings.configuration, settings.chains)
+    ch = list(settings.chains)
+    d = (np.asarray(params, float)[ch] - np.asarray(truth, float)[ch]) * s
+    return float(np.linalg.norm(d))

@@ -1,0 +1,312 @@
+"""ROS-free calibration-session logic: settle detection, time alignment, averaging, sample store.
+
+A calibration run visits pose k: the calibrator publishes `target` (stamp T_k, point P_k in
+`base`), the robot moves, and the calibrator takes one *sample* per pose. Everything a sample
+is made of is a pure function of three recorded message streams (stamps in integer ns):
+
+  targets  (T_k, P_k)                      from the `target` topic
+  joints   (t, q (3,))                     from `joint_states` (encoders)
+  boards   (t, X_cam (3,))                 from `board_pose` (camera frame)
+
+and of the run settings (recorded on `calibration_status` when the run starts). The live
+calibrator feeds the messages as they arrive; `orthocal identify --bag` feeds the same messages
+from the bag; both call `try_extract` below, so offline == live to the last bit.
+
+Rules (each a function below):
+  * settle (`settle_stamp`): the joint controller's "in position" test. The robot's controller
+    drives the joints to q_cmd = nominal inverse model of P_k. The robot has settled at the
+    first joint reading t_s such that every reading with stamp in [t_s - settle_time, t_s] is
+    within settle_tolerance of q_cmd (all three joints), all those readings are later than T_k,
+    and the first of them is at least settle_time before t_s.
+  * window (`board_window`): the first `samples_per_pose` board poses stamped after t_s.
+  * time alignment (`interpolate_joints`): the joints at each board stamp, linearly interpolated
+    between the two bracketing joint readings (exact when the stamps coincide, as in the sim).
+  * averaging: X_cam = mean of the window's board positions, q = mean of the aligned joints.
+A sample is final only once a joint reading at or after its last board stamp exists, so
+messages arriving later can never change it (each topic arrives in order from one publisher).
+"""
+from dataclasses import asdict, dataclass, field, fields
+
+import numpy as np
+
+from .errors import DegeneratePoseSetError, InvalidInputError
+
+NS = 1_000_000_000
+PARAMS_PER_CHAIN = 6
+# Online estimates need one redundant equation per chain (residual dof >= 1, so a residual
+# variance and thus a covariance exist) and a full-rank scaled Jacobian: N >= 7 and rank 6.
+MIN_SAMPLES_ONLINE = PARAMS_PER_CHAIN + 1
+
+
+@dataclass
+class RunSettings:
+    """Everything (besides the messages) that decides the samples; recorded at run start."""
+
+    configuration: int = 1
+    chains: tuple = (0, 1, 2)
+    samples_per_pose: int = 10
+    settle_time: float = 0.2          # s
+    settle_tolerance: float = 5.0e-5  # m, per joint, vs the commanded joints
+
+    def __post_init__(self):
+        self.configuration = int(self.configuration)
+        self.chains = tuple(int(c) for c in self.chains)
+        self.samples_per_pose = int(self.samples_per_pose)
+        self.settle_time = float(self.settle_time)
+        self.settle_tolerance = float(self.settle_tolerance)
+        check_settings(self)
+
+    def to_strings(self):
+        """Key/value strings for a DiagnosticStatus (floats via repr: exact round trip)."""
+        return {f"setting.{f.name}": (",".join(map(str, getattr(self, f.name)))
+                                      if f.name == "chains" else repr(getattr(self, f.name)))
+                for f in fields(self)}
+
+    @classmethod
+    def from_strings(cls, kv):
+        """Inverse of `to_strings` (ignores other keys)."""
+        vals = {}
+        for f in fields(cls):
+            key = f"setting.{f.name}"
+            if key in kv:
+                v = kv[key]
+                vals[f.name] = tuple(int(c) for c in v.split(",") if c) if f.name == "chains" else v
+        if not vals:
+            raise InvalidInputError("no run settings found (expected setting.* keys)")
+        vals = {k: (float(v) if k in ("settle_time", "settle_tolerance") else
+                    int(v) if k in ("configuration", "samples_per_pose") else v)
+                for k, v in vals.items()}
+        return cls(**vals)
+
+    def as_dict(self):
+        d = asdict(self)
+        d["chains"] = list(self.chains)
+        return d
+
+
+def check_settings(s):
+    """Raise InvalidInputError for settings that cannot work, saying which and why."""
+    if s.configuration not in (1, 2):
+        raise InvalidInputError(f"configuration must be 1 or 2, not {s.configuration}")
+    if not s.chains or any(c not in (0, 1, 2) for c in s.chains) or len(set(s.chains)) != len(s.chains):
+        raise InvalidInputError(f"chains must be distinct values among 0, 1, 2, not {s.chains}")
+    if s.samples_per_pose < 1:
+        raise InvalidInputError("samples_per_pose must be at least 1")
+    if not (s.settle_time >= 0.0 and np.isfinite(s.settle_time)):
+        raise InvalidInputError("settle_time must be a finite number of seconds >= 0")
+    if not (s.settle_tolerance > 0.0 and np.isfinite(s.settle_tolerance)):
+        raise InvalidInputError("settle_tolerance must be a positive length in m")
+
+
+@dataclass
+class Sample:
+    """One pose's averaged measurement and where it came from."""
+
+    index: int                 # pose index in the plan
+    target_base: np.ndarray    # (3,) commanded point, base frame [m]
+    t_target: int              # ns, stamp of the target message
+    t_settle: int              # ns, stamp of the joint reading that completed the settle test
+    t_first: int               # ns, first board stamp of the window
+    t_last: int                # ns, last board stamp of the window
+    n: int                     # board poses averaged
+    X_cam: np.ndarray          # (3,) mean board position, camera frame [m]
+    q: np.ndarray              # (3,) mean time-aligned joints [m]
+    X_std: np.ndarray = field(default_factory=lambda: np.zeros(3))  # per-axis spread of the window
+    q_std: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def as_dict(self):
+        return {"index": self.index, "target_base": self.target_base.tolist(),
+                "t_target_ns": int(self.t_target), "t_settle_ns": int(self.t_settle),
+                "t_first_ns": int(self.t_first), "t_last_ns": int(self.t_last), "n": int(self.n),
+                "X_cam": self.X_cam.tolist(), "q": self.q.tolist(),
+                "X_std": self.X_std.tolist(), "q_std": self.q_std.tolist()}
+
+    def window_strings(self):
+        """The window as DiagnosticStatus key/values (published on calibration_status)."""
+        k = f"sample.{self.index}"
+        return {f"{k}.t_settle_ns": str(self.t_settle), f"{k}.t_first_ns": str(self.t_first),
+                f"{k}.t_last_ns": str(self.t_last), f"{k}.n": str(self.n)}
+
+
+class Stream:
+    """An append-mostly time series: integer ns stamps and fixed-size float rows, kept sorted."""
+
+    def __init__(self, width):
+        self.width = width
+        self._t = np.empty(0, np.int64)
+        self._v = np.empty((0, width))
+        self._pend_t, self._pend_v = [], []
+
+    def append(self, t_ns, value):
+        v = np.asarray(value, float).reshape(self.width)
+        self._pend_t.append(int(t_ns))
+        self._pend_v.append(v)
+
+    def _flush(self):
+        if self._pend_t:
+            t = np.concatenate([self._t, np.asarray(self._pend_t, np.int64)])
+            v = np.concatenate([self._v, np.asarray(self._pend_v, float)])
+            order = np.argsort(t, kind="stable")
+            self._t, self._v = t[order], v[order]
+            self._pend_t, self._pend_v = [], []
+
+    @property
+    def t(self):
+        self._flush()
+        return self._t
+
+    @property
+    def v(self):
+        self._flush()
+        return self._v
+
+    def __len__(self):
+        return len(self.t)
+
+    def last_stamp(self):
+        t = self.t
+        return int(t[-1]) if len(t) else None
+
+
+def settle_stamp(joint_t, joint_q, t_target, q_cmd, settle_time_ns, tolerance):
+    """The stamp (ns) at which the robot has settled at q_cmd after t_target, or None.
+
+    See the module docstring for the rule. Vectorized over the readings after t_target.
+    """
+    joint_t = np.asarray(joint_t, np.int64)
+    start = int(np.searchsorted(joint_t, t_target, side="right"))
+    t = joint_t[start:]
+    if t.size == 0:
+        return None
+    ok = np.all(np.abs(np.asarray(joint_q)[start:] - np.asarray(q_cmd, float)) <= tolerance, axis=1)
+    # run_start[i]: index of the first reading of the run of in-tolerance readings ending at i
+    idx = np.arange(t.size)
+    breaks = np.where(~ok, idx, -1)
+    last_break = np.maximum.accumulate(breaks)
+    run_start = last_break + 1
+    good = ok & (t - t[np.minimum(run_start, t.size - 1)] >= settle_time_ns)
+    hit = np.flatnonzero(good)
+    return int(t[hit[0]]) if hit.size else None
+
+
+def board_window(board_t, t_settle, n):
+    """Indices of the first n board stamps strictly after t_settle, or None if not all there."""
+    board_t = np.asarray(board_t, np.int64)
+    start = int(np.searchsorted(board_t, t_settle, side="right"))
+    if board_t.size - start < n:
+        return None
+    return np.arange(start, start + n)
+
+
+def interpolate_joints(joint_t, joint_q, t):
+    """Joints at stamps t (n,) by linear interpolation of the readings; None if not bracketed."""
+    joint_t = np.asarray(joint_t, np.int64)
+    t = np.asarray(t, np.int64)
+    if joint_t.size == 0 or t.min() < joint_t[0] or t.max() > joint_t[-1]:
+        return None
+    hi = np.searchsorted(joint_t, t, side="left")          # joint_t[hi] >= t
+    exact = joint_t[np.minimum(hi, joint_t.size - 1)] == t
+    lo = np.maximum(hi - 1, 0)
+    t0, t1 = joint_t[lo], joint_t[hi]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = np.where(exact, 0.0, (t - t0) / np.where(t1 > t0, t1 - t0, 1)).astype(float)
+    q0 = np.where(exact[:, None], joint_q[hi], joint_q[lo])
+    return q0 + w[:, None] * np.where(exact[:, None], 0.0, joint_q[hi] - joint_q[lo])
+
+
+def try_extract(index, t_target, target_base, q_cmd, joints, boards, settings):
+    """The sample of pose `index` if the streams already decide it, else None (still pending).
+
+    joints, boards: `Stream`s (or objects with .t, .v). Pure: the same messages give the same
+    sample, bit for bit, whatever the order they arrived in.
+    """
+    jt, jq = joints.t, joints.v
+    ts = settle_stamp(jt, jq, t_target, q_cmd, int(round(settings.settle_time * NS)),
+                      settings.settle_tolerance)
+    if ts is None:
+        return None
+    win = board_window(boards.t, ts, settings.samples_per_pose)
+    if win is None:
+        return None
+    bt = boards.t[win]
+    if jt[-1] < bt[-1]:
+        return None                     # not final yet: the last board stamp is not bracketed
+    qa = interpolate_joints(jt, jq, bt)
+    if qa is None:
+        return None
+    X = boards.v[win]
+    return Sample(index=int(index), target_base=np.asarray(target_base, float).copy(),
+                  t_target=int(t_target), t_settle=ts, t_first=int(bt[0]), t_last=int(bt[-1]),
+                  n=len(win), X_cam=X.mean(axis=0), q=qa.mean(axis=0),
+                  X_std=X.std(axis=0), q_std=qa.std(axis=0))
+
+
+class SampleStore:
+    """The samples of a run, in visiting order, as the arrays identification wants."""
+
+    def __init__(self):
+        self.samples = []
+
+    def add(self, sample):
+        self.samples.append(sample)
+
+    def __len__(self):
+        return len(self.samples)
+
+    @property
+    def X_cam(self):
+        return np.array([s.X_cam for s in self.samples]).reshape(-1, 3)
+
+    @property
+    def q(self):
+        return np.array([s.q for s in self.samples]).reshape(-1, 3)
+
+    def identifiable(self, model, chains, scaling=None):
+        """True when an estimate is meaningful: >= 7 samples and full rank for every chain."""
+        return identifiability(model, self.X_cam, chains, scaling) is None
+
+    def as_list(self):
+        return [s.as_dict() for s in self.samples]
+
+
+def identifiability(model, X_cam, chains, scaling=None, rtol=1e-10):
+    """None if the poses X_cam can identify every chain's 6 parameters, else the reason.
+
+    Rule: N >= MIN_SAMPLES_ONLINE (6 parameters per chain + 1 residual dof) and, per chain,
+    a scaled Jacobian dq/dxi diag(1/s) of full rank 6 (eigenvalue floor rtol * largest).
+    """
+    X_cam = np.asarray(X_cam, float).reshape(-1, 3)
+    if len(X_cam) < MIN_SAMPLES_ONLINE:
+        return f"{len(X_cam)} samples; identification needs at least {MIN_SAMPLES_ONLINE}"
+    _, J, _ = model.jacobians(X_cam, chains)                     # (N, c, 6)
+    if scaling is not None:
+        J = J / np.asarray(scaling, float).reshape(len(chains), 6)
+    if not np.all(np.isfinite(J)):
+        return "a sample is at a singular or unreachable pose of the a-priori model"
+    lam = np.linalg.eigvalsh(np.einsum("nci,ncj->cij", J, J))
+    bad = lam[:, 0] <= rtol * lam[:, -1]
+    if np.any(bad):
+        return f"the samples are rank deficient for chain(s) {np.flatnonzero(bad).tolist()}"
+    return None
+
+
+def require_identifiable(model, X_cam, chains, scaling=None):
+    why = identifiability(model, X_cam, chains, scaling)
+    if why is not None:
+        raise DegeneratePoseSetError(why + "; collect more, better spread poses")
+
+
+def extract_samples(targets, joints, boards, settings, q_cmd_of):
+    """Offline: every sample the recorded streams decide, in target order.
+
+    targets: list of (t_ns, index, target_base (3,)); joints, boards: `Stream`s;
+    q_cmd_of: function target_base -> commanded joints (the nominal inverse model).
+    Stops at the first pose the streams do not decide (a run cut short).
+    """
+    out = []
+    for t_ns, index, P in sorted(targets, key=lambda x: x[0]):
+        s = try_extract(index, t_ns, P, q_cmd_of(P), joints, boards, settings)
+        if s is None:
+            break
+        out.append(s)
+    return out
