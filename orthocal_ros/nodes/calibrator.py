@@ -215,12 +215,14 @@ class Calibrator(Node):
         self._begin_pose(r, r.k + 1, t.point, t.stamp_ns)
 
     # -- publishing ---------------------------------------------------------------------
-    def _publish(self, name, msg):
-        self.pubs[name].publish(msg)
+    def _publish(self, name, msg, send=True):
         # Own messages go into the bag as rclpy serializes them (rosbags decodes these types).
         self._record(name, serialize_message(msg))
+        if send:
+            self.pubs[name].publish(msg)
+        return msg
 
-    def _publish_status(self, idle=False):
+    def _publish_status(self, idle=False, send=True):
         r = self.run
         if idle or r is None:
             msg = convert.diagnostic_status_to_msg(convert.OK, STATUS_NAME, "idle", {"state": "idle"})
@@ -236,9 +238,9 @@ class Calibrator(Node):
         text = (f"{r.state}: {len(r.store)}/{len(r.planned)} samples"
                 + (f", {len(r.skipped)} skipped" if r.skipped else "")
                 + (f" ({r.reason})" if r.reason else ""))
-        self._publish("calibration_status",
-                      convert.diagnostic_status_to_msg(r.level, STATUS_NAME, text, vals,
-                                                       hardware_id=r.name))
+        return self._publish("calibration_status",
+                             convert.diagnostic_status_to_msg(r.level, STATUS_NAME, text, vals,
+                                                              hardware_id=r.name), send)
 
     def _publish_calibration(self, r, ident, final):
         vals = results.status_values(ident)
@@ -422,12 +424,15 @@ class Calibrator(Node):
                 r.state, r.level = "error", convert.ERROR
                 r.reason = f"cannot write the result {r.result_path}: {err}"
             self._publish_calibration(r, ident, final=(state == "done"))
-        self._publish_status()
+        # The final status goes into the bag, the bag is closed, and only then the world hears
+        # "done": whoever reacts to it (stopping the suite) finds a complete bag.
+        final = self._publish_status(send=False)
         r.active = False
         try:
             r.bag.close()
         except OrthocalError as err:
             self.get_logger().error(f"closing the bag {r.bag_path} failed: {err}")
+        self.pubs["calibration_status"].publish(final)
         self.get_logger().info(f"run {r.name} {r.state}: {len(r.store)} samples, bag {r.bag_path}"
                                + (f", result {r.result_path}" if state == "done" else ""))
 

@@ -1,0 +1,121 @@
+"""`orthocal identify --bag BAG`: re-identify a recorded run offline, with no ROS graph.
+
+The samples are rebuilt from the recorded messages by the calibrator's own code
+(session.try_extract on the bag's target / joint_states / board_pose streams, with the run
+settings and skipped poses read from the last calibration_status message), then identified
+and written with results.build_result. Same messages, same code: the parameters equal the live
+run's to the last bit (the tests check 1e-9).
+
+    orthocal identify --bag BAG [--out FILE.yaml] [--compare LIVE.yaml]
+"""
+import argparse
+import sys
+
+import numpy as np
+
+from .errors import BagError, OrthocalError
+from .results import build_result, commanded_joints, identify_samples, load_result, parameters_array, write_result
+from .session import RunSettings, SampleStore, Stream, try_extract
+
+STATUS = "calibration_status"
+
+
+def _suffix(topic):
+    return topic.rsplit("/orthocal/", 1)[-1].lstrip("/")
+
+
+def read_run(bag_path):
+    """(settings, planned (N, 3), targets [(t, k, P)], joints Stream, boards Stream, skipped,
+    last status values, run name) from a run's bag."""
+    from msg_bridge import convert
+    from msg_bridge.bag import read_bag
+
+    joints, boards = Stream(3), Stream(3)
+    targets, planned, statuses = [], None, []
+    for m in read_bag(bag_path):
+        name = _suffix(m.topic)
+        if name == "joint_states":
+            s = convert.joint_state_from_msg(m.msg)
+            joints.append(s.stamp_ns, s.positions)
+        elif name == "board_pose":
+            s = convert.pose_with_covariance_from_msg(m.msg)
+            boards.append(s.stamp_ns, s.position)
+        elif name == "target":
+            t = convert.point_stamped_from_msg(m.msg, frame_id=convert.FRAME_BASE)
+            targets.append((t.stamp_ns, len(targets), np.asarray(t.point)))
+        elif name == "planned_poses":
+            planned = convert.pose_array_from_msg(m.msg)
+        elif name == STATUS:
+            statuses.append(convert.diagnostic_status_from_msg(m.msg).values)
+    runs = [v for v in statuses if "setting.configuration" in v]
+    if not runs:
+        raise BagError(f"{bag_path} has no calibration_status message with the run settings; "
+                       "is it a bag recorded by the calibrator?")
+    last = runs[-1]
+    settings = RunSettings.from_strings(last)
+    skipped = [int(i) for i in last.get("skipped", "").split(",") if i]
+    if planned is None:
+        planned = np.array([P for _, _, P in targets]).reshape(-1, 3)
+    return settings, planned, targets, joints, boards, skipped, last, last.get("run", "")
+
+
+def samples_from_bag(bag_path):
+    """(SampleStore, settings, planned, skipped, last status, run name) rebuilt from the bag."""
+    settings, planned, targets, joints, boards, skipped, last, name = read_run(bag_path)
+    store = SampleStore()
+    for t_ns, k, P in sorted(targets, key=lambda x: x[0]):
+        if k in skipped:
+            continue
+        try:
+            q_cmd = commanded_joints(settings.configuration, P)
+        except OrthocalError:
+            continue
+        s = try_extract(k, t_ns, P, q_cmd, joints, boards, settings)
+        if s is None:
+            break                          # the run was cut short here
+        store.add(s)
+    return store, settings, planned, skipped, last, name
+
+
+def identify_bag(bag_path):
+    """The result dict (results.py schema) of a recorded run, identified offline."""
+    store, settings, planned, skipped, last, name = samples_from_bag(bag_path)
+    ident = identify_samples(store, settings)
+    state = last.get("state", "")
+    return build_result(ident, store, settings, planned, name=name,
+                        state=state if state in ("done", "error") else "partial",
+                        reason=last.get("reason", ""), bag=str(bag_path), skipped=skipped)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="orthocal identify", description=__doc__.splitlines()[0])
+    ap.add_argument("--bag", required=True, help="run bag folder (rosbag2 MCAP)")
+    ap.add_argument("--out", help="write the result YAML here")
+    ap.add_argument("--compare", help="a live result YAML to compare the parameters with")
+    a = ap.parse_args(argv)
+    try:
+        res = identify_bag(a.bag)
+    except OrthocalError as err:
+        print(f"orthocal identify: {err}", file=sys.stderr)
+        return 1
+    P = parameters_array(res)
+    print(f"{a.bag}: {len(res['pose_set']['samples'])} samples, residual RMS "
+          f"{res['residual_rms_m'] * 1e3:.4f} mm")
+    for c, vals in res["parameters"].items():
+        std = res["std"].get(c, {})
+        print(f"  {c}: " + ", ".join(
+            f"{k}={v * (1e3 if k in ('L', 'mb_x', 'mb_y', 'mb_z') else np.degrees(1)):.4f}"
+            f"(+-{std.get(k, float('nan')) * (1e3 if k in ('L', 'mb_x', 'mb_y', 'mb_z') else np.degrees(1)):.4f})"
+            for k, v in vals.items()) + "  [mm, deg]")
+    if a.out:
+        write_result(a.out, res)
+        print(f"result: {a.out}")
+    if a.compare:
+        d = float(np.max(np.abs(P - parameters_array(load_result(a.compare)))))
+        print(f"max |offline - live| = {d:.3g} (m or rad)")
+        return 0 if d <= 1e-9 else 3
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
