@@ -1,0 +1,578 @@
+"""Levenberg-Marquardt identification of the Orthoglide chains (paper eq. 1-2, 5-7).
+
+For chain j and the N measured pairs (X_i, q_i), eq. 1 gives the residual
+    eps_i = q_ij - q_c,j(X_i, xi_j)                    (joint-space error, m)
+and eq. 2 the cost chi^2 = eps^T eps, unweighted (sec. 3.1: no a-priori W). Each chain's six
+parameters only enter its own q_c,j (eq. 15-17), so J_P is block diagonal and every chain is
+identified on its own: N residuals, p = 6 parameters.
+
+The unknowns are the scaled parameters eta = s * xi (extremal scaling, sec. 2.2, scaling.py),
+so the scaled Jacobian J = d eps / d eta = -(dq_c/dxi) diag(1/s) is the eq. 6 matrix whose
+conditioning the pose-selection criteria optimize. Each iteration solves the damped eq. 5
+    (J^T J + mu I) h = -J^T eps
+and becomes the Gauss-Newton step of eq. 7 as mu -> 0 near the minimum. mu is updated per
+problem with Nielsen's gain-ratio rule (Madsen, Nielsen & Tingleff, "Methods for non-linear
+least squares problems", 2004, sec. 3.2).
+
+Near the minimum of a noisy problem the change of chi^2 over a step falls below its rounding
+(chi^2 is a sum of squares of differences q - q_c); the gain ratio is then noise, and a plain
+LM rejects good steps and stalls a few 1e-9 away from the minimum (MINPACK does the same).
+There the step is accepted when the gradient J^T eps shrinks, which stays well resolved.
+
+The same batched core serves one identification (`identify`, B = 1 per chain) and a Monte
+Carlo of many independent identifications of one chain (`identify_batch`): residuals and
+Jacobians for all problems come from one broadcast call of `chain_jacobians`, the 6x6
+systems are solved as one stacked `np.linalg.solve`, and each problem keeps its own mu.
+
+Covariance (first order, i.i.d. residual noise): cov(xi) = sigma^2 (J_xi^T J_xi)^-1 with
+sigma^2 = eps^T eps / (m - p), m = N residuals, p = 6, J_xi = dq_c/dxi at the solution (SI).
+With m == p the fit is exact, sigma^2 cannot be estimated, and it is reported as NaN.
+"""
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import NamedTuple
+
+import numpy as np
+
+from .errors import (DegeneratePoseSetError, IdentificationError, InfeasiblePoseError,
+                     InvalidInputError, require_finite)
+from .model.kinematics import CHAIN_PARAMS, N_CHAIN_PARAMS, chain_jacobians
+from .model.orthoglide import CHAINS, parameter_names
+
+# A pose set whose scaled Jacobian (eq. 6) at the start point has s_min / s_max below this is
+# refused as rank deficient. It is the square root of criteria.RANK_TOL (which acts on the
+# eigenvalues of J^T J), so a set the planner calls degenerate is also refused here; at that
+# conditioning eq. 8 amplifies relative measurement noise a million times.
+RANK_RCOND = 1e-6
+# Default stopping tolerance: relative size of the last step in scaled parameters,
+# ||h|| <= tol (||eta|| + tol). Noise-free data converge quadratically (the tests recover eta
+# to 1e-9 m and better). Noisy 7-pose sets are large-residual problems on which Gauss-Newton
+# converges only linearly (rates up to ~0.75 in the paper's Monte Carlo), so the remaining
+# error is then a few times the last step: E agrees with a fully converged solution to ~5e-10.
+TOL = 1e-10
+# Gradient test: max_k |J_k . eps| / (||J_k|| ||eps||) <= GTOL (MINPACK's gtol: the residual
+# is orthogonal to every column of J at a least-squares minimum).
+GTOL = 1e-12
+# Initial damping mu_0 = TAU * max diag(J^T J) (Nielsen); the step is then nearly Gauss-Newton.
+TAU = 1e-8
+# Damping beyond MU_MAX * max diag(J^T J) means no step reduces chi^2: give up.
+MU_MAX = 1e16
+
+# chi^2 changes smaller than _ROUND * sqrt(chi^2) * (length scale) are rounding noise.
+_ROUND = 64 * np.finfo(float).eps
+
+# Per-problem stop reasons of the core.
+_RUNNING, _XTOL, _GTOL, _ZERO, _MAXITER, _STALL = 0, 1, 2, 3, -1, -2
+_REASONS = {
+    _XTOL: "converged: relative step below tol",
+    _GTOL: "converged: residual orthogonal to the Jacobian columns (gradient below gtol)",
+    _ZERO: "converged: zero residual",
+    _MAXITER: "not converged: max_iter reached; raise max_iter or start closer (x0)",
+    _STALL: "not converged: no step reduces chi^2 any more (damping overflow); check the data "
+            "for outliers or a wrong frame",
+}
+
+
+# --------------------------------------------------------------------------- batched core
+def _evaluate(eta, s, X, q):
+    """Residuals eps (eq. 1), scaled Jacobian J = d eps/d eta (eq. 6) and chi^2 (eq. 2).
+
+    eta (B, 6), s (B, 6), X (B, N, 3), q (B, N). chi^2 is +inf where a pose has no real
+    inverse-model root for these parameters (a trial step the LM must reject).
+    """
+    qc, dq_dxi, _ = chain_jacobians((eta / s)[:, None, :], X)
+    r = q - qc
+    J = dq_dxi * (-1.0 / s)[:, None, :]              # d eps/d eta = -(dq_c/dxi) diag(1/s)
+    chi2 = np.einsum("bn,bn->b", r, r)
+    chi2[~np.isfinite(chi2)] = np.inf
+    return r, J, chi2
+
+
+def _normal(J, r):
+    """J^T J and J^T eps of eq. 5 (J^T eps is half the gradient of chi^2)."""
+    return np.matmul(J.transpose(0, 2, 1), J), np.matmul(r[:, None, :], J)[:, 0, :]
+
+
+def _gradient_small(A, g, chi2, gtol):
+    """MINPACK's gradient test max_k |J_k . eps| / (||J_k|| ||eps||) <= gtol, per problem.
+
+    ||J_k||^2 is the diagonal of A = J^T J and ||eps||^2 = chi^2, so J itself is not needed.
+    """
+    d = np.diagonal(A, axis1=1, axis2=2)
+    return np.all(g * g <= (gtol * gtol) * d * chi2[:, None], axis=1)
+
+
+def _lm_core(eta0, s, X, q, max_iter, tol, gtol, start=None):
+    """Batched LM on B independent problems of one chain, in scaled parameters eta.
+
+    Returns eta (B, 6), reason (B,) int (> 0 converged) and iterations (B,). Only the
+    problems still running are carried from one iteration to the next (a compressed working
+    set), so late iterations of a few slow problems cost little. `start` may pass the
+    (eps, J, chi2) already computed at eta0. The start point must be feasible.
+
+    Per problem, one iteration: solve (A + mu I) h = -g (eq. 5 damped), stop if
+    ||h|| <= tol (||eta|| + tol) (the tiny step is taken), else evaluate eps, J at eta + h and
+    accept the step if chi^2 decreased (gain ratio rho > 0), updating mu by Nielsen's rule.
+    """
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return _lm_loop(eta0, s, X, q, max_iter, tol, gtol, start)
+
+
+def _lm_loop(eta0, s, X, q, max_iter, tol, gtol, start):
+    B = q.shape[0]
+    out_eta = np.array(eta0, float, copy=True)
+    out_reason = np.zeros(B, dtype=int)
+    out_iter = np.zeros(B, dtype=int)
+
+    r, J, chi2 = _evaluate(eta0, s, X, q) if start is None else start
+    A, g = _normal(J, r)
+    del r, J
+    dmax = np.max(np.diagonal(A, axis1=1, axis2=2), axis=1)
+    # working set: every array below holds only the still-running problems, w their indices
+    w = np.arange(B)
+    eta, ws, wX, wq = out_eta.copy(), s, X, q
+    mu, cap, nu = TAU * dmax, MU_MAX * dmax, np.full(B, 2.0)
+    it = np.zeros(B, dtype=int)
+    reason = np.zeros(B, dtype=int)
+    reason[_gradient_small(A, g, chi2, gtol)] = _GTOL
+    reason[chi2 == 0.0] = _ZERO
+    eye = np.eye(N_CHAIN_PARAMS)
+    tol2 = tol * tol
+    # |rounding of chi^2| <~ 2 sum_i |eps_i| |delta q_c,i| <= 2 sqrt(N chi^2) max|delta q_c|, and
+    # q_c = R + sqrt(R^2 - S) (eq. 17) is rounded to a few ulps of |MB' - X| + L + |q|
+    xi0 = eta0 / s
+    wscale = np.sqrt(q.shape[1]) * (np.abs(xi0[:, 0]) + np.linalg.norm(xi0[:, 1:4], axis=1)
+                                    + np.max(np.linalg.norm(X, axis=-1), axis=-1)
+                                    + np.max(np.abs(q), axis=-1))
+
+    for k in range(max_iter + 1):
+        done = reason != _RUNNING
+        if done.any():                                 # retire finished problems
+            wd = w[done]
+            out_eta[wd], out_reason[wd], out_iter[wd] = eta[done], reason[done], it[done]
+            keep = ~done
+            if not keep.any():
+                break
+            w, eta, ws, wX, wq = w[keep], eta[keep], ws[keep], wX[keep], wq[keep]
+            wscale = wscale[keep]
+            chi2, A, g = chi2[keep], A[keep], g[keep]
+            mu, cap, nu, it, reason = mu[keep], cap[keep], nu[keep], it[keep], reason[keep]
+        if k == max_iter:
+            out_eta[w], out_reason[w], out_iter[w] = eta, _MAXITER, it
+            break
+
+        # damped eq. 5; it is the Gauss-Newton step of eq. 7 as mu -> 0
+        h = np.linalg.solve(A + mu[:, None, None] * eye, -g[..., None])[..., 0]
+        it += 1
+        hh = np.einsum("bk,bk->b", h, h)
+        small = hh <= tol2 * (np.sqrt(np.einsum("bk,bk->b", eta, eta)) + tol) ** 2
+        if small.any():                                # converged: take the last, tiny step
+            eta[small] += h[small]
+            reason[small] = _XTOL
+            if small.all():
+                continue
+            e = np.flatnonzero(~small)
+            he, mue, ge, chi2e, nue = h[e], mu[e], g[e], chi2[e], nu[e]
+            r_new, J_new, chi2_new = _evaluate(eta[e] + he, ws[e], wX[e], wq[e])
+        else:
+            e = slice(None)
+            he, mue, ge, chi2e, nue = h, mu, g, chi2, nu
+            r_new, J_new, chi2_new = _evaluate(eta + h, ws, wX, wq)
+        A_new, g_new = _normal(J_new, r_new)
+        pred = np.einsum("bk,bk->b", he, mue[:, None] * he - ge)   # chi2 - ||eps + J h||^2
+        dchi2 = chi2e - chi2_new
+        rho = dchi2 / pred                                        # gain ratio
+        # Below the rounding floor of chi^2 its change says nothing (rho is noise): there the
+        # step is judged by the gradient J^T eps, which is still resolved, so Gauss-Newton
+        # keeps converging instead of being rejected into ever larger damping.
+        sure = np.abs(dchi2) > _ROUND * np.sqrt(chi2e) * wscale[e]
+        better = np.where(sure, rho > 0,
+                          np.einsum("bk,bk->b", g_new, g_new) < np.einsum("bk,bk->b", ge, ge))
+        ok = (pred > 0) & better & np.isfinite(np.einsum("bkk->b", A_new))
+        # accepted steps: move, shrink mu (Nielsen; by 3 when rho is noise); rejected: grow mu
+        fac = np.where(ok, np.where(sure, np.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3),
+                                    1.0 / 3.0), nue)
+        mu[e] = mue * fac
+        nu[e] = np.where(ok, 2.0, 2.0 * nue)
+        re = np.where(ok, _RUNNING, np.where(mu[e] > cap[e], _STALL, _RUNNING))
+        if ok.all():
+            eta[e] += he
+            if isinstance(e, slice):                   # the common case: rebind, no copies
+                chi2, g, A = chi2_new, g_new, A_new
+            else:
+                chi2[e], g[e], A[e] = chi2_new, g_new, A_new
+            re[_gradient_small(A_new, g_new, chi2_new, gtol)] = _GTOL
+            re[chi2_new == 0.0] = _ZERO
+        elif ok.any():
+            a = np.flatnonzero(ok) if isinstance(e, slice) else e[ok]
+            eta[a] += he[ok]
+            chi2[a], g[a], A[a] = chi2_new[ok], g_new[ok], A_new[ok]
+            gs = _gradient_small(A_new[ok], g_new[ok], chi2_new[ok], gtol)
+            re[np.flatnonzero(ok)[gs]] = _GTOL
+            re[ok & (chi2_new == 0.0)] = _ZERO
+        reason[e] = re
+    return out_eta, out_reason, out_iter
+
+
+def _singular_value_ratio(A):
+    """s_min / s_max of J from A = J^T J (B, 6, 6), exact wherever it matters.
+
+    The eigenvalues of A are the squared singular values of J. A cheap certificate goes
+    first: with A = L L^T (Cholesky), 1 / trace(A^-1) <= lambda_min and lambda_max <= trace(A),
+    so sqrt(1 / (trace(A^-1) trace(A))) is a lower bound of the ratio, within a factor 6 of it.
+    Problems whose bound does not clear RANK_RCOND get the exact eigenvalues (eigvalsh).
+    Returned values are exact below RANK_RCOND and lower bounds above it.
+    """
+    B, n = A.shape[0], A.shape[-1]
+    ratio = np.zeros(B)
+    try:
+        L = np.linalg.cholesky(A)
+        Linv = np.zeros_like(A)                        # L^-1 by forward substitution
+        for i in range(n):
+            Linv[:, i, i] = 1.0
+            if i:
+                Linv[:, i, :i] = -np.einsum("bk,bkj->bj", L[:, i, :i], Linv[:, :i, :i])
+            Linv[:, i, :] /= L[:, i, i][:, None]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            tr_inv = np.einsum("bij,bij->b", Linv, Linv)          # trace(A^-1)
+            bound = np.sqrt(1.0 / (tr_inv * np.einsum("bii->b", A)))
+        ratio = np.where(np.isfinite(bound), bound, 0.0)
+        unsure = np.flatnonzero(~(ratio >= RANK_RCOND))
+    except np.linalg.LinAlgError:                      # some A not positive definite
+        unsure = np.arange(B)
+    if unsure.size:
+        lam = np.linalg.eigvalsh(A[unsure])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio[unsure] = np.sqrt(np.maximum(lam[:, 0], 0.0) / lam[:, -1])
+    return np.where(np.isfinite(ratio), ratio, 0.0)
+
+
+def _check_start(eta0, s, X, q, what):
+    """Feasibility (eq. 17 real root) and rank (eq. 6 singular values) at the start point.
+
+    Returns (eps, J, chi2) at eta0 for the LM to reuse.
+    """
+    r, J, chi2 = _evaluate(eta0, s, X, q)
+    if not np.all(np.isfinite(r)):
+        b, i = np.argwhere(~np.isfinite(r))[0]
+        raise InfeasiblePoseError(
+            f"{what(b)}: pose index {i} has no real inverse-model solution (R^2 - S < 0 in "
+            "eq. 17) at the start parameters; it is out of the leg's reach or measured in the "
+            "wrong frame; drop that pose or check the camera-frame transform")
+    ratio = _singular_value_ratio(np.matmul(J.transpose(0, 2, 1), J))
+    bad = ~(ratio >= RANK_RCOND)
+    if np.any(bad):
+        b = int(np.argmax(bad))
+        raise DegeneratePoseSetError(
+            f"{what(b)}: the pose set is rank deficient (smallest/largest singular value of the "
+            f"scaled identification Jacobian, eq. 6, is {ratio[b]:.2e} < {RANK_RCOND:g}), so some "
+            "parameter combination is not identifiable; use more distinct poses spread over the "
+            "workspace (e.g. a set chosen by the planner)")
+    return r, J, chi2
+
+
+def _check_count(N):
+    if N < N_CHAIN_PARAMS:
+        raise DegeneratePoseSetError(
+            f"{N} poses give {N} residuals per chain, fewer than the {N_CHAIN_PARAMS} parameters "
+            f"of a chain; measure at least {N_CHAIN_PARAMS} poses (at least "
+            f"{N_CHAIN_PARAMS + 1} to estimate the parameter covariance)")
+
+
+# --------------------------------------------------------------------------- default scaling
+@lru_cache(maxsize=8)
+def _default_scaling_cached(params_b, centre_b, rot_b):
+    from .configurations import configuration_1
+    from .model.orthoglide import Orthoglide
+    from .scaling import extremal_scaling
+
+    params = np.frombuffer(params_b).reshape(3, 6)
+    model = Orthoglide(params.copy(), np.frombuffer(centre_b).copy(),
+                       np.frombuffer(rot_b).reshape(3, 3).copy())
+    s = extremal_scaling(model, configuration_1(model=model).candidates_cam)
+    s.setflags(write=False)
+    return s
+
+
+def default_scaling(model):
+    """Extremal scaling (3, 6) over configuration 1's cube grid, for this a-priori model.
+
+    The scaling must not depend on the poses being identified (criteria and identification
+    must share one s per configuration), so the default is the prototype cube's 11^3 grid,
+    evaluated with `model` as the a-priori model, computed once per model geometry and
+    cached. Callers working in another configuration should pass that configuration's s.
+    """
+    p = np.ascontiguousarray(model.params, float)
+    c = np.ascontiguousarray(model.camera_centre, float)
+    R = np.ascontiguousarray(model.R_bc, float)
+    return _default_scaling_cached(p.tobytes(), c.tobytes(), R.tobytes()).copy()
+
+
+# --------------------------------------------------------------------------- results
+@dataclass
+class IdentificationResult:
+    """Identified parameters and per-chain statistics; arrays are in the order of `chains`.
+
+    params (3, 6) SI, rows per chain [L, mb_x, mb_y, mb_z, psi, theta]; chains that were not
+    identified keep the model's values. covariance (c, 6, 6) and std (c, 6) are SI (m, rad);
+    sigma2 (c,) is the residual variance estimate [m^2] (NaN when N == 6); residuals (N, c)
+    are eps of eq. 1 at the solution [m]; rms (c,) their RMS [m]; cond (c,) the condition
+    number of the scaled Jacobian (eq. 6, 9) at the solution.
+    """
+
+    params: np.ndarray
+    chains: tuple
+    initial_params: np.ndarray
+    scaling: np.ndarray
+    covariance: np.ndarray
+    std: np.ndarray
+    sigma2: np.ndarray
+    residuals: np.ndarray
+    rms: np.ndarray
+    iterations: np.ndarray
+    chain_converged: np.ndarray
+    messages: tuple
+    cond: np.ndarray
+    n_poses: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def converged(self):
+        """True when every identified chain converged."""
+        return bool(np.all(self.chain_converged))
+
+    @property
+    def message(self):
+        return "; ".join(f"{CHAINS[j]}: {m}" for j, m in zip(self.chains, self.messages))
+
+    @property
+    def scaled_params(self):
+        """eta = s * xi (c, 6) of the identified chains, m of joint effect."""
+        return self.params[list(self.chains)] * self.scaling
+
+    def to_dict(self):
+        """Plain-Python, YAML-safe summary (floats, ints, bools, str, lists, dicts only).
+
+        Keys:
+          units             {"length": "m", "angle": "rad"}
+          parameter_order   the six per-chain parameter names (L, mb_x, mb_y, mb_z, psi, theta)
+          parameters        {chain: {name: value}} for all three chains (SI, camera frame)
+          parameter_names   flat "chain.name" list in the order of `params` rows
+          identified_chains list of identified chain names
+          n_poses           number of poses (= residuals per chain)
+          chains            {chain: {...}} for the identified chains:
+              parameters, initial_parameters, std   {name: value}, SI
+              covariance    6x6 nested list, SI, rows/cols in parameter_order
+              scaling       {name: s} extremal scaling (m/m or m/rad)
+              sigma2_m2     residual variance estimate eps^T eps / (N - 6), .nan if N == 6
+              residual_rms_m, residuals_m (list of N)
+              cond_scaled_jacobian, iterations, converged, message
+        """
+        def named(row):
+            return {n: float(v) for n, v in zip(CHAIN_PARAMS, row)}
+
+        out = {
+            "units": {"length": "m", "angle": "rad"},
+            "parameter_order": list(CHAIN_PARAMS),
+            "parameters": {CHAINS[j]: named(self.params[j]) for j in range(3)},
+            "parameter_names": parameter_names(),
+            "identified_chains": [CHAINS[j] for j in self.chains],
+            "n_poses": int(self.n_poses),
+            "chains": {},
+        }
+        for k, j in enumerate(self.chains):
+            out["chains"][CHAINS[j]] = {
+                "parameters": named(self.params[j]),
+                "initial_parameters": named(self.initial_params[j]),
+                "std": named(self.std[k]),
+                "covariance": [[float(v) for v in row] for row in self.covariance[k]],
+                "scaling": named(self.scaling[k]),
+                "sigma2_m2": float(self.sigma2[k]),
+                "residual_rms_m": float(self.rms[k]),
+                "residuals_m": [float(v) for v in self.residuals[:, k]],
+                "cond_scaled_jacobian": float(self.cond[k]),
+                "iterations": int(self.iterations[k]),
+                "converged": bool(self.chain_converged[k]),
+                "message": str(self.messages[k]),
+            }
+        return out
+
+
+class BatchIdentificationResult(NamedTuple):
+    """identify_batch output: params (B, 6) SI, converged (B,) bool, iterations (B,) int."""
+
+    params: np.ndarray
+    converged: np.ndarray
+    iterations: np.ndarray
+
+
+# --------------------------------------------------------------------------- input handling
+def _chain_tuple(chains):
+    try:
+        chains = tuple(int(c) for c in np.atleast_1d(chains))
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError("chains must be chain indices 0 (x), 1 (y), 2 (z)") from exc
+    if not chains or len(set(chains)) != len(chains) or not all(0 <= c <= 2 for c in chains):
+        raise InvalidInputError(f"chains {chains!r}: give distinct indices among 0, 1, 2")
+    return chains
+
+
+def _per_chain(name, a, chains, by_chain):
+    """Rows of `a` for `chains`, as (c, 6).
+
+    (c, 6) with c = len(chains) < 3 is in the order of `chains`; (6,) for one chain; (3, 6)
+    is indexed by chain number when `by_chain` (like model.params) or when fewer than three
+    chains are identified, else in the order of `chains` (like extremal_scaling's output).
+    """
+    a = np.asarray(a, float)
+    c = len(chains)
+    if a.shape == (N_CHAIN_PARAMS,) and c == 1:
+        return a[None, :].copy()
+    if a.shape == (3, N_CHAIN_PARAMS) and (by_chain or c < 3):
+        return a[list(chains)].copy()
+    if a.shape == (c, N_CHAIN_PARAMS):
+        return a.copy()
+    raise InvalidInputError(
+        f"{name} has shape {a.shape}; give (3, 6) indexed by chain, or ({c}, 6) in the order "
+        f"of chains={chains}")
+
+
+def _joint_columns(q, chains, N):
+    q = np.asarray(q, float)
+    if q.ndim == 1 and len(chains) == 1 and q.shape[0] == N:
+        return q[:, None].copy()
+    if q.ndim == 2 and q.shape == (N, 3):
+        return q[:, list(chains)].copy()
+    if q.ndim == 2 and q.shape == (N, len(chains)):
+        return q.copy()
+    raise InvalidInputError(
+        f"q has shape {q.shape}; give ({N}, 3) joint values of all chains, or ({N}, "
+        f"{len(chains)}) for chains={chains}, one row per pose of X_cam")
+
+
+def _check_scaling(s):
+    if not np.all(s > 0):
+        raise InvalidInputError("scaling factors must be positive (extremal scaling, scaling.py)")
+
+
+# --------------------------------------------------------------------------- public API
+def identify(model, X_cam, q, chains=(0, 1, 2), scaling=None, x0=None, max_iter=100, tol=TOL,
+             gtol=GTOL, raise_on_failure=True):
+    """Identify the parameters of `chains` from poses X_cam (N, 3) and joint values q.
+
+    model    a-priori Orthoglide (its params are the default start point, eq. 2 from nominal)
+    X_cam    measured board positions (N, 3), camera frame, m
+    q        measured joint values (N, 3) of all joints x, y, z, or (N, c) in the order of
+             `chains` (c < 3)
+    scaling  extremal scaling s (c, 6) in the order of `chains`, as extremal_scaling(model,
+             X, chains) returns it (or (3, 6) by chain when c < 3); None -> the cached
+             default over configuration 1's cube grid (`default_scaling`)
+    x0       start parameters, (3, 6) like model.params or (c, 6) in chains order, SI;
+             None -> model.params
+    tol      stop when the step satisfies ||h|| <= tol (||eta|| + tol), eta = s xi
+    raise_on_failure  raise IdentificationError if a chain does not converge (else report it
+             in chain_converged / messages)
+
+    The inputs are not modified. Raises InvalidInputError (NaN/inf, shapes),
+    DegeneratePoseSetError (N < 6 or rank-deficient scaled Jacobian at the start point),
+    InfeasiblePoseError (a pose with no real root of eq. 17), IdentificationError.
+    """
+    chains = _chain_tuple(chains)
+    X = require_finite("measured poses X_cam", X_cam)
+    if X.ndim != 2 or X.shape[1] != 3:
+        raise InvalidInputError(f"X_cam has shape {X.shape}; give (N, 3) positions in metres")
+    N = X.shape[0]
+    qc = _joint_columns(require_finite("measured joint values q", q), chains, N)
+    _check_count(N)
+    if scaling is None:
+        s = default_scaling(model)[list(chains)]
+    else:
+        s = _per_chain("scaling", require_finite("scaling", scaling), chains, by_chain=False)
+    _check_scaling(s)
+    xi0 = _per_chain("x0", model.params if x0 is None else require_finite("x0", x0), chains,
+                     by_chain=True)
+
+    c = len(chains)
+    params = np.array(model.params, float, copy=True)
+    initial = params.copy()
+    initial[list(chains)] = xi0
+    cov = np.full((c, 6, 6), np.nan)
+    std = np.full((c, 6), np.nan)
+    sigma2 = np.full(c, np.nan)
+    res = np.zeros((N, c))
+    rms = np.zeros(c)
+    iters = np.zeros(c, dtype=int)
+    conv = np.zeros(c, dtype=bool)
+    cond = np.zeros(c)
+    msgs = []
+    for k, j in enumerate(chains):
+        eta0 = (xi0[k] * s[k])[None, :]
+        sk, Xk, qk = s[k][None, :], X[None], qc[None, :, k]
+        start = _check_start(eta0, sk, Xk, qk, lambda b, j=j: f"chain {CHAINS[j]}")
+        eta, reason, it = _lm_core(eta0, sk, Xk, qk, max_iter, tol, gtol, start)
+        r, J, chi2 = _evaluate(eta, sk, Xk, qk)               # eq. 1-2 at the solution
+        xi = eta[0] / s[k]
+        params[j] = xi
+        res[:, k] = r[0]
+        rms[k] = np.sqrt(chi2[0] / N)
+        iters[k] = it[0]
+        conv[k] = reason[0] > 0
+        U, sv, Vt = np.linalg.svd(J[0], full_matrices=False)
+        cond[k] = sv[0] / sv[-1]
+        dof = N - N_CHAIN_PARAMS
+        msg = _REASONS[int(reason[0])]
+        if dof > 0:
+            sigma2[k] = chi2[0] / dof                           # sigma^2 = eps^T eps / (m - p)
+            cov_eta = sigma2[k] * (Vt.T / sv ** 2) @ Vt          # sigma^2 (J^T J)^-1, scaled
+            cov[k] = cov_eta / np.outer(s[k], s[k])              # back to SI: J_xi = J diag(s)
+            std[k] = np.sqrt(np.diag(cov[k]))
+        else:
+            msg += ("; N == 6 poses fit exactly, so sigma^2 and the covariance are undefined "
+                    "(NaN): measure at least 7 poses")
+        msgs.append(msg)
+        if raise_on_failure and not conv[k]:
+            raise IdentificationError(f"chain {CHAINS[j]}: {msg} (after {it[0]} iterations)")
+    return IdentificationResult(params, chains, initial, s, cov, std, sigma2, res, rms, iters,
+                                conv, tuple(msgs), cond, n_poses=N)
+
+
+def identify_batch(xi0, X_cam, q, scaling, chain=0, max_iter=200, tol=TOL, gtol=GTOL,
+                   raise_on_failure=False):
+    """B independent identifications of one chain at once (Monte Carlo of paper sec. 4).
+
+    xi0      start parameters (6,) shared or (B, 6), SI
+    X_cam    measured poses (B, N, 3) (or (N, 3) shared), camera frame, m
+    q        measured joint values of this chain (B, N), m
+    scaling  extremal scaling (6,) of this chain (or (B, 6))
+    chain    chain index (0 x, 1 y, 2 z): for messages only, xi0 carries the geometry
+    Returns BatchIdentificationResult(params (B, 6), converged (B,), iterations (B,)).
+    Same algorithm and stopping rule as `identify`, so both give the same parameters.
+    """
+    q = require_finite("measured joint values q", q)
+    if q.ndim != 2:
+        raise InvalidInputError(f"q has shape {q.shape}; give (B, N) joint values of one chain")
+    B, N = q.shape
+    X = require_finite("measured poses X_cam", X_cam)
+    if X.shape[-1:] != (3,) or X.ndim not in (2, 3):
+        raise InvalidInputError(f"X_cam has shape {X.shape}; give (B, N, 3) or (N, 3)")
+    try:
+        X = np.broadcast_to(X, (B, N, 3))
+        xi = np.broadcast_to(require_finite("xi0", xi0), (B, N_CHAIN_PARAMS))
+        s = np.broadcast_to(require_finite("scaling", scaling), (B, N_CHAIN_PARAMS))
+    except ValueError as exc:
+        raise InvalidInputError(
+            f"shapes do not match: q {q.shape} (B, N), X_cam {np.shape(X_cam)} (B, N, 3), "
+            f"xi0 {np.shape(xi0)} (6,) or (B, 6), scaling {np.shape(scaling)} (6,)") from exc
+    _check_count(N)
+    _check_scaling(s)
+    name = CHAINS[int(chain)] if 0 <= int(chain) <= 2 else str(chain)
+    eta0 = xi * s
+    start = _check_start(eta0, s, X, q, lambda b: f"chain {name}, sample {b}")
+    eta, reason, iters = _lm_core(eta0, s, X, q, max_iter, tol, gtol, start)
+    conv = reason > 0
+    if raise_on_failure and not np.all(conv):
+        b = int(np.argmin(conv))
+        raise IdentificationError(
+            f"chain {name}: {np.count_nonzero(~conv)} of {B} identifications did not converge; "
+            f"first is sample {b}: {_REASONS[int(reason[b])]}")
+    return BatchIdentificationResult(eta / s, conv, iters)
