@@ -23,6 +23,7 @@
     configuration: 1
     restarts: 10
     seed: 0
+    polish: true            # Fedorov-exchange polish of DETMAX's best set
 /orthocal/calibrator:
   ros__parameters:
     configuration: 1

@@ -106,7 +106,7 @@ class Suite:
 class Client:
     """A small rclpy client of the suite: services, status, parameters (used by demo/tests/bench)."""
 
-    def __init__(self, name="orthocal_client"):
+    def __init__(self, name="orthocal_client", namespace=None):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticStatus
         from rclpy.node import Node
@@ -116,7 +116,8 @@ class Client:
         if not rclpy.ok():
             rclpy.init()
         self.rclpy = rclpy
-        self.node = Node(name, namespace=NAMESPACE)
+        self.ns = NAMESPACE if namespace is None else namespace.strip("/")
+        self.node = Node(name, namespace=self.ns)
         self.status = None
         self.calibration = None
         self.node.create_subscription(DiagnosticStatus, "calibration_status", self._on_status,
@@ -166,10 +167,10 @@ class Client:
         """Set parameters on /orthocal/NODE; returns the SetParametersResult list."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
-        cli = self.node.create_client(SetParameters, f"/orthocal/{node_name}/set_parameters")
+        cli = self.node.create_client(SetParameters, f"/{self.ns}/{node_name}/set_parameters")
         try:
             if not cli.wait_for_service(timeout_sec=timeout):
-                raise TimeoutError(f"/orthocal/{node_name}/set_parameters not available")
+                raise TimeoutError(f"/{self.ns}/{node_name}/set_parameters not available")
             req = SetParameters.Request()
             req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
             fut = cli.call_async(req)

@@ -66,6 +66,7 @@ SETTING_NAMES = ("configuration", "chains", "samples_per_pose", "settle_time", "
 RECORDED = ("planned_poses", "target", "joint_states", "board_pose", "calibration_status",
             "calibration")
 STATUS_NAME = "orthocal/calibrator"
+PREBUFFER_NS = 3_000_000_000
 CALIBRATION_NAME = "orthocal/calibration"
 
 
@@ -122,6 +123,7 @@ class Calibrator(Node):
         self.plan = None                 # (N, 3) base
         self.plan_raw = None             # (bytes, t_ns) of the latest planned_poses
         self.run = None
+        self.prebuffer = []              # follow mode: recent streams before the first target
         pubs = {}
         for name, cls in (("target", PointStamped), ("calibration_status", DiagnosticStatus),
                           ("calibration", DiagnosticStatus)):
@@ -163,14 +165,26 @@ class Calibrator(Node):
         try:
             self.plan = convert.pose_array_from_msg(deserialize_message(raw, PoseArray))
             self.plan_raw = (raw, time.time_ns())
+            if self.run is not None and self.run.active and self.run.planned is None:
+                self.run.planned = self.plan.copy()
         except OrthocalError as err:
             self.get_logger().error(f"ignoring a bad planned_poses message: {err}")
             return
         self._record("planned_poses", raw)
 
+    def _buffer(self, topic, raw, stamp, value):
+        """follow mode, no run yet: keep the last PREBUFFER_NS of the streams. A replayed
+        joint reading may overtake the replayed target it follows (topics are not ordered
+        with each other), and the first sample needs every reading after the target."""
+        now = time.time_ns()
+        self.prebuffer.append((topic, raw, now, stamp, value))
+        while self.prebuffer and self.prebuffer[0][2] < now - PREBUFFER_NS:
+            self.prebuffer.pop(0)
+
     def _on_joints(self, raw):
         r = self.run
-        if r is None or not r.active:
+        follow = self._params()["follow_targets"]
+        if (r is None or not r.active) and not follow:
             return
         try:
             s = convert.joint_state_from_msg(deserialize_message(raw, JointState))
@@ -178,13 +192,17 @@ class Calibrator(Node):
             self.get_logger().error(f"ignoring a bad joint_states message: {err}",
                                     throttle_duration_sec=1.0)
             return
+        if r is None or not r.active:
+            self._buffer("joint_states", raw, s.stamp_ns, s.positions)
+            return
         self._record("joint_states", raw)
         r.joints.append(s.stamp_ns, s.positions)
         r.last_rx["joint_states"] = time.monotonic()
 
     def _on_board(self, raw):
         r = self.run
-        if r is None or not r.active:
+        follow = self._params()["follow_targets"]
+        if (r is None or not r.active) and not follow:
             return
         try:
             s = convert.pose_with_covariance_from_msg(deserialize_message(raw, PoseWithCovarianceStamped))
@@ -192,15 +210,22 @@ class Calibrator(Node):
             self.get_logger().error(f"ignoring a bad board_pose message: {err}",
                                     throttle_duration_sec=1.0)
             return
+        if r is None or not r.active:
+            self._buffer("board_pose", raw, s.stamp_ns, s.position)
+            return
         self._record("board_pose", raw)
         r.boards.append(s.stamp_ns, s.position)
         r.last_rx["board_pose"] = time.monotonic()
 
     def _on_target(self, raw):
         """Only in follow_targets mode: someone else (a bag replay) drives the poses."""
-        r = self.run
-        if r is None or not r.active or not self._params()["follow_targets"]:
+        if not self._params()["follow_targets"]:
             return
+        if self.run is None or not self.run.active:
+            ok, why = self._start_run()       # a replayed run starts itself
+            if not ok:
+                return
+        r = self.run
         try:
             t = convert.point_stamped_from_msg(deserialize_message(raw, PointStamped),
                                                frame_id=convert.FRAME_BASE)
@@ -230,12 +255,12 @@ class Calibrator(Node):
             return
         vals = {"state": r.state, "run": r.name, "bag": str(r.bag_path),
                 "result": str(r.result_path) if r.state == "done" else "",
-                "samples_collected": len(r.store), "samples_planned": len(r.planned),
+                "samples_collected": len(r.store), "samples_planned": self._n_planned(r),
                 "pose_index": r.k, "skipped": ",".join(map(str, r.skipped)), "reason": r.reason}
         vals.update(r.settings.to_strings())
         if r.last_sample is not None:
             vals.update(r.last_sample.window_strings())
-        text = (f"{r.state}: {len(r.store)}/{len(r.planned)} samples"
+        text = (f"{r.state}: {len(r.store)}/{self._n_planned(r)} samples"
                 + (f", {len(r.skipped)} skipped" if r.skipped else "")
                 + (f" ({r.reason})" if r.reason else ""))
         return self._publish("calibration_status",
@@ -257,13 +282,21 @@ class Calibrator(Node):
             r = self.run
             response.success = False
             response.message = (f"refused: run {r.name} is in progress (pose {r.k + 1}/"
-                                f"{len(r.planned)}, {len(r.store)} samples); wait for it to end")
+                                f"{self._n_planned(r)}, {len(r.store)} samples); wait for it to end")
             return response
-        if self.plan is None or len(self.plan) == 0:
+        if (self.plan is None or len(self.plan) == 0) and not self._params()["follow_targets"]:
             response.success = False
             response.message = (f"refused: no planned poses received on "
                                 f"{self._topic('planned_poses')}; call plan_poses first")
             return response
+        response.success, response.message = self._start_run()
+        return response
+
+    def _n_planned(self, r):
+        return len(r.planned) if r.planned is not None else 0
+
+    def _start_run(self):
+        """Open the bag and begin; (ok, message)."""
         p = self._params()
         try:
             settings = settings_from(p)
@@ -279,22 +312,26 @@ class Calibrator(Node):
             bag = BagRecorder(bag_path, topics, custom_data={"orthocal.run": name})
             Path(p["output_dir"]).mkdir(parents=True, exist_ok=True)
         except (OrthocalError, OSError, ValueError) as err:
-            response.success, response.message = False, f"refused: cannot start a run: {err}"
-            self.get_logger().error(response.message)
-            return response
-        r = self.run = Run(name, settings, self.plan.copy(), bag, bag_path,
+            msg = f"refused: cannot start a run: {err}"
+            self.get_logger().error(msg)
+            return False, msg
+        planned = None if self.plan is None else self.plan.copy()
+        r = self.run = Run(name, settings, planned, bag, bag_path,
                            Path(p["output_dir"]) / f"{name}.yaml")
         if self.plan_raw is not None:
             self._record("planned_poses", *self.plan_raw)
+        for topic, raw, t_ns, stamp, value in self.prebuffer:     # follow mode: see _buffer
+            self._record(topic, raw, t_ns)
+            (r.joints if topic == "joint_states" else r.boards).append(stamp, value)
+        self.prebuffer.clear()
         r.state = "moving"
         self._publish_status()
         if not p["follow_targets"]:
             self._next_pose(r)
-        response.success = True
-        response.message = (f"started run {name}: {len(r.planned)} poses, bag {bag_path}; "
-                            f"progress on {self._topic('calibration_status')}")
-        self.get_logger().info(response.message)
-        return response
+        msg = (f"started run {name}: {self._n_planned(r)} poses, bag {bag_path}; "
+               f"progress on {self._topic('calibration_status')}")
+        self.get_logger().info(msg)
+        return True, msg
 
     def _on_identify(self, request, response):
         r = self.run
@@ -377,7 +414,7 @@ class Calibrator(Node):
         p = self._params()
         for topic in ("joint_states", "board_pose"):
             if now - r.last_rx[topic] > p["topic_timeout"]:
-                if follow and r.k >= 0 and len(r.store) + len(r.skipped) >= len(r.planned):
+                if follow and r.k >= 0 and len(r.store) + len(r.skipped) >= self._n_planned(r):
                     break
                 self._fail(r, f"no {self._topic(topic)} message for {now - r.last_rx[topic]:.1f} s "
                               f"(topic_timeout {p['topic_timeout']:g} s); is the "
@@ -394,7 +431,8 @@ class Calibrator(Node):
                     self._next_pose(r)
         elif not follow and r.k < len(r.planned) and r.state == "moving":
             self._next_pose(r)
-        if follow and r.q_cmd is None and r.k + 1 >= len(r.planned) and r.active:
+        if (follow and r.q_cmd is None and r.planned is not None and r.k + 1 >= len(r.planned)
+                and r.active):
             self._finish(r)
 
     def _fail(self, r, reason):
@@ -415,7 +453,8 @@ class Calibrator(Node):
         """Write the result (when identifiable), publish the end, close the bag."""
         ident = r.ident if state == "done" else self._identify(r)[0]
         if ident is not None:
-            res = results.build_result(ident, r.store, r.settings, r.planned, name=r.name,
+            planned = r.planned if r.planned is not None else [P for _, _, P in r.targets]
+            res = results.build_result(ident, r.store, r.settings, planned, name=r.name,
                                        state=state, reason=r.reason, bag=str(r.bag_path),
                                        skipped=r.skipped)
             try:

@@ -7,7 +7,7 @@ with encoder noise) and `sim/true_pose` (PoseStamped, base; ground truth, same s
 Parameters: seed (int, truth + encoder noise), perturbation (scale of the truth's error:
 1.0 = 2 mm on L and MB', 1 deg on psi/theta per parameter, 1 sigma), rate_hz (100),
 max_speed (m/s, 0.1), encoder_sigma (m, 1e-5). Changing seed/perturbation re-draws the truth
-in place (benchmarks run many robots on one graph).
+in place and homes the robot (benchmarks run many robots on one graph).
 """
 import math
 import time
@@ -93,10 +93,9 @@ class EncoderSim(Node):
         t = self.get_clock().now().nanoseconds
         try:
             X = self.robot.true_position_base()
-        except OrthocalError as err:
+            self.pub_true.publish(convert.pose_stamped_to_msg(t, X, frame_id=convert.FRAME_BASE))
+        except OrthocalError as err:        # should not happen: paths are checked beforehand
             self.get_logger().error(f"simulation: {err}", throttle_duration_sec=1.0)
-            return
-        self.pub_true.publish(convert.pose_stamped_to_msg(t, X, frame_id=convert.FRAME_BASE))
         self.pub_joints.publish(convert.joint_state_to_msg(t, self.robot.read_encoders()))
 
 

@@ -8,7 +8,9 @@ lists every criterion value of the selected set (criteria.report), e.g.
 
 Parameters (rejected at set time when invalid): criterion (C1, C2, C3, D), num_poses (>= 7),
 chains (integer array, distinct among 0 1 2), configuration (1 or 2: the candidate workspace and
-the noise model of eq. 14), restarts (>= 1), seed (>= 0).
+the noise model of eq. 14), restarts (>= 1), seed (>= 0), polish (bool: Fedorov-exchange polish
+of DETMAX's best set, design.optimize; random-restart DETMAX alone stalls on C3 in
+configuration 2).
 """
 import time
 
@@ -33,6 +35,7 @@ PARAMS = {
     "configuration": (1, "candidate workspace and noise model: 1 (cube) or 2 (singularity-bounded)"),
     "restarts": (10, "DETMAX random restarts"),
     "seed": (0, "seed of the DETMAX restarts"),
+    "polish": (True, "polish DETMAX's best set with Fedorov exchange (design.optimize)"),
 }
 
 
@@ -52,12 +55,14 @@ def check_plan_params(p):
         return f"restarts must be an integer >= 1, not {p['restarts']!r}"
     if not isinstance(p["seed"], int) or p["seed"] < 0:
         return f"seed must be an integer >= 0, not {p['seed']!r}"
+    if not isinstance(p.get("polish", True), bool):
+        return "polish must be true or false"
     return None
 
 
 def plan(p):
     """(positions (N, 3) base, criteria report dict) for planner parameters p (ROS-free)."""
-    from orthocal_ros.design import detmax
+    from orthocal_ros.design import detmax, optimize
 
     chains = tuple(int(c) for c in p["chains"])
     cfg, s = configuration_context(p["configuration"], chains)
@@ -65,8 +70,9 @@ def plan(p):
         raise OrthocalError(f"num_poses {p['num_poses']} exceeds the {len(cfg.candidates_base)} candidates")
     data = pose_data(cfg.model, cfg.candidates_base, cfg.camera_noise, cfg.encoder_noise,
                      chains, scaling=s)
-    res = detmax(data, int(p["num_poses"]), p["criterion"], restarts=int(p["restarts"]),
-                 seed=int(p["seed"]))
+    run = optimize if p.get("polish", True) else detmax
+    res = run(data, int(p["num_poses"]), p["criterion"], restarts=int(p["restarts"]),
+              seed=int(p["seed"]))
     idx = np.asarray(res.indices, int)
     return cfg.candidates_base[idx], report(data, idx)
 

@@ -7,9 +7,11 @@ only knows the a-priori (nominal) model: for a target P (base frame) it drives t
 q_cmd = nominal inverse model of P, so the end effector really ends at the *true* direct model
 of q_cmd, a few mm from P. That model error is what the calibration identifies.
 
-Motion: joints interpolated from where they are to q_cmd with a cosine (smooth start and stop)
-profile whose peak Cartesian speed (nominal model) is `max_speed`; duration
-T = (pi/2) |P - P_prev| / max_speed.
+Motion: along a straight line in Cartesian space (nominal model), or through the workspace
+centre when the line would take the true robot through a singularity, with a cosine (smooth
+start and stop) profile whose peak Cartesian speed (nominal model) is `max_speed`; duration
+T = (pi/2) path length / max_speed. The joints follow the nominal inverse model of the path and
+end exactly at q_cmd.
 
 Camera: the board origin, measured in the `camera` frame with the configuration's anisotropic,
 distance-dependent Gaussian noise (measurement.CameraNoiseModel); the board orientation is
@@ -43,19 +45,20 @@ class RobotSim:
     def __init__(self, seed=0, perturbation=1.0, max_speed=0.1, encoder_sigma=None, nominal=None):
         self.nominal = Orthoglide.nominal() if nominal is None else nominal
         self.max_speed = float(max_speed)
-        self.q = np.zeros(3)                       # joints now (encoder zero: isotropic point)
-        self._X_true = self._X_prev = None
-        self._move = None                          # (t0, T, q0, q1)
-        self.P_cmd = self.nominal.camera_to_base(self.nominal.direct(self.q))
         self.reseed(seed, perturbation, encoder_sigma)
 
     def reseed(self, seed, perturbation=1.0, encoder_sigma=None):
-        """New ground truth and encoder noise stream (the robot stays where it is)."""
+        """New ground truth and encoder noise stream; the robot is homed (q = 0, the isotropic
+        point), where every plausible truth can stand."""
         self.seed, self.perturbation = int(seed), float(perturbation)
         self.truth = true_model(self.seed, self.perturbation, self.nominal)
         self.encoder = EncoderNoiseModel() if encoder_sigma is None else EncoderNoiseModel(encoder_sigma)
         self.rng = np.random.default_rng([self.seed, 1])
-        self._X_true = self._X_prev = None
+        self._X_true = None
+        self._move = None
+        self.q = np.zeros(3)
+        self._X_nom = self.nominal.direct(self.q)  # nominal Cartesian point of the joints (camera)
+        self.P_cmd = self.nominal.camera_to_base(self._X_nom)
         self.true_position_cam()                   # raises if the new truth cannot be here
 
     def command(self, P_base, t):
@@ -72,21 +75,59 @@ class RobotSim:
                 "deg of a serial singularity; choose a point inside the workspace")
         self.truth.direct(q1, X0_cam=X_nom)        # the true robot must reach it too
         self.advance(t)
-        dist = float(np.linalg.norm(P - self.P_cmd))
-        T = 0.5 * np.pi * dist / self.max_speed if self.max_speed > 0 else 0.0
-        self._move = (float(t), T, self.q.copy(), q1)
+        here = self.nominal.camera_to_base(self._X_nom)
+        # A straight line (nominal Cartesian space), else through the workspace centre: both
+        # must stay reachable by the true robot all along, or the target is refused.
+        for way in ([here, P], [here, np.zeros(3), P]):
+            path = np.array(way)
+            if self._path_ok(path):
+                break
+        else:
+            raise InfeasiblePoseError(
+                f"no feasible path from {np.round(here, 4).tolist()} to {P.tolist()} m (the true "
+                "robot would cross a singularity); choose a target inside the workspace")
+        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        length = float(seg.sum())
+        T = 0.5 * np.pi * length / self.max_speed if self.max_speed > 0 else 0.0
+        self._move = (float(t), T, path, np.concatenate([[0.0], np.cumsum(seg)]), q1)
         self.P_cmd = P
 
+    def _path_ok(self, path, step=0.005):
+        pts = []
+        for a, b in zip(path[:-1], path[1:]):
+            n = max(int(np.ceil(np.linalg.norm(b - a) / step)), 1)
+            pts.append(a + np.linspace(0, 1, n + 1)[:, None] * (b - a))
+        X = self.nominal.base_to_camera(np.concatenate(pts))
+        cos = self.nominal.leg_cosines(X)
+        if not np.all(cos >= MIN_LEG_COSINE):
+            return False
+        try:
+            q = self.nominal.inverse(X)
+            self.truth.direct(q, X0_cam=X)
+        except InfeasiblePoseError:
+            return False
+        return True
+
+    def _path_point(self, path, cum, d):
+        i = int(np.clip(np.searchsorted(cum, d, side="right") - 1, 0, len(path) - 2))
+        w = 0.0 if cum[i + 1] <= cum[i] else (d - cum[i]) / (cum[i + 1] - cum[i])
+        return path[i] + min(max(w, 0.0), 1.0) * (path[i + 1] - path[i])
+
     def advance(self, t):
-        """Joints at time t (the cosine profile), updating self.q."""
+        """Joints at time t (cosine profile along the path's length), updating self.q."""
         if self._move is not None:
-            t0, T, q0, q1 = self._move
+            t0, T, path, cum, q1 = self._move
             s = 1.0 if T <= 0 else min(max((t - t0) / T, 0.0), 1.0)
-            self.q = q0 + (0.5 - 0.5 * np.cos(np.pi * s)) * (q1 - q0)
             self._X_true = None
             if s >= 1.0:
                 self.q = q1.copy()
+                self._X_nom = self.nominal.base_to_camera(path[-1])
                 self._move = None
+            else:
+                X = self.nominal.base_to_camera(
+                    self._path_point(path, cum, (0.5 - 0.5 * np.cos(np.pi * s)) * cum[-1]))
+                self.q = self.nominal.inverse(X)
+                self._X_nom = X
         return self.q
 
     @property
@@ -96,9 +137,8 @@ class RobotSim:
     def true_position_cam(self):
         """Where the board really is (camera frame), the true direct model of the joints."""
         if self._X_true is None:
-            guess = None if self._X_prev is None else self._X_prev
-            self._X_true = self.truth.direct(self.q, X0_cam=guess)
-            self._X_prev = self._X_true
+            # the nominal point of the same joints is a few mm away: Newton's best start
+            self._X_true = self.truth.direct(self.q, X0_cam=self._X_nom)
         return self._X_true
 
     def true_position_base(self):

@@ -1,0 +1,280 @@
+"""End to end over real DDS: every node its own process, services called as a user would.
+
+One live run (configuration 1, C3, 18 poses, 3 chains, faster-than-real-time simulation) feeds
+the checks: parameters within covariance bounds of the truth, the bag's contents, offline
+identify == live, replay into a fresh calibrator == live, refusals; the last test kills the
+calibrator midway and reads what it left.
+"""
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.ros
+
+SEED = 7
+PERTURBATION = 1.0
+
+
+def _child_pids(pid):
+    """Direct children of a process (from /proc), with their command lines."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            if ppid == pid:
+                out.append((int(d.name), (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()))
+        except (OSError, ValueError, IndexError):
+            continue
+    return out
+
+
+@pytest.fixture(scope="module")
+def suite(tmp_path_factory):
+    from orthocal_ros.demo import Client, Suite, suite_params
+    d = tmp_path_factory.mktemp("e2e")
+    params = suite_params(configuration=1, criterion="C3", poses=18, seed=SEED,
+                          perturbation=PERTURBATION, restarts=3, bag_dir=d / "bags",
+                          output_dir=d / "results", fast=True)
+    s = Suite(params)
+    client = Client("e2e_client")
+    yield s, client, d
+    client.close()
+    s.stop()
+
+
+@pytest.fixture(scope="module")
+def live(suite):
+    """One complete run; a second calibrate during it must be refused."""
+    from orthocal_ros.results import load_result
+    s, client, d = suite
+    client.set_params("calibrator", {"run_name": "live"})
+    res = client.call("plan_poses", timeout=120)
+    assert res.success, res.message
+    assert "C3=" in res.message and "C2=" in res.message
+    refused = {}
+
+    def progress(st):
+        if "second" not in refused and st.values.get("state") == "moving":
+            refused["second"] = client.call("calibrate")
+
+    st = client.calibrate_until_done(timeout=180, progress=progress)
+    assert st.values["state"] == "done", st
+    result = load_result(st.values["result"])
+    return {"status": st, "result": result, "bag": Path(st.values["bag"]),
+            "result_path": Path(st.values["result"]), "refused": refused.get("second"), "dir": d}
+
+
+def test_second_calibrate_is_refused(live):
+    r = live["refused"]
+    assert r is not None and not r.success and "in progress" in r.message
+
+
+def test_identified_parameters_within_covariance_bounds(live):
+    from orthocal_ros.demo import truth_params
+    from orthocal_ros.model.kinematics import CHAIN_PARAMS
+    from orthocal_ros.model.orthoglide import CHAINS
+    from orthocal_ros.results import parameters_array
+    res = live["result"]
+    P = parameters_array(res)
+    truth = truth_params(SEED, PERTURBATION)
+    z = []
+    for j, c in enumerate(CHAINS):
+        cov = np.array(res["identification"]["chains"][c]["covariance"])
+        d = P[j] - truth[j]
+        # Mahalanobis distance of the 6-parameter error: chi2(6) 99.99 % quantile is 27.9
+        m2 = float(d @ np.linalg.solve(cov, d))
+        assert m2 < 27.9, (c, m2)
+        z += list(np.abs(d) / np.sqrt(np.diag(cov)))
+        std = np.array([res["std"][c][p] for p in CHAIN_PARAMS])
+        assert np.allclose(std, np.sqrt(np.diag(cov)))
+    assert max(z) < 4.5, z
+    assert len(res["pose_set"]["samples"]) == 18 and res["pose_set"]["skipped"] == []
+    assert res["residual_rms_m"] < 2e-4
+
+
+def test_bag_holds_every_topic_with_expected_counts(live):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+    bag = live["bag"]
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    counts = {}
+    with Reader(bag) as r:
+        for conn, _, raw in r.messages():
+            ts.deserialize_cdr(raw, conn.msgtype)
+            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+        dur = r.duration / 1e9
+    ns = "/orthocal/"
+    assert counts[ns + "planned_poses"] == 1
+    assert counts[ns + "target"] == 18
+    # 18 online estimates from sample 7 on (12) + the final one
+    assert counts[ns + "calibration"] == 12 + 1
+    assert counts[ns + "calibration_status"] >= 2 * 18 + 1
+    assert counts[ns + "joint_states"] == pytest.approx(100 * dur, rel=0.15)
+    assert counts[ns + "board_pose"] == pytest.approx(60 * dur, rel=0.2)
+    with open(next(bag.glob("*.mcap")), "rb") as f:
+        n = {}
+        for _, ch, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            n[ch.topic] = n.get(ch.topic, 0) + 1
+    assert n == counts
+
+
+def test_online_estimates_and_final_calibration_message(live):
+    from msg_bridge.bag import read_bag
+    from msg_bridge.convert import diagnostic_status_from_msg
+    from orthocal_ros.results import parameters_array
+    cals = [diagnostic_status_from_msg(m.msg) for m in read_bag(live["bag"], ["/orthocal/calibration"])]
+    assert [int(c.values["n_poses"]) for c in cals] == list(range(7, 19)) + [18]
+    assert cals[-1].values["final"] == "true"
+    P = parameters_array(live["result"])
+    assert float(cals[-1].values["y_axis.L"]) == P[1, 0]
+
+
+def test_offline_identify_equals_live(live, tmp_path):
+    from orthocal_ros import offline
+    from orthocal_ros.results import load_result, parameters_array
+    out = tmp_path / "offline.yaml"
+    assert offline.main(["--bag", str(live["bag"]), "--out", str(out),
+                         "--compare", str(live["result_path"])]) == 0
+    a, b = parameters_array(load_result(out)), parameters_array(live["result"])
+    assert np.max(np.abs(a - b)) <= 1e-9
+    assert load_result(out)["pose_set"]["samples"] == live["result"]["pose_set"]["samples"]
+
+
+def test_replay_into_fresh_calibrator_equals_live(live, tmp_path):
+    """bag_replay republishes the run's inputs under /rp; a calibrator there follows them."""
+    from orthocal_ros.results import load_result, parameters_array
+    rp = "/rp"
+    topics = ["/orthocal/planned_poses", "/orthocal/target", "/orthocal/joint_states",
+              "/orthocal/board_pose"]
+    remaps = [x for t in topics for x in ("-r", f"{t}:={rp}/{t.rsplit('/', 1)[1]}")]
+    cal = subprocess.Popen(
+        [sys.executable, "-m", "orthocal_ros.nodes.calibrator", "--ros-args", "-r", f"__ns:={rp}",
+         "-p", "follow_targets:=true", "-p", f"bag_dir:={tmp_path / 'bags'}",
+         "-p", f"output_dir:={tmp_path / 'results'}", "-p", "run_name:=replayed",
+         "-p", "samples_per_pose:=6", "-p", "settle_time:=0.05", "-p", "topic_timeout:=3.0"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        rep = subprocess.run(
+            [sys.executable, "-m", "orthocal_ros.nodes.bag_replay", str(live["bag"]), "--topics",
+             *topics, "--wait-for-subscribers", "1", "--wait-timeout", "30", "--ros-args", *remaps],
+            capture_output=True, text=True, timeout=120)
+        assert rep.returncode == 0, rep.stderr[-2000:]
+        out = tmp_path / "results" / "replayed.yaml"
+        end = time.monotonic() + 30
+        while not out.exists() and time.monotonic() < end and cal.poll() is None:
+            time.sleep(0.1)          # waiting for a file the calibrator writes, not discovery
+        assert out.exists(), "the fresh calibrator wrote no result"
+    finally:
+        cal.send_signal(signal.SIGINT)
+        try:
+            cal.wait(10)
+        except subprocess.TimeoutExpired:
+            cal.kill()
+    a, b = parameters_array(load_result(out)), parameters_array(live["result"])
+    assert np.max(np.abs(a - b)) <= 1e-9
+
+
+def test_bad_parameters_are_rejected_at_set_time(suite):
+    _, client, _ = suite
+    for node, values in (("planner", {"criterion": "C9"}), ("planner", {"num_poses": 3}),
+                         ("planner", {"chains": [0, 5]}), ("planner", {"configuration": 3}),
+                         ("calibrator", {"samples_per_pose": 0}), ("calibrator", {"configuration": 4}),
+                         ("camera_sim", {"configuration": 0}), ("encoder_sim", {"max_speed": -1.0})):
+        (r,) = client.set_params(node, values)
+        assert not r.successful and r.reason, (node, values)
+    (r,) = client.set_params("planner", {"criterion": "C2"})
+    assert r.successful
+    (r,) = client.set_params("planner", {"criterion": "C3"})
+
+
+def test_unreachable_or_non_finite_target_is_refused_and_robot_stays(suite):
+    from geometry_msgs.msg import PoseStamped
+    from msg_bridge.convert import point_stamped_to_msg
+    from geometry_msgs.msg import PointStamped
+    from orthocal_ros.nodes.common import TOPICS
+    _, client, _ = suite
+    node = client.node
+    seen = []
+    sub = node.create_subscription(PoseStamped, "sim/true_pose",
+                                   lambda m: seen.append((m.pose.position.x, m.pose.position.y,
+                                                          m.pose.position.z)), TOPICS["sim/true_pose"][1])
+    pub = node.create_publisher(PointStamped, "target", TOPICS["target"][1])
+    try:
+        client.wait_for(lambda: pub.get_subscription_count() >= 1 and len(seen) > 5, 20,
+                        "encoder_sim to subscribe target")
+        before = np.array(seen[-1])
+        for P in ([1.0, 1.0, 1.0], [float("nan"), 0.0, 0.0]):
+            pub.publish(point_stamped_to_msg(time.time_ns(), P))
+        n = len(seen)
+        client.wait_for(lambda: len(seen) > n + 50, 20, "sim/true_pose")
+        assert np.allclose(np.array(seen[n:]), before, atol=1e-12)
+    finally:
+        node.destroy_subscription(sub)
+        node.destroy_publisher(pub)
+
+
+def test_no_plan_and_topic_timeout_give_clear_refusal_and_error(tmp_path):
+    """A planner + calibrator alone under /lonely: no plan -> refused; no sensors -> ERROR."""
+    from msg_bridge.bag import BagReader
+    from orthocal_ros.demo import Client
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "orthocal_ros.nodes.bringup", "--nodes", "planner,calibrator",
+         "--ros-args", "-r", "__ns:=/lonely", "-p", "topic_timeout:=1.0", "-p", "restarts:=1",
+         "-p", f"bag_dir:={tmp_path / 'bags'}", "-p", f"output_dir:={tmp_path / 'results'}"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    client = Client("lonely_client", namespace="/lonely")
+    try:
+        r = client.call("calibrate", timeout=30)
+        assert not r.success and "plan_poses first" in r.message
+        r = client.call("identify", timeout=30)
+        assert not r.success
+        assert client.call("plan_poses", timeout=60).success
+        st = client.calibrate_until_done(timeout=30)
+        assert st.values["state"] == "error" and st.level == 2
+        assert "joint_states" in st.values["reason"] and "encoder_sim" in st.values["reason"]
+        with BagReader(st.values["bag"]) as b:
+            assert b.topics["/lonely/target"].count == 1
+    finally:
+        client.close()
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
+def test_killed_calibrator_leaves_a_readable_bag(suite, live):
+    """Last: SIGKILL the calibrator process in the middle of a run (this ends the suite)."""
+    from msg_bridge.bag import BagReader
+    from orthocal_ros import offline
+    s, client, d = suite
+    client.set_params("calibrator", {"run_name": "killed"})
+    r = client.call("calibrate")
+    assert r.success, r.message
+    client.wait_for(lambda: client.status is not None and client.status.values.get("run") == "killed"
+                    and int(client.status.values.get("samples_collected", 0)) >= 8, 60,
+                    "8 samples of the run to be killed")
+    pids = [p for p, cmd in _child_pids(s.proc.pid) if "orthocal_ros.nodes.calibrator" in cmd]
+    assert len(pids) == 1
+    os.kill(pids[0], signal.SIGKILL)
+    bag = d / "bags" / "killed"
+    with BagReader(bag) as b:
+        assert b.truncated                     # no footer: killed before close()
+        n = sum(1 for m in b.messages())       # every whole record decodes
+        assert b.topics["/orthocal/target"].count >= 8
+    assert n > 100
+    store, *_ = offline.samples_from_bag(bag)
+    assert len(store) >= 8                     # the samples already collected are in the bag
+    res = offline.identify_bag(bag)
+    assert res["run"]["state"] == "partial"
