@@ -555,10 +555,12 @@ def identify_batch(xi0, X_cam, q, scaling, chain=0, max_iter=200, tol=TOL, gtol=
     X = require_finite("measured poses X_cam", X_cam)
     if X.shape[-1:] != (3,) or X.ndim not in (2, 3):
         raise InvalidInputError(f"X_cam has shape {X.shape}; give (B, N, 3) or (N, 3)")
+    xi = require_finite("xi0", xi0)
+    s = require_finite("scaling", scaling)
     try:
         X = np.broadcast_to(X, (B, N, 3))
-        xi = np.broadcast_to(require_finite("xi0", xi0), (B, N_CHAIN_PARAMS))
-        s = np.broadcast_to(require_finite("scaling", scaling), (B, N_CHAIN_PARAMS))
+        xi = np.broadcast_to(xi, (B, N_CHAIN_PARAMS))
+        s = np.broadcast_to(s, (B, N_CHAIN_PARAMS))
     except ValueError as exc:
         raise InvalidInputError(
             f"shapes do not match: q {q.shape} (B, N), X_cam {np.shape(X_cam)} (B, N, 3), "

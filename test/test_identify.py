@@ -1,0 +1,295 @@
+"""Identification (eq. 1-2 by Levenberg-Marquardt): recovery, covariance, batch = single, errors."""
+import numpy as np
+import pytest
+import yaml
+from scipy import stats
+from scipy.optimize import least_squares
+
+from orthocal_ros.configurations import configuration_1
+from orthocal_ros.errors import (DegeneratePoseSetError, IdentificationError, InfeasiblePoseError,
+                                 InvalidInputError)
+from orthocal_ros.identify import (IdentificationResult, default_scaling, identify,
+                                   identify_batch)
+from orthocal_ros.model import CHAIN_PARAMS, CHAINS, Orthoglide, chain_jacobians, cube_grid
+from orthocal_ros.scaling import extremal_scaling
+
+
+def perturbation(rng, length=1e-3, angle=np.radians(0.5)):
+    d = rng.standard_normal((3, 6))
+    d[:, :4] *= length
+    d[:, 4:] *= angle
+    return d
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return Orthoglide.nominal()
+
+
+@pytest.fixture(scope="module")
+def truth(nominal):
+    return nominal.with_params(nominal.params + perturbation(np.random.default_rng(42)))
+
+
+@pytest.fixture(scope="module")
+def s(nominal):
+    return default_scaling(nominal)                            # (3, 6)
+
+
+@pytest.fixture(scope="module")
+def grid_cam(nominal):
+    return nominal.base_to_camera(cube_grid(11))
+
+
+def pose_subset(grid_cam, n, seed):
+    return grid_cam[np.random.default_rng(seed).choice(len(grid_cam), n, replace=False)]
+
+
+# --------------------------------------------------------------------------- noise-free recovery
+@pytest.mark.parametrize("chains", [(0,), (1,), (2,), (0, 1, 2)])
+@pytest.mark.parametrize("n_poses", [7, 27])
+def test_noise_free_data_recover_the_true_parameters(nominal, truth, s, grid_cam, chains, n_poses):
+    X = pose_subset(grid_cam, n_poses, seed=n_poses)
+    q = truth.inverse(X)
+    res = identify(nominal, X, q, chains=chains)
+    assert res.converged and res.chains == chains
+    err_eta = (res.params - truth.params)[list(chains)] * s[list(chains)]
+    assert np.max(np.abs(err_eta)) < 1e-9                      # scaled units (m of joint effect)
+    assert np.all(res.rms < 1e-12)
+    others = [j for j in range(3) if j not in chains]          # untouched chains keep the model's
+    np.testing.assert_array_equal(res.params[others], nominal.params[others])
+
+
+def test_six_poses_fit_exactly_and_covariance_is_undefined(nominal, truth, s, grid_cam):
+    X = pose_subset(grid_cam, 6, seed=3)
+    res = identify(nominal, X, truth.inverse(X), chains=(0,))
+    assert np.max(np.abs((res.params[0] - truth.params[0]) * s[0])) < 1e-9
+    assert np.isnan(res.sigma2[0]) and np.all(np.isnan(res.covariance)) and np.all(np.isnan(res.std))
+    assert "undefined" in res.messages[0]
+
+
+# --------------------------------------------------------------------------- covariance
+def encoder_noise_runs(nominal, truth, X, sigma, n_runs, seed):
+    """Identify all chains n_runs times from i.i.d. Gaussian joint noise; yield (result, q)."""
+    rng = np.random.default_rng(seed)
+    q_true = truth.inverse(X)
+    for _ in range(n_runs):
+        q = q_true + sigma * rng.standard_normal(q_true.shape)
+        yield identify(nominal, X, q), q
+
+
+def test_parameter_errors_follow_the_predicted_covariance(nominal, truth, grid_cam):
+    """Linear-Gaussian theory: T^2 = d^T C_hat^-1 d with d = xi_hat - xi_true and
+    C_hat = sigma_hat^2 (J^T J)^-1 gives T^2 / p ~ F(p, m - p), and z = d_k / std_k ~ t(m - p).
+    Checked over 600 seeded identifications (200 runs x 3 chains), not one lucky run."""
+    m, p, sigma = 20, 6, 2e-5
+    X = pose_subset(grid_cam, m, seed=5)
+    t2, z, s2 = [], [], []
+    for res, _ in encoder_noise_runs(nominal, truth, X, sigma, 200, seed=9):
+        for k in range(3):
+            d = res.params[k] - truth.params[k]
+            t2.append(d @ np.linalg.solve(res.covariance[k], d))
+            z.append(d / res.std[k])
+            s2.append(res.sigma2[k])
+    t2, z, s2 = np.array(t2), np.concatenate(z), np.array(s2)
+    assert stats.kstest(t2 / p, stats.f(p, m - p).cdf).pvalue > 1e-3
+    # sigma_hat^2 is unbiased: (m - p) sigma_hat^2 / sigma^2 ~ chi^2(m - p)
+    assert stats.kstest((m - p) * s2 / sigma ** 2, stats.chi2(m - p).cdf).pvalue > 1e-3
+    # 95 % two-sided t intervals cover 95 % of the parameters (binomial, 4 sigma)
+    cover = np.mean(np.abs(z) <= stats.t(m - p).ppf(0.975))
+    assert abs(cover - 0.95) < 4 * np.sqrt(0.95 * 0.05 / z.size)
+
+
+def test_covariance_against_an_independent_computation(nominal, truth, grid_cam):
+    """sigma^2 = eps^T eps / (m - p) and C = sigma^2 (J^T J)^-1 with J by central differences."""
+    X = pose_subset(grid_cam, 15, seed=21)
+    res, q = next(encoder_noise_runs(nominal, truth, X, 3e-5, 1, seed=4))
+    fitted = nominal.with_params(res.params)
+    eps = q - fitted.inverse(X)                                # eq. 1, independently
+    np.testing.assert_allclose(res.residuals, eps, rtol=0, atol=1e-15)
+    for k in range(3):
+        sigma2 = np.sum(eps[:, k] ** 2) / (15 - 6)
+        assert res.sigma2[k] == pytest.approx(sigma2, rel=1e-12)
+        assert res.rms[k] == pytest.approx(np.sqrt(np.mean(eps[:, k] ** 2)), rel=1e-12)
+        J = np.empty((15, 6))
+        for i in range(6):
+            h = np.zeros((3, 6))
+            h[k, i] = 1e-6
+            J[:, i] = (nominal.with_params(res.params + h).inverse(X)[:, k]
+                       - nominal.with_params(res.params - h).inverse(X)[:, k]) / 2e-6
+        cov = sigma2 * np.linalg.inv(J.T @ J)
+        np.testing.assert_allclose(res.covariance[k], cov, rtol=1e-5, atol=0)
+        np.testing.assert_allclose(res.std[k], np.sqrt(np.diag(cov)), rtol=1e-5)
+        Js = J / res.scaling[k]                                # scaled J of eq. 6 (sign aside)
+        assert res.cond[k] == pytest.approx(np.linalg.cond(Js), rel=1e-6)
+
+
+# --------------------------------------------------------------------------- independent solvers
+def test_agrees_with_scipy_least_squares(nominal, truth, s, grid_cam):
+    cfg = configuration_1()
+    rng = np.random.default_rng(8)
+    X_true = pose_subset(grid_cam, 12, seed=8)
+    q = cfg.encoder_noise.sample(truth.inverse(X_true), rng)
+    X = cfg.camera_noise.sample(X_true, rng)
+    res = identify(nominal, X, q)
+    for j in range(3):
+        def fun(eta):
+            return q[:, j] - chain_jacobians(eta / s[j], X)[0]
+
+        def jac(eta):
+            return -chain_jacobians(eta / s[j], X)[1] / s[j]
+        ref = least_squares(fun, nominal.params[j] * s[j], jac=jac, method="lm",
+                            xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        np.testing.assert_allclose(res.params[j] * s[j], ref.x, rtol=0, atol=1e-10)
+
+
+def test_batch_equals_single_identifications(nominal, truth, s, grid_cam):
+    cfg = configuration_1()
+    rng = np.random.default_rng(17)
+    X_true = pose_subset(grid_cam, 7, seed=17)
+    B, j = 25, 2
+    X = cfg.camera_noise.sample(np.broadcast_to(X_true, (B, 7, 3)), rng)
+    q = cfg.encoder_noise.sample(np.broadcast_to(truth.inverse(X_true), (B, 7, 3)), rng)
+    out = identify_batch(nominal.params[j], X, q[..., j], s[j], j)
+    params, converged, iterations = out                        # unpacks like a tuple
+    assert params.shape == (B, 6) and converged.all()
+    for b in range(B):
+        single = identify(nominal, X[b], q[b], chains=(j,), scaling=s[j])
+        np.testing.assert_allclose(params[b] * s[j], single.params[j] * s[j], rtol=0, atol=1e-12)
+        assert iterations[b] == single.iterations[0]
+
+
+def test_batch_accepts_shared_poses_and_per_sample_starts(nominal, truth, s, grid_cam):
+    X = pose_subset(grid_cam, 9, seed=2)
+    q = np.repeat(truth.inverse(X)[None, :, 1], 4, axis=0)
+    xi0 = nominal.params[1] + np.random.default_rng(0).normal(0, 1e-4, (4, 6))
+    out = identify_batch(xi0, X, q, s[1], 1)
+    assert np.max(np.abs((out.params - truth.params[1]) * s[1])) < 1e-9
+
+
+# --------------------------------------------------------------------------- conventions, output
+def test_default_scaling_is_configuration_1_extremal_scaling_and_cached(nominal):
+    cfg = configuration_1()
+    expected = extremal_scaling(nominal, cfg.candidates_cam)
+    np.testing.assert_array_equal(default_scaling(nominal), expected)
+    a = default_scaling(nominal)
+    a[:] = -1.0                                                # a copy: the cache is not touched
+    np.testing.assert_array_equal(default_scaling(nominal), expected)
+
+
+def test_scaling_and_joint_conventions(nominal, truth, s, grid_cam):
+    X = pose_subset(grid_cam, 10, seed=6)
+    q = truth.inverse(X)
+    a = identify(nominal, X, q, chains=(2, 0))
+    b = identify(nominal, X, q[:, [2, 0]], chains=(2, 0), scaling=s[[2, 0]])
+    c = identify(nominal, X, q, chains=(2, 0), scaling=s)      # (3, 6) by chain when c < 3
+    for r in (b, c):
+        np.testing.assert_allclose(r.params, a.params, rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(r.scaling, s[[2, 0]])
+    assert a.residuals.shape == (10, 2) and a.covariance.shape == (2, 6, 6)
+
+
+def test_to_dict_is_plain_yaml_with_named_si_parameters(nominal, truth, grid_cam):
+    X = pose_subset(grid_cam, 9, seed=1)
+    q = truth.inverse(X) + np.random.default_rng(1).normal(0, 1e-5, (9, 3))
+    res = identify(nominal, X, q, chains=(0, 2))
+    assert isinstance(res, IdentificationResult)
+    d = yaml.safe_load(yaml.safe_dump(res.to_dict()))
+    assert d["units"] == {"length": "m", "angle": "rad"}
+    assert d["identified_chains"] == ["x_axis", "z_axis"] and d["n_poses"] == 9
+    assert set(d["parameters"]) == set(CHAINS) and set(d["chains"]) == {"x_axis", "z_axis"}
+    for j, name in enumerate(CHAINS):
+        assert [d["parameters"][name][p] for p in CHAIN_PARAMS] == pytest.approx(res.params[j])
+    z = d["chains"]["z_axis"]
+    assert z["std"]["L"] == pytest.approx(res.std[1, 0])
+    assert np.array(z["covariance"]) == pytest.approx(res.covariance[1])
+    assert len(z["residuals_m"]) == 9 and z["converged"] is True
+    assert d["parameter_names"][:2] == ["x_axis.L", "x_axis.mb_x"]
+
+
+def test_inputs_are_not_modified(nominal, truth, grid_cam):
+    X = pose_subset(grid_cam, 8, seed=4)
+    q = truth.inverse(X)
+    params_before = nominal.params.copy()
+    X_before, q_before = X.copy(), q.copy()
+    for a in (X, q):
+        a.setflags(write=False)                                # any write would raise
+    identify(nominal, X, q)
+    identify_batch(nominal.params[0], X[None], q[None, :, 0], default_scaling(nominal)[0], 0)
+    np.testing.assert_array_equal(X, X_before)
+    np.testing.assert_array_equal(q, q_before)
+    np.testing.assert_array_equal(nominal.params, params_before)
+
+
+# --------------------------------------------------------------------------- refusals
+def test_too_few_poses(nominal, truth, s, grid_cam):
+    X = pose_subset(grid_cam, 5, seed=0)
+    with pytest.raises(DegeneratePoseSetError, match="at least 6"):
+        identify(nominal, X, truth.inverse(X))
+    with pytest.raises(DegeneratePoseSetError, match="at least 6"):
+        identify_batch(nominal.params[0], X[None], truth.inverse(X)[None, :, 0], s[0], 0)
+
+
+@pytest.mark.parametrize("kind", ["repeated", "line"])
+def test_rank_deficient_pose_set(nominal, truth, kind):
+    g = cube_grid(5)
+    if kind == "repeated":
+        Xb = np.repeat(g[[7, 30]], 4, axis=0)                  # two distinct poses, 8 samples
+    else:
+        Xb = g[np.isclose(g[:, 1], g[0, 1]) & np.isclose(g[:, 2], g[0, 2])]   # a line along x
+        Xb = np.concatenate([Xb, Xb + 1e-3])
+    X = nominal.base_to_camera(Xb)
+    with pytest.raises(DegeneratePoseSetError, match="rank deficient"):
+        identify(nominal, X, truth.inverse(X), chains=(0,))
+
+
+@pytest.mark.parametrize("what", ["X_cam", "q", "x0", "scaling"])
+def test_non_finite_input(nominal, truth, s, grid_cam, what):
+    X = pose_subset(grid_cam, 8, seed=0)
+    args = dict(X_cam=X.copy(), q=truth.inverse(X), x0=nominal.params.copy(), scaling=s.copy())
+    args[what][0, 0] = np.inf if what == "q" else np.nan
+    with pytest.raises(InvalidInputError, match="non-finite"):
+        identify(nominal, **args)
+    with pytest.raises(InvalidInputError, match="non-finite"):
+        identify_batch(args["x0"][0], args["X_cam"][None], args["q"][None, :, 0],
+                       args["scaling"][0], 0)
+
+
+def test_bad_shapes_and_scaling(nominal, truth, s, grid_cam):
+    X = pose_subset(grid_cam, 8, seed=0)
+    q = truth.inverse(X)
+    with pytest.raises(InvalidInputError, match="q has shape"):
+        identify(nominal, X, q[:5])
+    with pytest.raises(InvalidInputError, match="X_cam has shape"):
+        identify(nominal, X[:, :2], q)
+    with pytest.raises(InvalidInputError, match="positive"):
+        identify(nominal, X, q, scaling=-s)
+    with pytest.raises(InvalidInputError, match="chains"):
+        identify(nominal, X, q, chains=(0, 3))
+
+
+def test_unreachable_pose_is_named(nominal, truth, s, grid_cam):
+    X = pose_subset(grid_cam, 8, seed=0)
+    q = truth.inverse(X)
+    X[4] = nominal.base_to_camera(np.array([0.8, 0.8, 0.8]))
+    with pytest.raises(InfeasiblePoseError, match="pose index 4"):
+        identify(nominal, X, q)
+    Xb = np.repeat(X[None], 5, axis=0)
+    Xb[:, 4] = X[0]
+    Xb[3, 6] = X[4]
+    with pytest.raises(InfeasiblePoseError, match="sample 3: pose index 6"):
+        identify_batch(nominal.params[0], Xb, np.repeat(q[None, :, 0], 5, axis=0), s[0], 0)
+
+
+def test_non_convergence(nominal, truth, s, grid_cam):
+    X = pose_subset(grid_cam, 8, seed=0)
+    q = truth.inverse(X)
+    with pytest.raises(IdentificationError, match="max_iter"):
+        identify(nominal, X, q, max_iter=1)
+    res = identify(nominal, X, q, max_iter=1, raise_on_failure=False)
+    assert not res.converged and not res.chain_converged.any() and "max_iter" in res.message
+    out = identify_batch(nominal.params[0], X[None], q[None, :, 0], s[0], 0, max_iter=1)
+    assert not out.converged.any() and out.iterations[0] == 1
+    with pytest.raises(IdentificationError, match="did not converge"):
+        identify_batch(nominal.params[0], X[None], q[None, :, 0], s[0], 0, max_iter=1,
+                       raise_on_failure=True)
