@@ -215,7 +215,9 @@ def test_unreachable_or_non_finite_target_is_refused_and_robot_stays(suite):
                         "encoder_sim to subscribe target")
         before = np.array(seen[-1])
         for P in ([1.0, 1.0, 1.0], [float("nan"), 0.0, 0.0]):
-            pub.publish(point_stamped_to_msg(time.time_ns(), P))
+            msg = point_stamped_to_msg(time.time_ns(), [0.0, 0.0, 0.0])
+            msg.point.x, msg.point.y, msg.point.z = P      # convert refuses NaN; a raw user may not
+            pub.publish(msg)
         n = len(seen)
         client.wait_for(lambda: len(seen) > n + 50, 20, "sim/true_pose")
         assert np.allclose(np.array(seen[n:]), before, atol=1e-12)
