@@ -188,7 +188,11 @@ class _JazzyWriter(Writer):
     def close(self):
         super().close()
         meta = _yaml().load(self.metapath.read_text("utf8"))
-        meta["rosbag2_bagfile_information"]["ros_distro"] = ROS_DISTRO
+        info = meta["rosbag2_bagfile_information"]
+        info["ros_distro"] = ROS_DISTRO
+        if not info["message_count"]:           # no messages: start 0, not 2**63 - 1
+            for entry in [info, *info["files"]]:
+                entry["starting_time"]["nanoseconds_since_epoch"] = 0
         _atomic_write(self.metapath, _dump_yaml(meta), fsync=True)
 
 

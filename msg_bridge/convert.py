@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from types import SimpleNamespace
 from typing import Mapping, NamedTuple, Sequence
 
 import numpy as np
@@ -330,12 +331,17 @@ def diagnostic_status_from_msg(msg) -> Status:
 
 # ------------------------------------------------------------------------- generic form
 def to_plain(msg):
-    """Nested dict/list/float form of a message (rclpy or rosbags-decoded), to compare them."""
+    """Nested dict/list/float form of a message, to compare them across libraries.
+
+    Accepts rclpy messages, rosbags-decoded dataclasses and mcap_ros2-decoded objects.
+    """
     if hasattr(msg, "get_fields_and_field_types"):        # rclpy message
         return {f: to_plain(getattr(msg, f)) for f in msg.get_fields_and_field_types()}
     if dataclasses.is_dataclass(msg) and not isinstance(msg, type):   # rosbags message
         return {f.name: to_plain(getattr(msg, f.name)) for f in dataclasses.fields(msg)
                 if f.name != "__msgtype__" and not f.name.isupper()}
+    if isinstance(msg, SimpleNamespace) and hasattr(type(msg), "__slots__"):   # mcap_ros2
+        return {f: to_plain(getattr(msg, f)) for f in type(msg).__slots__}
     if isinstance(msg, (bytes, bytearray)):                 # rclpy `byte` fields
         return msg[0] if len(msg) == 1 else list(msg)
     if isinstance(msg, (str, bool, int, float)):

@@ -8,6 +8,8 @@ keep-last queue so that bursts at 1 kHz are buffered by DDS rather than dropped.
 """
 from __future__ import annotations
 
+from orthocal_ros.errors import BagError
+
 from .convert import message_class
 from .qos import to_rclpy_qos
 
@@ -27,7 +29,10 @@ def attach_recorder(node, recorder, topics=None, *, depth=RECORDER_DEPTH, callba
     """Subscribe `node` (raw) to the recorder's topics (or `topics`); returns the subscriptions.
 
     Each callback calls recorder.write(topic, bytes, node clock ns): safe from several
-    executor threads (the recorder locks).
+    executor threads (the recorder locks); messages arriving after recorder.close() are
+    dropped. Spin it with a SingleThreadedExecutor for 1 kHz streams: rclpy's
+    MultiThreadedExecutor costs about twice the CPU and lost samples at 1 kHz on 2 cores
+    (scripts/bench_recorder.py).
     """
     infos = recorder.topics
     names = list(infos) if topics is None else list(topics)
@@ -37,7 +42,11 @@ def attach_recorder(node, recorder, topics=None, *, depth=RECORDER_DEPTH, callba
         clock = node.get_clock()
 
         def callback(data, _topic=name, _clock=clock):
-            recorder.write(_topic, data, _clock.now().nanoseconds)
+            try:
+                recorder.write(_topic, data, _clock.now().nanoseconds)
+            except BagError:
+                if not recorder.closed:     # a message racing close() is dropped, not fatal
+                    raise
 
         subs.append(node.create_subscription(
             message_class(info.msgtype), name, callback, recorder_qos(info.qos, depth),
