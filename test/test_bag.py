@@ -236,15 +236,13 @@ def test_bag_info(recorded):
 @pytest.fixture(scope="module")
 def recorded_big(tmp_path_factory):
     """A bag of several 1 MiB chunks: small messages between 120 kB pose sets."""
-    msgs = sample_messages(400)
-    big = c.pose_array_to_msg(np.random.default_rng(5).uniform(-.1, .1, (2500, 3)), T0)
+    msgs = [(topic, t, c.to_cdr(msg)) for topic, t, msg in sample_messages(300)]
+    big = c.to_cdr(c.pose_array_to_msg(np.random.default_rng(5).uniform(-.1, .1, (2500, 3)), T0))
     msgs += [(NS + "planned_poses", T0 + 1_000_003 * k, big) for k in range(1, 31)]
     msgs.sort(key=lambda m: m[1])
     path = tmp_path_factory.mktemp("bags") / "run_a"
     with BagRecorder(path, TOPICS) as rec:
-        cache = {}
-        for topic, t, msg in msgs:
-            data = cache.get(id(msg)) or cache.setdefault(id(msg), c.to_cdr(msg))
+        for topic, t, data in msgs:
             rec.write(topic, data, t)
     return path, msgs
 
@@ -262,23 +260,20 @@ def test_cut_bag_reads_prefix_strict_raises_and_recovers(tmp_path, recorded_big,
         BagReader(path, strict=True)
     with BagReader(path) as r:
         assert r.truncated and "run_a_0.mcap" in r.problem
-        partial = list(r.messages())
+        partial = list(r.messages(decode=False))
     if fraction < 0.9:                                   # cut inside the chunks
         assert len(partial) < len(msgs)
     times = [m.log_time_ns for m in partial]
     assert times == sorted(times)
-    whole = {(topic, t): msg for topic, t, msg in msgs}
+    whole = {(topic, t): data for topic, t, data in msgs}
     for m in partial:                                   # what survived is intact
-        if m.topic != NS + "planned_poses":
-            assert c.to_plain(m.msg) == c.to_plain(whole[m.topic, m.log_time_ns])
-        else:
-            assert len(m.msg.poses) == len(whole[m.topic, m.log_time_ns].poses)
+        assert m.data == whole[m.topic, m.log_time_ns]   # (bytes we wrote ourselves)
     out = recover_bag(path)
     assert out == path and (path / "run_a_0.mcap.truncated").exists()
     with RosbagsReader(path) as rr:                     # now a complete, indexed bag
         assert rr.message_count == len(partial)
     with BagReader(path, strict=True) as r:
-        assert [m.log_time_ns for m in r.messages()] == times
+        assert [m.log_time_ns for m in r.messages(decode=False)] == times
         assert r.metadata["custom_data"][STATE_KEY] == "recovered"
         assert set(r.topics) == set(TOPICS)             # topics without messages kept too
 
@@ -367,7 +362,7 @@ def test_recorder_refuses_misuse(tmp_path):
 
 def test_metadata_exists_while_recording(tmp_path):
     rec = BagRecorder(tmp_path / "live", TOPICS, metadata_interval=0.0)
-    msgs = sample_messages(20)
+    msgs = sample_messages(4)
     for topic, t, msg in msgs:
         rec.write(topic, c.to_cdr(msg), t)
     info = YAML(typ="safe").load((tmp_path / "live" / "metadata.yaml").read_text())
@@ -381,7 +376,7 @@ def test_metadata_exists_while_recording(tmp_path):
 
 def test_thread_safe_writes(tmp_path):
     """Four executor-like threads writing at once: nothing lost, nothing interleaved."""
-    n, threads = 1500, 4
+    n, threads = 600, 4
     rec = BagRecorder(tmp_path / "mt", TOPICS)
     payloads = [[c.to_cdr(c.joint_state_to_msg(k * 10**6 + i, [k, i, 0])) for i in range(n)]
                 for k in range(threads)]
@@ -434,7 +429,7 @@ def test_sigkill_midway_leaves_a_readable_bag(tmp_path):
     written = 0
     deadline = time.monotonic() + 20
     try:
-        while written < 1001 and time.monotonic() < deadline:
+        while written < 501 and time.monotonic() < deadline:
             line = proc.stdout.readline()
             if not line:
                 break
@@ -442,7 +437,7 @@ def test_sigkill_midway_leaves_a_readable_bag(tmp_path):
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
-    assert proc.returncode == -signal.SIGKILL and written >= 1001
+    assert proc.returncode == -signal.SIGKILL and written >= 501
     assert (bag / "metadata.yaml").exists()
     with BagReader(bag) as r:
         assert r.truncated

@@ -1,0 +1,198 @@
+"""bag_replay: republish a recorded bag on its topics, with its timing (what `ros2 bag play` does).
+
+    orthocal replay BAG [--rate R] [--topics T ...] [--wait-for-subscribers N] [--wait-timeout S]
+    bag_replay BAG ... [--ros-args -r /orthocal/joint_states:=/other]
+
+Messages go out as the raw CDR bytes stored in the bag (no deserialization), on publishers
+offering the recorded QoS: transient local where the recording offered it (so late joiners get
+the latched value), reliable where it was reliable, with a deep queue for the streams. The
+gaps between log times are kept, divided by --rate. With --wait-for-subscribers N the replay
+starts once every replayed topic has N subscriptions, or after --wait-timeout s (a warning).
+At the end it waits (bounded) until reliable subscribers acknowledged everything, then exits.
+A truncated bag (killed recorder) is replayed up to where it ends, with a warning.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+
+import rclpy
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
+from rclpy.utilities import remove_ros_args
+
+from msg_bridge.bag import BagReader
+from msg_bridge.convert import message_class
+from msg_bridge.qos import to_rclpy_qos
+from orthocal_ros.errors import BagError, OrthocalError
+
+NODE_NAME = "bag_replay"
+REPLAY_DEPTH = 1000          # publisher queue of the volatile streams: 1 s at 1 kHz
+SPIN_SLEEP_MAX = 0.05        # s; longest single sleep, so stop() is honoured quickly
+
+
+class BagReplayNode(Node):
+    """A node with one raw publisher per replayed topic; play() does the replay."""
+
+    def __init__(self, bag, *, rate=1.0, topics=None, wait_for_subscribers=0,
+                 wait_timeout=10.0, ack_timeout=5.0, node_name=NODE_NAME, **node_kwargs):
+        if not rate > 0:
+            raise BagError(f"--rate must be > 0, got {rate}")
+        if wait_for_subscribers < 0:
+            raise BagError("--wait-for-subscribers must be >= 0")
+        super().__init__(node_name, **node_kwargs)
+        self.rate = float(rate)
+        self.wait_for_subscribers_count = int(wait_for_subscribers)
+        self.wait_timeout = float(wait_timeout)
+        self.ack_timeout = float(ack_timeout)
+        self._stop = threading.Event()
+        self.reader = BagReader(bag)
+        if self.reader.truncated:
+            self.get_logger().warn(f"bag is truncated, replaying what is there: "
+                                   f"{self.reader.problem}")
+        available = self.reader.topics
+        if topics:
+            wanted = [t if t.startswith("/") else "/" + t for t in topics]
+            unknown = [t for t in wanted if t not in available]
+            if unknown:
+                raise BagError(f"bag {self.reader.path} has no topic(s) {unknown}; "
+                               f"it has {sorted(available)}")
+        else:
+            wanted = sorted(available)
+        self.topics = {t: available[t] for t in wanted}
+        self.publishers_by_topic = {}
+        for name, info in self.topics.items():
+            qos = to_rclpy_qos(info.qos, min_depth=1)
+            if qos.durability != DurabilityPolicy.TRANSIENT_LOCAL:
+                qos.depth = max(qos.depth, REPLAY_DEPTH)
+            self.publishers_by_topic[name] = self.create_publisher(
+                message_class(info.msgtype), name, qos)
+        self.published = {t: 0 for t in self.topics}
+
+    # -- control
+    def stop(self):
+        """Ask play() to return early (thread safe)."""
+        self._stop.set()
+
+    def wait_for_subscribers(self) -> bool:
+        """Wait until every topic with messages has N subscriptions; False on timeout."""
+        n = self.wait_for_subscribers_count
+        if n <= 0:
+            return True
+        pubs = [p for t, p in self.publishers_by_topic.items() if self.topics[t].count]
+        deadline = time.monotonic() + self.wait_timeout
+        while not self._stop.is_set():
+            if all(p.get_subscription_count() >= n for p in pubs):
+                return True
+            if time.monotonic() >= deadline:
+                missing = {t: p.get_subscription_count()
+                           for t, p in self.publishers_by_topic.items()
+                           if self.topics[t].count and p.get_subscription_count() < n}
+                self.get_logger().warn(
+                    f"waited {self.wait_timeout:.1f} s for {n} subscriber(s); still short on "
+                    f"{missing}; replaying anyway")
+                return False
+            self._stop.wait(0.02)
+        return False
+
+    def play(self) -> dict:
+        """Publish the bag with its timing / rate; returns counts and timing statistics."""
+        t_wait = time.monotonic()
+        subscribers_ok = self.wait_for_subscribers()
+        waited = time.monotonic() - t_wait
+        first_log = None
+        wall0 = None
+        late_max = 0.0
+        for m in self.reader.messages(list(self.topics), decode=False):
+            if self._stop.is_set() or not self.context.ok():
+                break
+            if first_log is None:
+                first_log, wall0 = m.log_time_ns, time.monotonic()
+            due = wall0 + (m.log_time_ns - first_log) * 1e-9 / self.rate
+            while True:
+                ahead = due - time.monotonic()
+                if ahead <= 0 or self._stop.is_set():
+                    break
+                self._stop.wait(min(ahead, SPIN_SLEEP_MAX))
+            if self._stop.is_set():
+                break
+            late_max = max(late_max, time.monotonic() - due)
+            self.publishers_by_topic[m.topic].publish(m.data)
+            self.published[m.topic] += 1
+        played = time.monotonic() - wall0 if wall0 is not None else 0.0
+        acked = all(p.wait_for_all_acked(Duration(seconds=self.ack_timeout))
+                    for p in self.publishers_by_topic.values())
+        if not acked:
+            self.get_logger().warn(f"not every message was acknowledged within "
+                                   f"{self.ack_timeout:.1f} s")
+        stats = {"published": dict(self.published), "messages": sum(self.published.values()),
+                 "wall_s": played, "bag_s": self.reader.duration_ns * 1e-9, "rate": self.rate,
+                 "late_max_s": late_max, "waited_s": waited, "subscribers_ok": subscribers_ok,
+                 "acked": acked, "truncated": self.reader.truncated,
+                 "stopped": self._stop.is_set()}
+        self.get_logger().info(
+            f"replayed {stats['messages']} messages on {len(self.topics)} topics in "
+            f"{played:.2f} s (bag {stats['bag_s']:.2f} s, rate {self.rate:g})")
+        return stats
+
+    def destroy_node(self):
+        self.reader.close()
+        return super().destroy_node()
+
+
+def add_arguments(parser: argparse.ArgumentParser):
+    """The replay options (shared with `orthocal replay`)."""
+    parser.add_argument("bag", help="bag folder (metadata.yaml + NAME_0.mcap) or a .mcap file")
+    parser.add_argument("--rate", "-r", type=float, default=1.0,
+                        help="playback speed factor (2 = twice as fast); default 1")
+    parser.add_argument("--topics", nargs="+", metavar="TOPIC",
+                        help="replay only these topics (default: all in the bag)")
+    parser.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
+                        help="start once every replayed topic has N subscriptions")
+    parser.add_argument("--wait-timeout", type=float, default=10.0, metavar="S",
+                        help="longest wait for subscribers, s (then replay anyway)")
+    parser.add_argument("--ack-timeout", type=float, default=5.0, metavar="S",
+                        help="longest wait at the end for reliable acknowledgements, s")
+    return parser
+
+
+def build_parser():
+    """argparse parser of `bag_replay` / `orthocal replay`."""
+    return add_arguments(argparse.ArgumentParser(
+        prog="orthocal replay", description="Republish a bag on its topics with its timing."))
+
+
+def run(args, ros_args=None) -> int:
+    """Replay with parsed `args` (rclpy initialised here with `ros_args`); exit status."""
+    rclpy.init(args=["bag_replay", *(ros_args or [])])
+    node = None
+    try:
+        node = BagReplayNode(args.bag, rate=args.rate, topics=args.topics,
+                             wait_for_subscribers=args.wait_for_subscribers,
+                             wait_timeout=args.wait_timeout, ack_timeout=args.ack_timeout)
+        node.play()
+        return 0
+    except OrthocalError as err:
+        print(f"bag_replay: {err}", file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 130
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def main(argv=None) -> int:
+    """Entry point: `bag_replay BAG [--rate R] ... [--ros-args ...]` (argv without program)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(remove_ros_args(["bag_replay", *argv])[1:])
+    return run(args, ros_args=argv)     # rcl picks the --ros-args sections, ignores the rest
+
+
+if __name__ == "__main__":
+    sys.exit(main())
