@@ -95,11 +95,15 @@ def main(argv=None):
     ap.add_argument("--poses", type=int, default=18)
     ap.add_argument("--restarts", type=int, default=5)
     ap.add_argument("--speed", type=float, default=2.0)
+    ap.add_argument("--perturbation", type=float, default=0.25,
+                    help="truth error scale (0.25: 0.5 mm, 0.25 deg per parameter, 1 sigma); "
+                         "at 1.0 many configuration-2 poses near the singularities are out of "
+                         "the true robot's reach and get skipped")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     t0 = time.monotonic()
-    rep = run_bench(seeds, a.poses, a.restarts, speed=a.speed)
+    rep = run_bench(seeds, a.poses, a.restarts, speed=a.speed, perturbation=a.perturbation)
     s = rep["summary"]
     print("\nconfiguration 2, {} poses, E = ||s (xi_hat - xi_true)|| per run [mm]".format(a.poses))
     for c in ("C2", "C3"):

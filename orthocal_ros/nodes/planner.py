@@ -60,6 +60,22 @@ def check_plan_params(p):
     return None
 
 
+def reachable_candidates(cfg, steps=24, min_transmission=0.1):
+    """Indices of candidates the robot reaches from its home (the isotropic point) along a
+    straight line that crosses no singularity (a-priori model). Configuration 2's grid is
+    filtered point by point, so it keeps pockets beyond a parallel singularity that no
+    move can reach; the planner must not select them (the simulator refuses them too)."""
+    from orthocal_ros.configurations import configuration  # noqa: F401  (cfg given)
+    s = np.linspace(0.0, 1.0, steps)[:, None, None]
+    pts = s * cfg.candidates_base[None]                                  # (steps, M, 3)
+    X = cfg.model.base_to_camera(pts)
+    _, _, J = cfg.model.jacobians(X)
+    with np.errstate(invalid="ignore"):
+        sv = np.linalg.svd(J, compute_uv=False)[..., -1]
+    ok = np.all(np.isfinite(sv) & (sv >= min_transmission), axis=0)
+    return np.flatnonzero(ok)
+
+
 def plan(p):
     """(positions (N, 3) base, criteria report dict) for planner parameters p (ROS-free)."""
     from orthocal_ros.design import detmax, optimize
@@ -68,13 +84,14 @@ def plan(p):
     cfg, s = configuration_context(p["configuration"], chains)
     if p["num_poses"] > len(cfg.candidates_base):
         raise OrthocalError(f"num_poses {p['num_poses']} exceeds the {len(cfg.candidates_base)} candidates")
-    data = pose_data(cfg.model, cfg.candidates_base, cfg.camera_noise, cfg.encoder_noise,
+    keep = reachable_candidates(cfg)
+    data = pose_data(cfg.model, cfg.candidates_base[keep], cfg.camera_noise, cfg.encoder_noise,
                      chains, scaling=s)
     run = optimize if p.get("polish", True) else detmax
     res = run(data, int(p["num_poses"]), p["criterion"], restarts=int(p["restarts"]),
               seed=int(p["seed"]))
     idx = np.asarray(res.indices, int)
-    return cfg.candidates_base[idx], report(data, idx)
+    return cfg.candidates_base[keep][idx], report(data, idx)
 
 
 class Planner(Node):
