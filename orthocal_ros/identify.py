@@ -28,7 +28,7 @@ Covariance (first order, i.i.d. residual noise): cov(xi) = sigma^2 (J_xi^T J_xi)
 sigma^2 = eps^T eps / (m - p), m = N residuals, p = 6, J_xi = dq_c/dxi at the solution (SI).
 With m == p the fit is exact, sigma^2 cannot be estimated, and it is reported as NaN.
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -259,6 +259,12 @@ def _check_start(eta0, s, X, q, what):
             f"{what(b)}: pose index {i} has no real inverse-model solution (R^2 - S < 0 in "
             "eq. 17) at the start parameters; it is out of the leg's reach or measured in the "
             "wrong frame; drop that pose or check the camera-frame transform")
+    sing = ~np.all(np.isfinite(J), axis=-1)
+    if np.any(sing):
+        b, i = np.argwhere(sing)[0]
+        raise InfeasiblePoseError(
+            f"{what(b)}: pose index {i} lies exactly on a serial singularity (leg perpendicular "
+            "to its actuator, R^2 = S in eq. 17), where dq/dxi is unbounded; drop that pose")
     ratio = _singular_value_ratio(np.matmul(J.transpose(0, 2, 1), J))
     bad = ~(ratio >= RANK_RCOND)
     if np.any(bad):
@@ -334,7 +340,6 @@ class IdentificationResult:
     messages: tuple
     cond: np.ndarray
     n_poses: int = 0
-    extra: dict = field(default_factory=dict)
 
     @property
     def converged(self):
