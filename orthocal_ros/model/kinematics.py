@@ -1,4 +1,4 @@
-"""Orthoglide inverse kinematic model of one chain (paper eq. 15-17) and its Jacobians.
+r"""Orthoglide inverse kinematic model of one chain (paper eq. 15-17) and its Jacobians.
 
 One kinematic chain j has six parameters, in SI units, in this order (``CHAIN_PARAMS``):
 

@@ -134,16 +134,17 @@ class Orthoglide:
         for _ in range(max_iter):
             qc, _, J = chain_jacobians(self.params, X[..., None, :])
             r = qc - q
-            step = np.linalg.solve(J, r[..., None])[..., 0]
-            step = np.where(np.isfinite(step), step, 0.0)
-            X -= step
-            if np.all(np.abs(r) < tol) or np.all(np.abs(step) < tol):
+            ok = np.isfinite(r).all(-1) & (np.abs(np.linalg.det(J)) > 1e-12)
+            if not np.all(ok):
+                break
+            X -= np.linalg.solve(J, r[..., None])[..., 0]
+            if np.all(np.abs(r) < tol):
                 break
         qc, _ = chain_inverse_unchecked(self.params, X[..., None, :])
-        err = np.abs(qc - q)
+        err = np.where(np.isfinite(qc), np.abs(qc - q), np.inf)
         if not np.all(err < 1e-9):
             raise InfeasiblePoseError(
-                f"direct model did not converge (max joint mismatch {np.nanmax(err):.3g} m): the "
+                f"direct model did not converge (max joint mismatch {err.max():.3g} m): the "
                 "joint values are outside the reachable joint space or near a parallel singularity")
         return X
 
