@@ -157,7 +157,8 @@ def covariance_6x6(covariance, rotation_variance=UNKNOWN_ROTATION_VARIANCE) -> n
 
 
 def pose_with_covariance_to_msg(stamp_ns, position, quaternion=IDENTITY_QUATERNION,
-                                covariance=None, frame_id=FRAME_CAMERA) -> PoseWithCovarianceStamped:
+                                covariance=None,
+                                frame_id=FRAME_CAMERA) -> PoseWithCovarianceStamped:
     """PoseWithCovarianceStamped (m, row-major 6x6 covariance over x y z rx ry rz)."""
     p = _vector("position", position, 3)
     q = _quaternion("quaternion", quaternion)
@@ -309,7 +310,8 @@ def diagnostic_status_to_msg(level, name, message="", values=None,
     """DiagnosticStatus; `values` maps str -> str (numbers are formatted losslessly)."""
     level = int(level)
     if level not in (OK, WARN, ERROR, STALE):
-        raise InvalidInputError(f"diagnostic level must be 0..3 (OK, WARN, ERROR, STALE), got {level}")
+        raise InvalidInputError(
+            f"diagnostic level must be 0..3 (OK, WARN, ERROR, STALE), got {level}")
     items = values.items() if isinstance(values, Mapping) else (values or ())
     msg = DiagnosticStatus(level=bytes([level]), name=str(name), message=str(message),
                            hardware_id=str(hardware_id))
@@ -415,7 +417,8 @@ def to_cdr(msg, msgtype=None) -> bytes:
     try:
         return bytes(store.serialize_cdr(build(msgtype, to_plain(msg)), msgtype))
     except KeyError as err:
-        raise InvalidInputError(f"cannot serialize a {msgtype}: unknown type or field {err}") from None
+        raise InvalidInputError(
+            f"cannot serialize a {msgtype}: unknown type or field {err}") from None
 
 
 def from_cdr(data, msgtype):

@@ -187,7 +187,8 @@ def _print(result):
         print(f"{t:<26}{r['sent']:>9}{r['recorded']:>10}{r['lost']:>7}{r['duplicates']:>5}"
               f"{r['rate_hz']:>10.1f}")
     p, r = result["publisher"], result["recorder"]
-    print(f"publisher CPU {p['cpu_percent']:.0f}% of a core (max lateness {p['late_max_ms']:.1f} ms)"
+    print(f"publisher CPU {p['cpu_percent']:.0f}% of a core "
+          f"(max lateness {p['late_max_ms']:.1f} ms)"
           f"; recorder process CPU {r['cpu_percent']:.0f}% of a core; close() "
           f"{r['close_s']:.2f} s; bag {r['bag_bytes'] / 1e6:.1f} MB")
 

@@ -4,7 +4,6 @@ Writes with BagRecorder, reads back with our BagReader, rosbags' Reader and mcap
 mcap_ros2's decoder; checks metadata.yaml against what rosbag2 Jazzy's YAML decoder requires;
 cuts files and kills a recording process with SIGKILL.
 """
-import os
 import shutil
 import signal
 import subprocess
@@ -54,7 +53,8 @@ def sample_messages(n_joint=200, seed=7):
             cov = np.diag(rng.uniform(1e-9, 1e-8, 6))
             out.append((NS + "board_pose", t + 1,
                         c.pose_with_covariance_to_msg(t, rng.normal(0, .1, 3), covariance=cov)))
-            out.append((NS + "sim/true_pose", t + 2, c.pose_stamped_to_msg(t, rng.normal(0, .1, 3))))
+            out.append((NS + "sim/true_pose", t + 2,
+                        c.pose_stamped_to_msg(t, rng.normal(0, .1, 3))))
         if i % 50 == 0:
             out.append((NS + "target", t + 3, c.point_stamped_to_msg(t, rng.normal(0, .1, 3))))
             out.append((NS + "calibration_status", t + 4, c.diagnostic_status_to_msg(
@@ -167,7 +167,8 @@ def check_jazzy_metadata(info, name, counts):
         (p,) = profiles
         assert p["history"] in RMW_HISTORY and p["reliability"] in RMW_RELIABILITY
         assert p["durability"] in RMW_DURABILITY and p["liveliness"] in RMW_LIVELINESS
-        assert isinstance(p["depth"], int) and isinstance(p["avoid_ros_namespace_conventions"], bool)
+        assert isinstance(p["depth"], int)
+        assert isinstance(p["avoid_ros_namespace_conventions"], bool)
         for k in ("deadline", "lifespan", "liveliness_lease_duration"):
             assert set(p[k]) == {"sec", "nsec"}
         latched = TOPICS[tm["name"]][1].durability.name.lower()
@@ -185,7 +186,8 @@ def test_metadata_yaml_is_jazzy_v9(recorded):
     assert info["starting_time"]["nanoseconds_since_epoch"] == T0
     assert info["duration"]["nanoseconds"] == 10**9
     latched = {e["topic_metadata"]["name"] for e in info["topics_with_message_count"]
-               if e["topic_metadata"]["offered_qos_profiles"][0]["durability"] == "transient_local"}
+               if e["topic_metadata"]["offered_qos_profiles"][0]["durability"]
+               == "transient_local"}
     assert latched == {NS + "planned_poses", NS + "calibration_status", NS + "calibration"}
     assert "RIHS01_" in text and "\n      RIHS01" not in text       # one line per hash
     assert sorted(p.name for p in path.iterdir()) == ["metadata.yaml", "run_a_0.mcap"]

@@ -80,7 +80,8 @@ def live_bag(ctx, tmp_path_factory):
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(pub_node)
     ex.add_node(rec_node)
-    pubs = {t: pub_node.create_publisher(c.message_class(ty), t, q) for t, (ty, q) in TOPICS.items()}
+    pubs = {t: pub_node.create_publisher(c.message_class(ty), t, q)
+            for t, (ty, q) in TOPICS.items()}
     planned = c.pose_array_to_msg(rng.uniform(-.1, .1, (6, 3)), 5)
     pubs[NS + "planned_poses"].publish(planned)         # latched before the recorder exists
     # offers as the graph reports them (what `ros2 bag record` stores), and the graph's hashes
