@@ -7,9 +7,10 @@ farthest (457 mm and 795 mm away).
 Configuration 2: a workspace bounded only by the serial singularities, with a margin: every
 chain's leg makes at most SERIAL_MARGIN_DEG with its actuator axis (|dq_j/dX| <= 1/cos 75 deg
 = 3.9). Points beyond the parallel singularities that lie along the (-,-,-) diagonal are left
-out too (smallest singular value of dq/dX at least MIN_DIRECT_TRANSMISSION): the robot cannot
-cross them from its assembly mode, and the direct model used in the validation needs them
-excluded. Candidates: a 25 mm grid of that volume (several thousand points). The distance
+out too (smallest singular value of dq/dX at least MIN_DIRECT_TRANSMISSION), and so is every
+pocket not connected to the isotropic point through the grid: the robot cannot cross a
+parallel singularity from its assembly mode, and the direct model used in the validation
+needs them excluded. Candidates: a 25 mm grid of that volume (several thousand points). The distance
 slope is five times configuration 1's and sigma_xy starts at 0.18 mm at the nearest point; the
 range it reaches at the farthest point is reported (the paper's 0.18 -> 0.40 mm is not
 attainable with a 5x slope over this volume, see the report).
@@ -72,10 +73,8 @@ def configuration_2(spacing=CONFIG2_SPACING, serial_margin_deg=SERIAL_MARGIN_DEG
                     min_direct_transmission=MIN_DIRECT_TRANSMISSION, model=None):
     model = Orthoglide.nominal() if model is None else model
     n = int(round(2 * LEG_LENGTH / spacing)) + 1
-    pts = singularity_bounded_grid(model, n, np.cos(np.radians(serial_margin_deg)))
-    _, _, J = model.jacobians(model.base_to_camera(pts))
-    keep = np.linalg.svd(J, compute_uv=False)[:, -1] >= min_direct_transmission
-    pts = pts[keep]
+    pts = singularity_bounded_grid(model, n, np.cos(np.radians(serial_margin_deg)),
+                                   min_direct_transmission)
     slope1 = configuration_1(model=model).camera_noise.slope
     d_near = np.linalg.norm(pts - model.camera_centre, axis=1).min()
     noise = CameraNoiseModel.through(d_near, 0.18e-3, slope=5.0 * slope1)

@@ -157,15 +157,31 @@ def cube_grid(n_per_axis, low=CUBE_LOW, high=CUBE_HIGH):
     return np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
 
 
-def singularity_bounded_grid(model, n_per_axis, min_leg_cosine, extent=LEG_LENGTH):
-    """Grid of the workspace bounded only by serial singularities (configuration 2).
+def singularity_bounded_grid(model, n_per_axis, min_leg_cosine, min_direct_transmission=0.0,
+                             extent=LEG_LENGTH):
+    """Grid of the workspace bounded only by singularities (configuration 2), base frame.
 
-    Keeps the points of an n^3 grid of [-extent, extent]^3 (base) at which every chain's
-    leg/actuator cosine is at least `min_leg_cosine` (the margin to the serial singularity),
-    evaluated on `model` (the a-priori model: the planner knows nothing better).
+    Keeps the points of an n^3 grid of [-extent, extent]^3 at which every chain's leg/actuator
+    cosine is at least `min_leg_cosine` (the margin to the serial singularities) and the
+    smallest singular value of dq/dX is at least `min_direct_transmission` (the margin to the
+    parallel singularities), evaluated on `model` (the a-priori model: the planner knows
+    nothing better). Of those, only the grid-connected region that holds the isotropic point
+    is kept: pockets beyond a parallel singularity cannot be reached from home.
     """
+    from scipy import ndimage
+
     g = np.linspace(-extent, extent, n_per_axis)
     pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
-    cos = model.leg_cosines(model.base_to_camera(pts))
+    X = model.base_to_camera(pts)
+    cos = model.leg_cosines(X)
     keep = np.all(cos >= min_leg_cosine, axis=-1)
-    return pts[keep]
+    if min_direct_transmission > 0:
+        _, _, J = model.jacobians(X[keep])
+        sub = keep.copy()
+        sub[keep] = np.linalg.svd(J, compute_uv=False)[:, -1] >= min_direct_transmission
+        keep = sub
+    labels, _ = ndimage.label(keep.reshape((n_per_axis,) * 3))
+    home = np.unravel_index(np.argmin(np.linalg.norm(pts, axis=1)), labels.shape)
+    if labels[home] == 0:
+        raise InvalidInputError("the isotropic point itself violates the singularity margins")
+    return pts[(labels == labels[home]).reshape(-1)]
