@@ -1,0 +1,645 @@
+"""Optimal pose selection over a candidate set: DETMAX (paper sec. 3.3), Fedorov exchange, baselines.
+
+Every criterion of `criteria.py` (C1, C2, C3 of eq. 9, 10, 13-14; D, A, E; O1..O5) is a cost to
+minimize over N-point subsets of the candidate poses, without replicates (a pose is measured once).
+
+Speed: an addition step scores every candidate. With the current design's per-chain Gram blocks
+G_k = V diag(lam) V^T, adding pose m changes each block by the rank-one term r r^T (r = the pose's
+row for that chain, z = V^T r). The updated extreme eigenvalues -- all that C1/C2/C3/E and O2-O4
+need -- are the extreme roots of the secular equation 1 + sum_i z_i^2 / (lam_i - mu) = 0; they are
+found by monotone Newton iterations inside the interlacing brackets, vectorized over candidates
+(`_smallest_root`, `_largest_root`). D and O1 use det(G + r r^T) = prod(lam) + sum_i z_i^2
+prod_{j!=i} lam_j (matrix determinant lemma, valid for singular G too); A uses the next elementary
+symmetric function of the updated spectrum (tr B^-1 = e_5(B) / e_6(B), the Sherman-Morrison
+trace). O5 falls back to batched eigvalsh. The C3 noise term of eq. 14 is additive over poses.
+The fast path only ranks moves: every design DETMAX compares is re-evaluated exactly with
+`criteria.evaluate`'s eigvalsh path.
+"""
+from dataclasses import dataclass, field
+import time
+
+import numpy as np
+
+from . import criteria
+from .errors import DegeneratePoseSetError, InvalidInputError
+
+PARAMS_PER_CHAIN = 6          # a set needs at least 6 poses: each pose gives one row per chain
+REL_IMPROVEMENT = 1e-10       # a design must be better by this relative margin to count
+_EXTREME = ("C1", "C2", "C3", "E", "O2", "O3", "O4")
+_TINY = 1e-300
+
+
+@dataclass
+class DesignResult:
+    """An optimized pose set (indices into the candidate set, sorted) and how it was found."""
+
+    indices: np.ndarray
+    cost: float
+    criterion: str
+    method: str
+    restart_costs: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    restart_times: np.ndarray = field(default_factory=lambda: np.zeros(0))  # cumulative [s]
+    restart_designs: list = field(default_factory=list)
+    evaluations: int = 0
+    time: float = 0.0
+    converged: str = ""
+    iterations: int = 0
+
+    @property
+    def value(self):
+        """Alias of `cost` (the criterion value; O-indices negated as in criteria.py)."""
+        return self.cost
+
+    @property
+    def n_poses(self):
+        return int(self.indices.size)
+
+
+# --------------------------------------------------------------------------------------------
+# Rank-one update of the extreme eigenvalues (secular equation), vectorized over candidates
+# --------------------------------------------------------------------------------------------
+
+def _smallest_root(lam, z2, rtol=1e-13, max_iter=60):
+    """Smallest eigenvalue of diag(lam) + z z^T for every z: lam (c, 6) ascending, z2 = z^2
+    (c, M, 6) -> (c, M).
+
+    With mu = lam_1 + t, t in [0, lam_2 - lam_1] (interlacing), the secular equation reads
+    K(t) = z_1^2 / (1 + S(t)) - t = 0, S(t) = sum_{i>=2} z_i^2 / (delta_i - t). K is concave and
+    decreasing, so Newton started right of the root decreases monotonically to it. Both starts
+    used, z_1^2 / (1 + S(0)) and the two-pole root delta_2 z_1^2 / (z_1^2 + z_2^2), lie right of it.
+    """
+    c, M, p = z2.shape
+    delta = np.maximum(lam[:, 1:] - lam[:, :1], 0.0)                 # (c, 5)
+    a = z2[..., 0].reshape(-1)
+    w = z2[..., 1:].reshape(-1, p - 1)
+    dl = np.repeat(delta, M, axis=0)                                  # (c*M, 5)
+    d2 = dl[:, 0]
+    lam1 = np.repeat(lam[:, 0], M)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        s0 = (w / np.maximum(dl, _TINY)).sum(1)
+        t = np.fmin(a / (1.0 + s0), d2 * a / (a + w[:, 0]))
+    t = np.clip(np.nan_to_num(t, nan=0.0, posinf=0.0), 0.0, d2)
+    act = np.nonzero((t > 0) & (d2 > 0))[0]
+    scale = np.abs(lam).max() + _TINY
+    for _ in range(max_iter):
+        if act.size == 0:
+            break
+        ta = t[act]
+        dt = np.maximum(dl[act] - ta[:, None], _TINY)
+        q = w[act] / dt
+        A = 1.0 + q.sum(1)
+        B = (q / dt).sum(1)
+        aa = a[act]
+        with np.errstate(invalid="ignore", over="ignore"):
+            tn = ta + A * (aa - ta * A) / (A * A + aa * B)
+        tn = np.clip(np.nan_to_num(tn, nan=ta), 0.0, d2[act])
+        t[act] = tn
+        done = np.abs(tn - ta) <= rtol * np.abs(lam1[act] + tn) + 1e-17 * scale
+        act = act[~done]
+    return (lam1 + t).reshape(c, M)
+
+
+def _largest_root(lam, z2, rtol=1e-13, max_iter=60):
+    """Largest eigenvalue of diag(lam) + z z^T: lam (c, 6) ascending, z2 (c, M, 6) -> (c, M).
+
+    With mu = lam_6 + t, t >= z_6^2, psi(t) = sum_i z_i^2 / (d_i + t) = 1 (d_i = lam_6 - lam_i).
+    1/psi is concave (a parallel sum of affine functions), so Newton on 1/psi - 1 started left of
+    the root (t = z_6^2) increases monotonically to it; it is exact in one step for one pole.
+    """
+    c, M, p = z2.shape
+    d = np.maximum(lam[:, -1:] - lam[:, :-1], 0.0)                    # (c, 5)
+    b = z2[..., -1].reshape(-1)
+    w = z2[..., :-1].reshape(-1, p - 1)
+    dl = np.repeat(d, M, axis=0)
+    lam6 = np.repeat(lam[:, -1], M)
+    scale = np.abs(lam).max() + _TINY
+    t = np.maximum(b, 1e-30 * scale)
+    act = np.arange(t.size)
+    for _ in range(max_iter):
+        if act.size == 0:
+            break
+        ta = t[act]
+        dt = dl[act] + ta[:, None]
+        q = w[act] / dt
+        bb = b[act]
+        den = bb + ta * q.sum(1)
+        U = (q / dt).sum(1)
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            tn = ta + den * (den - ta) / (bb + ta * ta * U)
+        tn = np.maximum(np.nan_to_num(tn, nan=ta, posinf=ta), 0.0)
+        t[act] = tn
+        done = np.abs(tn - ta) <= rtol * (lam6[act] + tn) + 1e-17 * scale
+        act = act[~done]
+    return (lam6 + t).reshape(c, M)
+
+
+def _extreme_bounds(lam, z2):
+    """Closed-form bounds on the updated extremes, mu_1 <= ub1 and mu_6 >= lb6, both (c, M), from
+    lam (c, 6) ascending and z2 = (V^T r)^2 laid out (c, 6, M).
+
+    Smallest: f(t) = 1 - z_1^2/t + z_2^2/(delta_2 - t) + R(t) with R increasing, so replacing R(t)
+    by R(0) gives f_q <= f, whose root in (0, delta_2) (a quadratic) is >= the true t.
+    Largest: psi(t) = z_6^2/t + z_5^2/(d_5 + t) + r(t) = 1 with r decreasing; on t <= T = |z|^2
+    (Weyl) r(t) >= r(T), so psi_q <= psi and its root is <= the true t. Both are exact when only
+    two poles carry weight; in practice they leave about one candidate to check exactly.
+    """
+    lam = lam[..., None]                                               # (c, 6, 1)
+    delta = lam[:, 1:] - lam[:, :1]                                    # (c, 5, 1)
+    d2 = np.maximum(delta[:, 0], 0.0)
+    a, w2 = z2[:, 0], z2[:, 1]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        c0 = np.matmul(np.swapaxes(1.0 / delta[:, 1:], 1, 2), z2[:, 2:])[:, 0]
+        al = 1.0 + c0
+        beta = al * d2 + a + w2
+        t1 = 2.0 * a * d2 / (beta + np.sqrt(np.maximum(beta * beta - 4.0 * al * a * d2, 0.0)))
+        t1 = np.minimum(np.where(t1 > 0, t1, 0.0), d2)
+        d = lam[:, -1:] - lam[:, :-1]                                  # (c, 5, 1)
+        d5 = np.maximum(d[:, -1], 0.0)
+        b, w5 = z2[:, -1], z2[:, -2]
+        T = z2.sum(1)
+        r0 = z2[:, 0] / (d[:, 0] + T)
+        for i in range(1, z2.shape[1] - 2):
+            r0 += z2[:, i] / (d[:, i] + T)
+        A = np.maximum(1.0 - r0, (b + w5) / T)
+        B = A * d5 - b - w5
+        disc = np.sqrt(B * B + 4.0 * A * b * d5)
+        t6 = np.where(B <= 0, (disc - B) / (2.0 * A), 2.0 * b * d5 / (B + disc))
+        t6 = np.fmax(t6, b)
+    return lam[:, 0] + t1, lam[:, -1] + t6
+
+
+def _cost_from_extremes(lmin, lmax, noise_sq, criterion):
+    """criteria.costs_from_spectrum for the criteria that need only the extreme eigenvalues."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if criterion == "C1":
+            c = np.sqrt(lmax / lmin)                                   # eq. 9
+        elif criterion == "C2":
+            c = np.sqrt(lmax) / lmin                                   # eq. 10
+        elif criterion == "C3":
+            c = np.sqrt(lmax * noise_sq) / lmin                        # eq. 13-14
+        elif criterion == "E":
+            c = 1.0 / lmin
+        elif criterion == "O2":
+            c = -np.sqrt(lmin / lmax)
+        elif criterion == "O3":
+            c = -np.sqrt(lmin)
+        else:                                                          # O4
+            c = -lmin / np.sqrt(lmax)
+    ok = (lmin > criteria.RANK_TOL * lmax) & np.isfinite(c)
+    return np.where(ok, c, np.inf)
+
+
+def _leave_one_out_products(lam):
+    """P_i = prod_{j != i} lam_j and Q_i = sum_{k != i} prod_{j not in {i, k}} lam_j: (..., 6)."""
+    p = lam.shape[-1]
+    eye = np.eye(p, dtype=bool)
+    P = np.prod(np.where(eye, 1.0, lam[..., None, :]), axis=-1)
+    mask2 = eye[:, None, :] | eye[None, :, :]                          # (i, k, j): j in {i, k}
+    Pik = np.prod(np.where(mask2, 1.0, lam[..., None, None, :]), axis=-1)
+    Q = np.sum(np.where(eye, 0.0, Pik), axis=-1)
+    return P, Q
+
+
+class _Evaluator:
+    """Criterion costs of designs and of all one-point additions/removals, counting evaluations."""
+
+    def __init__(self, data, criterion):
+        self.criterion = criteria.check_criterion(criterion)
+        self.data = data
+        self.rows = np.asarray(data.rows, float)                       # (M, c, 6)
+        self.rows_t = np.ascontiguousarray(self.rows.transpose(1, 0, 2))  # (c, M, 6)
+        self.rows_c = np.ascontiguousarray(self.rows.transpose(1, 2, 0))  # (c, 6, M)
+        self.nsq = np.sum(np.asarray(data.noise, float) ** 2, axis=1)   # (M,) eq. 14 terms
+        self.M, self.c = self.rows.shape[:2]
+        self.evaluations = 0          # designs scored (by bound or exactly)
+        self.exact_evaluations = 0    # designs evaluated exactly
+
+    # exact (eigvalsh) path ---------------------------------------------------------------
+    def gram(self, idx):
+        return criteria.gram(self.rows[np.asarray(idx, int)])
+
+    def exact(self, idx):
+        self.evaluations += 1
+        self.exact_evaluations += 1
+        return criteria.evaluate(self.data, idx, self.criterion)
+
+    def exact_many(self, designs):
+        """Costs of many designs (K, n) at once."""
+        designs = np.asarray(designs, int)
+        self.evaluations += designs.shape[0]
+        self.exact_evaluations += designs.shape[0]
+        lam = np.linalg.eigvalsh(criteria.gram(self.rows[designs]))
+        noise_sq = self.nsq[designs].sum(1)
+        return criteria.costs_from_spectrum(lam, noise_sq, designs.shape[1] * self.c,
+                                            self.criterion)
+
+    def removal_costs(self, idx):
+        """Exact costs of idx minus each of its points: (n,). Direct eigvalsh (n is small)."""
+        idx = np.asarray(idx, int)
+        n = idx.size
+        self.evaluations += n
+        self.exact_evaluations += n
+        G = self.gram(idx)
+        r = self.rows[idx]                                             # (n, c, 6)
+        Gm = G[None] - r[..., :, None] * r[..., None, :]
+        lam = np.linalg.eigvalsh(Gm)
+        noise_sq = self.nsq[idx].sum() - self.nsq[idx]
+        return criteria.costs_from_spectrum(lam, noise_sq, (n - 1) * self.c, self.criterion)
+
+    def add_exact(self, G, noise_sq, n, cand):
+        """Exact (eigvalsh) costs of the design plus each of the candidates `cand`."""
+        cand = np.asarray(cand, int)
+        self.exact_evaluations += cand.size
+        self.evaluations += cand.size
+        r = self.rows[cand]
+        lam = np.linalg.eigvalsh(G[None] + r[..., :, None] * r[..., None, :])
+        return criteria.costs_from_spectrum(lam, noise_sq + self.nsq[cand], (n + 1) * self.c,
+                                            self.criterion)
+
+    def addition_scores(self, G, noise_sq, n):
+        """(scores (M,), exact): exact costs of every one-point addition (D, A, O1, O5), or lower
+        bounds of them (extreme-eigenvalue criteria) from `_extreme_bounds`."""
+        if self.criterion not in _EXTREME:
+            return self.addition_costs(G, noise_sq, n), True
+        self.evaluations += self.M
+        lam, V = np.linalg.eigh(G)
+        z2 = np.matmul(np.swapaxes(V, 1, 2), self.rows_c)                # (c, 6, M)
+        np.square(z2, out=z2)
+        ub1, lb6 = _extreme_bounds(lam, z2)
+        if self.c > 1:
+            ub1, lb6 = ub1.min(0), lb6.max(0)
+        else:
+            ub1, lb6 = ub1[0], lb6[0]
+        lb = _cost_from_extremes(ub1, lb6, noise_sq + self.nsq, self.criterion)
+        fin = np.isfinite(lb)
+        lb[fin] -= 1e-9 * np.abs(lb[fin])              # margin against round-off
+        return lb, False
+
+    def best_addition(self, S, accept=None, threshold=np.inf, exclude=None, fast=True, batch=8):
+        """Best candidate (not in S) to add to S, and its exact cost: (m, cost), or (None, inf)
+        when none beats `threshold` or passes `accept(m)`. Scores all candidates by bound and
+        checks exactly (eigvalsh) only those whose bound could beat the best exact cost."""
+        S = np.asarray(S, int)
+        G = self.gram(S)
+        noise_sq = self.nsq[S].sum()
+        if fast:
+            score, exact = self.addition_scores(G, noise_sq, S.size)
+        else:
+            score, exact = self.addition_costs(G, noise_sq, S.size, fast=False), True
+        score = score.copy()
+        score[S] = np.nan                                     # no replicates
+        if exclude is not None:
+            score[np.asarray(exclude, int)] = np.nan
+        known = np.full(self.M, exact)
+        free = ~np.isnan(score)
+        score = np.where(free, score, np.inf)
+        while True:
+            j = int(np.argmin(score))
+            if not score[j] < threshold:
+                if np.isfinite(threshold):
+                    return None, np.inf
+                # every remaining candidate gives a rank-deficient set (bound or cost inf)
+                for m in np.nonzero(free)[0]:
+                    if accept is None or accept(int(m)):
+                        return int(m), np.inf
+                return None, np.inf
+            if known[j]:
+                if accept is None or accept(j):
+                    return j, float(score[j])
+                free[j] = False
+                score[j] = np.inf
+                continue
+            # check exactly the few smallest unchecked bounds
+            unk = np.where(known | ~free, np.inf, score)
+            k = min(batch, int(np.sum(np.isfinite(unk))))
+            cand = np.argpartition(unk, k - 1)[:k] if k < unk.size else np.arange(unk.size)
+            cand = cand[np.isfinite(unk[cand])]
+            score[cand] = self.add_exact(G, noise_sq, S.size, cand)
+            known[cand] = True
+
+    # fast (rank-one update) path ----------------------------------------------------------
+    def addition_costs(self, G, noise_sq, n, fast=True):
+        """Costs of the design with Gram G (c, 6, 6) (n poses, noise sum noise_sq) plus each
+        candidate: (M,). Points already in the design must be masked by the caller."""
+        self.evaluations += self.M
+        crit = self.criterion
+        nsq = noise_sq + self.nsq
+        n_rows = (n + 1) * self.c
+        if not fast or crit == "O5":
+            Gn = G[None] + self.rows[..., :, None] * self.rows[..., None, :]
+            return criteria.costs_from_spectrum(np.linalg.eigvalsh(Gn), nsq, n_rows, crit)
+        lam, V = np.linalg.eigh(G)                                     # (c, 6), (c, 6, 6)
+        z2 = np.matmul(self.rows_t, V) ** 2                            # (c, M, 6)
+        if crit in _EXTREME:
+            lmin = _smallest_root(lam, z2).min(0)
+            lmax = _largest_root(lam, z2).max(0)
+            spec = np.stack([lmin, lmax], axis=-1)[:, None, :]          # (M, 1, 2)
+            return criteria.costs_from_spectrum(spec, nsq, n_rows, crit)
+        s = np.abs(lam).max() + _TINY                                 # normalize the products
+        ln = lam / s
+        P, Q = _leave_one_out_products(ln)                             # (c, 6)
+        e6 = np.prod(ln, -1)[:, None] + np.einsum("cmi,ci->cm", z2 / s, P)   # det lemma
+        p = lam.shape[-1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            logdet = np.log(np.where(e6 > 0, e6, np.nan)) + p * np.log(s)    # (c, M)
+            if crit == "D":
+                cost = -np.sum(logdet, 0) / (p * self.c)
+            elif crit == "O1":
+                cost = -np.exp(np.sum(logdet, 0) / (2 * p * self.c)) / np.sqrt(n_rows)
+            else:                                                      # "A": e5 / e6
+                e5 = P.sum(-1)[:, None] + np.einsum("cmi,ci->cm", z2 / s, Q)
+                cost = np.sum(e5 / np.where(e6 > 0, e6, np.nan), 0) / s
+        return np.where(np.isfinite(cost), cost, np.inf)
+
+
+# --------------------------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------------------------
+
+def _check(data, n_poses):
+    n_poses = int(n_poses)
+    if n_poses < PARAMS_PER_CHAIN:
+        raise DegeneratePoseSetError(
+            f"{n_poses} poses cannot identify {PARAMS_PER_CHAIN} parameters per chain; "
+            f"select at least {PARAMS_PER_CHAIN}")
+    if n_poses > data.size:
+        raise InvalidInputError(f"cannot select {n_poses} distinct poses from {data.size} candidates")
+    return n_poses
+
+
+def _better(new, old):
+    """new strictly better than old (both minimized), beyond a relative round-off margin."""
+    if not np.isfinite(new):
+        return False
+    if not np.isfinite(old):
+        return True
+    return new < old - REL_IMPROVEMENT * abs(old)
+
+
+def _random_start(ev, rng, n, tries=1000):
+    """A random n-subset with a finite cost (rank-deficient draws are redrawn)."""
+    for _ in range(tries):
+        idx = np.sort(rng.choice(ev.M, n, replace=False))
+        cost = ev.exact(idx)
+        if np.isfinite(cost):
+            return idx, cost
+    raise DegeneratePoseSetError(
+        f"{tries} random {n}-pose sets were all rank deficient: the candidates cannot identify "
+        "the chain parameters; widen the candidate workspace")
+
+
+def _start_from(ev, start, n):
+    idx = np.unique(np.asarray(start, int))
+    if idx.size != n or idx.min() < 0 or idx.max() >= ev.M:
+        raise InvalidInputError(f"start must be {n} distinct candidate indices in [0, {ev.M})")
+    cost = ev.exact(idx)
+    if not np.isfinite(cost):
+        raise DegeneratePoseSetError("the start pose set is rank deficient; give another start")
+    return idx, cost
+
+
+def random_designs(data_size, n_poses, count, seed=0):
+    """`count` random n_poses-subsets (no replicates, each sorted) of range(data_size): (count, n)."""
+    rng = np.random.default_rng(seed)
+    if n_poses > data_size:
+        raise InvalidInputError(f"cannot draw {n_poses} distinct poses from {data_size}")
+    return np.sort(np.stack([rng.choice(data_size, n_poses, replace=False)
+                             for _ in range(int(count))]), axis=1)
+
+
+def best_random(data, n_poses, criterion="C3", count=1000, seed=0):
+    """The best of `count` random pose sets (the paper's sec. 5.2 random baseline)."""
+    t0 = time.perf_counter()
+    n_poses = _check(data, n_poses)
+    ev = _Evaluator(data, criterion)
+    designs = random_designs(data.size, n_poses, count, seed)
+    costs = np.concatenate([ev.exact_many(designs[i:i + 4096]) for i in range(0, count, 4096)])
+    k = int(np.argmin(costs))
+    return DesignResult(designs[k].copy(), float(costs[k]), criterion, "random",
+                        restart_costs=costs, evaluations=ev.evaluations,
+                        time=time.perf_counter() - t0, converged=f"best of {count} random sets")
+
+
+# --------------------------------------------------------------------------------------------
+# DETMAX
+# --------------------------------------------------------------------------------------------
+
+class _Detmax:
+    """One DETMAX descent (Mitchell 1974) from an N-point design, for any criterion.
+
+    An excursion of length k from the current design D (N points) goes out by k steps and comes
+    back by k steps: "up" adds the best k points one at a time (never a point already in the
+    design) and then removes the best k; "down" (only when N - k >= 6, i.e. the set stays
+    identifiable) removes k then adds k. The outbound leg is greedy. The return leg must avoid
+    the failure set F: each step takes the best move whose resulting design is not in F, and the
+    final N-point design must not be D itself. The excursion succeeds if it ends on an N-design
+    better than D: D is replaced, F emptied, k reset to 1. Otherwise every design it reached
+    (intermediate ones and its end point) joins F. After both directions fail at length k, k grows
+    by one. Stopping rule: when the excursions of length max_excursion fail, D is the result
+    (Mitchell's "excursion of maximum length fails"); `max_excursions` only guards run time.
+    """
+
+    def __init__(self, ev, n, max_excursion, fast=True, max_excursions=10000, trace=None):
+        self.ev, self.n, self.kmax, self.fast = ev, n, int(max_excursion), fast
+        self.max_excursions = max_excursions
+        self.trace = trace              # optional list: (kind, design, in_F_before, forced)
+        self.failures = set()
+        self.forced = 0                 # return-leg steps where every move led into F
+        self.avoid_outbound = False
+        self.down_mode = "identifiable"
+        self.down_first = False
+
+    def _add(self, S, avoid):
+        accept = None
+        if avoid and self.failures:
+            base = frozenset(S.tolist())
+            accept = lambda m: base | {m} not in self.failures   # noqa: E731
+        return self.ev.best_addition(S, accept, fast=self.fast)[0]
+
+    def _remove(self, S, avoid, D=None):
+        costs = self.ev.removal_costs(S)
+        for pos in np.argsort(costs, kind="stable"):
+            new = frozenset(np.delete(S, pos).tolist())
+            if not avoid or (new not in self.failures and new != D):
+                return int(pos)
+        return None
+
+    def _step(self, S, add, avoid, D):
+        """One move; on the return leg avoid F (and D at the end)."""
+        forced = False
+        if add:
+            m = self._add(S, avoid)
+            if m is None:
+                forced = True
+                m = self._add(S, False)
+            S = np.sort(np.append(S, m))
+        else:
+            pos = self._remove(S, avoid, D if S.size - 1 == self.n else None)
+            if pos is None:
+                forced = True
+                pos = self._remove(S, False)
+            S = np.delete(S, pos)
+        return S, forced
+
+    def excursion(self, D, k, up):
+        """Run one excursion of length k from D; returns (final N-design, designs reached)."""
+        Dset = frozenset(D.tolist())
+        path = []
+        S = D
+        for leg, avoid in ((up, self.avoid_outbound), (not up, True)):
+            for _ in range(k if up else min(k, self.n - PARAMS_PER_CHAIN)):
+                S, forced = self._step(S, leg, avoid, Dset)
+                fs = frozenset(S.tolist())
+                if self.trace is not None:
+                    self.trace.append(("return" if avoid else "out", fs, fs in self.failures, forced))
+                self.forced += forced
+                path.append(fs)
+        return S, path
+
+    def run(self, D, cost):
+        k, n_exc = 1, 0
+        while n_exc < self.max_excursions:
+            improved = False
+            if self.down_mode == "capped":
+                directions = (True, False) if self.n > PARAMS_PER_CHAIN else (True,)
+                if self.down_first:
+                    directions = directions[::-1]
+            else:
+                directions = (True, False) if self.n - k >= PARAMS_PER_CHAIN else (True,)
+            for up in directions:
+                n_exc += 1
+                S, path = self.excursion(D, k, up)
+                c = self.ev.exact(S)
+                if _better(c, cost):
+                    D, cost = S, c
+                    self.failures.clear()
+                    k, improved = 1, True
+                    break
+                self.failures.update(path)
+            if not improved:
+                if k >= self.kmax:
+                    return D, cost, f"excursion of max length {self.kmax} failed", n_exc
+                k += 1
+        return D, cost, f"stopped after {self.max_excursions} excursions", n_exc
+
+
+def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, start=None,
+           progress=None, fast=True):
+    """DETMAX with seeded random restarts; the best design over the restarts.
+
+    data: criteria.PoseData (any chains); start: optional first design (indices); progress:
+    optional callable (done, total) called after each restart. fast=False scores additions by
+    plain eigvalsh (for checking the rank-one path).
+    """
+    t0 = time.perf_counter()
+    n = _check(data, n_poses)
+    restarts = max(int(restarts), 1)
+    ev = _Evaluator(data, criterion)
+    rng = np.random.default_rng(seed)
+    best_idx, best_cost = None, np.inf
+    costs, times, designs, reasons = [], [], [], []
+    n_exc = 0
+    for r in range(restarts):
+        if r == 0 and start is not None:
+            D, c = _start_from(ev, start, n)
+        else:
+            D, c = _random_start(ev, rng, n)
+        D, c, why, ne = _Detmax(ev, n, max_excursion, fast).run(D, c)
+        n_exc += ne
+        costs.append(c)
+        designs.append(D)
+        reasons.append(why)
+        times.append(time.perf_counter() - t0)
+        if c < best_cost or best_idx is None:
+            best_idx, best_cost = D, c
+        if progress is not None:
+            progress(r + 1, restarts)
+    uniq = sorted(set(reasons))
+    return DesignResult(np.sort(best_idx), float(best_cost), criterion, "detmax",
+                        restart_costs=np.array(costs), restart_times=np.array(times),
+                        restart_designs=designs, evaluations=ev.evaluations,
+                        time=time.perf_counter() - t0,
+                        converged=f"{restarts} restarts; " + "; ".join(
+                            f"{reasons.count(u)}x {u}" for u in uniq),
+                        iterations=n_exc)
+
+
+# --------------------------------------------------------------------------------------------
+# Fedorov exchange
+# --------------------------------------------------------------------------------------------
+
+def fedorov(data, n_poses, criterion="C3", start=None, seed=0, max_iter=500, fast=True):
+    """Fedorov exchange: apply the best (in-design point <-> candidate) swap while it improves.
+
+    All n x (M - n) swaps are scored per iteration: for each in-design point i, the rank-one
+    path adds every candidate to the design without i.
+    """
+    t0 = time.perf_counter()
+    n = _check(data, n_poses)
+    ev = _Evaluator(data, criterion)
+    if start is None:
+        S, cost = _random_start(ev, np.random.default_rng(seed), n)
+    else:
+        S, cost = _start_from(ev, start, n)
+    why = f"max_iter {max_iter} reached"
+    it = 0
+    for it in range(1, max_iter + 1):
+        best = (cost, None, None)
+        for pos in range(n):
+            m, c = ev.best_addition(np.delete(S, pos), threshold=best[0], exclude=S[pos:pos + 1],
+                                    fast=fast)
+            if m is not None and _better(c, best[0]):
+                best = (c, pos, m)
+        if best[1] is None:
+            why = "no improving swap"
+            break
+        S = np.sort(np.append(np.delete(S, best[1]), best[2]))
+        cost = ev.exact(S)
+    return DesignResult(np.sort(S), float(cost), criterion, "fedorov",
+                        restart_costs=np.array([cost]), evaluations=ev.evaluations,
+                        time=time.perf_counter() - t0, converged=why, iterations=it)
+
+
+def optimize(data, n_poses, criterion="C3", restarts=200, seed=0, polish=True, progress=None,
+             max_excursion=4):
+    """Best known optimum: DETMAX restarts, then a Fedorov-exchange polish of the best design."""
+    res = detmax(data, n_poses, criterion, restarts=restarts, seed=seed,
+                 max_excursion=max_excursion, progress=progress)
+    if not polish:
+        return res
+    pol = fedorov(data, n_poses, criterion, start=res.indices)
+    improved = _better(pol.cost, res.cost)
+    best = pol if improved else res
+    return DesignResult(best.indices, best.cost, criterion, "detmax+fedorov",
+                        restart_costs=res.restart_costs, restart_times=res.restart_times,
+                        restart_designs=res.restart_designs,
+                        evaluations=res.evaluations + pol.evaluations,
+                        time=res.time + pol.time,
+                        converged=res.converged + (f"; polish improved in {pol.iterations - 1} swaps"
+                                                   if improved else "; polish: no improving swap"),
+                        iterations=res.iterations + pol.iterations)
+
+
+# --------------------------------------------------------------------------------------------
+# From optimized poses to measured ones (paper sec. 5.2)
+# --------------------------------------------------------------------------------------------
+
+def closest_subset(pool_base, targets_base):
+    """Indices into pool of the N distinct pool poses closest to the N targets (paper sec. 5.2:
+    "the eighteen end-effector poses which are the closest to the optimized ones"), by optimal
+    assignment minimizing the summed Euclidean distance. Entry i is the pose assigned to target i.
+    """
+    from scipy.optimize import linear_sum_assignment
+    from scipy.spatial.distance import cdist
+
+    pool = np.atleast_2d(np.asarray(pool_base, float))
+    targets = np.atleast_2d(np.asarray(targets_base, float))
+    if targets.shape[0] > pool.shape[0]:
+        raise InvalidInputError(
+            f"{targets.shape[0]} target poses but only {pool.shape[0]} measured poses to choose from")
+    if not (np.all(np.isfinite(pool)) and np.all(np.isfinite(targets))):
+        raise InvalidInputError("pose coordinates must be finite")
+    rows, cols = linear_sum_assignment(cdist(targets, pool))
+    out = np.empty(targets.shape[0], int)
+    out[rows] = cols
+    return out
