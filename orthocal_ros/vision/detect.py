@@ -50,22 +50,26 @@ class Detection:
     def pose_covariance_ros(self):
         """6x6 covariance in geometry_msgs/PoseWithCovariance order (x, y, z, rot x, y, z).
 
-        The rotation part is that of the small rotation w with R_est = exp([w]x) R, about the
-        camera axes: w = J_l(rvec) d_rvec, J_l the SO(3) left Jacobian (numerical here).
+        The rotation part is that of the small rotation w, about the camera axes, with
+        R_est = exp([w]x) R: w = J_l(rvec) d_rvec, J_l the left Jacobian of SO(3).
         """
         if not self.ok:
             return None
-        Jl = np.zeros((3, 3))
-        h = 1e-6
-        for k in range(3):
-            e = np.zeros(3)
-            e[k] = h
-            dR = rotation_from_rvec(self.rvec + e) @ rotation_from_rvec(self.rvec - e).T
-            Jl[:, k] = cv2.Rodrigues(dR)[0].ravel() / (2 * h)
         T = np.zeros((6, 6))
-        T[:3, 3:] = np.eye(3)          # position <- t
-        T[3:, :3] = Jl                 # rotation <- rvec
+        T[:3, 3:] = np.eye(3)                       # position <- t
+        T[3:, :3] = so3_left_jacobian(self.rvec)    # rotation <- rvec
         return T @ self.covariance @ T.T
+
+
+def so3_left_jacobian(phi):
+    """J_l(phi): exp(phi + d) = exp(J_l d) exp(phi) to first order in d."""
+    phi = np.asarray(phi, float)
+    th = float(np.linalg.norm(phi))
+    W = np.array([[0, -phi[2], phi[1]], [phi[2], 0, -phi[0]], [-phi[1], phi[0], 0]])
+    if th < 1e-6:
+        return np.eye(3) + 0.5 * W + W @ W / 6.0
+    return (np.eye(3) + (1 - np.cos(th)) / th ** 2 * W
+            + (th - np.sin(th)) / th ** 3 * (W @ W))
 
 
 def _fail(reason, **kw):
@@ -101,6 +105,12 @@ def find_corners(image, board, detector="classic"):
     return refine_corners(image, board, c.reshape(-1, 2).astype(float))
 
 
+def _min_spacing(corners, board):
+    g = corners.reshape(board.rows, board.cols, 2)
+    return float(min(np.linalg.norm(np.diff(g, axis=0), axis=-1).min(),
+                     np.linalg.norm(np.diff(g, axis=1), axis=-1).min()))
+
+
 def refine_corners(image, board, corners, upsample=UPSAMPLE):
     """cornerSubPix on the corners' bounding box upsampled `upsample` x (bicubic).
 
@@ -109,10 +119,7 @@ def refine_corners(image, board, corners, upsample=UPSAMPLE):
     is ~0.003 px. The window half-size is 0.4 x the shortest corner spacing (so the window
     stays inside the four squares around a corner), at most 15 px.
     """
-    g = corners.reshape(board.rows, board.cols, 2)
-    spacing = min(np.linalg.norm(np.diff(g, axis=0), axis=-1).min(),
-                  np.linalg.norm(np.diff(g, axis=1), axis=-1).min())
-    half = int(np.clip(np.floor(0.4 * spacing), 2, 15))
+    half = int(np.clip(np.floor(0.4 * _min_spacing(corners, board)), 2, 15))
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4 / max(upsample, 1))
     if upsample <= 1:
         return cv2.cornerSubPix(image, corners.astype(np.float32).reshape(-1, 1, 2),
@@ -205,6 +212,10 @@ def detect(image, camera, board, sigma_px=None, limits=VisibilityLimits(), detec
                      corners=corners)
     if det.t[2] <= 0:
         return _fail("board behind the camera (PnP mirror solution)", corners=corners)
+    side = _min_spacing(corners, board)
+    if side < limits.min_square_px:
+        return _fail(f"board too far: squares only {side:.1f} px (min {limits.min_square_px:g} px)",
+                     corners=corners)
     if det.reprojection_rms > limits.max_rms_px:
         return _fail(f"reprojection error too large: {det.reprojection_rms:.2f} px "
                      f"(limit {limits.max_rms_px:g} px): corners misdetected", corners=corners)

@@ -21,14 +21,15 @@ class VisibilityLimits:
 
     max_tilt_deg: angle between the board normal and the line of sight; beyond ~60 deg the
       foreshortened squares make corner detection unreliable and PnP ill-conditioned.
-    min_square_px: smallest projected square side; below ~6 px the detector loses the squares.
+    min_square_px: smallest projected square side. Measured detection rate (classic detector,
+      default render settings): 100 % from 9 px, 97 % at 8-9 px, 89 % at 7-8, 53 % at 6-7.
     border_px: the whole squared area must lie this far inside the image (the outer squares
       are needed to find the outer corners).
     max_rms_px: reprojection RMS above which a detection is called a misdetection.
     """
 
     max_tilt_deg: float = 60.0
-    min_square_px: float = 6.0
+    min_square_px: float = 8.0
     border_px: float = 2.0
     max_rms_px: float = 1.0
 
