@@ -252,3 +252,15 @@ def test_given_sigma_and_ros_covariance(cam, board):
     exact = estimate_pose(cam.project(board.object_points @ R.T + t), cam, board)
     assert np.abs(exact.t - t).max() < 1e-9 and exact.reprojection_rms < 1e-8
     assert min_square_px(cam, board, R, t) > 8
+
+
+def test_bench_script_runs(cam, board):
+    import importlib.util
+    import pathlib
+    path = pathlib.Path(__file__).resolve().parents[1] / "scripts" / "bench_vision.py"
+    spec = importlib.util.spec_from_file_location("bench_vision", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    res = bench.run(n_frames=4, seed=1, qualify_noise=False, camera=cam, board=board)
+    t = res["timing"]
+    assert t["frames"] == 4 and t["total"]["mean_ms"] > 0 and t["rate_hz_simulated_camera"] > 0

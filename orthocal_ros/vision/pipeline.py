@@ -1,5 +1,4 @@
 """The simulated camera end to end: visibility check -> render -> detect -> PnP."""
-import numpy as np
 
 from .detect import Detection, detect
 from .geometry import VisibilityLimits, visibility

@@ -28,7 +28,8 @@ takes either. YAML file (SI units; `load_noise_model` reads it)::
         x: {intercept: ..., slope: ...}
         y: {intercept: ..., slope: ...}
         z: {intercept: ..., slope: ...}
-      valid_distance_m: [d_min, d_max]   # where it was qualified
+      valid_distance_m: [d_min, d_max]   # where it was qualified (optional)
+      extrapolate: false             # false: sigma held at its end values outside that range
       qualification: {...}           # fit quality, informational
 """
 from dataclasses import dataclass, field
@@ -53,12 +54,19 @@ def c4(k):
 
 @dataclass(frozen=True)
 class QualifiedNoiseModel:
-    """sigma_axis(d) = intercepts[axis] + slopes[axis] * |X_cam|, camera axes x, y, z (SI)."""
+    """sigma_axis(d) = intercepts[axis] + slopes[axis] * d, d = |X_cam|, camera axes (SI).
+
+    valid_distance: (d_min, d_max) where the model was qualified. Unless `extrapolate`, d is
+    held inside that range (sigma keeps its value at the nearest end): a line fitted to a
+    sigma that grows faster than linearly (PnP depth: ~d^2.7) has a negative intercept, and
+    extrapolating it towards the camera would soon give sigma <= 0.
+    """
 
     intercepts: tuple = (0.0, 0.0, 0.0)
     slopes: tuple = (0.0, 0.0, 0.0)
-    valid_distance: tuple = None            # (d_min, d_max) m where it was qualified, or None
+    valid_distance: tuple = None
     source: str = ""
+    extrapolate: bool = False
 
     def __post_init__(self):
         a = require_finite("noise-model intercepts", self.intercepts).reshape(-1)
@@ -81,13 +89,15 @@ class QualifiedNoiseModel:
         a = 0.5 * (self.intercepts[0] + self.intercepts[1])
         b = 0.5 * (self.slopes[0] + self.slopes[1])
         if d_ref is None:
-            d_ref = np.mean(self.valid_distance) if self.valid_distance else 0.6
+            d_ref = float(np.mean(self.valid_distance)) if self.valid_distance else 0.6
         ratio = (self.intercepts[2] + self.slopes[2] * d_ref) / (a + b * d_ref)
         return CameraNoiseModel(a, b, float(ratio))
 
     def sigma(self, X_cam):
         """Per-axis standard deviation (..., 3) in the camera frame at board position X_cam."""
         d = np.linalg.norm(np.asarray(X_cam, float), axis=-1)[..., None]
+        if self.valid_distance is not None and not self.extrapolate:
+            d = np.clip(d, *self.valid_distance)
         s = np.asarray(self.intercepts) + np.asarray(self.slopes) * d
         if np.any(s <= 0):
             raise InvalidInputError(
@@ -126,6 +136,7 @@ class QualifiedNoiseModel:
         }
         if self.valid_distance is not None:
             out["valid_distance_m"] = list(self.valid_distance)
+            out["extrapolate"] = bool(self.extrapolate)
         if self.source:
             out["source"] = self.source
         return out
@@ -181,6 +192,7 @@ class Qualification:
                 "distance_m": [float(self.distances.min()), float(self.distances.max())],
                 "fits": {ax: f.as_dict() for ax, f in self.fits.items()},
                 "anisotropy": self.anisotropy,
+                "power_exponent": self.extra.get("power_exponent"),
                 "max_abs_bias_m": [float(v) for v in np.nanmax(np.abs(self.bias), axis=0)]}
 
     def summary(self):
@@ -193,6 +205,9 @@ class Qualification:
         a = self.anisotropy
         lines.append(f"  sigma_z / sigma_xy = {a['z_over_xy_mean']:.2f} +- {a['z_over_xy_std']:.2f}"
                      f" (range {a['z_over_xy_min']:.2f}-{a['z_over_xy_max']:.2f})")
+        p = self.extra.get("power_exponent")
+        if p:
+            lines.append("  sigma ~ d^p: p = " + ", ".join(f"{ax} {v:.2f}" for ax, v in p.items()))
         return "\n".join(lines)
 
 
@@ -258,7 +273,12 @@ def qualify(poses, min_samples=5, source="qualification"):
                                 tuple(fits[a].slope for a in AXES),
                                 (float(d.min()), float(d.max())), source)
     ratio = s[:, 2] / np.sqrt(0.5 * (s[:, 0] ** 2 + s[:, 1] ** 2))
-    return Qualification(d, k, s, se, bias, fits, ratio, model)
+    # diagnostic: exponent p of sigma ~ d^p (log-log least squares); 1 for the paper's model
+    # with zero intercept, ~1.7 (lateral) and ~2.7 (depth) for single-board PnP
+    L = np.column_stack([np.ones_like(d), np.log(d)])
+    p = {ax: float(np.linalg.lstsq(L, np.log(s[:, j]), rcond=None)[0][1])
+         for j, ax in enumerate(AXES)}
+    return Qualification(d, k, s, se, bias, fits, ratio, model, {"power_exponent": p})
 
 
 def save_noise_model(path, model, qualification=None):
@@ -296,7 +316,8 @@ def load_noise_model(path):
             ax = body["axes"]
             return QualifiedNoiseModel(tuple(float(ax[a]["intercept"]) for a in AXES),
                                        tuple(float(ax[a]["slope"]) for a in AXES),
-                                       tuple(valid) if valid else None, src)
+                                       tuple(valid) if valid else None, src,
+                                       bool(body.get("extrapolate", False)))
         if kind == "xy_depth_ratio":
             m = CameraNoiseModel(float(body["intercept"]), float(body["slope"]),
                                  float(body["depth_ratio"]))

@@ -7,14 +7,20 @@ sensor adds noise and quantizes to 8 bit.
 How: every sample is a ray. Pixel centres are undistorted once per camera
 (camera.undistortion_map, the exact inverse of the plumb_bob model that projection and PnP
 use); rays are cut with the board plane through the inverse of the plane homography
-H = [r1 r2 t] (X_cam = R [u v 0]^T + t) and the board colour at (u, v) is read. The image is
-formed on a grid OVERSAMPLE times finer than the pixels, where every sub-pixel whose footprint
-holds a colour edge (found, conservatively, from the local scale d(u,v)/d(sub-pixel)) is
-supersampled with a Hammersley set; the fine image is blurred with the PSF and area-averaged
-down to pixels. Blurring at pixel resolution instead (a sampled Gaussian on an area-sampled
-image) gives the optical image a staircase PSF whose aliasing biases cornerSubPix by ~0.025 px
-at sigma 0.8 px; on the 2x grid the remaining bias is ~0.005 px. Only the board's bounding box
-(plus the PSF's reach) is traced; the rest is the uniform background.
+H = [r1 r2 t] (X_cam = R [u v 0]^T + t) and the board colour at (u, v) is read.
+1. One ray per pixel centre gives every pixel whose footprint holds no colour edge (found,
+   conservatively, from the local scale d(u,v)/d(pixel)).
+2. Edge pixels are split into k x k sub-pixels (settings.oversample, 2). A sub-pixel crossed
+   by one edge gets its exact box coverage: the edge is a straight line in the plane of rays
+   (a homography maps lines to lines; the ray map is linearized over the pixel, < 1e-4 px).
+   Sub-pixels at junctions of two edges (the corners) take CORNER_SAMPLES Hammersley rays.
+   Checked against the closed-form pixel integral of a square-on board: < 1 grey level
+   (of 170) anywhere, 0.002 grey rms.
+3. The PSF (Gaussian) is applied on the k x finer grid, then each pixel averages its
+   sub-pixels. Blurring at pixel resolution instead (a sampled Gaussian on an area-sampled
+   image) gives a staircase PSF whose aliasing biases cornerSubPix by ~0.025 px at sigma
+   0.8 px; on the 2x grid the remaining corner bias is ~0.005 px.
+Only the board's bounding box (plus the PSF's reach) is traced; the rest is background.
 """
 from dataclasses import dataclass
 
@@ -24,7 +30,6 @@ import numpy as np
 from ..errors import InvalidInputError
 from .geometry import check_pose
 
-OVERSAMPLE = 2
 CORNER_SAMPLES = 256     # rays per sub-pixel that holds a junction of edges
 
 
