@@ -23,9 +23,10 @@ import time
 import numpy as np
 
 from orthocal_ros.configurations import configuration
-from orthocal_ros.vision import FACING, Chessboard, PinholeCamera, RenderSettings, measure, render
+from orthocal_ros.vision import FACING, Chessboard, PinholeCamera, RenderSettings, measure
 from orthocal_ros.vision.detect import estimate_pose, find_corners, order_corners
 from orthocal_ros.vision.qualify import qualify, save_noise_model
+from orthocal_ros.vision.render import render
 
 
 def _stats(ms):

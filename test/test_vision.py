@@ -12,10 +12,11 @@ import pytest
 from scipy import stats
 
 from orthocal_ros.errors import InvalidInputError
-from orthocal_ros.vision import (FACING, Chessboard, PinholeCamera, RenderSettings, detect,
-                                 estimate_pose, measure, render, render_clean, tilted,
-                                 visibility)
+from orthocal_ros.vision import (FACING, Chessboard, PinholeCamera, RenderSettings,
+                                 estimate_pose, measure, render_clean, tilted, visibility)
+from orthocal_ros.vision.detect import detect
 from orthocal_ros.vision.geometry import min_square_px, rotation_from_rvec, tilt_deg
+from orthocal_ros.vision.render import render
 
 
 @pytest.fixture(scope="module")
