@@ -150,8 +150,13 @@ def plot(q, predicted, path, settings):
 
 
 def run(n_frames=100, seed=0, plot_dir=None, qualify_noise=None, mc_distances=10, mc_frames=40,
-        camera=None, board=None, settings=None):
-    """Timings (and the noise qualification when plot_dir or qualify_noise) as a dict."""
+        camera=None, board=None, settings=None, quick=False, verbose=True):
+    """Timings (and the noise qualification when plot_dir or qualify_noise) as a dict.
+
+    quick: 20 frames, no qualification. verbose: print the table (scripts/benchmark.py).
+    """
+    if quick:
+        n_frames, qualify_noise = min(n_frames, 20), False
     cam = camera or PinholeCamera()
     board = board or Chessboard()
     settings = settings or RenderSettings()
@@ -186,7 +191,39 @@ def run(n_frames=100, seed=0, plot_dir=None, qualify_noise=None, mc_distances=10
             out["plot"] = plot(q, predicted, os.path.join(plot_dir, "vision_sigma_vs_distance.png"), settings)
             out["noise_model_yaml"] = save_noise_model(
                 os.path.join(plot_dir, "camera_noise_qualified.yaml"), q.model, q)
+    if verbose:
+        print(report(out))
     return out
+
+
+def report(res):
+    """The human-readable table of a run() result."""
+    tm = res["timing"]
+    out = [f"{tm['frames']} frames 1280x1024, d {tm['distance_m'][0]:.2f}-{tm['distance_m'][1]:.2f} m, "
+           f"{res['cpus']} CPUs, not detected: {tm['not_detected']}"]
+    for k in ("render", "detect", "pnp", "total"):
+        out.append(f"  {k:7s} mean {tm[k]['mean_ms']:6.2f} ms  p95 {tm[k]['p95_ms']:6.2f} ms")
+    out.append(f"  sustained rate: {tm['rate_hz_simulated_camera']:.1f} Hz simulated camera "
+               f"(p95 {tm['rate_hz_p95_simulated_camera']:.1f} Hz), "
+               f"{tm['rate_hz_detect_and_pnp_only']:.0f} Hz detection + PnP alone (a real camera)")
+    if "summary" in res:
+        out.append(res["summary"])
+        for row in res["qualification"]["per_distance"]:
+            s = np.array(row["sigma_m"]) * 1e6
+            out.append(f"    d {row['d_m']:.3f} m: sigma x/y/z = {s[0]:.2f} / {s[1]:.2f} / {s[2]:.2f} um"
+                       f"  (z/xy {s[2] / np.sqrt(0.5 * (s[0] ** 2 + s[1] ** 2)):.1f}); PnP covariance "
+                       + " / ".join(f"{v * 1e6:.2f}" for v in row["predicted_sigma_m"]))
+    if "workspace_check" in res:
+        out.append("  off-axis configuration-2 poses (camera-frame sigma vs the on-axis model):")
+        for row in res["workspace_check"]:
+            s, m = np.array(row["sigma_m"]) * 1e6, np.array(row["model_sigma_m"]) * 1e6
+            out.append(f"    d {row['d_m']:.3f} m, {row['off_axis_deg']:4.1f} deg off axis: "
+                       f"x/y/z {s[0]:.1f} / {s[1]:.1f} / {s[2]:.1f} um (model {m[0]:.1f} / {m[1]:.1f} / "
+                       f"{m[2]:.1f}); along line of sight {row['sigma_line_of_sight_m'] * 1e6:.1f}, "
+                       f"across {row['sigma_perpendicular_m'] * 1e6:.1f} um")
+    if "plot" in res:
+        out.append(f"  plot: {res['plot']}\n  model: {res['noise_model_yaml']}")
+    return "\n".join(out)
 
 
 def main(argv=None):
@@ -196,37 +233,13 @@ def main(argv=None):
     p.add_argument("--plot", metavar="DIR", help="also qualify the noise; PNG + YAML into DIR")
     p.add_argument("--mc-frames", type=int, default=40)
     p.add_argument("--mc-distances", type=int, default=10)
+    p.add_argument("--quick", action="store_true", help="20 frames, timing only")
     p.add_argument("--json", action="store_true", help="print the whole result as JSON")
     a = p.parse_args(argv)
-    res = run(a.frames, a.seed, a.plot, None, a.mc_distances, a.mc_frames)
+    res = run(a.frames, a.seed, a.plot, None, a.mc_distances, a.mc_frames, quick=a.quick,
+              verbose=not a.json)
     if a.json:
         print(json.dumps(res, indent=2, default=str))
-        return 0
-    tm = res["timing"]
-    print(f"{tm['frames']} frames 1280x1024, d {tm['distance_m'][0]:.2f}-{tm['distance_m'][1]:.2f} m, "
-          f"{res['cpus']} CPUs, not detected: {tm['not_detected']}")
-    for k in ("render", "detect", "pnp", "total"):
-        print(f"  {k:7s} mean {tm[k]['mean_ms']:6.2f} ms  p95 {tm[k]['p95_ms']:6.2f} ms")
-    print(f"  sustained rate: {tm['rate_hz_simulated_camera']:.1f} Hz simulated camera "
-          f"(p95 {tm['rate_hz_p95_simulated_camera']:.1f} Hz), "
-          f"{tm['rate_hz_detect_and_pnp_only']:.0f} Hz detection + PnP alone (a real camera)")
-    if "summary" in res:
-        print(res["summary"])
-        for row in res["qualification"]["per_distance"]:
-            s = np.array(row["sigma_m"]) * 1e6
-            print(f"    d {row['d_m']:.3f} m: sigma x/y/z = {s[0]:.2f} / {s[1]:.2f} / {s[2]:.2f} um"
-                  f"  (z/xy {s[2] / np.sqrt(0.5 * (s[0] ** 2 + s[1] ** 2)):.1f}); PnP covariance "
-                  + " / ".join(f"{v * 1e6:.2f}" for v in row["predicted_sigma_m"]))
-    if "workspace_check" in res:
-        print("  off-axis configuration-2 poses (camera-frame sigma vs the on-axis model):")
-        for row in res["workspace_check"]:
-            s, m = np.array(row["sigma_m"]) * 1e6, np.array(row["model_sigma_m"]) * 1e6
-            print(f"    d {row['d_m']:.3f} m, {row['off_axis_deg']:4.1f} deg off axis: "
-                  f"x/y/z {s[0]:.1f} / {s[1]:.1f} / {s[2]:.1f} um (model {m[0]:.1f} / {m[1]:.1f} / "
-                  f"{m[2]:.1f}); along line of sight {row['sigma_line_of_sight_m'] * 1e6:.1f}, "
-                  f"across {row['sigma_perpendicular_m'] * 1e6:.1f} um")
-    if "plot" in res:
-        print(f"  plot: {res['plot']}\n  model: {res['noise_model_yaml']}")
     return 0
 
 

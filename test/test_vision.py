@@ -262,6 +262,8 @@ def test_bench_script_runs(cam, board):
     spec = importlib.util.spec_from_file_location("bench_vision", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
-    res = bench.run(n_frames=4, seed=1, qualify_noise=False, camera=cam, board=board)
+    res = bench.run(n_frames=4, seed=1, qualify_noise=False, camera=cam, board=board,
+                    verbose=False)
+    assert "sustained rate" in bench.report(res)
     t = res["timing"]
     assert t["frames"] == 4 and t["total"]["mean_ms"] > 0 and t["rate_hz_simulated_camera"] > 0
