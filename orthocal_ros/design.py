@@ -38,9 +38,11 @@ class DesignResult:
     criterion: str
     method: str
     restart_costs: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    restart_times: np.ndarray = field(default_factory=lambda: np.zeros(0))  # cumulative [s]
+    restart_times: np.ndarray = field(default_factory=lambda: np.zeros(0))  # cumulative wall [s]
+    restart_cpu: np.ndarray = field(default_factory=lambda: np.zeros(0))    # cumulative CPU [s]
     restart_designs: list = field(default_factory=list)
-    evaluations: int = 0
+    evaluations: int = 0              # designs scored (by closed-form bound or exactly)
+    exact_evaluations: int = 0        # designs evaluated exactly
     time: float = 0.0
     converged: str = ""
     iterations: int = 0
@@ -137,11 +139,11 @@ def _extreme_bounds(lam, z2):
     """Closed-form bounds on the updated extremes, mu_1 <= ub1 and mu_6 >= lb6, both (c, M), from
     lam (c, 6) ascending and z2 = (V^T r)^2 laid out (c, 6, M).
 
-    Smallest: f(t) = 1 - z_1^2/t + z_2^2/(delta_2 - t) + R(t) with R increasing, so replacing R(t)
-    by R(0) gives f_q <= f, whose root in (0, delta_2) (a quadratic) is >= the true t.
-    Largest: psi(t) = z_6^2/t + z_5^2/(d_5 + t) + r(t) = 1 with r decreasing; on t <= T = |z|^2
-    (Weyl) r(t) >= r(T), so psi_q <= psi and its root is <= the true t. Both are exact when only
-    two poles carry weight; in practice they leave about one candidate to check exactly.
+    Smallest: with mu_1 = lam_1 + t, f(t) = 1 - z_1^2/t + z_2^2/(delta_2 - t) + R(t) = 0 on
+    (0, delta_2), R increasing; replacing R(t) by R(0) gives f_q <= f, whose root (a quadratic) is
+    >= the true t. Exact when only two poles carry weight; it leaves ~1 candidate in 5000 whose
+    bound beats the best exact cost. Largest: the Rayleigh quotient on v_6, lam_6 + z_6^2 (mu_6
+    enters C1-C3 only through a square root, so this looser bound prunes almost as well).
     """
     lam = lam[..., None]                                               # (c, 6, 1)
     delta = lam[:, 1:] - lam[:, :1]                                    # (c, 5, 1)
@@ -153,19 +155,7 @@ def _extreme_bounds(lam, z2):
         beta = al * d2 + a + w2
         t1 = 2.0 * a * d2 / (beta + np.sqrt(np.maximum(beta * beta - 4.0 * al * a * d2, 0.0)))
         t1 = np.minimum(np.where(t1 > 0, t1, 0.0), d2)
-        d = lam[:, -1:] - lam[:, :-1]                                  # (c, 5, 1)
-        d5 = np.maximum(d[:, -1], 0.0)
-        b, w5 = z2[:, -1], z2[:, -2]
-        T = z2.sum(1)
-        r0 = z2[:, 0] / (d[:, 0] + T)
-        for i in range(1, z2.shape[1] - 2):
-            r0 += z2[:, i] / (d[:, i] + T)
-        A = np.maximum(1.0 - r0, (b + w5) / T)
-        B = A * d5 - b - w5
-        disc = np.sqrt(B * B + 4.0 * A * b * d5)
-        t6 = np.where(B <= 0, (disc - B) / (2.0 * A), 2.0 * b * d5 / (B + disc))
-        t6 = np.fmax(t6, b)
-    return lam[:, 0] + t1, lam[:, -1] + t6
+    return lam[:, 0] + t1, lam[:, -1] + z2[:, -1]
 
 
 def _cost_from_extremes(lmin, lmax, noise_sq, criterion):
@@ -275,10 +265,11 @@ class _Evaluator:
         lb[fin] -= 1e-9 * np.abs(lb[fin])              # margin against round-off
         return lb, False
 
-    def best_addition(self, S, accept=None, threshold=np.inf, exclude=None, fast=True, batch=8):
-        """Best candidate (not in S) to add to S, and its exact cost: (m, cost), or (None, inf)
-        when none beats `threshold` or passes `accept(m)`. Scores all candidates by bound and
-        checks exactly (eigvalsh) only those whose bound could beat the best exact cost."""
+    def best_addition(self, S, accept=None, threshold=np.inf, exclude=None, fast=True):
+        """Best candidate m not in S (no replicates, nor in `exclude`) to add to S with
+        accept(m) true, and the exact cost of S + {m}: (m, cost), or (None, inf) if no candidate
+        beats `threshold`. All candidates are scored by bound; only those whose bound beats the
+        best exact cost found are evaluated exactly (eigvalsh)."""
         S = np.asarray(S, int)
         G = self.gram(S)
         noise_sq = self.nsq[S].sum()
@@ -286,36 +277,46 @@ class _Evaluator:
             score, exact = self.addition_scores(G, noise_sq, S.size)
         else:
             score, exact = self.addition_costs(G, noise_sq, S.size, fast=False), True
-        score = score.copy()
-        score[S] = np.nan                                     # no replicates
+        score[S] = np.inf
         if exclude is not None:
-            score[np.asarray(exclude, int)] = np.nan
-        known = np.full(self.M, exact)
-        free = ~np.isnan(score)
-        score = np.where(free, score, np.inf)
+            score[np.asarray(exclude, int)] = np.inf
+        known = set()
         while True:
             j = int(np.argmin(score))
             if not score[j] < threshold:
                 if np.isfinite(threshold):
                     return None, np.inf
-                # every remaining candidate gives a rank-deficient set (bound or cost inf)
-                for m in np.nonzero(free)[0]:
+                # every candidate left gives a rank-deficient set (its bound is already +inf)
+                free = np.ones(self.M, bool)
+                free[S] = False
+                if exclude is not None:
+                    free[np.asarray(exclude, int)] = False
+                for m in np.flatnonzero(free):
                     if accept is None or accept(int(m)):
                         return int(m), np.inf
                 return None, np.inf
-            if known[j]:
+            if exact and j not in known:              # closed form: confirm by eigvalsh
+                e = self.add_exact(G, noise_sq, S.size, [j])[0]
+                known.add(j)
+                if not e <= score[j] + 1e-9 * abs(score[j]):
+                    score[j] = e
+                    continue
+                score[j] = e
+            if j in known:
                 if accept is None or accept(j):
                     return j, float(score[j])
-                free[j] = False
                 score[j] = np.inf
                 continue
-            # check exactly the few smallest unchecked bounds
-            unk = np.where(known | ~free, np.inf, score)
-            k = min(batch, int(np.sum(np.isfinite(unk))))
-            cand = np.argpartition(unk, k - 1)[:k] if k < unk.size else np.arange(unk.size)
-            cand = cand[np.isfinite(unk[cand])]
-            score[cand] = self.add_exact(G, noise_sq, S.size, cand)
-            known[cand] = True
+            # exact cost of j, then of every candidate whose bound beats it
+            score[j] = self.add_exact(G, noise_sq, S.size, [j])[0]
+            known.add(j)
+            cand = np.flatnonzero(score < score[j])
+            cand = cand[[int(m) not in known for m in cand]] if known else cand
+            if cand.size > 64:
+                cand = cand[np.argpartition(score[cand], 63)[:64]]
+            if cand.size:
+                score[cand] = self.add_exact(G, noise_sq, S.size, cand)
+                known.update(cand.tolist())
 
     # fast (rank-one update) path ----------------------------------------------------------
     def addition_costs(self, G, noise_sq, n, fast=True):
@@ -417,6 +418,7 @@ def best_random(data, n_poses, criterion="C3", count=1000, seed=0):
     k = int(np.argmin(costs))
     return DesignResult(designs[k].copy(), float(costs[k]), criterion, "random",
                         restart_costs=costs, evaluations=ev.evaluations,
+                        exact_evaluations=ev.exact_evaluations,
                         time=time.perf_counter() - t0, converged=f"best of {count} random sets")
 
 
@@ -425,88 +427,73 @@ def best_random(data, n_poses, criterion="C3", count=1000, seed=0):
 # --------------------------------------------------------------------------------------------
 
 class _Detmax:
-    """One DETMAX descent (Mitchell 1974) from an N-point design, for any criterion.
+    """One DETMAX descent (Mitchell 1974) from an N-point design D, for any criterion.
 
-    An excursion of length k from the current design D (N points) goes out by k steps and comes
-    back by k steps: "up" adds the best k points one at a time (never a point already in the
-    design) and then removes the best k; "down" (only when N - k >= 6, i.e. the set stays
-    identifiable) removes k then adds k. The outbound leg is greedy. The return leg must avoid
-    the failure set F: each step takes the best move whose resulting design is not in F, and the
-    final N-point design must not be D itself. The excursion succeeds if it ends on an N-design
-    better than D: D is replaced, F emptied, k reset to 1. Otherwise every design it reached
-    (intermediate ones and its end point) joins F. After both directions fail at length k, k grows
-    by one. Stopping rule: when the excursions of length max_excursion fail, D is the result
-    (Mitchell's "excursion of maximum length fails"); `max_excursions` only guards run time.
+    An excursion of length k goes out by k steps and comes back by k steps: "up" adds the best k
+    points one at a time (never a point already in the design: no replicates), then removes the
+    best k; "down", only where N - k >= 6 keeps the set identifiable, removes k then adds k. Every
+    step takes the best move whose resulting design is not in the failure set F (the designs
+    reached by earlier failed excursions from D), and the final N-point design may not be D
+    itself. The excursion succeeds if it ends on an N-design better than D: D is replaced, F
+    emptied, k reset to 1. Otherwise all designs it reached join F. When both directions have
+    failed at length k, k grows by one. Stopping rule: the search ends when the excursions of
+    length max_excursion fail (Mitchell's rule); `max_excursions` only bounds the run time.
+    If every move from a design leads into F (tiny candidate sets), the best move is taken anyway
+    and counted in `forced`.
     """
 
     def __init__(self, ev, n, max_excursion, fast=True, max_excursions=10000, trace=None):
-        self.ev, self.n, self.kmax, self.fast = ev, n, int(max_excursion), fast
+        self.ev, self.n, self.kmax, self.fast = ev, n, max(int(max_excursion), 1), fast
         self.max_excursions = max_excursions
-        self.trace = trace              # optional list: (kind, design, in_F_before, forced)
+        self.trace = trace              # optional list of (design, was_in_F, forced) per step
         self.failures = set()
-        self.forced = 0                 # return-leg steps where every move led into F
-        self.avoid_outbound = False
-        self.down_mode = "identifiable"
-        self.down_first = False
+        self.forced = 0
 
-    def _add(self, S, avoid):
+    def _add(self, S, Dset):
         accept = None
-        if avoid and self.failures:
+        if self.failures:
             base = frozenset(S.tolist())
             accept = lambda m: base | {m} not in self.failures   # noqa: E731
-        return self.ev.best_addition(S, accept, fast=self.fast)[0]
+        m = self.ev.best_addition(S, accept, fast=self.fast)[0]
+        if m is None:
+            return self.ev.best_addition(S, fast=self.fast)[0], True
+        return m, False
 
-    def _remove(self, S, avoid, D=None):
+    def _remove(self, S, Dset):
         costs = self.ev.removal_costs(S)
-        for pos in np.argsort(costs, kind="stable"):
+        order = np.argsort(costs, kind="stable")
+        for pos in order:
             new = frozenset(np.delete(S, pos).tolist())
-            if not avoid or (new not in self.failures and new != D):
-                return int(pos)
-        return None
-
-    def _step(self, S, add, avoid, D):
-        """One move; on the return leg avoid F (and D at the end)."""
-        forced = False
-        if add:
-            m = self._add(S, avoid)
-            if m is None:
-                forced = True
-                m = self._add(S, False)
-            S = np.sort(np.append(S, m))
-        else:
-            pos = self._remove(S, avoid, D if S.size - 1 == self.n else None)
-            if pos is None:
-                forced = True
-                pos = self._remove(S, False)
-            S = np.delete(S, pos)
-        return S, forced
+            if new not in self.failures and new != Dset:
+                return int(pos), False
+        return int(order[0]), True
 
     def excursion(self, D, k, up):
-        """Run one excursion of length k from D; returns (final N-design, designs reached)."""
+        """One excursion of length k from D: (final N-design, list of designs reached)."""
         Dset = frozenset(D.tolist())
         path = []
         S = D
-        for leg, avoid in ((up, self.avoid_outbound), (not up, True)):
-            for _ in range(k if up else min(k, self.n - PARAMS_PER_CHAIN)):
-                S, forced = self._step(S, leg, avoid, Dset)
+        for add in ((True, False) if up else (False, True)):
+            for _ in range(k):
+                if add:
+                    m, forced = self._add(S, Dset)
+                    S = np.sort(np.append(S, m))
+                else:
+                    pos, forced = self._remove(S, Dset)
+                    S = np.delete(S, pos)
                 fs = frozenset(S.tolist())
                 if self.trace is not None:
-                    self.trace.append(("return" if avoid else "out", fs, fs in self.failures, forced))
+                    self.trace.append((fs, fs in self.failures, forced))
                 self.forced += forced
                 path.append(fs)
         return S, path
 
     def run(self, D, cost):
+        """Descend from D (cost its exact cost): (design, cost, stop reason, excursions run)."""
         k, n_exc = 1, 0
         while n_exc < self.max_excursions:
             improved = False
-            if self.down_mode == "capped":
-                directions = (True, False) if self.n > PARAMS_PER_CHAIN else (True,)
-                if self.down_first:
-                    directions = directions[::-1]
-            else:
-                directions = (True, False) if self.n - k >= PARAMS_PER_CHAIN else (True,)
-            for up in directions:
+            for up in ((True, False) if self.n - k >= PARAMS_PER_CHAIN else (True,)):
                 n_exc += 1
                 S, path = self.excursion(D, k, up)
                 c = self.ev.exact(S)
@@ -523,66 +510,13 @@ class _Detmax:
         return D, cost, f"stopped after {self.max_excursions} excursions", n_exc
 
 
-def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, start=None,
-           progress=None, fast=True):
-    """DETMAX with seeded random restarts; the best design over the restarts.
+def _exchange(ev, S, cost, max_iter=500, fast=True):
+    """Fedorov exchange from S: the best (in-design <-> candidate) swap while it improves.
 
-    data: criteria.PoseData (any chains); start: optional first design (indices); progress:
-    optional callable (done, total) called after each restart. fast=False scores additions by
-    plain eigvalsh (for checking the rank-one path).
+    All n x (M - n) swaps are scored per iteration: for each in-design point the bound-pruned
+    rank-one path scores adding every candidate to the design without it.
     """
-    t0 = time.perf_counter()
-    n = _check(data, n_poses)
-    restarts = max(int(restarts), 1)
-    ev = _Evaluator(data, criterion)
-    rng = np.random.default_rng(seed)
-    best_idx, best_cost = None, np.inf
-    costs, times, designs, reasons = [], [], [], []
-    n_exc = 0
-    for r in range(restarts):
-        if r == 0 and start is not None:
-            D, c = _start_from(ev, start, n)
-        else:
-            D, c = _random_start(ev, rng, n)
-        D, c, why, ne = _Detmax(ev, n, max_excursion, fast).run(D, c)
-        n_exc += ne
-        costs.append(c)
-        designs.append(D)
-        reasons.append(why)
-        times.append(time.perf_counter() - t0)
-        if c < best_cost or best_idx is None:
-            best_idx, best_cost = D, c
-        if progress is not None:
-            progress(r + 1, restarts)
-    uniq = sorted(set(reasons))
-    return DesignResult(np.sort(best_idx), float(best_cost), criterion, "detmax",
-                        restart_costs=np.array(costs), restart_times=np.array(times),
-                        restart_designs=designs, evaluations=ev.evaluations,
-                        time=time.perf_counter() - t0,
-                        converged=f"{restarts} restarts; " + "; ".join(
-                            f"{reasons.count(u)}x {u}" for u in uniq),
-                        iterations=n_exc)
-
-
-# --------------------------------------------------------------------------------------------
-# Fedorov exchange
-# --------------------------------------------------------------------------------------------
-
-def fedorov(data, n_poses, criterion="C3", start=None, seed=0, max_iter=500, fast=True):
-    """Fedorov exchange: apply the best (in-design point <-> candidate) swap while it improves.
-
-    All n x (M - n) swaps are scored per iteration: for each in-design point i, the rank-one
-    path adds every candidate to the design without i.
-    """
-    t0 = time.perf_counter()
-    n = _check(data, n_poses)
-    ev = _Evaluator(data, criterion)
-    if start is None:
-        S, cost = _random_start(ev, np.random.default_rng(seed), n)
-    else:
-        S, cost = _start_from(ev, start, n)
-    why = f"max_iter {max_iter} reached"
-    it = 0
+    n = S.size
     for it in range(1, max_iter + 1):
         best = (cost, None, None)
         for pos in range(n):
@@ -591,33 +525,143 @@ def fedorov(data, n_poses, criterion="C3", start=None, seed=0, max_iter=500, fas
             if m is not None and _better(c, best[0]):
                 best = (c, pos, m)
         if best[1] is None:
-            why = "no improving swap"
-            break
+            return S, cost, "no improving swap", it
         S = np.sort(np.append(np.delete(S, best[1]), best[2]))
         cost = ev.exact(S)
+    return S, cost, f"max_iter {max_iter} reached", max_iter
+
+
+def _perturb(ev, rng, D, q, tries=100):
+    """D with 1..q of its points replaced by random other candidates (finite cost)."""
+    for _ in range(tries):
+        j = int(rng.integers(1, min(q, D.size) + 1))
+        P = D.copy()
+        pool = np.setdiff1d(np.arange(ev.M), D)
+        P[rng.choice(D.size, j, replace=False)] = rng.choice(pool, j, replace=False)
+        P = np.sort(P)
+        c = ev.exact(P)
+        if np.isfinite(c):
+            return P, c
+    return _random_start(ev, rng, D.size)
+
+
+def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, start=None,
+           progress=None, polish=False, perturb=0, target=None, time_limit=None, fast=True):
+    """DETMAX with seeded restarts; the best design over the restarts.
+
+    data: criteria.PoseData (any chains); criterion: any of criteria.CRITERIA; start: optional
+    first design (indices); progress: optional callable (done, total) after each restart.
+    polish: follow each restart's DETMAX descent by a Fedorov exchange. perturb: 0 for
+    independent random restarts; q > 0 for iterated local search, every restart after the first
+    starting from the best design so far with 1..q of its points replaced at random.
+    target: stop once the best cost is <= target; time_limit: stop starting restarts after that
+    many seconds (wall). fast=False scores additions by plain eigvalsh (to check the fast path).
+    """
+    t0, c0 = time.perf_counter(), time.process_time()
+    n = _check(data, n_poses)
+    restarts = max(int(restarts), 1)
+    ev = _Evaluator(data, criterion)
+    rng = np.random.default_rng(seed)
+    best_idx, best_cost = None, np.inf
+    costs, times, cpu, designs, reasons = [], [], [], [], []
+    n_exc = 0
+    stop = None
+    for r in range(restarts):
+        if r == 0 and start is not None:
+            D, c = _start_from(ev, start, n)
+        elif perturb and best_idx is not None:
+            D, c = _perturb(ev, rng, best_idx, int(perturb))
+        else:
+            D, c = _random_start(ev, rng, n)
+        D, c, why, ne = _Detmax(ev, n, max_excursion, fast).run(D, c)
+        n_exc += ne
+        if polish:
+            D, c, _, _ = _exchange(ev, D, c, fast=fast)
+        costs.append(c)
+        designs.append(D)
+        reasons.append(why)
+        times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+        if best_idx is None or c < best_cost:
+            best_idx, best_cost = D, c
+        if progress is not None:
+            progress(r + 1, restarts)
+        if target is not None and best_cost <= target:
+            stop = f"target {target:.6g} reached after {r + 1} restarts"
+            break
+        if time_limit is not None and times[-1] >= time_limit:
+            stop = f"time limit {time_limit:g} s reached after {r + 1} restarts"
+            break
+    uniq = sorted(set(reasons))
+    summary = f"{len(costs)} restarts; " + "; ".join(f"{reasons.count(u)}x {u}" for u in uniq)
+    return DesignResult(np.sort(best_idx), float(best_cost), criterion,
+                        "detmax" + ("+fedorov" if polish else "") + (" (iterated)" if perturb else ""),
+                        restart_costs=np.array(costs), restart_times=np.array(times),
+                        restart_cpu=np.array(cpu), restart_designs=designs,
+                        evaluations=ev.evaluations, exact_evaluations=ev.exact_evaluations,
+                        time=time.perf_counter() - t0,
+                        converged=summary + (f"; {stop}" if stop else ""), iterations=n_exc)
+
+
+# --------------------------------------------------------------------------------------------
+# Fedorov exchange
+# --------------------------------------------------------------------------------------------
+
+def fedorov(data, n_poses, criterion="C3", start=None, seed=0, max_iter=500, fast=True):
+    """Fedorov exchange: apply the best (in-design point <-> candidate) swap while it improves."""
+    t0 = time.perf_counter()
+    n = _check(data, n_poses)
+    ev = _Evaluator(data, criterion)
+    if start is None:
+        S, cost = _random_start(ev, np.random.default_rng(seed), n)
+    else:
+        S, cost = _start_from(ev, start, n)
+    S, cost, why, it = _exchange(ev, S, cost, max_iter, fast)
     return DesignResult(np.sort(S), float(cost), criterion, "fedorov",
                         restart_costs=np.array([cost]), evaluations=ev.evaluations,
+                        exact_evaluations=ev.exact_evaluations,
                         time=time.perf_counter() - t0, converged=why, iterations=it)
 
 
 def optimize(data, n_poses, criterion="C3", restarts=200, seed=0, polish=True, progress=None,
-             max_excursion=4):
-    """Best known optimum: DETMAX restarts, then a Fedorov-exchange polish of the best design."""
+             max_excursion=4, rounds=0, perturb=3):
+    """Best known optimum: DETMAX random restarts, then a Fedorov-exchange polish of the best.
+
+    rounds > 0 adds that many iterated-local-search rounds from the polished best (perturb 1..
+    `perturb` points, DETMAX + exchange, keep if better): on rugged landscapes (7 poses in
+    configuration 2) they find markedly better sets than more random restarts do.
+    """
+    t0 = time.perf_counter()
     res = detmax(data, n_poses, criterion, restarts=restarts, seed=seed,
                  max_excursion=max_excursion, progress=progress)
-    if not polish:
-        return res
-    pol = fedorov(data, n_poses, criterion, start=res.indices)
-    improved = _better(pol.cost, res.cost)
-    best = pol if improved else res
-    return DesignResult(best.indices, best.cost, criterion, "detmax+fedorov",
+    best, notes = res, [res.converged]
+    evals, exact_evals, iters = res.evaluations, res.exact_evaluations, res.iterations
+    if polish:
+        pol = fedorov(data, n_poses, criterion, start=res.indices)
+        evals += pol.evaluations
+        exact_evals += pol.exact_evaluations
+        if _better(pol.cost, best.cost):
+            best = pol
+            notes.append(f"polish improved in {pol.iterations - 1} swaps")
+        else:
+            notes.append("polish: no improving swap")
+    if rounds > 0:
+        ils = detmax(data, n_poses, criterion, restarts=int(rounds) + 1,
+                     seed=np.random.SeedSequence([int(seed), 1]), max_excursion=max_excursion,
+                     start=best.indices, polish=True, perturb=perturb)
+        evals += ils.evaluations
+        exact_evals += ils.exact_evaluations
+        iters += ils.iterations
+        if _better(ils.cost, best.cost):
+            best = ils
+        notes.append(f"{rounds} iterated rounds: {ils.cost:.6g}")
+    return DesignResult(np.sort(best.indices), float(best.cost), criterion,
+                        "detmax+fedorov" + (" (+iterated)" if rounds > 0 else ""),
                         restart_costs=res.restart_costs, restart_times=res.restart_times,
-                        restart_designs=res.restart_designs,
-                        evaluations=res.evaluations + pol.evaluations,
-                        time=res.time + pol.time,
-                        converged=res.converged + (f"; polish improved in {pol.iterations - 1} swaps"
-                                                   if improved else "; polish: no improving swap"),
-                        iterations=res.iterations + pol.iterations)
+                        restart_cpu=res.restart_cpu, restart_designs=res.restart_designs,
+                        evaluations=evals, exact_evaluations=exact_evals,
+                        time=time.perf_counter() - t0, converged="; ".join(notes),
+                        iterations=iters)
 
 
 # --------------------------------------------------------------------------------------------

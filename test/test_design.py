@@ -1,0 +1,232 @@
+"""DETMAX, Fedorov exchange and the rank-one fast path (design.py). Fast: no ROS, a few seconds."""
+import itertools
+
+import numpy as np
+import pytest
+
+from orthocal_ros import criteria, design
+from orthocal_ros.configurations import configuration_1, configuration_2
+from orthocal_ros.errors import DegeneratePoseSetError, InvalidInputError
+
+
+@pytest.fixture(scope="module")
+def cfg1():
+    return configuration_1()
+
+
+@pytest.fixture(scope="module")
+def data1(cfg1):
+    return criteria.pose_data(cfg1.model, cfg1.candidates_base, cfg1.camera_noise,
+                              cfg1.encoder_noise, chains=(0,))
+
+
+@pytest.fixture(scope="module")
+def data1_3(cfg1):
+    return criteria.pose_data(cfg1.model, cfg1.candidates_base, cfg1.camera_noise,
+                              cfg1.encoder_noise, chains=(0, 1, 2))
+
+
+@pytest.fixture(scope="module")
+def data2():
+    cfg = configuration_2()
+    return criteria.pose_data(cfg.model, cfg.candidates_base, cfg.camera_noise,
+                              cfg.encoder_noise, chains=(0,))
+
+
+# ------------------------------------------------------------------ optimization quality
+
+@pytest.mark.parametrize("criterion", ["C2", "C3", "D"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_detmax_never_worse_than_best_of_1000_random(data1, criterion, seed):
+    res = design.detmax(data1, 7, criterion, restarts=3, seed=seed)
+    rnd = design.best_random(data1, 7, criterion, count=1000, seed=100 + seed)
+    assert res.cost <= rnd.cost
+    assert res.cost == pytest.approx(criteria.evaluate(data1, res.indices, criterion), rel=1e-12)
+
+
+def test_detmax_agrees_with_fedorov_on_D(data1):
+    dm = design.detmax(data1, 7, "D", restarts=5, seed=0, max_excursion=8)
+    fed = [design.fedorov(data1, 7, "D", seed=s) for s in range(5)]
+    best = min(fed, key=lambda r: r.cost)
+    assert (set(dm.indices) == set(best.indices)
+            or abs(dm.cost - best.cost) <= 1e-6 * abs(best.cost))
+    # and DETMAX's design is a fixed point of the exchange
+    pol = design.fedorov(data1, 7, "D", start=dm.indices)
+    assert pol.cost == pytest.approx(dm.cost, rel=1e-9, abs=1e-12)
+
+
+def test_optimize_polish_not_worse(data1):
+    dm = design.detmax(data1, 7, "C3", restarts=4, seed=5)
+    opt = design.optimize(data1, 7, "C3", restarts=4, seed=5)
+    assert opt.cost <= dm.cost
+    assert opt.method == "detmax+fedorov"
+
+
+# ------------------------------------------------------------------ fast path == eigvalsh
+
+@pytest.mark.parametrize("chains", [(0,), (0, 1, 2)])
+def test_rank_one_path_equals_eigvalsh(cfg1, chains):
+    data = criteria.pose_data(cfg1.model, cfg1.candidates_base, cfg1.camera_noise,
+                              cfg1.encoder_noise, chains=chains)
+    rng = np.random.default_rng(3)
+    cond = design._Evaluator(data, "C1")
+    for crit in criteria.CRITERIA:
+        ev = design._Evaluator(data, crit)
+        for n in (6, 7, 12):
+            S, _ = design._random_start(ev, rng, n)              # full rank, as in DETMAX
+            G, ns = ev.gram(S), ev.nsq[S].sum()
+            fast = ev.addition_costs(G, ns, n, fast=True)
+            slow = ev.addition_costs(G, ns, n, fast=False)
+            fin = np.isfinite(slow)
+            assert np.array_equal(np.isfinite(fast), fin), crit
+            # eigvalsh itself resolves lambda_min only to ~1e-16 lambda_max: compare tightly
+            # where the augmented set is well conditioned (sigma_max/sigma_min < 1e3)
+            well = fin & (cond.addition_costs(G, ns, n, fast=False) < 1e3)
+            np.testing.assert_allclose(fast[well], slow[well], rtol=1e-8, err_msg=crit)
+            np.testing.assert_allclose(fast[fin], slow[fin], rtol=1e-4, err_msg=crit)
+            # the closed-form scores: lower bounds (extreme-eigenvalue criteria) or exact
+            score, exact = ev.addition_scores(G, ns, n)
+            if exact:
+                np.testing.assert_allclose(score[well], slow[well], rtol=1e-8, err_msg=crit)
+            else:
+                assert np.all(score[fin] <= slow[fin] + 1e-12 * np.abs(slow[fin])), crit
+            # best_addition = brute-force argmin (no replicates), with the eigvalsh cost
+            brute = slow.copy()
+            brute[S] = np.inf
+            m, c = ev.best_addition(S)
+            assert m not in S
+            assert c == pytest.approx(brute.min(), rel=1e-10), crit
+
+
+def test_secular_roots_match_eigvalsh():
+    rng = np.random.default_rng(0)
+    A = rng.standard_normal((3, 6, 6))
+    G = A @ np.swapaxes(A, 1, 2)
+    G[2] = np.diag([1e-9, 1e-9, 0.5, 0.5, 2.0, 2.0])           # repeated eigenvalues
+    lam, V = np.linalg.eigh(G)
+    r = rng.standard_normal((3, 500, 6))
+    r[2, :10, 0] = 0.0                                          # z_1 = 0 cases
+    z2 = np.matmul(r, V) ** 2
+    ref = np.linalg.eigvalsh(G[:, None] + r[..., :, None] * r[..., None, :])
+    np.testing.assert_allclose(design._smallest_root(lam, z2), ref[..., 0], rtol=1e-9, atol=1e-13)
+    np.testing.assert_allclose(design._largest_root(lam, z2), ref[..., -1], rtol=1e-11)
+    ub1, lb6 = design._extreme_bounds(lam, np.swapaxes(z2, 1, 2).copy())
+    assert np.all(ub1 >= ref[..., 0] - 1e-13 * ref[..., -1])
+    assert np.all(lb6 <= ref[..., -1] * (1 + 1e-12))
+
+
+# ------------------------------------------------------------------ invariants
+
+def test_no_replicates_and_sorted(data1, data1_3):
+    for data, n in ((data1, 7), (data1_3, 18)):
+        for res in (design.detmax(data, n, "C3", restarts=2, seed=1),
+                    design.fedorov(data, n, "C3", seed=1)):
+            assert res.indices.size == n
+            assert np.unique(res.indices).size == n
+            assert np.all(np.diff(res.indices) > 0)
+
+
+def test_reproducible_from_seed(data1):
+    a = design.detmax(data1, 7, "C3", restarts=3, seed=11)
+    b = design.detmax(data1, 7, "C3", restarts=3, seed=11)
+    assert np.array_equal(a.indices, b.indices)
+    np.testing.assert_array_equal(a.restart_costs, b.restart_costs)
+    assert np.array_equal(design.random_designs(100, 7, 5, seed=2),
+                          design.random_designs(100, 7, 5, seed=2))
+
+
+def test_progress_called_once_per_restart(data1):
+    calls = []
+    design.detmax(data1, 7, "C2", restarts=3, seed=0, progress=lambda d, t: calls.append((d, t)))
+    assert calls == [(1, 3), (2, 3), (3, 3)]
+
+
+def test_too_few_poses_raise(data1):
+    for fn in (design.detmax, design.fedorov, design.optimize, design.best_random):
+        with pytest.raises(DegeneratePoseSetError):
+            fn(data1, 5, "C3")
+    with pytest.raises(InvalidInputError):
+        design.detmax(data1, 7, "C9")
+
+
+def test_rank_deficient_start_raises(data1):
+    same_line = np.arange(7)             # seven points on one grid line: rank deficient
+    assert not np.isfinite(criteria.evaluate(data1, same_line, "C3"))
+    with pytest.raises(DegeneratePoseSetError):
+        design.detmax(data1, 7, "C3", restarts=1, start=same_line)
+
+
+# ------------------------------------------------------------------ failure set
+
+def test_excursions_never_return_to_a_failed_design(data1):
+    ev = design._Evaluator(data1, "C3")
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        D, c = design._random_start(ev, rng, 7)
+        trace = []
+        dm = design._Detmax(ev, 7, 4, trace=trace)
+        dm.run(D, c)
+        assert len(trace) > 10
+        assert not any(in_f and not forced for _, in_f, forced in trace)
+        assert all(len(fs) in range(7 - 1, 7 + 5) for fs, _, _ in trace)
+        assert dm.failures                                  # the last excursions failed
+
+
+def test_failure_set_diverts_the_excursion(data1):
+    ev = design._Evaluator(data1, "C3")
+    D, c = design._random_start(ev, np.random.default_rng(8), 7)
+    dm = design._Detmax(ev, 7, 2)
+    S1, path1 = dm.excursion(D, 1, True)
+    assert frozenset(S1.tolist()) != frozenset(D.tolist())   # never straight back to D
+    dm.failures.update(path1)                                # as after a failed excursion
+    S2, path2 = dm.excursion(D, 1, True)
+    assert not set(path2) & set(path1)                       # a different way out and back
+    # an up excursion of length 2 then avoids everything reached so far
+    dm.failures.update(path2)
+    S3, path3 = dm.excursion(D, 2, True)
+    assert not set(path3) & (set(path1) | set(path2))
+    assert len(path3) == 4 and len(path3[1]) == 9
+
+
+# ------------------------------------------------------------------ multi-chain designs
+
+def test_three_chain_18_pose_design(data1_3):
+    res = design.detmax(data1_3, 18, "C3", restarts=2, seed=0)
+    rnd = design.best_random(data1_3, 18, "C3", count=300, seed=0)
+    assert np.isfinite(res.cost) and res.cost <= rnd.cost
+    per = criteria.per_chain_report(data1_3, res.indices, "C3")
+    assert set(per) == {0, 1, 2} and all(np.isfinite(v) for v in per.values())
+
+
+# ------------------------------------------------------------------ closest_subset
+
+def test_closest_subset_distinct_and_optimal():
+    rng = np.random.default_rng(1)
+    pool = rng.uniform(-0.1, 0.1, (8, 3))
+    targets = rng.uniform(-0.1, 0.1, (4, 3))
+    idx = design.closest_subset(pool, targets)
+    assert np.unique(idx).size == 4
+    dist = np.linalg.norm(targets[:, None] - pool[None], axis=-1)
+    total = dist[np.arange(4), idx].sum()
+    brute = min(dist[np.arange(4), list(p)].sum() for p in itertools.permutations(range(8), 4))
+    assert total == pytest.approx(brute, rel=1e-12)
+
+
+def test_closest_subset_exact_hits_and_errors(cfg1):
+    pool = cfg1.candidates_base
+    pick = np.array([5, 500, 77, 1200])
+    assert np.array_equal(design.closest_subset(pool, pool[pick] + 1e-5), pick)
+    # two targets nearest the same pose still get distinct poses
+    idx = design.closest_subset(pool, np.repeat(pool[[10]], 2, axis=0))
+    assert np.unique(idx).size == 2
+    with pytest.raises(InvalidInputError):
+        design.closest_subset(pool[:3], pool[:4])
+
+
+def test_config2_fast_path_on_large_candidate_set(data2):
+    ev = design._Evaluator(data2, "C3")
+    S = np.random.default_rng(0).choice(data2.size, 7, replace=False)
+    m, c = ev.best_addition(S)
+    slow = ev.addition_costs(ev.gram(S), ev.nsq[S].sum(), 7, fast=False)
+    slow[S] = np.inf
+    assert c == pytest.approx(slow.min(), rel=1e-10)
