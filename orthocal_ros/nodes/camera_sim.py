@@ -1,33 +1,163 @@
 """camera_sim: the simulated camera looking at the board on the end effector.
 
 Subscribes `sim/true_pose` (the only node allowed to); publishes `board_pose`
-(PoseWithCovarianceStamped, frame `camera`) at `rate_hz`, stamped with the stamp of the true
-pose it measured (the exposure time: joint_states carries the same stamp). Position noise: the
-configuration's anisotropic, distance-dependent CameraNoiseModel; covariance position block
-= CameraNoiseModel.covariance at the board (camera frame, m^2); orientation block =
-orientation_sigma^2 I (rad^2, rotation vector about the camera axes), off-diagonal blocks 0.
+(PoseWithCovarianceStamped, frame `camera`), stamped with the stamp of the true pose it
+measured (the exposure time: joint_states carries the same stamp). Two modes (`mode`):
 
-Parameters: configuration (1 or 2), rate_hz (30), seed (camera noise), orientation_sigma (rad).
+model (default): at `rate_hz`. Position noise: the configuration's anisotropic,
+  distance-dependent CameraNoiseModel; covariance position block = CameraNoiseModel.covariance
+  at the board (camera frame, m^2); orientation block = orientation_sigma^2 I (rad^2, rotation
+  vector about the camera axes), off-diagonal blocks 0.
+
+vision: at `vision_rate_hz` (default 15 Hz: render + detect + PnP take ~27 ms per 1280 x 1024
+  frame on this machine, so 15 Hz uses ~40 % of one core and leaves room for the other nodes;
+  30 Hz would not be sustained). Per frame: the board (vision.Chessboard, 9 x 6 inner corners,
+  15 mm squares) is placed at the true position, mounted with a fixed rotation
+  (`board_mounting: fixed` = vision.geometry.FACING, board square to the optical axis -- the
+  Orthoglide only translates, so that is how a rigidly mounted board is seen everywhere) or
+  turned to face the camera centre (`line_of_sight`, vision.geometry.facing_line_of_sight);
+  rendered with blur (`blur_sigma_px`) and pixel noise (`pixel_noise`, grey levels), corners
+  detected and the pose solved by PnP (vision.pipeline.measure). board_pose = that estimate,
+  covariance = Detection.pose_covariance_ros() (first-order PnP covariance, rotation about the
+  camera axes). A board that cannot be measured (out of view, too oblique, too far, corners
+  not found) gives NO board_pose -- never a guessed pose -- and a `camera_status` WARN with
+  the reason. camera_status (DiagnosticStatus, latched) is published when the state changes
+  and at most once a second otherwise.
+  `image_raw` (sensor_msgs/Image, mono8, same stamp) is published for every
+  `image_every`-th measured frame, downscaled by `image_downscale` (INTER_AREA), so that
+  bags stay small (defaults 10 and 4: 320 x 256 px, 82 kB, at 1.5 Hz); `camera_info`
+  (sensor_msgs/CameraInfo, latched) goes with each image, binning_x = binning_y =
+  image_downscale (the ROS convention for a binned image of the calibrated sensor), and once
+  at start-up. publish_images:=false publishes neither image nor per-image camera_info.
+  Intrinsics (fx, fy, cx, cy, width, height in px) and plumb_bob distortion
+  ([k1, k2, p1, p2, k3]) are parameters (defaults: vision.PinholeCamera).
+
+Parameters: mode, configuration (1 or 2), rate_hz (30), seed (camera noise), orientation_sigma
+(rad); vision mode: vision_rate_hz, board_mounting, blur_sigma_px, pixel_noise, fx, fy, cx, cy,
+width, height, distortion, image_every, image_downscale, publish_images. Changing intrinsics or
+mode at run time rebuilds the camera (the undistortion map takes ~0.3 s).
 """
+import array
 import math
+import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, Image
 
 from msg_bridge import convert
 from orthocal_ros.configurations import configuration
 from orthocal_ros.errors import OrthocalError
+from orthocal_ros.model.orthoglide import Orthoglide
+from orthocal_ros.vision import PinholeCamera as _PinholeCamera
+from orthocal_ros.vision import RenderSettings as _RenderSettings
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
-from .simcore import ORIENTATION_SIGMA, CameraSim
+from .simcore import ORIENTATION_SIGMA, CameraSim, rotation_to_quaternion
+
+_C, _R = _PinholeCamera(), _RenderSettings()      # defaults of the vision parameters
+
+MODES = ("model", "vision")
+MOUNTINGS = ("fixed", "line_of_sight")
+STATUS_NAME = "orthocal/camera_sim"
+VISION_RATE_HZ = 15.0
 
 PARAMS = {
+    "mode": ("model", "model: noise-model measurements; vision: render -> detect -> PnP"),
     "configuration": (1, "measurement configuration (1 or 2): the camera noise model"),
-    "rate_hz": (30.0, "board_pose rate [Hz]"),
+    "rate_hz": (30.0, "board_pose rate in model mode [Hz]"),
     "seed": (0, "seed of the camera noise"),
     "orientation_sigma": (float(ORIENTATION_SIGMA), "board orientation noise, 1 sigma [rad]"),
+    "vision_rate_hz": (VISION_RATE_HZ, "frame rate in vision mode [Hz] (~27 ms per frame)"),
+    "board_mounting": ("fixed", "board rotation: fixed (square to the optical axis) or "
+                                "line_of_sight (facing the camera centre)"),
+    "blur_sigma_px": (float(_R.blur_sigma_px), "Gaussian lens blur, 1 sigma [px]"),
+    "pixel_noise": (float(_R.noise_sigma), "sensor noise, 1 sigma [grey levels of 255]"),
+    "fx": (float(_C.fx), "focal length x [px]"),
+    "fy": (float(_C.fy), "focal length y [px]"),
+    "cx": (float(_C.cx), "principal point x [px]"),
+    "cy": (float(_C.cy), "principal point y [px]"),
+    "width": (int(_C.width), "image width [px]"),
+    "height": (int(_C.height), "image height [px]"),
+    "distortion": ([float(v) for v in _C.dist], "plumb_bob distortion [k1, k2, p1, p2, k3]"),
+    "image_every": (10, "publish image_raw for every n-th measured frame (>= 1)"),
+    "image_downscale": (4, "image_raw downscale factor (integer >= 1; binning in camera_info)"),
+    "publish_images": (True, "publish image_raw and camera_info in vision mode"),
 }
+VISION_KEYS = ("fx", "fy", "cx", "cy", "width", "height", "distortion", "blur_sigma_px",
+               "pixel_noise", "board_mounting", "mode", "seed")
+
+
+def _positive(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+
+
+def camera_from_params(p):
+    """vision.PinholeCamera of the node's intrinsics parameters (raises on bad values)."""
+    from orthocal_ros.vision import PinholeCamera
+    d = list(p["distortion"])
+    if len(d) != 5:
+        raise ValueError(f"distortion must be [k1, k2, p1, p2, k3], got {len(d)} values")
+    return PinholeCamera(fx=float(p["fx"]), fy=float(p["fy"]), cx=float(p["cx"]),
+                         cy=float(p["cy"]), width=int(p["width"]), height=int(p["height"]),
+                         k1=d[0], k2=d[1], p1=d[2], p2=d[3], k3=d[4])
+
+
+def camera_info_msg(info, stamp_ns, binning=1):
+    """sensor_msgs/CameraInfo from PinholeCamera.to_camera_info()'s dict."""
+    m = CameraInfo()
+    m.header.stamp = convert.ns_to_time(stamp_ns)
+    m.header.frame_id = info["header"]["frame_id"]
+    m.height, m.width = int(info["height"]), int(info["width"])
+    m.distortion_model = info["distortion_model"]
+    m.d = [float(v) for v in info["d"]]
+    m.k = [float(v) for v in info["k"]]
+    m.r = [float(v) for v in info["r"]]
+    m.p = [float(v) for v in info["p"]]
+    b = int(binning) if binning > 1 else 0        # 0 and 1 both mean "no binning"
+    m.binning_x = m.binning_y = b
+    return m
+
+
+def image_msg(img, stamp_ns, frame_id=convert.FRAME_CAMERA):
+    """sensor_msgs/Image mono8 of a (rows, cols) uint8 array."""
+    img = np.ascontiguousarray(img, dtype=np.uint8)
+    m = Image()
+    m.header.stamp = convert.ns_to_time(stamp_ns)
+    m.header.frame_id = frame_id
+    m.height, m.width = int(img.shape[0]), int(img.shape[1])
+    m.encoding = "mono8"
+    m.is_bigendian = 0
+    m.step = int(img.shape[1])
+    m.data = array.array("B", img.tobytes())
+    return m
+
+
+class VisionCamera:
+    """ROS-free part of vision mode: true position (base) -> (Detection, image or None)."""
+
+    def __init__(self, p, nominal=None):
+        from orthocal_ros.vision import Chessboard, RenderSettings
+        self.camera = camera_from_params(p)
+        self.board = Chessboard()
+        self.settings = RenderSettings(blur_sigma_px=float(p["blur_sigma_px"]),
+                                       noise_sigma=float(p["pixel_noise"]))
+        self.mounting = p["board_mounting"]
+        self.nominal = Orthoglide.nominal() if nominal is None else nominal
+        self.rng = np.random.default_rng([int(p["seed"]), 3])
+        self.camera.undistortion_map             # build once now, not on the first frame
+
+    def rotation(self, X_cam):
+        from orthocal_ros.vision import FACING, facing_line_of_sight
+        return FACING if self.mounting == "fixed" else facing_line_of_sight(X_cam)
+
+    def measure(self, X_base_true):
+        from orthocal_ros.vision import measure
+        X_cam = self.nominal.base_to_camera(np.asarray(X_base_true, float))
+        return measure(self.camera, self.board, self.rotation(X_cam), X_cam, self.rng,
+                       self.settings, return_image=True)
 
 
 class CameraSimNode(Node):
@@ -37,43 +167,87 @@ class CameraSimNode(Node):
         why = self._check(p)
         if why:
             raise ValueError(why)
-        self._build(p)
+        self.vision = None
         self.latest = None
         self.last_sent = None
+        self.frames = self.detected = 0
+        self.last_status = (None, 0.0)            # (reason or "", monotonic time)
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "board_pose",
                                          TOPICS["board_pose"][1])
+        self.pub_image = self.create_publisher(Image, "image_raw", TOPICS["image_raw"][1])
+        self.pub_info = self.create_publisher(CameraInfo, "camera_info", TOPICS["camera_info"][1])
+        self.pub_status = self.create_publisher(DiagnosticStatus, "camera_status",
+                                                TOPICS["camera_status"][1])
+        self._build(p)
         self.create_subscription(PoseStamped, "sim/true_pose", self._on_true,
                                  TOPICS["sim/true_pose"][1])
-        self.timer = self.create_timer(1.0 / p["rate_hz"], self._tick)
+        self.timer = self.create_timer(1.0 / self._rate(p), self._tick)
         validating_callback(self, lambda new: self._check(merged(self, PARAMS, new)))
         self.add_post_set_parameters_callback(self._apply)
 
     @staticmethod
+    def _rate(p):
+        return p["vision_rate_hz"] if p["mode"] == "vision" else p["rate_hz"]
+
+    @staticmethod
     def _check(p):
+        if p["mode"] not in MODES:
+            return f"mode must be one of {', '.join(MODES)}, not {p['mode']!r}"
         if p["configuration"] not in (1, 2):
             return f"configuration must be 1 or 2, not {p['configuration']!r}"
-        if not (isinstance(p["rate_hz"], (int, float)) and math.isfinite(p["rate_hz"])
-                and p["rate_hz"] > 0):
-            return f"rate_hz must be a positive number, not {p['rate_hz']!r}"
+        for k in ("rate_hz", "vision_rate_hz"):
+            if not _positive(p[k]):
+                return f"{k} must be a positive number, not {p[k]!r}"
         if not isinstance(p["seed"], int) or p["seed"] < 0:
             return f"seed must be an integer >= 0, not {p['seed']!r}"
         if not (math.isfinite(p["orientation_sigma"]) and p["orientation_sigma"] >= 0):
             return "orientation_sigma must be a number >= 0"
+        if p["board_mounting"] not in MOUNTINGS:
+            return f"board_mounting must be one of {', '.join(MOUNTINGS)}, not {p['board_mounting']!r}"
+        for k in ("blur_sigma_px", "pixel_noise"):
+            if not (isinstance(p[k], (int, float)) and math.isfinite(p[k]) and p[k] >= 0):
+                return f"{k} must be a number >= 0, not {p[k]!r}"
+        for k in ("image_every", "image_downscale"):
+            if not isinstance(p[k], int) or isinstance(p[k], bool) or p[k] < 1:
+                return f"{k} must be an integer >= 1, not {p[k]!r}"
+        if not isinstance(p["publish_images"], bool):
+            return "publish_images must be true or false"
+        try:
+            camera_from_params(p)
+        except (OrthocalError, ValueError, TypeError) as err:
+            return f"bad camera intrinsics: {err}"
         return None
 
-    def _build(self, p):
+    def _build(self, p, rebuild_vision=True):
         cfg = configuration(str(p["configuration"]))
         self.camera = CameraSim(cfg.camera_noise, p["seed"], p["orientation_sigma"])
-        self.get_logger().info(f"camera: configuration {cfg.name} ({cfg.description}), "
-                               f"{p['rate_hz']:g} Hz, seed {p['seed']}")
+        self.p = p
+        if p["mode"] == "vision":
+            if rebuild_vision or self.vision is None:
+                self.vision = VisionCamera(p, self.camera.nominal)
+                self.info = self.vision.camera.to_camera_info(convert.FRAME_CAMERA)
+                self._publish_info(self.get_clock().now().nanoseconds, 1)
+            self.get_logger().info(
+                f"camera: vision mode, {self.vision.camera.width}x{self.vision.camera.height} px, "
+                f"fx {self.vision.camera.fx:g}, {p['vision_rate_hz']:g} Hz, mounting "
+                f"{p['board_mounting']}, image every {p['image_every']} frames / "
+                f"{p['image_downscale']}x down, seed {p['seed']}")
+        else:
+            self.vision = None
+            self.get_logger().info(f"camera: configuration {cfg.name} ({cfg.description}), "
+                                   f"{p['rate_hz']:g} Hz, seed {p['seed']}")
+
+    def _publish_info(self, stamp_ns, binning):
+        self.pub_info.publish(camera_info_msg(self.info, stamp_ns, binning))
 
     def _apply(self, params):
         p = merged(self, PARAMS, {})
-        self._build(p)
-        if any(x.name == "rate_hz" for x in params):
+        names = {x.name for x in params}
+        self._build(p, rebuild_vision=bool(names & set(VISION_KEYS)))
+        if names & {"rate_hz", "vision_rate_hz", "mode"}:
             self.timer.cancel()
             self.destroy_timer(self.timer)
-            self.timer = self.create_timer(1.0 / p["rate_hz"], self._tick)
+            self.timer = self.create_timer(1.0 / self._rate(p), self._tick)
 
     def _on_true(self, msg):
         self.latest = msg
@@ -90,9 +264,57 @@ class CameraSimNode(Node):
         if s.stamp_ns == self.last_sent:
             return                      # nothing new to expose (camera faster than the sim)
         self.last_sent = s.stamp_ns
+        if self.vision is not None:
+            self._vision_frame(s)
+            return
         p, q, cov = self.camera.measure(np.asarray(s.point))
         self.pub.publish(convert.pose_with_covariance_to_msg(s.stamp_ns, p, q, cov,
                                                              frame_id=convert.FRAME_CAMERA))
+
+    def _vision_frame(self, s):
+        p = self.p
+        try:
+            det, img = self.vision.measure(np.asarray(s.point))
+        except OrthocalError as err:     # e.g. a degenerate pose: report, never guess
+            det, img = None, None
+            reason = f"measurement failed: {err}"
+        self.frames += 1
+        if img is not None and p["publish_images"] and (self.frames - 1) % p["image_every"] == 0:
+            k = p["image_downscale"]
+            if k > 1:
+                import cv2
+                img = cv2.resize(img, (img.shape[1] // k, img.shape[0] // k),
+                                 interpolation=cv2.INTER_AREA)
+            self.pub_image.publish(image_msg(img, s.stamp_ns))
+            self._publish_info(s.stamp_ns, k)
+        if det is not None and det.ok:
+            self.detected += 1
+            q = rotation_to_quaternion(det.R)
+            self.pub.publish(convert.pose_with_covariance_to_msg(
+                s.stamp_ns, det.position, q, det.pose_covariance_ros(),
+                frame_id=convert.FRAME_CAMERA))
+            self._status("", s.stamp_ns, det)
+        else:
+            self._status(det.reason if det is not None else reason, s.stamp_ns, det)
+
+    def _status(self, reason, stamp_ns, det):
+        """camera_status on a change of state, else at most once a second."""
+        now = time.monotonic()
+        last_reason, last_t = self.last_status
+        if reason == last_reason and now - last_t < 1.0:
+            return
+        self.last_status = (reason, now)
+        vals = {"mode": "vision", "state": "detected" if not reason else "not_detected",
+                "reason": reason, "frames": self.frames, "detected": self.detected,
+                "stamp_ns": str(int(stamp_ns))}
+        if det is not None and det.ok:
+            vals.update(reprojection_rms_px=float(det.reprojection_rms),
+                        tilt_deg=float(det.tilt_deg))
+        text = "board detected" if not reason else f"no board_pose: {reason}"
+        level = convert.OK if not reason else convert.WARN
+        if reason:
+            self.get_logger().warn(text, throttle_duration_sec=2.0)
+        self.pub_status.publish(convert.diagnostic_status_to_msg(level, STATUS_NAME, text, vals))
 
 
 def main(argv=None):

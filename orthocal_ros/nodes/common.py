@@ -24,6 +24,11 @@ QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
+# Images: reliable (what the bag holds is what was sent) but shallow.
+QOS_IMAGE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+
 # topic (relative to the namespace) -> (type string, QoS)
 TOPICS = {
     "joint_states": ("sensor_msgs/msg/JointState", QOS_STREAM),
@@ -33,11 +38,18 @@ TOPICS = {
     "planned_poses": ("geometry_msgs/msg/PoseArray", QOS_LATCHED),
     "calibration_status": ("diagnostic_msgs/msg/DiagnosticStatus", QOS_LATCHED),
     "calibration": ("diagnostic_msgs/msg/DiagnosticStatus", QOS_LATCHED),
+    # camera_sim vision mode (issue 4): the rendered image (downscaled, every n-th frame; kept
+    # shallow so a slow subscriber never holds megabytes), its CameraInfo (latched: a late
+    # joiner and a bag get the intrinsics) and why a frame gave no board_pose (latched).
+    "image_raw": ("sensor_msgs/msg/Image", QOS_IMAGE),
+    "camera_info": ("sensor_msgs/msg/CameraInfo", QOS_LATCHED),
+    "camera_status": ("diagnostic_msgs/msg/DiagnosticStatus", QOS_LATCHED),
 }
 SERVICES = {
     "plan_poses": "std_srvs/srv/Trigger",
     "calibrate": "std_srvs/srv/Trigger",
     "identify": "std_srvs/srv/Trigger",
+    "qualify_noise": "std_srvs/srv/Trigger",
 }
 
 
