@@ -23,7 +23,9 @@ CHAIN_X = 0
 
 @dataclass
 class StudySettings:
-    restarts: int = 40            # DETMAX restarts per optimization (then exchange polish)
+    restarts: int = 20            # DETMAX random restarts per optimization
+    rounds: int = 400             # iterated-local-search rounds from the best (design.optimize)
+    n_seeds: int = 3              # independent optimizations per criterion; the best is kept
     n_sim: int = 1000             # Monte Carlo simulations per pose set (paper: 1000)
     config2_spacing: float = 0.025
     pool_size: int = 50           # sec. 5.2: fifty equally spaced measured poses
@@ -33,7 +35,8 @@ class StudySettings:
 
     @classmethod
     def quick(cls):
-        return cls(restarts=6, n_sim=200, config2_spacing=0.04, n_random_sets=20, n_campaigns=3)
+        return cls(restarts=6, rounds=20, n_seeds=1, n_sim=200, config2_spacing=0.04,
+                   n_random_sets=20, n_campaigns=3)
 
 
 def _pose_set_record(cfg, data, idx, nominal, truth, scaling, settings, seed):
@@ -50,6 +53,18 @@ def _pose_set_record(cfg, data, idx, nominal, truth, scaling, settings, seed):
         "poses_base_mm": np.round(X_base * 1e3, 3).tolist(),
         "indices": [int(i) for i in idx],
     }
+
+
+def _optimize_seeds(data, n_poses, criterion, settings, label, progress):
+    """settings.n_seeds independent DETMAX + iterated-local-search optimizations."""
+    runs = []
+    with Progress(settings.n_seeds * (settings.restarts + 1), f"{label} DETMAX",
+                  enabled=None if progress else False) as bar:
+        for k in range(settings.n_seeds):
+            runs.append(optimize(data, n_poses, criterion, restarts=settings.restarts,
+                                 seed=settings.seed + k, rounds=settings.rounds))
+            bar.update(settings.restarts + 1)
+    return runs
 
 
 def table1(settings, progress=True):
@@ -70,14 +85,18 @@ def table1(settings, progress=True):
                "noise_model": cfg.camera_noise.as_dict(),
                "scaling": scaling[0].tolist()}
         for crit in ("C2", "C3"):
-            with Progress(settings.restarts, f"config {name}: DETMAX {crit}",
-                          enabled=None if progress else False) as bar:
-                res = optimize(data, 7, crit, restarts=settings.restarts, seed=settings.seed,
-                               progress=bar.callback)
-            # the same noise draws for both sets (common random numbers)
-            rec[crit] = _pose_set_record(cfg, data, res.indices, nominal, truth, scaling,
+            runs = _optimize_seeds(data, 7, crit, settings, f"config {name}: {crit}", progress)
+            best = min(runs, key=lambda r: r.cost)
+            # the same noise draws for every set (common random numbers)
+            rec[crit] = _pose_set_record(cfg, data, best.indices, nominal, truth, scaling,
                                          settings, seed=settings.seed + 100)
-            rec[crit]["design_time_s"] = float(getattr(res, "time", float("nan")))
+            rec[crit]["design_time_s"] = float(sum(r.time for r in runs))
+            rec[crit]["seeds"] = [
+                {"cost": float(r.cost), "indices": [int(i) for i in r.indices],
+                 "E": scaled_error(nominal, truth, data.X_base[r.indices], CHAIN_X, scaling,
+                                   cfg.camera_noise, cfg.encoder_noise, settings.n_sim,
+                                   settings.seed + 100)["E"] * 1e3}
+                for r in runs]
         rec["same_sets"] = sorted(rec["C2"]["indices"]) == sorted(rec["C3"]["indices"])
         rec["C3_reduction"] = 1 - rec["C3"]["C3"] / rec["C2"]["C3"]
         rec["E_reduction"] = 1 - rec["C3"]["E"] / rec["C2"]["E"]
@@ -119,10 +138,8 @@ def section5(settings, progress=True):
     scaling = extremal_scaling(nominal, cfg.candidates_cam, (0, 1, 2))
     data = pose_data(nominal, cfg.candidates_base, cfg.camera_noise, cfg.encoder_noise,
                      (0, 1, 2), scaling)
-    with Progress(settings.restarts, "sec. 5: DETMAX C3, 18 poses",
-                  enabled=None if progress else False) as bar:
-        res = optimize(data, 18, "C3", restarts=settings.restarts, seed=settings.seed,
-                       progress=bar.callback)
+    res = min(_optimize_seeds(data, 18, "C3", settings, "sec. 5: C3, 18 poses", progress),
+              key=lambda r: r.cost)
     optimum = data.X_base[res.indices]
 
     pool = equally_spaced_pool(cfg.candidates_base, settings.pool_size)
