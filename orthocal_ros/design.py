@@ -1,19 +1,29 @@
-"""Optimal pose selection over a candidate set: DETMAX (paper sec. 3.3), Fedorov exchange, baselines.
+"""Optimal pose selection from candidates: DETMAX (paper sec. 3.3), Fedorov exchange, baselines.
 
 Every criterion of `criteria.py` (C1, C2, C3 of eq. 9, 10, 13-14; D, A, E; O1..O5) is a cost to
 minimize over N-point subsets of the candidate poses, without replicates (a pose is measured once).
+A set needs at least 6 poses: each pose gives one row to every chain's 6x6 Gram block.
 
-Speed: an addition step scores every candidate. With the current design's per-chain Gram blocks
-G_k = V diag(lam) V^T, adding pose m changes each block by the rank-one term r r^T (r = the pose's
-row for that chain, z = V^T r). The updated extreme eigenvalues -- all that C1/C2/C3/E and O2-O4
-need -- are the extreme roots of the secular equation 1 + sum_i z_i^2 / (lam_i - mu) = 0; they are
-found by monotone Newton iterations inside the interlacing brackets, vectorized over candidates
-(`_smallest_root`, `_largest_root`). D and O1 use det(G + r r^T) = prod(lam) + sum_i z_i^2
-prod_{j!=i} lam_j (matrix determinant lemma, valid for singular G too); A uses the next elementary
-symmetric function of the updated spectrum (tr B^-1 = e_5(B) / e_6(B), the Sherman-Morrison
-trace). O5 falls back to batched eigvalsh. The C3 noise term of eq. 14 is additive over poses.
-The fast path only ranks moves: every design DETMAX compares is re-evaluated exactly with
-`criteria.evaluate`'s eigvalsh path.
+Speed. An addition step scores every candidate. With the current design's per-chain Gram blocks
+G_k = V diag(lam) V^T, adding pose m changes each block by r r^T (r = the pose's row for that
+chain, z = V^T r); the updated eigenvalues are the roots of the secular equation
+1 + sum_i z_i^2 / (lam_i - mu) = 0, interlaced with lam. C1/C2/C3/E/O2-O4 need only the extreme
+roots:
+* `best_addition` (used by DETMAX and the exchange) scores all candidates with closed-form bounds
+  (`_extreme_bounds`: an upper bound on the smallest root from a two-pole quadratic, the Rayleigh
+  lower bound on the largest) and evaluates exactly (eigvalsh) only the few -- typically 1-3 of
+  several thousand -- whose bound beats the best exact cost; the returned cost is the eigvalsh one;
+* `_Evaluator.addition_costs` gives the full cost array: monotone (safeguarded) Newton iterations
+  for the extreme roots inside their interlacing brackets (`_smallest_root`, `_largest_root`).
+D and O1 use det(G + r r^T) = prod(lam) + sum_i z_i^2 prod_{j!=i} lam_j (the matrix determinant
+lemma, valid for singular G too); A uses tr B^-1 = e_5(B) / e_6(B) (Sherman-Morrison); O5 falls
+back to batched eigvalsh. The C3 noise term of eq. 14 is additive over poses. Removals use direct
+eigvalsh over the n in-design points. Every design DETMAX compares is evaluated exactly.
+
+Finding (7 poses, 6 parameters): DETMAX's greedy additions rank the improving swaps' incoming
+points in the hundreds or thousands, so plain DETMAX restarts often stall far from the best known
+sets; polishing each restart with the exchange, and iterated restarts from the perturbed best
+(`perturb`), reach them far faster (scripts/bench_detmax.py).
 """
 from dataclasses import dataclass, field
 import time
@@ -364,7 +374,8 @@ def _check(data, n_poses):
             f"{n_poses} poses cannot identify {PARAMS_PER_CHAIN} parameters per chain; "
             f"select at least {PARAMS_PER_CHAIN}")
     if n_poses > data.size:
-        raise InvalidInputError(f"cannot select {n_poses} distinct poses from {data.size} candidates")
+        raise InvalidInputError(
+            f"cannot select {n_poses} distinct poses from {data.size} candidates")
     return n_poses
 
 
@@ -400,7 +411,7 @@ def _start_from(ev, start, n):
 
 
 def random_designs(data_size, n_poses, count, seed=0):
-    """`count` random n_poses-subsets (no replicates, each sorted) of range(data_size): (count, n)."""
+    """`count` random n_poses-subsets of range(data_size), no replicates, sorted: (count, n)."""
     rng = np.random.default_rng(seed)
     if n_poses > data_size:
         raise InvalidInputError(f"cannot draw {n_poses} distinct poses from {data_size}")
@@ -595,7 +606,8 @@ def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, 
     uniq = sorted(set(reasons))
     summary = f"{len(costs)} restarts; " + "; ".join(f"{reasons.count(u)}x {u}" for u in uniq)
     return DesignResult(np.sort(best_idx), float(best_cost), criterion,
-                        "detmax" + ("+fedorov" if polish else "") + (" (iterated)" if perturb else ""),
+                        "detmax" + ("+fedorov" if polish else "")
+                        + (" (iterated)" if perturb else ""),
                         restart_costs=np.array(costs), restart_times=np.array(times),
                         restart_cpu=np.array(cpu), restart_designs=designs,
                         evaluations=ev.evaluations, exact_evaluations=ev.exact_evaluations,
@@ -680,7 +692,7 @@ def closest_subset(pool_base, targets_base):
     targets = np.atleast_2d(np.asarray(targets_base, float))
     if targets.shape[0] > pool.shape[0]:
         raise InvalidInputError(
-            f"{targets.shape[0]} target poses but only {pool.shape[0]} measured poses to choose from")
+            f"{targets.shape[0]} target poses but only {pool.shape[0]} measured poses to pick from")
     if not (np.all(np.isfinite(pool)) and np.all(np.isfinite(targets))):
         raise InvalidInputError("pose coordinates must be finite")
     rows, cols = linear_sum_assignment(cdist(targets, pool))

@@ -1,0 +1,246 @@
+"""DETMAX benchmark (not a timed test): time to reach within 1 % of the best known C3 optimum.
+
+For 7 poses on the x-axis chain, in configuration 1 (cube grid) and 2 (singularity-bounded grid):
+
+* two reference optima: the brief's "best known" (best of 200 DETMAX restarts plus a Fedorov
+  exchange polish, `design.optimize(restarts=200)`, fixed seed) and a stronger one (the same plus
+  iterated rounds, `optimize(rounds=...)`, best of two seeds), because the brief's turns out to be
+  far from the best sets on configuration 2's rugged landscape;
+* time-to-target: for several seeds, restarts run until the best-so-far is within 1 % of the
+  reference (or a time budget runs out); reported are the median restarts and median CPU
+  (process) and wall seconds. Three ways of restarting: plain DETMAX from random starts (the
+  paper's method), DETMAX + exchange polish of every random restart, and iterated restarts (each
+  from the best set so far with 1-3 points replaced at random, DETMAX + exchange);
+* growth with the candidate count: each configuration regridded at 4 sizes; time per addition
+  step, per restart, and to the brief's target, with power-law exponents (time ~ M^alpha);
+* for information, the best known C2- and C3-optimal values in both configurations and whether
+  configuration 1's C2- and C3-optimal 7-sets are identical (paper sec. 4.2, Table 1).
+
+    .venv/bin/python scripts/bench_detmax.py [--quick] [--json FILE]
+"""
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from orthocal_ros import criteria, design  # noqa: E402
+from orthocal_ros.configurations import configuration_1, configuration_2  # noqa: E402
+
+N_POSES = 7
+CHAINS = (0,)
+REF_SEED = 20240601
+TOL = 0.01
+METHODS = {
+    "detmax": dict(),                                   # random restarts, the paper's DETMAX
+    "detmax+exchange": dict(polish=True),              # + Fedorov polish of every restart
+    "iterated": dict(polish=True, perturb=3),          # restarts from the perturbed best
+}
+GRIDS = {"1": [7, 9, 11, 13], "2": [0.04, 0.033, 0.025, 0.02]}   # points/axis, spacing [m]
+
+
+def pose_data(name, grid=None):
+    if name == "1":
+        cfg = configuration_1() if grid is None else configuration_1(points_per_axis=grid)
+    else:
+        cfg = configuration_2() if grid is None else configuration_2(spacing=grid)
+    return criteria.pose_data(cfg.model, cfg.candidates_base, cfg.camera_noise,
+                              cfg.encoder_noise, chains=CHAINS)
+
+
+def reference(data, criterion, restarts=200, seed=REF_SEED, **kw):
+    """The brief's best known optimum: best of `restarts` DETMAX restarts + exchange polish."""
+    c0 = time.process_time()
+    res = design.optimize(data, N_POSES, criterion, restarts=restarts, seed=seed, **kw)
+    return dict(cost=res.cost, indices=[int(i) for i in res.indices],
+                cpu_s=time.process_time() - c0)
+
+
+def strong_reference(data, criterion, brief, restarts, rounds, seeds=(REF_SEED, REF_SEED + 1)):
+    """Best of the brief's reference and `optimize(rounds=...)` from a few seeds."""
+    best = dict(brief)
+    c0 = time.process_time()
+    for s in seeds:
+        r = reference(data, criterion, restarts=restarts, seed=s, rounds=rounds)
+        if r["cost"] < best["cost"]:
+            best = r
+    best = dict(best, cpu_s=time.process_time() - c0, rounds=rounds)
+    return best
+
+
+def time_to_target(data, criterion, target, method, seeds, budget):
+    """Per seed: restarts and seconds until the best-so-far <= target (inf if not in budget)."""
+    runs = []
+    for s in seeds:
+        res = design.detmax(data, N_POSES, criterion, restarts=10 ** 6, seed=1000 + s,
+                            target=target, time_limit=budget, **METHODS[method])
+        hit = bool(res.cost <= target)
+        n = int(res.restart_costs.size)
+        runs.append(dict(seed=s, reached=hit, restarts=n if hit else float("inf"),
+                         cpu_s=float(res.restart_cpu[-1]) if hit else float("inf"),
+                         wall_s=float(res.restart_times[-1]) if hit else float("inf"),
+                         cpu_per_restart_ms=1e3 * float(res.restart_cpu[-1]) / n,
+                         best=float(res.cost)))
+    med = lambda key: float(np.median([r[key] for r in runs]))  # noqa: E731 (inf-aware)
+    return dict(method=method, runs=runs, reached=sum(r["reached"] for r in runs),
+                median_cpu_s=med("cpu_s"), median_wall_s=med("wall_s"),
+                median_restarts=med("restarts"), cpu_per_restart_ms=med("cpu_per_restart_ms"))
+
+
+def addition_step_ms(data, criterion="C3", reps=100, seed=0):
+    """CPU ms of one bound-pruned best addition to a random 8-pose set (the DETMAX hot spot)."""
+    ev = design._Evaluator(data, criterion)
+    rng = np.random.default_rng(seed)
+    sets = [design._random_start(ev, rng, N_POSES + 1)[0] for _ in range(10)]
+    ev.best_addition(sets[0])
+    c0 = time.process_time()
+    for i in range(reps):
+        ev.best_addition(sets[i % len(sets)])
+    return 1e3 * (time.process_time() - c0) / reps
+
+
+def _fit(M, t):
+    M, t = np.asarray(M, float), np.asarray(t, float)
+    ok = np.isfinite(t) & (t > 0)
+    if ok.sum() < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(M[ok]), np.log(t[ok]), 1)[0])
+
+
+def _fmt_s(x):
+    return "   >budget" if not np.isfinite(x) else f"{x:10.2f}"
+
+
+def _fmt_n(x):
+    return "      -" if not np.isfinite(x) else f"{x:7.0f}"
+
+
+def run(quick=False, seeds=None, budget=None):
+    """Run the benchmark, print its tables; returns a dict of all numbers (JSON-serializable)."""
+    seeds = list(range(2 if quick else 5)) if seeds is None else list(seeds)
+    budget = (3.0 if quick else 10.0) if budget is None else float(budget)
+    ref_restarts = 200
+    rounds = 150 if quick else 1000
+    t_start = time.perf_counter()
+    out = dict(n_poses=N_POSES, chains=list(CHAINS), tolerance=TOL, seeds=seeds,
+               budget_s=budget, reference_restarts=ref_restarts, strong_rounds=rounds,
+               configs={}, growth={}, best_known={})
+    print(f"DETMAX benchmark: {N_POSES} poses, x-axis chain, criterion C3; target = within "
+          f"{TOL:.0%} of a reference; {len(seeds)} seeds, budget {budget:g} s CPU-ish per seed "
+          "(wall limit)", flush=True)
+
+    # 1. time-to-target in both configurations ----------------------------------------------
+    refs = {}
+    for name in ("1", "2"):
+        data = pose_data(name)
+        brief = reference(data, "C3", restarts=ref_restarts)
+        strong = strong_reference(data, "C3", brief, ref_restarts, rounds,
+                                  seeds=(REF_SEED,) if quick else (REF_SEED, REF_SEED + 1))
+        refs[name] = (data, brief, strong)
+        print(f"config {name}: M = {data.size}; brief reference (best of {ref_restarts} + polish) "
+              f"C3 = {brief['cost']:.6g} ({brief['cpu_s']:.1f} s); best known (+{rounds} iterated "
+              f"rounds) C3 = {strong['cost']:.6g} ({1 - strong['cost'] / brief['cost']:.1%} lower)",
+              flush=True)
+    print(f"\n{'config':>6} {'M':>6} {'target':>10} {'method':>16} {'reached':>8} "
+          f"{'restarts':>8} {'CPU s':>10} {'wall s':>10} {'ms/restart':>10}")
+    for name, (data, brief, strong) in refs.items():
+        entry = dict(M=data.size, reference=brief, best_known=strong, targets={})
+        for tname, ref in (("brief", brief), ("best known", strong)):
+            target = ref["cost"] * (1 + TOL)
+            rows = {}
+            for method in METHODS:
+                r = time_to_target(data, "C3", target, method, seeds, budget)
+                rows[method] = r
+                print(f"{name:>6} {data.size:>6} {tname:>10} {method:>16} {r['reached']:>4}/"
+                      f"{len(seeds):<3} {_fmt_n(r['median_restarts']):>8} "
+                      f"{_fmt_s(r['median_cpu_s'])} {_fmt_s(r['median_wall_s'])} "
+                      f"{r['cpu_per_restart_ms']:>10.1f}", flush=True)
+            entry["targets"][tname] = dict(target=target, methods=rows)
+        out["configs"][name] = entry
+
+    # 2. growth with the candidate count ------------------------------------------------------
+    grids = {k: (v[1:] if quick else v) for k, v in GRIDS.items()}
+    gseeds = seeds[:3]
+    print(f"\ngrowth with the candidate count M (target: brief reference per grid; "
+          f"{len(gseeds)} seeds)")
+    print(f"{'config':>6} {'grid':>7} {'M':>6} {'add ms':>7} {'method':>10} {'reached':>8} "
+          f"{'CPU s':>10} {'ms/restart':>10}")
+    for name, sizes in grids.items():
+        rows = []
+        for g in sizes:
+            data = pose_data(name, g)
+            ref = reference(data, "C3", restarts=ref_restarts)
+            target = ref["cost"] * (1 + TOL)
+            row = dict(grid=g, M=data.size, reference=ref["cost"],
+                       add_step_ms=addition_step_ms(data), methods={})
+            for method in ("detmax", "iterated"):
+                r = time_to_target(data, "C3", target, method, gseeds, budget)
+                row["methods"][method] = dict(median_cpu_s=r["median_cpu_s"], reached=r["reached"],
+                                              cpu_per_restart_ms=r["cpu_per_restart_ms"])
+                print(f"{name:>6} {g:>7g} {data.size:>6} {row['add_step_ms']:>7.3f} {method:>10} "
+                      f"{r['reached']:>4}/{len(gseeds):<3} {_fmt_s(r['median_cpu_s'])} "
+                      f"{r['cpu_per_restart_ms']:>10.1f}", flush=True)
+            rows.append(row)
+        M = [r["M"] for r in rows]
+        fits = dict(add_step=_fit(M, [r["add_step_ms"] for r in rows]))
+        for m in ("detmax", "iterated"):
+            per = [r["methods"][m]["cpu_per_restart_ms"] for r in rows]
+            fits[f"{m}_per_restart"] = _fit(M, per)
+            fits[f"{m}_to_target"] = _fit(M, [r["methods"][m]["median_cpu_s"] for r in rows])
+        out["growth"][name] = dict(rows=rows, exponent=fits)
+        print(f"{name:>6}  exponents alpha (time ~ M^alpha): " + ", ".join(
+            f"{k} {v:.2f}" for k, v in fits.items()), flush=True)
+
+    # 3. best known C2 / C3 optima, and C2 vs C3 sets in configuration 1 ----------------------
+    print(f"\nbest known optima (7 poses, x-axis chain): brief reference / + {rounds} iterated "
+          "rounds")
+    print(f"{'config':>6} {'crit':>4} {'brief':>12} {'best known':>12} {'lower':>7}  "
+          "indices (best known)")
+    for name, (data, brief, strong) in refs.items():
+        for crit in ("C2", "C3"):
+            if crit == "C3":
+                b, st = brief, strong
+            else:
+                b = reference(data, crit, restarts=ref_restarts)
+                st = strong_reference(data, crit, b, ref_restarts, rounds,
+                                      seeds=(REF_SEED,) if quick else (REF_SEED, REF_SEED + 1))
+            rep_b, rep_s = criteria.report(data, b["indices"]), criteria.report(data, st["indices"])
+            out["best_known"][f"{name}-{crit}"] = dict(
+                brief=b["cost"], brief_indices=b["indices"], best=st["cost"],
+                best_indices=st["indices"], brief_set=dict(C2=rep_b["C2"], C3=rep_b["C3"]),
+                best_set=dict(C2=rep_s["C2"], C3=rep_s["C3"]))
+            print(f"{name:>6} {crit:>4} {b['cost']:>12.6g} {st['cost']:>12.6g} "
+                  f"{1 - st['cost'] / b['cost']:>7.2%}  {st['indices']}", flush=True)
+    bk = out["best_known"]
+    for key in ("brief", "best"):
+        same = sorted(bk["1-C2"][f"{key}_indices"]) == sorted(bk["1-C3"][f"{key}_indices"])
+        out[f"config1_C2_C3_sets_identical_{key}"] = same
+        print(f"configuration 1, {key} optima: C2- and C3-optimal 7-sets identical: {same}")
+    for name in ("1", "2"):
+        s2, s3 = bk[f"{name}-C2"]["best_set"], bk[f"{name}-C3"]["best_set"]
+        print(f"configuration {name} (best known sets): C2-optimal set C2 = {s2['C2']:.4g}, "
+              f"C3 = {s2['C3']:.4g}; C3-optimal set C2 = {s3['C2']:.4g}, C3 = {s3['C3']:.4g} "
+              f"(C3 {1 - s3['C3'] / s2['C3']:.0%} lower)")
+    out["elapsed_s"] = time.perf_counter() - t_start
+    print(f"\nbenchmark time {out['elapsed_s']:.0f} s")
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="fewer seeds, sizes and restarts")
+    ap.add_argument("--json", default=None, help="save the numbers to this file")
+    args = ap.parse_args(argv)
+    out = run(quick=args.quick)
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
