@@ -441,8 +441,8 @@ class _Detmax:
     """One DETMAX descent (Mitchell 1974) from an N-point design D, for any criterion.
 
     An excursion of length k goes out by k steps and comes back by k steps: "up" adds the best k
-    points one at a time (never a point already in the design: no replicates), then removes the
-    best k; "down", only where N - k >= 6 keeps the set identifiable, removes k then adds k. Every
+    points one at a time (never a point already in the design: no replicates; at most the M - N
+    points left), then removes the best k; "down", only where N - k >= 6 keeps the set identifiable, removes k then adds k. Every
     step takes the best move whose resulting design is not in the failure set F (the designs
     reached by earlier failed excursions from D), and the final N-point design may not be D
     itself. The excursion succeeds if it ends on an N-design better than D: D is replaced, F
@@ -485,7 +485,7 @@ class _Detmax:
         path = []
         S = D
         for add in ((True, False) if up else (False, True)):
-            for _ in range(k):
+            for _ in range(min(k, self.ev.M - self.n) if up else k):
                 if add:
                     m, forced = self._add(S, Dset)
                     S = np.sort(np.append(S, m))
@@ -504,7 +504,10 @@ class _Detmax:
         k, n_exc = 1, 0
         while n_exc < self.max_excursions:
             improved = False
-            for up in ((True, False) if self.n - k >= PARAMS_PER_CHAIN else (True,)):
+            directions = [True] if self.ev.M > self.n else []
+            if self.n - k >= PARAMS_PER_CHAIN:
+                directions.append(False)
+            for up in directions:
                 n_exc += 1
                 S, path = self.excursion(D, k, up)
                 c = self.ev.exact(S)
@@ -548,6 +551,7 @@ def _perturb(ev, rng, D, q, tries=100):
         j = int(rng.integers(1, min(q, D.size) + 1))
         P = D.copy()
         pool = np.setdiff1d(np.arange(ev.M), D)
+        j = min(j, pool.size)
         P[rng.choice(D.size, j, replace=False)] = rng.choice(pool, j, replace=False)
         P = np.sort(P)
         c = ev.exact(P)
@@ -572,6 +576,11 @@ def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, 
     n = _check(data, n_poses)
     restarts = max(int(restarts), 1)
     ev = _Evaluator(data, criterion)
+    if n == ev.M:                                    # nothing to choose
+        idx = np.arange(n)
+        c = ev.exact(idx)
+        return DesignResult(idx, float(c), criterion, "detmax", restart_costs=np.array([c]),
+                            evaluations=1, exact_evaluations=1, converged="all candidates")
     rng = np.random.default_rng(seed)
     best_idx, best_cost = None, np.inf
     costs, times, cpu, designs, reasons = [], [], [], [], []

@@ -230,3 +230,14 @@ def test_config2_fast_path_on_large_candidate_set(data2):
     slow = ev.addition_costs(ev.gram(S), ev.nsq[S].sum(), 7, fast=False)
     slow[S] = np.inf
     assert c == pytest.approx(slow.min(), rel=1e-10)
+
+
+def test_tiny_candidate_set_matches_brute_force(data1):
+    rng = np.random.default_rng(2)
+    sub = data1.subset(np.sort(rng.choice(data1.size, 10, replace=False)))
+    brute = min(criteria.evaluate(sub, c, "C3") for c in itertools.combinations(range(10), 7))
+    res = design.detmax(sub, 7, "C3", restarts=4, seed=0, polish=True)
+    assert res.cost == pytest.approx(brute, rel=1e-12)
+    assert np.unique(res.indices).size == 7
+    full = design.detmax(sub, 10, "C3")
+    assert np.array_equal(full.indices, np.arange(10))
