@@ -15,6 +15,22 @@
     rate_hz: 30.0           # board_pose
     seed: 0
     orientation_sigma: 0.000872664626   # rad (0.05 deg)
+    # vision mode (issue 4): render -> corner detection -> PnP, ~27 ms per frame
+    mode: model             # model (noise model, default) or vision
+    vision_rate_hz: 15.0    # frames/s in vision mode (sustained with the other nodes running)
+    board_mounting: fixed   # fixed: square to the optical axis; line_of_sight: faces the camera
+    blur_sigma_px: 0.8      # Gaussian lens blur, px
+    pixel_noise: 2.0        # sensor noise, grey levels (8 bit)
+    fx: 660.0               # intrinsics, px (1280 x 1024, 3.5 mm lens, 5.3 um pixels)
+    fy: 660.0
+    cx: 639.5
+    cy: 511.5
+    width: 1280
+    height: 1024
+    distortion: [-0.1, 0.02, 0.0, 0.0, 0.0]   # plumb_bob k1 k2 p1 p2 k3
+    image_every: 10         # image_raw for every 10th frame (1.5 Hz at 15 Hz)
+    image_downscale: 4      # 320 x 256 mono8 (82 kB); camera_info binning_x/y = 4
+    publish_images: true
 /orthocal/planner:
   ros__parameters:
     criterion: C3           # C1, C2, C3 or D
@@ -24,6 +40,7 @@
     restarts: 10
     seed: 0
     polish: true            # Fedorov-exchange polish of DETMAX's best set
+    noise_model_file: ""    # qualified camera noise model (qualify_noise output) for C3; "" = configuration's
 /orthocal/calibrator:
   ros__parameters:
     configuration: 1
@@ -38,3 +55,7 @@
     run_name: ""
     follow_targets: false
     tick_hz: 50.0
+    qualify_count: 8        # qualify_noise: static poses spread over the workspace
+    qualify_samples: 20     # qualify_noise: board_pose measurements per pose
+    noise_model_file: ""    # qualify_noise output; "" = <output_dir>/noise_model.yaml
+    record_images: true     # record image_raw/camera_info/camera_status when published

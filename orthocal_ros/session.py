@@ -310,3 +310,35 @@ def extract_samples(targets, joints, boards, settings, q_cmd_of):
             break
         out.append(s)
     return out
+
+
+# ---------------------------------------------------------------- noise qualification (issue 4)
+def spread_poses(candidates, n, start=None):
+    """Indices of n poses spread over the candidates (N, 3): farthest-point (maximin)
+    sampling from the one nearest the centre, so both the nearest and the farthest corners of
+    the workspace (the extremes of camera distance) come early."""
+    c = np.asarray(candidates, float).reshape(-1, 3)
+    if not 1 <= n <= len(c):
+        raise InvalidInputError(f"cannot spread {n} poses over {len(c)} candidates")
+    centre = c.mean(0) if start is None else np.asarray(start, float)
+    chosen = [int(np.argmin(np.linalg.norm(c - centre, axis=1)))]
+    dmin = np.linalg.norm(c - c[chosen[0]], axis=1)
+    for _ in range(n - 1):
+        k = int(np.argmax(dmin))
+        chosen.append(k)
+        dmin = np.minimum(dmin, np.linalg.norm(c - c[k], axis=1))
+    return np.array(chosen)
+
+
+def try_static_window(t_target, q_cmd, joints, boards, settle_time, settle_tolerance, n):
+    """The n board positions (n, 3) taken once the robot has settled at q_cmd after t_target
+    (same settle rule as a calibration sample), or None while pending. For qualification:
+    repeated measurements of one static pose, not averaged."""
+    ts = settle_stamp(joints.t, joints.v, t_target, q_cmd, int(round(settle_time * NS)),
+                      settle_tolerance)
+    if ts is None:
+        return None
+    win = board_window(boards.t, ts, n)
+    if win is None:
+        return None
+    return boards.v[win].copy()

@@ -22,6 +22,21 @@ state (idle, moving, done, error), run, bag, result, samples_collected, samples_
 pose_index, skipped ("i,j,..."), reason, setting.* (session.RunSettings), and the last
 sample's window (sample.K.t_settle_ns, .t_first_ns, .t_last_ns, .n).
 
+Noise qualification (issue 4), service `qualify_noise` (std_srvs/Trigger), non-blocking like
+calibrate: visits `qualify_count` static poses spread over the configuration's reachable
+candidates (session.spread_poses: farthest-point sampling, so near and far poses are both
+visited), waits for the settle test, takes `qualify_samples` consecutive board_pose positions
+at each (not averaged), fits sigma_axis(d) = a + b d per camera axis (vision.qualify.qualify,
+with the per-pose mean as the position: the calibrator never knows the truth) and writes the
+model YAML (vision.qualify.save_noise_model) to `noise_model_file` (default
+output_dir/noise_model.yaml). Progress and the result on calibration_status: state
+qualifying -> qualified (or error), qualify.pose_index / poses / skipped, then
+qualify.file, qualify.{x,y,z}.intercept / slope / r2 / chi2_dof, qualify.z_over_xy_mean /
+_min / _max, qualify.x_over_y_mean, qualify.power.{x,y,z}. A pose with no full window within
+move_timeout (robot refused, board not detected) is skipped; fewer than 3 measured poses ends
+with ERROR. Set the planner's noise_model_file to that file to plan C3 with it. Refused while
+a calibration or another qualification runs. Not recorded in a bag.
+
 follow_targets:=true (replaying a bag into a fresh calibrator) makes the run follow the
 `target` messages it receives instead of publishing its own; everything else is the same.
 """
@@ -36,7 +51,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped, PoseArray, PoseWithCovarianceStamped
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_srvs.srv import Trigger
 
 from msg_bridge import convert
@@ -44,7 +59,8 @@ from msg_bridge.bag import BagRecorder
 from orthocal_ros import results
 from orthocal_ros.errors import OrthocalError
 from orthocal_ros.session import (RunSettings, SampleStore, Stream, check_settings,
-                                  identifiability, try_extract)
+                                  identifiability, spread_poses, try_extract,
+                                  try_static_window)
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
 
@@ -61,10 +77,18 @@ PARAMS = {
     "run_name": ("", "name of the next run (bag folder and result file); empty: a timestamp"),
     "follow_targets": (False, "follow received `target` messages instead of publishing them"),
     "tick_hz": (50.0, "rate at which the run checks its streams [Hz]"),
+    "qualify_count": (8, "qualify_noise: static poses spread over the workspace (>= 3)"),
+    "qualify_samples": (20, "qualify_noise: board_pose measurements per static pose (>= 5)"),
+    "noise_model_file": ("", "qualify_noise output YAML; empty: output_dir/noise_model.yaml"),
+    "record_images": (True, "record image_raw, camera_info, camera_status (vision-mode camera) "
+                            "in the run bag when they are published"),
 }
 SETTING_NAMES = ("configuration", "chains", "samples_per_pose", "settle_time", "settle_tolerance")
 RECORDED = ("planned_poses", "target", "joint_states", "board_pose", "calibration_status",
             "calibration")
+# camera_sim vision mode's topics: recorded when someone publishes them at run start
+CAMERA_RECORDED = ("image_raw", "camera_info", "camera_status")
+CAMERA_LATCHED = ("camera_info", "camera_status")
 STATUS_NAME = "orthocal/calibrator"
 PREBUFFER_NS = 3_000_000_000
 CALIBRATION_NAME = "orthocal/calibration"
@@ -87,7 +111,32 @@ def check_params(p):
             return f"{k} must be a folder path"
     if p["run_name"] and (os.sep in p["run_name"] or p["run_name"] in (".", "..")):
         return f"run_name must be a plain name, not {p['run_name']!r}"
+    if not isinstance(p["qualify_count"], int) or p["qualify_count"] < 3:
+        return f"qualify_count must be an integer >= 3, not {p['qualify_count']!r}"
+    if not isinstance(p["qualify_samples"], int) or p["qualify_samples"] < 5:
+        return f"qualify_samples must be an integer >= 5, not {p['qualify_samples']!r}"
+    if not isinstance(p["noise_model_file"], str):
+        return "noise_model_file must be a path (string)"
     return None
+
+
+class Qualification:
+    """State of one noise qualification (plain data; the node drives it)."""
+
+    def __init__(self, poses, samples, path):
+        self.poses, self.samples, self.path = poses, samples, path
+        self.joints, self.boards = Stream(3), Stream(3)
+        self.k = -1
+        self.t_target = None
+        self.q_cmd = None
+        self.t_pose = None
+        self.measured = []               # (mean position (3,), samples (n, 3)), camera frame
+        self.skipped = []
+        self.state = "qualifying"
+        self.level = convert.OK
+        self.reason = ""
+        self.result = {}
+        self.active = True
 
 
 class Run:
@@ -110,6 +159,7 @@ class Run:
         self.ident = None
         self.active = True
         self.last_sample = None
+        self.camera_topics = ()
 
 
 class Calibrator(Node):
@@ -123,6 +173,7 @@ class Calibrator(Node):
         self.plan = None                 # (N, 3) base
         self.plan_raw = None             # (bytes, t_ns) of the latest planned_poses
         self.run = None
+        self.qual = None                 # noise qualification in progress (or the last one)
         self.prebuffer = []              # follow mode: recent streams before the first target
         pubs = {}
         for name, cls in (("target", PointStamped), ("calibration_status", DiagnosticStatus),
@@ -130,6 +181,11 @@ class Calibrator(Node):
             pubs[name] = self.create_publisher(cls, name, TOPICS[name][1])
         self.pubs = pubs
         self.subs = {}
+        self.latched_raw = {}            # camera_info / camera_status: latest (raw, t_ns)
+        for name, cls in (("image_raw", Image), ("camera_info", CameraInfo),
+                          ("camera_status", DiagnosticStatus)):
+            self.subs[name] = self.create_subscription(
+                cls, name, lambda raw, n=name: self._on_camera(n, raw), TOPICS[name][1], raw=True)
         for name, cls, cb in (("planned_poses", PoseArray, self._on_plan),
                               ("joint_states", JointState, self._on_joints),
                               ("board_pose", PoseWithCovarianceStamped, self._on_board),
@@ -137,11 +193,15 @@ class Calibrator(Node):
             self.subs[name] = self.create_subscription(cls, name, cb, TOPICS[name][1], raw=True)
         self.create_service(Trigger, "calibrate", self._on_calibrate)
         self.create_service(Trigger, "identify", self._on_identify)
+        self.create_service(Trigger, "qualify_noise", self._on_qualify)
         self.timer = self.create_timer(1.0 / p["tick_hz"], self._tick)
         self._publish_status(idle=True)
 
     # -- parameters -------------------------------------------------------------------
     def _validate(self, new):
+        if self.qual is not None and self.qual.active and set(new) & {
+                "configuration", "qualify_count", "qualify_samples", "noise_model_file"}:
+            return "a noise qualification is in progress; change its settings after it ends"
         if self.run is not None and self.run.active and set(new) & set(SETTING_NAMES):
             return "a run is in progress; change the run settings after it ends"
         return check_params(merged(self, PARAMS, new))
@@ -160,6 +220,14 @@ class Calibrator(Node):
                 r.bag.write(self._topic(name), raw, time.time_ns() if t_ns is None else t_ns)
             except OrthocalError as err:
                 self.get_logger().error(f"bag write failed: {err}", throttle_duration_sec=1.0)
+
+    def _on_camera(self, name, raw):
+        """Vision-mode camera topics: only recorded (nothing is computed from them)."""
+        if name in CAMERA_LATCHED:
+            self.latched_raw[name] = (raw, time.time_ns())
+        r = self.run
+        if r is not None and r.active and name in r.camera_topics:
+            self._record(name, raw)
 
     def _on_plan(self, raw):
         try:
@@ -181,7 +249,27 @@ class Calibrator(Node):
         while self.prebuffer and self.prebuffer[0][2] < now - PREBUFFER_NS:
             self.prebuffer.pop(0)
 
+    def _qual_receive(self, raw, cls, name):
+        """Feed the qualification's streams (True when it took the message)."""
+        qu = self.qual
+        if qu is None or not qu.active:
+            return False
+        try:
+            msg = deserialize_message(raw, cls)
+            if name == "joint_states":
+                s = convert.joint_state_from_msg(msg)
+                qu.joints.append(s.stamp_ns, s.positions)
+            else:
+                s = convert.pose_with_covariance_from_msg(msg)
+                qu.boards.append(s.stamp_ns, s.position)
+        except OrthocalError as err:
+            self.get_logger().error(f"ignoring a bad {name} message: {err}",
+                                    throttle_duration_sec=1.0)
+        return True
+
     def _on_joints(self, raw):
+        if self._qual_receive(raw, JointState, "joint_states"):
+            return
         r = self.run
         follow = self._params()["follow_targets"]
         if (r is None or not r.active) and not follow:
@@ -200,6 +288,8 @@ class Calibrator(Node):
         r.last_rx["joint_states"] = time.monotonic()
 
     def _on_board(self, raw):
+        if self._qual_receive(raw, PoseWithCovarianceStamped, "board_pose"):
+            return
         r = self.run
         follow = self._params()["follow_targets"]
         if (r is None or not r.active) and not follow:
@@ -278,6 +368,10 @@ class Calibrator(Node):
 
     # -- services -----------------------------------------------------------------------
     def _on_calibrate(self, request, response):
+        if self.qual is not None and self.qual.active:
+            response.success = False
+            response.message = "refused: a noise qualification is in progress; wait for it to end"
+            return response
         if self.run is not None and self.run.active:
             r = self.run
             response.success = False
@@ -307,7 +401,9 @@ class Calibrator(Node):
                 bag_path = Path(p["bag_dir"]) / f"{name}_{k}"
                 k += 1
             name = bag_path.name
-            topics = {self._topic(t): (TOPICS[t][0], TOPICS[t][1]) for t in RECORDED}
+            camera = tuple(t for t in CAMERA_RECORDED if p["record_images"]
+                           and self.count_publishers(self._topic(t)) > 0)
+            topics = {self._topic(t): (TOPICS[t][0], TOPICS[t][1]) for t in RECORDED + camera}
             bag_path.parent.mkdir(parents=True, exist_ok=True)
             bag = BagRecorder(bag_path, topics, custom_data={"orthocal.run": name})
             Path(p["output_dir"]).mkdir(parents=True, exist_ok=True)
@@ -318,8 +414,12 @@ class Calibrator(Node):
         planned = None if self.plan is None else self.plan.copy()
         r = self.run = Run(name, settings, planned, bag, bag_path,
                            Path(p["output_dir"]) / f"{name}.yaml")
+        r.camera_topics = camera
         if self.plan_raw is not None:
             self._record("planned_poses", *self.plan_raw)
+        for t in camera:                 # the intrinsics are latched: record the latest
+            if t in self.latched_raw:
+                self._record(t, *self.latched_raw[t])
         for topic, raw, t_ns, stamp, value in self.prebuffer:     # follow mode: see _buffer
             self._record(topic, raw, t_ns)
             (r.joints if topic == "joint_states" else r.boards).append(stamp, value)
@@ -406,6 +506,9 @@ class Calibrator(Node):
         return True
 
     def _tick(self):
+        if self.qual is not None and self.qual.active:
+            self._qual_tick(self.qual)
+            return
         r = self.run
         if r is None or not r.active:
             return
@@ -474,6 +577,118 @@ class Calibrator(Node):
         self.pubs["calibration_status"].publish(final)
         self.get_logger().info(f"run {r.name} {r.state}: {len(r.store)} samples, bag {r.bag_path}"
                                + (f", result {r.result_path}" if state == "done" else ""))
+
+    # -- noise qualification (issue 4) ------------------------------------------------------
+    def _on_qualify(self, request, response):
+        if self.run is not None and self.run.active:
+            response.success = False
+            response.message = f"refused: calibration run {self.run.name} is in progress"
+            return response
+        if self.qual is not None and self.qual.active:
+            response.success = False
+            response.message = (f"refused: a noise qualification is in progress (pose "
+                                f"{self.qual.k + 1}/{len(self.qual.poses)})")
+            return response
+        p = self._params()
+        try:
+            from .planner import reachable_candidates
+            cfg, _ = results.configuration_context(p["configuration"], (0, 1, 2))
+            cand = cfg.candidates_base[reachable_candidates(cfg)]
+            poses = cand[spread_poses(cand, min(p["qualify_count"], len(cand)))]
+            path = Path(p["noise_model_file"] or Path(p["output_dir"]) / "noise_model.yaml")
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except (OrthocalError, OSError) as err:
+            response.success, response.message = False, f"refused: {err}"
+            return response
+        qu = self.qual = Qualification(poses, p["qualify_samples"], path)
+        self._qual_next(qu)
+        response.success = True
+        response.message = (f"started noise qualification: {len(poses)} static poses x "
+                            f"{qu.samples} board_pose samples, model file {path}; progress on "
+                            f"{self._topic('calibration_status')}")
+        self.get_logger().info(response.message)
+        return response
+
+    def _qual_status(self, qu):
+        vals = {"state": qu.state, "run": "qualify_noise", "qualify.poses": len(qu.poses),
+                "qualify.pose_index": qu.k, "qualify.measured": len(qu.measured),
+                "qualify.samples": qu.samples,
+                "qualify.skipped": ",".join(map(str, qu.skipped)), "reason": qu.reason}
+        vals.update(qu.result)
+        text = (f"noise qualification {qu.state}: {len(qu.measured)}/{len(qu.poses)} poses"
+                + (f", {len(qu.skipped)} skipped" if qu.skipped else "")
+                + (f" ({qu.reason})" if qu.reason else ""))
+        if qu.state == "qualified":
+            text += (f"; sigma_z/sigma_xy {qu.result['qualify.z_over_xy_mean']:.2f}, R^2 x "
+                     f"{qu.result['qualify.x.r2']:.2f} y {qu.result['qualify.y.r2']:.2f} z "
+                     f"{qu.result['qualify.z.r2']:.2f}; {qu.path}")
+        self.pubs["calibration_status"].publish(convert.diagnostic_status_to_msg(
+            qu.level, STATUS_NAME, text, vals, hardware_id="qualify_noise"))
+
+    def _qual_next(self, qu):
+        qu.k += 1
+        if qu.k >= len(qu.poses):
+            self._qual_finish(qu)
+            return
+        P = qu.poses[qu.k]
+        qu.t_target = self.get_clock().now().nanoseconds
+        qu.t_pose = time.monotonic()
+        try:
+            qu.q_cmd = results.commanded_joints(self._params()["configuration"], P)
+        except OrthocalError as err:
+            qu.skipped.append(qu.k)
+            qu.reason = f"pose {qu.k} skipped: {err}"
+            self._qual_next(qu)
+            return
+        self.pubs["target"].publish(convert.point_stamped_to_msg(qu.t_target, P, convert.FRAME_BASE))
+        self._qual_status(qu)
+
+    def _qual_tick(self, qu):
+        p = self._params()
+        X = try_static_window(qu.t_target, qu.q_cmd, qu.joints, qu.boards, p["settle_time"],
+                              p["settle_tolerance"], qu.samples)
+        if X is not None:
+            qu.measured.append((X.mean(axis=0), X))
+            self._qual_next(qu)
+        elif time.monotonic() - qu.t_pose > p["move_timeout"]:
+            qu.skipped.append(qu.k)
+            qu.level = convert.WARN
+            qu.reason = (f"pose {qu.k} skipped: no {qu.samples} board_pose samples after settling "
+                         f"within move_timeout {p['move_timeout']:g} s (board not detected?)")
+            self.get_logger().warn(qu.reason)
+            self._qual_next(qu)
+
+    def _qual_finish(self, qu):
+        from orthocal_ros.vision.qualify import qualify, save_noise_model
+        qu.active = False
+        try:
+            q = qualify(qu.measured, source=f"calibrator qualify_noise ({len(qu.measured)} "
+                                            f"poses x {qu.samples} samples)")
+            save_noise_model(qu.path, q.model, q)
+        except (OrthocalError, OSError) as err:
+            qu.state, qu.level = "error", convert.ERROR
+            qu.reason = f"qualification failed: {err}"
+            self.get_logger().error(qu.reason)
+            self._qual_status(qu)
+            return
+        a = q.anisotropy
+        res = {"qualify.file": str(qu.path),
+               "qualify.distance_min_m": float(q.distances.min()),
+               "qualify.distance_max_m": float(q.distances.max())}
+        for ax, f in q.fits.items():
+            res.update({f"qualify.{ax}.intercept": f.intercept, f"qualify.{ax}.slope": f.slope,
+                        f"qualify.{ax}.r2": f.r2,
+                        f"qualify.{ax}.chi2_dof": f.chi2_dof if f.dof > 0 else 0.0})
+        for k in ("z_over_xy_mean", "z_over_xy_std", "z_over_xy_min", "z_over_xy_max",
+                  "x_over_y_mean"):
+            res[f"qualify.{k}"] = a[k]
+        for ax, v in (q.extra.get("power_exponent") or {}).items():
+            res[f"qualify.power.{ax}"] = v
+        qu.result = {k: v for k, v in res.items()
+                     if not isinstance(v, float) or math.isfinite(v)}
+        qu.state = "qualified"
+        self.get_logger().info(f"noise qualification written to {qu.path}:\n{q.summary()}")
+        self._qual_status(qu)
 
     def close(self):
         """On shutdown: close an open bag so it is complete."""

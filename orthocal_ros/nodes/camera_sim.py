@@ -174,10 +174,7 @@ class CameraSimNode(Node):
         self.last_status = (None, 0.0)            # (reason or "", monotonic time)
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "board_pose",
                                          TOPICS["board_pose"][1])
-        self.pub_image = self.create_publisher(Image, "image_raw", TOPICS["image_raw"][1])
-        self.pub_info = self.create_publisher(CameraInfo, "camera_info", TOPICS["camera_info"][1])
-        self.pub_status = self.create_publisher(DiagnosticStatus, "camera_status",
-                                                TOPICS["camera_status"][1])
+        self.pub_image = self.pub_info = self.pub_status = None   # created for vision mode
         self._build(p)
         self.create_subscription(PoseStamped, "sim/true_pose", self._on_true,
                                  TOPICS["sim/true_pose"][1])
@@ -223,6 +220,13 @@ class CameraSimNode(Node):
         self.camera = CameraSim(cfg.camera_noise, p["seed"], p["orientation_sigma"])
         self.p = p
         if p["mode"] == "vision":
+            if self.pub_image is None:
+                # only a vision-mode camera offers these (a recorder then records them)
+                self.pub_image = self.create_publisher(Image, "image_raw", TOPICS["image_raw"][1])
+                self.pub_info = self.create_publisher(CameraInfo, "camera_info",
+                                                      TOPICS["camera_info"][1])
+                self.pub_status = self.create_publisher(DiagnosticStatus, "camera_status",
+                                                        TOPICS["camera_status"][1])
             if rebuild_vision or self.vision is None:
                 self.vision = VisionCamera(p, self.camera.nominal)
                 self.info = self.vision.camera.to_camera_info(convert.FRAME_CAMERA)

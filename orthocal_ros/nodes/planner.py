@@ -10,7 +10,10 @@ Parameters (rejected at set time when invalid): criterion (C1, C2, C3, D), num_p
 chains (integer array, distinct among 0 1 2), configuration (1 or 2: the candidate workspace and
 the noise model of eq. 14), restarts (>= 1), seed (>= 0), polish (bool: Fedorov-exchange polish
 of DETMAX's best set, design.optimize; random-restart DETMAX alone stalls on C3 in
-configuration 2).
+configuration 2), noise_model_file (path of a camera noise-model YAML, vision.qualify format,
+e.g. written by the calibrator's `qualify_noise`; when set, C3's noise term (eq. 14) uses that
+qualified per-axis model instead of the configuration's assumed one; a file that does not load
+is rejected at set time; empty: the configuration's model).
 """
 import time
 
@@ -36,7 +39,15 @@ PARAMS = {
     "restarts": (10, "DETMAX random restarts"),
     "seed": (0, "seed of the DETMAX restarts"),
     "polish": (True, "polish DETMAX's best set with Fedorov exchange (design.optimize)"),
+    "noise_model_file": ("", "camera noise-model YAML (qualify_noise output) for C3; "
+                             "empty: the configuration's assumed model"),
 }
+
+
+def load_camera_noise(path):
+    """The qualified noise model of a file (raises OrthocalError with the reason)."""
+    from orthocal_ros.vision.qualify import load_noise_model
+    return load_noise_model(path)
 
 
 def check_plan_params(p):
@@ -57,6 +68,14 @@ def check_plan_params(p):
         return f"seed must be an integer >= 0, not {p['seed']!r}"
     if not isinstance(p.get("polish", True), bool):
         return "polish must be true or false"
+    path = p.get("noise_model_file", "")
+    if not isinstance(path, str):
+        return "noise_model_file must be a path (string)"
+    if path:
+        try:
+            load_camera_noise(path)
+        except OrthocalError as err:
+            return f"noise_model_file does not load: {err}"
     return None
 
 
@@ -85,7 +104,9 @@ def plan(p):
     if p["num_poses"] > len(cfg.candidates_base):
         raise OrthocalError(f"num_poses {p['num_poses']} exceeds the {len(cfg.candidates_base)} candidates")
     keep = reachable_candidates(cfg)
-    data = pose_data(cfg.model, cfg.candidates_base[keep], cfg.camera_noise, cfg.encoder_noise,
+    path = p.get("noise_model_file", "")
+    noise = load_camera_noise(path) if path else cfg.camera_noise   # eq. 14's b_X_sup
+    data = pose_data(cfg.model, cfg.candidates_base[keep], noise, cfg.encoder_noise,
                      chains, scaling=s)
     run = optimize if p.get("polish", True) else detmax
     res = run(data, int(p["num_poses"]), p["criterion"], restarts=int(p["restarts"]),
@@ -120,7 +141,9 @@ class Planner(Node):
         response.success = True
         response.message = (f"{p['criterion']} {len(X)} poses, chains "
                             f"{','.join(map(str, p['chains']))}, configuration {p['configuration']}: "
-                            f"{vals} (restarts {p['restarts']}, seed {p['seed']}, "
+                            f"{vals} (noise model "
+                            f"{p['noise_model_file'] or 'configuration ' + str(p['configuration'])}, "
+                            f"restarts {p['restarts']}, seed {p['seed']}, "
                             f"{time.perf_counter() - t0:.1f} s)")
         self.get_logger().info(response.message)
         return response

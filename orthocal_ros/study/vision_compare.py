@@ -34,6 +34,7 @@ from ..design import optimize
 from ..identify import identify_batch
 from ..model.perturbation import perturbed_model
 from ..scaling import extremal_scaling
+from ..session import spread_poses
 from ..vision import FACING, Chessboard, PinholeCamera, RenderSettings, measure
 from ..vision.qualify import qualify
 
@@ -42,19 +43,6 @@ CHAIN = 0              # x_axis, as Table 1
 N_POSES = 7
 LABELS = {"C3_qualified": "C3, qualified model", "C3_assumed": "C3, paper's assumed model",
           "C2": "C2"}
-
-
-def spread_poses(candidates, n, start=None):
-    """n poses spread over the candidates: farthest-point (maximin) sampling from the centre."""
-    c = np.asarray(candidates, float)
-    centre = c.mean(0) if start is None else start
-    chosen = [int(np.argmin(np.linalg.norm(c - centre, axis=1)))]
-    dmin = np.linalg.norm(c - c[chosen[0]], axis=1)
-    for _ in range(n - 1):
-        k = int(np.argmax(dmin))
-        chosen.append(k)
-        dmin = np.minimum(dmin, np.linalg.norm(c - c[k], axis=1))
-    return np.array(chosen)
 
 
 def measure_positions(X_cam, n_frames, rng, camera=None, board=None, settings=None):
