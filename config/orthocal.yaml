@@ -17,7 +17,7 @@
     orientation_sigma: 0.000872664626   # rad (0.05 deg)
     # vision mode (issue 4): render -> corner detection -> PnP, ~27 ms per frame
     mode: model             # model (noise model, default) or vision
-    vision_rate_hz: 15.0    # frames/s in vision mode (sustained with the other nodes running)
+    vision_rate_hz: 12.0    # frames/s in vision mode (sustained with the other nodes running)
     board_mounting: fixed   # fixed: square to the optical axis; line_of_sight: faces the camera
     blur_sigma_px: 0.8      # Gaussian lens blur, px
     pixel_noise: 2.0        # sensor noise, grey levels (8 bit)
@@ -28,7 +28,7 @@
     width: 1280
     height: 1024
     distortion: [-0.1, 0.02, 0.0, 0.0, 0.0]   # plumb_bob k1 k2 p1 p2 k3
-    image_every: 10         # image_raw for every 10th frame (1.5 Hz at 15 Hz)
+    image_every: 10         # image_raw for every 10th frame (1.2 Hz at 12 Hz)
     image_downscale: 4      # 320 x 256 mono8 (82 kB); camera_info binning_x/y = 4
     publish_images: true
 /orthocal/planner:

@@ -134,6 +134,14 @@ def test_vision_bag_holds_images_and_camera_info(live):
     assert (img.encoding, img.width, img.height) == ("mono8", 320, 256)
     assert len(img.data) == 320 * 256
     assert info.k[0] == pytest.approx(660.0) and info.binning_x == 4
+    from pathlib import Path
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    with open(next(Path(live["bag"]).glob("*.mcap")), "rb") as f:       # ros2 bag's own decoder
+        n = {}
+        for _, ch, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            n[ch.topic] = n.get(ch.topic, 0) + 1
+    assert n == counts
 
 
 def test_offline_identify_of_the_vision_bag_equals_live(live, tmp_path):

@@ -9,9 +9,10 @@ model (default): at `rate_hz`. Position noise: the configuration's anisotropic,
   at the board (camera frame, m^2); orientation block = orientation_sigma^2 I (rad^2, rotation
   vector about the camera axes), off-diagonal blocks 0.
 
-vision: at `vision_rate_hz` (default 15 Hz: render + detect + PnP take ~27 ms per 1280 x 1024
-  frame on this machine, so 15 Hz uses ~40 % of one core and leaves room for the other nodes;
-  30 Hz would not be sustained). Per frame: the board (vision.Chessboard, 9 x 6 inner corners,
+vision: at `vision_rate_hz` (default 12 Hz: render + detect + PnP take ~27 ms per 1280 x 1024
+  frame on an idle core of this machine and ~40-50 ms in the node with the whole suite and
+  other jobs sharing the 2 cores; measured there: 15 Hz asked -> 14.1 Hz delivered, 30 Hz ->
+  21 Hz, so 12 Hz is the rate the node sustains with margin; frame_ms on camera_status). Per frame: the board (vision.Chessboard, 9 x 6 inner corners,
   15 mm squares) is placed at the true position, mounted with a fixed rotation
   (`board_mounting: fixed` = vision.geometry.FACING, board square to the optical axis -- the
   Orthoglide only translates, so that is how a rigidly mounted board is seen everywhere) or
@@ -22,10 +23,11 @@ vision: at `vision_rate_hz` (default 15 Hz: render + detect + PnP take ~27 ms pe
   camera axes). A board that cannot be measured (out of view, too oblique, too far, corners
   not found) gives NO board_pose -- never a guessed pose -- and a `camera_status` WARN with
   the reason. camera_status (DiagnosticStatus, latched) is published when the state changes
-  and at most once a second otherwise.
+  and at most once a second otherwise (values: state, reason, frames, detected, frame_ms =
+  moving average of the render + detect + PnP time, reprojection_rms_px, tilt_deg).
   `image_raw` (sensor_msgs/Image, mono8, same stamp) is published for every
   `image_every`-th measured frame, downscaled by `image_downscale` (INTER_AREA), so that
-  bags stay small (defaults 10 and 4: 320 x 256 px, 82 kB, at 1.5 Hz); `camera_info`
+  bags stay small (defaults 10 and 4: 320 x 256 px, 82 kB, at 1.2 Hz); `camera_info`
   (sensor_msgs/CameraInfo, latched) goes with each image, binning_x = binning_y =
   image_downscale (the ROS convention for a binned image of the calibrated sensor), and once
   at start-up. publish_images:=false publishes neither image nor per-image camera_info.
@@ -62,7 +64,7 @@ _C, _R = _PinholeCamera(), _RenderSettings()      # defaults of the vision param
 MODES = ("model", "vision")
 MOUNTINGS = ("fixed", "line_of_sight")
 STATUS_NAME = "orthocal/camera_sim"
-VISION_RATE_HZ = 15.0
+VISION_RATE_HZ = 12.0
 
 PARAMS = {
     "mode": ("model", "model: noise-model measurements; vision: render -> detect -> PnP"),
@@ -171,6 +173,7 @@ class CameraSimNode(Node):
         self.latest = None
         self.last_sent = None
         self.frames = self.detected = 0
+        self.frame_ms = None                      # moving average of measure() time
         self.last_status = (None, 0.0)            # (reason or "", monotonic time)
         self.pub = self.create_publisher(PoseWithCovarianceStamped, "board_pose",
                                          TOPICS["board_pose"][1])
@@ -277,12 +280,15 @@ class CameraSimNode(Node):
 
     def _vision_frame(self, s):
         p = self.p
+        t0 = time.perf_counter()
         try:
             det, img = self.vision.measure(np.asarray(s.point))
         except OrthocalError as err:     # e.g. a degenerate pose: report, never guess
             det, img = None, None
             reason = f"measurement failed: {err}"
         self.frames += 1
+        ms = 1e3 * (time.perf_counter() - t0)
+        self.frame_ms = ms if self.frame_ms is None else 0.9 * self.frame_ms + 0.1 * ms
         if img is not None and p["publish_images"] and (self.frames - 1) % p["image_every"] == 0:
             k = p["image_downscale"]
             if k > 1:
@@ -310,7 +316,7 @@ class CameraSimNode(Node):
         self.last_status = (reason, now)
         vals = {"mode": "vision", "state": "detected" if not reason else "not_detected",
                 "reason": reason, "frames": self.frames, "detected": self.detected,
-                "stamp_ns": str(int(stamp_ns))}
+                "stamp_ns": str(int(stamp_ns)), "frame_ms": float(self.frame_ms or 0.0)}
         if det is not None and det.ok:
             vals.update(reprojection_rms_px=float(det.reprojection_rms),
                         tilt_deg=float(det.tilt_deg))
