@@ -39,6 +39,7 @@ PARAMS = {
     "restarts": (10, "DETMAX random restarts"),
     "seed": (0, "seed of the DETMAX restarts"),
     "polish": (True, "polish DETMAX's best set with Fedorov exchange (design.optimize)"),
+    "rounds": (0, "iterated-local-search rounds after the polish (design.optimize; 0 = none)"),
     "noise_model_file": ("", "camera noise-model YAML (qualify_noise output) for C3; "
                              "empty: the configuration's assumed model"),
 }
@@ -66,6 +67,8 @@ def check_plan_params(p):
         return f"restarts must be an integer >= 1, not {p['restarts']!r}"
     if not isinstance(p["seed"], int) or p["seed"] < 0:
         return f"seed must be an integer >= 0, not {p['seed']!r}"
+    if not isinstance(p.get("rounds", 0), int) or p.get("rounds", 0) < 0:
+        return f"rounds must be an integer >= 0, not {p.get('rounds')!r}"
     if not isinstance(p.get("polish", True), bool):
         return "polish must be true or false"
     path = p.get("noise_model_file", "")
@@ -108,9 +111,12 @@ def plan(p):
     noise = load_camera_noise(path) if path else cfg.camera_noise   # eq. 14's b_X_sup
     data = pose_data(cfg.model, cfg.candidates_base[keep], noise, cfg.encoder_noise,
                      chains, scaling=s)
-    run = optimize if p.get("polish", True) else detmax
-    res = run(data, int(p["num_poses"]), p["criterion"], restarts=int(p["restarts"]),
-              seed=int(p["seed"]))
+    if p.get("polish", True):
+        res = optimize(data, int(p["num_poses"]), p["criterion"], restarts=int(p["restarts"]),
+                       seed=int(p["seed"]), rounds=int(p.get("rounds", 0)))
+    else:
+        res = detmax(data, int(p["num_poses"]), p["criterion"], restarts=int(p["restarts"]),
+                     seed=int(p["seed"]))
     idx = np.asarray(res.indices, int)
     return cfg.candidates_base[keep][idx], report(data, idx)
 
