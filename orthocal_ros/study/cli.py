@@ -27,13 +27,20 @@ def _public(obj):
     return obj
 
 
-def run(out_dir, settings, progress=True):
-    """Run the whole study into out_dir; returns the study.json content."""
+def run(out_dir, settings, progress=True, vision_runs=0):
+    """Run the whole study into out_dir; returns the study.json content.
+
+    vision_runs > 0 adds issue 4's comparison through the simulated camera (study/vision_compare).
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     t1 = table1(settings, progress)
     s5 = section5(settings, progress)
+    vision = None
+    if vision_runs > 0:
+        from . import vision_compare
+        vision = vision_compare.run(n_runs=vision_runs, seed=settings.seed)
     elapsed = time.perf_counter() - t0
 
     figs = {}
@@ -58,9 +65,15 @@ def run(out_dir, settings, progress=True):
         "figures": figs,
         "elapsed_s": elapsed,
     }
+    if vision is not None:
+        study["vision"] = vision
     public = _public(study)
     (out / "study.json").write_text(json.dumps(public, indent=2))
-    write_report(out / "report.md", public)
+    extra = []
+    if vision is not None:
+        from .vision_compare import markdown
+        extra = markdown(vision)
+    write_report(out / "report.md", public, extra)
     return public
 
 
@@ -71,12 +84,16 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=None, help="design and noise seed")
     ap.add_argument("--restarts", type=int, default=None, help="DETMAX restarts per optimization")
     ap.add_argument("--n-sim", type=int, default=None, help="Monte Carlo simulations per set")
+    ap.add_argument("--vision-runs", type=int, default=None,
+                    help="simulated calibrations through the camera pipeline for the vision "
+                         "comparison (default 200, 0 with --quick)")
     args = ap.parse_args(argv)
     settings = StudySettings.quick() if args.quick else StudySettings()
     for field, value in (("seed", args.seed), ("restarts", args.restarts), ("n_sim", args.n_sim)):
         if value is not None:
             setattr(settings, field, value)
-    study = run(args.out, settings)
+    vision_runs = args.vision_runs if args.vision_runs is not None else (0 if args.quick else 200)
+    study = run(args.out, settings, vision_runs=vision_runs)
     c = study["configurations"]
     for name in ("1", "2"):
         r = c[name]

@@ -26,11 +26,13 @@ def _verdicts(c):
     return lines
 
 
-def write_report(path, s):
+def write_report(path, s, extra_sections=()):
     c, f, st = s["configurations"], s["flatness"], s["settings"]
     L = ["# orthocal study: reproduction of the pose-selection paper", ""]
-    L += [f"Settings: {st['restarts']} DETMAX restarts per optimization (then Fedorov-exchange "
-          f"polish), {st['n_sim']} Monte Carlo simulations per pose set, seed {st['seed']}, "
+    L += [f"Settings: each criterion optimized {st['n_seeds']} times independently (seeds "
+          f"{st['seed']}..{st['seed'] + st['n_seeds'] - 1}), each time {st['restarts']} DETMAX "
+          f"restarts, a Fedorov-exchange polish and {st['rounds']} iterated-local-search rounds; "
+          f"the best set is kept. {st['n_sim']} Monte Carlo simulations per pose set, "
           f"configuration-2 grid spacing {1e3 * st['config2_spacing']:.0f} mm. "
           f"Run time {s['elapsed_s']:.0f} s.", ""]
     L += ["## Findings", ""] + _verdicts(c) + [
@@ -38,8 +40,8 @@ def write_report(path, s):
         f"measured poses closest to the C3 optimum {f['optimized_mm']:.3f} +/- "
         f"{f['optimized_std_mm']:.3f} mm; with random 18-sets {f['random_mean_mm']:.3f} +/- "
         f"{f['random_std_mm']:.3f} mm (paper: 0.23 -> 0.08 mm; random 0.10 +/- 0.02 mm). The "
-        f"optimized set beats a random set in {100 * (1 - f['optimized_better_than_random_fraction']):.0f} % "
-        "of the comparisons.", ""]
+        f"optimized set gives a better flatness than a random set in "
+        f"{100 * f['optimized_better_than_random_fraction']:.0f} % of the (campaign, random set) pairs.", ""]
 
     L += ["## Table 1: pose optimization, criteria values", "",
           "| configuration | optimized with | C1 | C2 | C3 (mm) | E (mm) | E sd (mm) | mean camera distance (mm) | paper C2 / C3 / E |",
@@ -92,4 +94,5 @@ def write_report(path, s):
           "- E is a Monte Carlo mean, so it carries a standard error of about "
           "E_sd / sqrt(n_sim); the sets are compared on common random numbers (the same noise "
           "draws).", ""]
+    L += list(extra_sections)
     path.write_text("\n".join(L) + "\n")
