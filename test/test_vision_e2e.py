@@ -151,3 +151,46 @@ def test_offline_identify_of_the_vision_bag_equals_live(live, tmp_path):
     assert offline.main(["--bag", str(live["bag"]), "--out", str(out)]) == 0
     a, b = parameters_array(load_result(out)), parameters_array(live["result"])
     assert np.max(np.abs(a - b)) <= 1e-9
+
+
+def test_replay_of_the_vision_bag_into_fresh_calibrator_equals_live(live, tmp_path):
+    """bag_replay republishes the run's inputs and the images under /rpv; a calibrator there
+    follows them, gives the live result and records the images again."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from rosbags.rosbag2 import Reader
+    from orthocal_ros.results import load_result, parameters_array
+    rp = "/rpv"
+    topics = ["/orthocal/planned_poses", "/orthocal/target", "/orthocal/joint_states",
+              "/orthocal/board_pose", "/orthocal/image_raw", "/orthocal/camera_info"]
+    remaps = [x for t in topics for x in ("-r", f"{t}:={rp}/{t.rsplit('/', 1)[1]}")]
+    cal = subprocess.Popen(
+        [sys.executable, "-m", "orthocal_ros.nodes.calibrator", "--ros-args", "-r", f"__ns:={rp}",
+         "-p", "follow_targets:=true", "-p", f"bag_dir:={tmp_path / 'bags'}",
+         "-p", f"output_dir:={tmp_path / 'results'}", "-p", "run_name:=replayed",
+         "-p", "samples_per_pose:=6", "-p", "settle_time:=0.05", "-p", "topic_timeout:=3.0"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        rep = subprocess.run(
+            [sys.executable, "-m", "orthocal_ros.nodes.bag_replay", str(live["bag"]), "--topics",
+             *topics, "--wait-for-subscribers", "1", "--wait-timeout", "30", "--ros-args", *remaps],
+            capture_output=True, text=True, timeout=120)
+        assert rep.returncode == 0, rep.stderr[-2000:]
+        out = tmp_path / "results" / "replayed.yaml"
+        end = time.monotonic() + 30
+        while not out.exists() and time.monotonic() < end and cal.poll() is None:
+            time.sleep(0.1)          # waiting for a file the calibrator writes, not discovery
+        assert out.exists(), "the fresh calibrator wrote no result"
+    finally:
+        cal.send_signal(signal.SIGINT)
+        try:
+            cal.wait(10)
+        except subprocess.TimeoutExpired:
+            cal.kill()
+    a, b = parameters_array(load_result(out)), parameters_array(live["result"])
+    assert np.max(np.abs(a - b)) <= 1e-9
+    with Reader(tmp_path / "bags" / "replayed") as r:
+        n = {c.topic: c.msgcount for c in r.connections}
+    assert n.get(rp + "/image_raw", 0) > 0 and n.get(rp + "/camera_info", 0) > 0

@@ -110,3 +110,19 @@ def test_bad_parameters_are_rejected(cam):
                         ("distortion", [0.1, 0.0])):
         r = client.set_params("camera_sim", {name: value})
         assert not r[0].successful, (name, value)
+
+
+def test_vision_camera_core_both_mountings():
+    """ROS-free part of vision mode: fixed and line-of-sight mountings both measure the
+    board at the workspace centre; a position beside the view gives the reason, no pose."""
+    from orthocal_ros.nodes.camera_sim import PARAMS, VisionCamera
+    p = {k: v[0] for k, v in PARAMS.items()}
+    for mounting in ("fixed", "line_of_sight"):
+        cam = VisionCamera(dict(p, board_mounting=mounting))
+        det, img = cam.measure(np.array(IN_VIEW))
+        assert det.ok and img.shape == (1024, 1280), det.reason
+        X = cam.nominal.base_to_camera(np.array(IN_VIEW))
+        assert np.linalg.norm(det.position - X) < 1e-3
+        det, img = cam.measure(np.array(OUT_OF_VIEW))
+        assert not det.ok and img is None and "outside the image" in det.reason
+    assert det.position is None

@@ -640,7 +640,8 @@ class Calibrator(Node):
             qu.reason = f"pose {qu.k} skipped: {err}"
             self._qual_next(qu)
             return
-        self.pubs["target"].publish(convert.point_stamped_to_msg(qu.t_target, P, convert.FRAME_BASE))
+        self.pubs["target"].publish(
+            convert.point_stamped_to_msg(qu.t_target, P, convert.FRAME_BASE))
         self._qual_status(qu)
 
     def _qual_tick(self, qu):

@@ -12,8 +12,8 @@ model (default): at `rate_hz`. Position noise: the configuration's anisotropic,
 vision: at `vision_rate_hz` (default 12 Hz: render + detect + PnP take ~27 ms per 1280 x 1024
   frame on an idle core of this machine and ~40-50 ms in the node with the whole suite and
   other jobs sharing the 2 cores; measured there: 15 Hz asked -> 14.1 Hz delivered, 30 Hz ->
-  21 Hz, so 12 Hz is the rate the node sustains with margin; frame_ms on camera_status). Per frame: the board (vision.Chessboard, 9 x 6 inner corners,
-  15 mm squares) is placed at the true position, mounted with a fixed rotation
+  21 Hz, so 12 Hz is the rate the node sustains with margin; frame_ms on camera_status).
+  Per frame: the board (vision.Chessboard, 9 x 6 inner corners, 15 mm squares) is placed at the true position, mounted with a fixed rotation
   (`board_mounting: fixed` = vision.geometry.FACING, board square to the optical axis -- the
   Orthoglide only translates, so that is how a rigidly mounted board is seen everywhere) or
   turned to face the camera centre (`line_of_sight`, vision.geometry.facing_line_of_sight);
