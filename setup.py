@@ -12,7 +12,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", ["config/fastdds-loopback.xml"]),
+        (f"share/{PACKAGE}/config", ["config/fastdds-loopback.xml", "config/orthocal.yaml",
+                                     "config/ros-env.sh"]),
     ],
     install_requires=["setuptools", "numpy", "scipy", "matplotlib", "PyYAML",
                       "opencv-python-headless", "rosbags", "mcap", "mcap-ros2-support"],

@@ -21,9 +21,10 @@ import yaml
 
 from .model.kinematics import CHAIN_PARAMS
 from .model.orthoglide import CHAINS
+from .paths import default_params_file
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULTS = ROOT / "config" / "orthocal.yaml"
+DEFAULTS = default_params_file()
 NODE_KEYS = {n: f"/orthocal/{n}" for n in ("encoder_sim", "camera_sim", "planner", "calibrator")}
 
 

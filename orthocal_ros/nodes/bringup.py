@@ -15,9 +15,10 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from orthocal_ros.paths import default_params_file
 
 NODES = ("encoder_sim", "camera_sim", "planner", "calibrator")
-DEFAULT_PARAMS = Path(__file__).resolve().parents[2] / "config" / "orthocal.yaml"
+DEFAULT_PARAMS = default_params_file()
 
 
 def _factories():
