@@ -21,8 +21,26 @@ ENCODER_SIGMA = 1.0e-5      # m, 0.01 mm (issue default; ~0.2 % of the camera's 
 DEPTH_RATIO = 2.0           # sigma_z / sigma_xy (paper sec. 4.2: z_C half as accurate)
 
 
+class PerAxisNoise:
+    """What every camera noise model derives from its per-axis sigma(X_cam) (..., 3)."""
+
+    def covariance(self, X_cam):
+        """Diagonal covariance (..., 3, 3) in the camera frame."""
+        s = self.sigma(X_cam)
+        return s[..., :, None] ** 2 * np.eye(3)
+
+    def sample(self, X_cam, rng):
+        """X_cam plus one draw of the anisotropic Gaussian noise."""
+        X_cam = np.asarray(X_cam, float)
+        return X_cam + rng.standard_normal(X_cam.shape) * self.sigma(X_cam)
+
+    def bound(self, X_cam, confidence=CONFIDENCE):
+        """b_X_sup of eq. 14, per camera axis (..., 3)."""
+        return confidence * self.sigma(X_cam)
+
+
 @dataclass(frozen=True)
-class CameraNoiseModel:
+class CameraNoiseModel(PerAxisNoise):
     """sigma_xy(d) = intercept + slope * d; sigma_z = depth_ratio * sigma_xy (all SI)."""
 
     intercept: float
@@ -46,20 +64,6 @@ class CameraNoiseModel:
         if np.any(sxy <= 0):
             raise InvalidInputError("the camera noise model gives a non-positive sigma here")
         return np.stack([sxy, sxy, self.depth_ratio * sxy], axis=-1)
-
-    def covariance(self, X_cam):
-        """Diagonal covariance (..., 3, 3) in the camera frame."""
-        s = self.sigma(X_cam)
-        return s[..., :, None] ** 2 * np.eye(3)
-
-    def sample(self, X_cam, rng):
-        """X_cam plus one draw of the anisotropic Gaussian noise."""
-        X_cam = np.asarray(X_cam, float)
-        return X_cam + rng.standard_normal(X_cam.shape) * self.sigma(X_cam)
-
-    def bound(self, X_cam, confidence=CONFIDENCE):
-        """b_X_sup of eq. 14, per camera axis (..., 3)."""
-        return confidence * self.sigma(X_cam)
 
     def as_dict(self):
         return {"intercept_m": self.intercept, "slope": self.slope, "depth_ratio": self.depth_ratio}

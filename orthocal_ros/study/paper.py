@@ -14,6 +14,7 @@ from ..identify import identify_batch
 from ..model.perturbation import perturbed_model
 from ..progress import Progress
 from ..scaling import extremal_scaling
+from ..session import spread_poses
 from .flatness import PLANE_NORMAL_BASE, flatness, joint_readings, plane_points
 from .montecarlo import scaled_error
 
@@ -108,14 +109,7 @@ def table1(settings, progress=True):
 def equally_spaced_pool(candidates_base, n, start=None):
     """n approximately equally spaced poses: farthest-point (maximin) sampling of the grid."""
     c = np.asarray(candidates_base, float)
-    centre = c.mean(0) if start is None else start
-    chosen = [int(np.argmin(np.linalg.norm(c - centre, axis=1)))]
-    dmin = np.linalg.norm(c - c[chosen[0]], axis=1)
-    for _ in range(n - 1):
-        k = int(np.argmax(dmin))
-        chosen.append(k)
-        dmin = np.minimum(dmin, np.linalg.norm(c - c[k], axis=1))
-    return c[np.array(chosen)]
+    return c[spread_poses(c, n, start)]
 
 
 def _identify_sets(nominal, X_meas, q_meas, sets, scaling):

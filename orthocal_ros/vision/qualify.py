@@ -39,7 +39,7 @@ import yaml
 from scipy.special import gammaln
 
 from ..errors import InvalidInputError, require_finite
-from ..measurement import CONFIDENCE, CameraNoiseModel
+from ..measurement import CameraNoiseModel, PerAxisNoise
 
 AXES = ("x", "y", "z")
 FORMAT_VERSION = 1
@@ -53,7 +53,7 @@ def c4(k):
 
 
 @dataclass(frozen=True)
-class QualifiedNoiseModel:
+class QualifiedNoiseModel(PerAxisNoise):
     """sigma_axis(d) = intercepts[axis] + slopes[axis] * d, d = |X_cam|, camera axes (SI).
 
     valid_distance: (d_min, d_max) where the model was qualified. Unless `extrapolate`, d is
@@ -104,20 +104,6 @@ class QualifiedNoiseModel:
                 "the qualified noise model gives a non-positive sigma here (distance outside "
                 f"the qualified range {self.valid_distance})")
         return s
-
-    def covariance(self, X_cam):
-        """Diagonal covariance (..., 3, 3) in the camera frame."""
-        s = self.sigma(X_cam)
-        return s[..., :, None] ** 2 * np.eye(3)
-
-    def sample(self, X_cam, rng):
-        """X_cam plus one draw of the anisotropic Gaussian noise."""
-        X_cam = np.asarray(X_cam, float)
-        return X_cam + rng.standard_normal(X_cam.shape) * self.sigma(X_cam)
-
-    def bound(self, X_cam, confidence=CONFIDENCE):
-        """b_X_sup of eq. 14, per camera axis (..., 3)."""
-        return confidence * self.sigma(X_cam)
 
     def depth_ratio(self, d):
         """sigma_z / sigma_xy at distance d (not constant unless the lines are proportional)."""
