@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..model.orthoglide import CUBE_HIGH, CUBE_LOW
-from .figures import flatness_figure, pose_sets_figure
+from .figures import flatness_figure, pose_sets_figure, qualification_figure
 from .paper import StudySettings, section5, table1
 from .report import write_report
 
@@ -57,6 +57,9 @@ def run(out_dir, settings, progress=True, vision_runs=0):
         figs[name] = fname
     flatness_figure(out / "flatness.png", s5["_flat_mm"][:, 1:], s5["optimized_mm"], s5["apriori_mm"])
     figs["flatness"] = "flatness.png"
+    if vision is not None:
+        qualification_figure(out / "vision_sigma.png", vision["qualification"])
+        figs["vision_sigma"] = "vision_sigma.png"
 
     study = {
         "settings": asdict(settings),
@@ -72,7 +75,8 @@ def run(out_dir, settings, progress=True, vision_runs=0):
     extra = []
     if vision is not None:
         from .vision_compare import markdown
-        extra = markdown(vision)
+        extra = markdown(vision) + [
+            "Measured camera accuracy vs distance (qualification): ![sigma](vision_sigma.png)", ""]
     write_report(out / "report.md", public, extra)
     return public
 

@@ -55,3 +55,37 @@ def flatness_figure(path, random_mm, optimized_mm, apriori_mm):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def qualification_figure(path, qualification):
+    """Measured per-axis sigma vs camera distance with the fitted lines (issue 4's plot).
+
+    `qualification` is vision.qualify.Qualification.as_dict().
+    """
+    pp = qualification["per_pose"]
+    d = np.asarray(pp["distance_m"]) * 1e3
+    s = np.asarray(pp["sigma_m"]) * 1e3
+    se = np.asarray(pp["sigma_se_m"]) * 1e3
+    dd = np.linspace(d.min(), d.max(), 50)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for j, ax in enumerate("xyz"):
+        f = qualification["fits"][ax]
+        target = axes[1] if ax == "z" else axes[0]
+        colour = ("tab:blue", "tab:orange", "tab:green")[j]
+        target.errorbar(d, s[:, j], yerr=se[:, j], fmt="o", ms=4, capsize=2, color=colour,
+                        label=f"measured sigma_{ax}")
+        target.plot(dd, f["intercept"] * 1e3 + f["slope"] * dd, "-", color=colour,
+                    label=f"fit sigma_{ax} (chi2/dof {f['chi2_dof']:.1f})")
+    a = qualification["anisotropy"]
+    for ax, title in zip(axes, ("lateral (x_C, y_C)", "depth (z_C)")):
+        ax.set_xlabel("camera-board distance (mm)")
+        ax.set_ylabel("sigma (mm)")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"Noise qualification through render -> corners -> PnP: sigma_z / sigma_xy = "
+                 f"{a['z_over_xy_mean']:.1f} ({a['z_over_xy_min']:.1f}-{a['z_over_xy_max']:.1f})",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

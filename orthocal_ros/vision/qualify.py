@@ -179,7 +179,10 @@ class Qualification:
                 "fits": {ax: f.as_dict() for ax, f in self.fits.items()},
                 "anisotropy": self.anisotropy,
                 "power_exponent": self.extra.get("power_exponent"),
-                "max_abs_bias_m": [float(v) for v in np.nanmax(np.abs(self.bias), axis=0)]}
+                "max_abs_bias_m": [float(v) for v in np.nanmax(np.abs(self.bias), axis=0)],
+                "per_pose": {"distance_m": self.distances.tolist(),
+                             "sigma_m": self.sigmas.tolist(),
+                             "sigma_se_m": self.sigma_se.tolist()}}
 
     def summary(self):
         lines = [f"{len(self.distances)} poses, {self.samples.min()}-{self.samples.max()} samples "
