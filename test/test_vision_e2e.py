@@ -30,7 +30,15 @@ def suite(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def qualified(suite):
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from orthocal_ros.nodes.common import TOPICS
     s, client, d = suite
+    seen = []
+    sub = client.node.create_subscription(PoseWithCovarianceStamped, "board_pose",
+                                          lambda m: seen.append(1), TOPICS["board_pose"][1])
+    # the camera's worker process must be up (spawned, ~1-3 s) before poses are timed
+    client.wait_for(lambda: len(seen) >= 3, 60, "board_pose from the vision camera")
+    client.node.destroy_subscription(sub)
     res = client.call("qualify_noise", timeout=60)
     assert res.success, res.message
     assert "6 static poses x 10" in res.message
@@ -154,17 +162,16 @@ def test_offline_identify_of_the_vision_bag_equals_live(live, tmp_path):
 
 
 def test_replay_of_the_vision_bag_into_fresh_calibrator_equals_live(live, tmp_path):
-    """bag_replay republishes the run's inputs and the images under /rpv; a calibrator there
-    follows them, gives the live result and records the images again."""
+    """bag_replay republishes the run's inputs under /rpv; a calibrator there follows them
+    and gives the live result (images are not replayed: 82 kB each, they only add load)."""
     import signal
     import subprocess
     import sys
     import time
-    from rosbags.rosbag2 import Reader
     from orthocal_ros.results import load_result, parameters_array
     rp = "/rpv"
     topics = ["/orthocal/planned_poses", "/orthocal/target", "/orthocal/joint_states",
-              "/orthocal/board_pose", "/orthocal/image_raw", "/orthocal/camera_info"]
+              "/orthocal/board_pose"]
     remaps = [x for t in topics for x in ("-r", f"{t}:={rp}/{t.rsplit('/', 1)[1]}")]
     cal = subprocess.Popen(
         [sys.executable, "-m", "orthocal_ros.nodes.calibrator", "--ros-args", "-r", f"__ns:={rp}",
@@ -191,6 +198,3 @@ def test_replay_of_the_vision_bag_into_fresh_calibrator_equals_live(live, tmp_pa
             cal.kill()
     a, b = parameters_array(load_result(out)), parameters_array(live["result"])
     assert np.max(np.abs(a - b)) <= 1e-9
-    with Reader(tmp_path / "bags" / "replayed") as r:
-        n = {c.topic: c.msgcount for c in r.connections}
-    assert n.get(rp + "/image_raw", 0) > 0 and n.get(rp + "/camera_info", 0) > 0

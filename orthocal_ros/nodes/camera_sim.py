@@ -57,7 +57,9 @@ from orthocal_ros.vision import PinholeCamera as _PinholeCamera
 from orthocal_ros.vision import RenderSettings as _RenderSettings
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
-from .simcore import ORIENTATION_SIGMA, CameraSim, rotation_to_quaternion
+from .simcore import (ORIENTATION_SIGMA, CameraSim, VisionCamera, camera_from_params,  # noqa: F401
+                      prepare_image, rotation_to_quaternion, vision_worker_init,
+                      vision_worker_measure)
 
 _C, _R = _PinholeCamera(), _RenderSettings()      # defaults of the vision parameters
 
@@ -87,24 +89,16 @@ PARAMS = {
     "image_every": (10, "publish image_raw for every n-th measured frame (>= 1)"),
     "image_downscale": (4, "image_raw downscale factor (integer >= 1; binning in camera_info)"),
     "publish_images": (True, "publish image_raw and camera_info in vision mode"),
+    "vision_worker": (True, "vision mode: render/detect/PnP in a worker process, so the "
+                            "frame's ~30 ms hold neither this node's executor nor the GIL of "
+                            "nodes sharing the process (bringup without --processes)"),
 }
 VISION_KEYS = ("fx", "fy", "cx", "cy", "width", "height", "distortion", "blur_sigma_px",
-               "pixel_noise", "board_mounting", "mode", "seed")
+               "pixel_noise", "board_mounting", "mode", "seed", "vision_worker")
 
 
 def _positive(v):
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
-
-
-def camera_from_params(p):
-    """vision.PinholeCamera of the node's intrinsics parameters (raises on bad values)."""
-    from orthocal_ros.vision import PinholeCamera
-    d = list(p["distortion"])
-    if len(d) != 5:
-        raise ValueError(f"distortion must be [k1, k2, p1, p2, k3], got {len(d)} values")
-    return PinholeCamera(fx=float(p["fx"]), fy=float(p["fy"]), cx=float(p["cx"]),
-                         cy=float(p["cy"]), width=int(p["width"]), height=int(p["height"]),
-                         k1=d[0], k2=d[1], p1=d[2], p2=d[3], k3=d[4])
 
 
 def camera_info_msg(info, stamp_ns, binning=1):
@@ -137,31 +131,6 @@ def image_msg(img, stamp_ns, frame_id=convert.FRAME_CAMERA):
     return m
 
 
-class VisionCamera:
-    """ROS-free part of vision mode: true position (base) -> (Detection, image or None)."""
-
-    def __init__(self, p, nominal=None):
-        from orthocal_ros.vision import Chessboard, RenderSettings
-        self.camera = camera_from_params(p)
-        self.board = Chessboard()
-        self.settings = RenderSettings(blur_sigma_px=float(p["blur_sigma_px"]),
-                                       noise_sigma=float(p["pixel_noise"]))
-        self.mounting = p["board_mounting"]
-        self.nominal = Orthoglide.nominal() if nominal is None else nominal
-        self.rng = np.random.default_rng([int(p["seed"]), 3])
-        self.camera.undistortion_map             # build once now, not on the first frame
-
-    def rotation(self, X_cam):
-        from orthocal_ros.vision import FACING, facing_line_of_sight
-        return FACING if self.mounting == "fixed" else facing_line_of_sight(X_cam)
-
-    def measure(self, X_base_true):
-        from orthocal_ros.vision import measure
-        X_cam = self.nominal.base_to_camera(np.asarray(X_base_true, float))
-        return measure(self.camera, self.board, self.rotation(X_cam), X_cam, self.rng,
-                       self.settings, return_image=True)
-
-
 class CameraSimNode(Node):
     def __init__(self, **kw):
         super().__init__("camera_sim", namespace=kw.pop("namespace", NAMESPACE), **kw)
@@ -169,7 +138,10 @@ class CameraSimNode(Node):
         why = self._check(p)
         if why:
             raise ValueError(why)
-        self.vision = None
+        self.vision = None                        # in-process VisionCamera (vision_worker false)
+        self.pool = None                          # worker process (vision_worker true)
+        self.inflight = None                      # (future, stamp_ns, want_image)
+        self.vision_mode = False
         self.latest = None
         self.last_sent = None
         self.frames = self.detected = 0
@@ -210,8 +182,9 @@ class CameraSimNode(Node):
         for k in ("image_every", "image_downscale"):
             if not isinstance(p[k], int) or isinstance(p[k], bool) or p[k] < 1:
                 return f"{k} must be an integer >= 1, not {p[k]!r}"
-        if not isinstance(p["publish_images"], bool):
-            return "publish_images must be true or false"
+        for k in ("publish_images", "vision_worker"):
+            if not isinstance(p[k], bool):
+                return f"{k} must be true or false"
         try:
             camera_from_params(p)
         except (OrthocalError, ValueError, TypeError) as err:
@@ -230,17 +203,33 @@ class CameraSimNode(Node):
                                                       TOPICS["camera_info"][1])
                 self.pub_status = self.create_publisher(DiagnosticStatus, "camera_status",
                                                         TOPICS["camera_status"][1])
-            if rebuild_vision or self.vision is None:
-                self.vision = VisionCamera(p, self.camera.nominal)
-                self.info = self.vision.camera.to_camera_info(convert.FRAME_CAMERA)
+            if rebuild_vision or not self.vision_mode:
+                self._stop_worker()
+                self.vision = None
+                if p["vision_worker"]:
+                    import multiprocessing
+                    from concurrent.futures import ProcessPoolExecutor
+                    # spawn: a fresh interpreter, no copy of this process' DDS threads
+                    self.pool = ProcessPoolExecutor(
+                        1, mp_context=multiprocessing.get_context("spawn"),
+                        initializer=vision_worker_init, initargs=(p,))
+                else:
+                    self.vision = VisionCamera(p, self.camera.nominal)
+                cam = camera_from_params(p)
+                self.info = cam.to_camera_info(convert.FRAME_CAMERA)
                 self._publish_info(self.get_clock().now().nanoseconds, 1)
+            self.vision_mode = True
+            cam = camera_from_params(p)
             self.get_logger().info(
-                f"camera: vision mode, {self.vision.camera.width}x{self.vision.camera.height} px, "
-                f"fx {self.vision.camera.fx:g}, {p['vision_rate_hz']:g} Hz, mounting "
+                f"camera: vision mode ({'worker process' if self.pool else 'in process'}), "
+                f"{cam.width}x{cam.height} px, "
+                f"fx {cam.fx:g}, {p['vision_rate_hz']:g} Hz, mounting "
                 f"{p['board_mounting']}, image every {p['image_every']} frames / "
                 f"{p['image_downscale']}x down, seed {p['seed']}")
         else:
+            self._stop_worker()
             self.vision = None
+            self.vision_mode = False
             self.get_logger().info(f"camera: configuration {cfg.name} ({cfg.description}), "
                                    f"{p['rate_hz']:g} Hz, seed {p['seed']}")
 
@@ -259,7 +248,38 @@ class CameraSimNode(Node):
     def _on_true(self, msg):
         self.latest = msg
 
+    def _stop_worker(self):
+        if self.pool is not None:
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            self.pool = None
+        self.inflight = None
+
+    def close(self):
+        """On shutdown: stop the worker process."""
+        self._stop_worker()
+
+    def _collect(self):
+        """Publish the worker's finished frame; True while it is still busy."""
+        if self.inflight is None:
+            return False
+        fut, stamp_ns, _ = self.inflight
+        if not fut.done():
+            return True
+        self.inflight = None
+        try:
+            det, img, reason, ms = fut.result()
+        except Exception as err:          # a dead worker: say so, restart it on the next frame
+            self.get_logger().error(f"vision worker failed: {err!r}; restarting it")
+            self._stop_worker()
+            self._build(self.p)
+            self._status(f"vision worker failed: {err!r}", stamp_ns, None)
+            return False
+        self._publish_frame(stamp_ns, det, img, reason, ms)
+        return False
+
     def _tick(self):
+        if self.pool is not None and self._collect():
+            return                      # the camera is still exposing/processing a frame
         msg = self.latest
         if msg is None:
             return
@@ -271,7 +291,7 @@ class CameraSimNode(Node):
         if s.stamp_ns == self.last_sent:
             return                      # nothing new to expose (camera faster than the sim)
         self.last_sent = s.stamp_ns
-        if self.vision is not None:
+        if self.vision_mode:
             self._vision_frame(s)
             return
         p, q, cov = self.camera.measure(np.asarray(s.point))
@@ -280,32 +300,32 @@ class CameraSimNode(Node):
 
     def _vision_frame(self, s):
         p = self.p
-        t0 = time.perf_counter()
-        try:
-            det, img = self.vision.measure(np.asarray(s.point))
-        except OrthocalError as err:     # e.g. a degenerate pose: report, never guess
-            det, img = None, None
-            reason = f"measurement failed: {err}"
         self.frames += 1
-        ms = 1e3 * (time.perf_counter() - t0)
+        want = p["publish_images"] and (self.frames - 1) % p["image_every"] == 0
+        point = np.asarray(s.point, float)
+        if self.pool is not None:
+            fut = self.pool.submit(vision_worker_measure, point, want, p["image_downscale"])
+            self.inflight = (fut, s.stamp_ns, want)
+            return
+        det, img, reason, ms = vision_worker_measure(point, want, p["image_downscale"],
+                                                     self.vision)
+        self._publish_frame(s.stamp_ns, det, img, reason, ms)
+
+    def _publish_frame(self, stamp_ns, det, img, reason, ms):
+        """board_pose (detected) or the reason; the (downscaled) image when one was wanted."""
         self.frame_ms = ms if self.frame_ms is None else 0.9 * self.frame_ms + 0.1 * ms
-        if img is not None and p["publish_images"] and (self.frames - 1) % p["image_every"] == 0:
-            k = p["image_downscale"]
-            if k > 1:
-                import cv2
-                img = cv2.resize(img, (img.shape[1] // k, img.shape[0] // k),
-                                 interpolation=cv2.INTER_AREA)
-            self.pub_image.publish(image_msg(img, s.stamp_ns))
-            self._publish_info(s.stamp_ns, k)
+        if img is not None:
+            self.pub_image.publish(image_msg(img, stamp_ns))
+            self._publish_info(stamp_ns, self.p["image_downscale"])
         if det is not None and det.ok:
             self.detected += 1
             q = rotation_to_quaternion(det.R)
             self.pub.publish(convert.pose_with_covariance_to_msg(
-                s.stamp_ns, det.position, q, det.pose_covariance_ros(),
+                stamp_ns, det.position, q, det.pose_covariance_ros(),
                 frame_id=convert.FRAME_CAMERA))
-            self._status("", s.stamp_ns, det)
+            self._status("", stamp_ns, det)
         else:
-            self._status(det.reason if det is not None else reason, s.stamp_ns, det)
+            self._status(det.reason if det is not None else reason, stamp_ns, det)
 
     def _status(self, reason, stamp_ns, det):
         """camera_status on a change of state, else at most once a second."""

@@ -201,3 +201,75 @@ def quaternion_multiply(a, b):
                      aw * by - ax * bz + ay * bw + az * bx,
                      aw * bz + ax * by - ay * bx + az * bw,
                      aw * bw - ax * bx - ay * by - az * bz])
+
+
+# ---------------------------------------------------------------- vision mode (issue 4)
+def camera_from_params(p):
+    """vision.PinholeCamera of the node's intrinsics parameters (raises on bad values)."""
+    from ..vision import PinholeCamera
+    d = list(p["distortion"])
+    if len(d) != 5:
+        raise ValueError(f"distortion must be [k1, k2, p1, p2, k3], got {len(d)} values")
+    return PinholeCamera(fx=float(p["fx"]), fy=float(p["fy"]), cx=float(p["cx"]),
+                         cy=float(p["cy"]), width=int(p["width"]), height=int(p["height"]),
+                         k1=d[0], k2=d[1], p1=d[2], p2=d[3], k3=d[4])
+
+
+class VisionCamera:
+    """ROS-free part of vision mode: true position (base) -> (Detection, image or None)."""
+
+    def __init__(self, p, nominal=None):
+        from ..vision import Chessboard, RenderSettings
+        self.camera = camera_from_params(p)
+        self.board = Chessboard()
+        self.settings = RenderSettings(blur_sigma_px=float(p["blur_sigma_px"]),
+                                       noise_sigma=float(p["pixel_noise"]))
+        self.mounting = p["board_mounting"]
+        self.nominal = Orthoglide.nominal() if nominal is None else nominal
+        self.rng = np.random.default_rng([int(p["seed"]), 3])
+        self.camera.undistortion_map             # build once now, not on the first frame
+
+    def rotation(self, X_cam):
+        from ..vision import FACING, facing_line_of_sight
+        return FACING if self.mounting == "fixed" else facing_line_of_sight(X_cam)
+
+    def measure(self, X_base_true):
+        from ..vision import measure
+        X_cam = self.nominal.base_to_camera(np.asarray(X_base_true, float))
+        return measure(self.camera, self.board, self.rotation(X_cam), X_cam, self.rng,
+                       self.settings, return_image=True)
+
+
+
+
+def prepare_image(img, downscale):
+    """The image as published: downscaled by an integer factor (INTER_AREA: pixel averages)."""
+    k = int(downscale)
+    if img is None or k <= 1:
+        return img
+    import cv2
+    return cv2.resize(img, (img.shape[1] // k, img.shape[0] // k), interpolation=cv2.INTER_AREA)
+
+
+_WORKER_CAMERA = None
+
+
+def vision_worker_init(p):
+    """Worker process initializer: the VisionCamera of the node's parameters."""
+    global _WORKER_CAMERA
+    _WORKER_CAMERA = VisionCamera(p)
+
+
+def vision_worker_measure(point, want_image, downscale, camera=None):
+    """One frame: (Detection or None, image to publish or None, failure reason, ms)."""
+    import time
+    from ..errors import OrthocalError
+    cam = _WORKER_CAMERA if camera is None else camera
+    t0 = time.perf_counter()
+    try:
+        det, img = cam.measure(point)
+        reason = ""
+    except OrthocalError as err:        # e.g. a degenerate pose: report, never guess
+        det, img, reason = None, None, f"measurement failed: {err}"
+    img = prepare_image(img, downscale) if want_image else None
+    return det, img, reason, 1e3 * (time.perf_counter() - t0)
