@@ -12,8 +12,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 NAMESPACE = "orthocal"
 
 # Streams: reliable (a calibration must not silently lose samples; the bag holds what arrived),
-# volatile, a deep queue so a busy subscriber does not drop readings.
-QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
+# volatile, a deep queue so a busy subscriber does not drop readings: 2000 is 20 s of 100 Hz
+# joint states (a starved CPU stalled a replayed calibrator for more than 200 readings).
+QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 QOS_COMMAND = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
