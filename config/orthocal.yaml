@@ -31,6 +31,7 @@
     image_every: 10         # image_raw for every 10th frame (1.2 Hz at 12 Hz)
     image_downscale: 4      # 320 x 256 mono8 (82 kB); camera_info binning_x/y = 4
     publish_images: true
+    vision_worker: true     # frames computed in a worker process (keeps executor and GIL free)
 /orthocal/planner:
   ros__parameters:
     criterion: C3           # C1, C2, C3 or D

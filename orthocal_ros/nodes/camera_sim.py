@@ -13,8 +13,8 @@ vision: at `vision_rate_hz` (default 12 Hz: render + detect + PnP take ~27 ms pe
   frame on an idle core of this machine and ~40-50 ms in the node with the whole suite and
   other jobs sharing the 2 cores; measured there: 15 Hz asked -> 14.1 Hz delivered, 30 Hz ->
   21 Hz, so 12 Hz is the rate the node sustains with margin; frame_ms on camera_status).
-  Per frame: the board (vision.Chessboard, 9 x 6 inner corners, 15 mm squares) is placed at the true position, mounted with a fixed rotation
-  (`board_mounting: fixed` = vision.geometry.FACING, board square to the optical axis -- the
+  Per frame: the board (vision.Chessboard, 9 x 6 inner corners, 15 mm squares) is placed
+  at the true position, mounted with a fixed rotation (`board_mounting: fixed` = vision.geometry.FACING, board square to the optical axis -- the
   Orthoglide only translates, so that is how a rigidly mounted board is seen everywhere) or
   turned to face the camera centre (`line_of_sight`, vision.geometry.facing_line_of_sight);
   rendered with blur (`blur_sigma_px`) and pixel noise (`pixel_noise`, grey levels), corners
@@ -36,8 +36,13 @@ vision: at `vision_rate_hz` (default 12 Hz: render + detect + PnP take ~27 ms pe
 
 Parameters: mode, configuration (1 or 2), rate_hz (30), seed (camera noise), orientation_sigma
 (rad); vision mode: vision_rate_hz, board_mounting, blur_sigma_px, pixel_noise, fx, fy, cx, cy,
-width, height, distortion, image_every, image_downscale, publish_images. Changing intrinsics or
-mode at run time rebuilds the camera (the undistortion map takes ~0.3 s).
+width, height, distortion, image_every, image_downscale, publish_images, vision_worker.
+vision_worker (default true): each frame is computed in one spawned worker process (no rclpy
+there); while it works the timer skips ticks (a busy camera drops frames, it never queues
+them) and the result is published from the next tick, stamped with its exposure time. This
+keeps the executor free and, when several nodes share one process (bringup without
+--processes), keeps the ~30 ms of numpy/OpenCV per frame off their GIL. Changing intrinsics,
+seed or mode at run time rebuilds the camera (a new worker: ~1-3 s).
 """
 import array
 import math
