@@ -20,7 +20,8 @@ def suite(tmp_path_factory):
     params["/orthocal/camera_sim"]["ros__parameters"].update(
         mode="vision", image_every=5, image_downscale=4)
     params["/orthocal/calibrator"]["ros__parameters"].update(
-        qualify_count=6, qualify_samples=10, noise_model_file=str(d / "noise_model.yaml"))
+        qualify_count=6, qualify_samples=10, noise_model_file=str(d / "noise_model.yaml"),
+        topic_timeout=10.0, move_timeout=10.0)      # margins for a CPU-starved machine
     s = Suite(params)
     client = Client("vision_e2e_client")
     yield s, client, d
