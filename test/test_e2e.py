@@ -163,7 +163,7 @@ def test_replay_into_fresh_calibrator_equals_live(live, tmp_path):
          "-p", "follow_targets:=true", "-p", f"bag_dir:={tmp_path / 'bags'}",
          "-p", f"output_dir:={tmp_path / 'results'}", "-p", "run_name:=replayed",
          "-p", "samples_per_pose:=6", "-p", "settle_time:=0.05", "-p", "topic_timeout:=3.0"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        stdout=subprocess.DEVNULL, stderr=open(tmp_path / "calibrator.log", "w"))
     try:
         rep = subprocess.run(
             [sys.executable, "-m", "orthocal_ros.nodes.bag_replay", str(live["bag"]), "--topics",
@@ -181,8 +181,26 @@ def test_replay_into_fresh_calibrator_equals_live(live, tmp_path):
             cal.wait(10)
         except subprocess.TimeoutExpired:
             cal.kill()
-    a, b = parameters_array(load_result(out)), parameters_array(live["result"])
-    assert np.max(np.abs(a - b)) <= 1e-9
+    ra = load_result(out)
+    a, b = parameters_array(ra), parameters_array(live["result"])
+    assert np.max(np.abs(a - b)) <= 1e-9, _replay_diff(ra, live["result"], rep, tmp_path)
+    assert ra["pose_set"]["samples"] == live["result"]["pose_set"]["samples"]
+
+
+def _replay_diff(replayed, live, rep, tmp_path):
+    """Which samples differ between the replayed and the live result (for the failure text)."""
+    sa, sb = replayed["pose_set"]["samples"], live["pose_set"]["samples"]
+    bi = {s["index"]: s for s in sb}
+    lines = [f"replayed {len(sa)} samples skipped {replayed['pose_set']['skipped']}; live "
+             f"{len(sb)} skipped {live['pose_set']['skipped']}"]
+    for s in sa:
+        o = bi.get(s["index"])
+        if o != s:
+            lines.append(f"sample {s['index']}: replayed "
+                         f"{ {k: s[k] for k in ('t_settle_ns', 't_first_ns', 't_last_ns', 'n')} } "
+                         f"live {o and {k: o[k] for k in ('t_settle_ns', 't_first_ns', 't_last_ns', 'n')} }")
+    log = (tmp_path / "calibrator.log").read_text()[-3000:]
+    return "\n".join(lines) + "\nreplay: " + rep.stderr[-1500:] + "\ncalibrator log:\n" + log
 
 
 def test_bad_parameters_are_rejected_at_set_time(suite):

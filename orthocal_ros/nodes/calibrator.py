@@ -160,6 +160,7 @@ class Run:
         self.active = True
         self.last_sample = None
         self.camera_topics = ()
+        self.pending = []                # follow mode: received targets not begun yet (t_ns, P)
 
 
 class Calibrator(Node):
@@ -175,6 +176,7 @@ class Calibrator(Node):
         self.run = None
         self.qual = None                 # noise qualification in progress (or the last one)
         self.prebuffer = []              # follow mode: recent streams before the first target
+        self._prebuffer_newest = 0
         pubs = {}
         for name, cls in (("target", PointStamped), ("calibration_status", DiagnosticStatus),
                           ("calibration", DiagnosticStatus)):
@@ -241,13 +243,15 @@ class Calibrator(Node):
         self._record("planned_poses", raw)
 
     def _buffer(self, topic, raw, stamp, value):
-        """follow mode, no run yet: keep the last PREBUFFER_NS of the streams. A replayed
-        joint reading may overtake the replayed target it follows (topics are not ordered
-        with each other), and the first sample needs every reading after the target."""
-        now = time.time_ns()
-        self.prebuffer.append((topic, raw, now, stamp, value))
-        while self.prebuffer and self.prebuffer[0][2] < now - PREBUFFER_NS:
-            self.prebuffer.pop(0)
+        """follow mode, no run yet: keep the last PREBUFFER_NS of the streams, by message
+        stamp (not arrival time, which a starved CPU stretches or squeezes). A replayed joint
+        reading may overtake the replayed target it follows (topics are not ordered with each
+        other), and the first sample needs every reading after the target."""
+        self.prebuffer.append((topic, raw, time.time_ns(), stamp, value))
+        newest = max(stamp, self._prebuffer_newest)
+        self._prebuffer_newest = newest
+        if self.prebuffer[0][3] < newest - 2 * PREBUFFER_NS:   # prune in batches
+            self.prebuffer = [m for m in self.prebuffer if m[3] >= newest - PREBUFFER_NS]
 
     def _qual_receive(self, raw, cls, name):
         """Feed the qualification's streams (True when it took the message)."""
@@ -323,11 +327,32 @@ class Calibrator(Node):
             self.get_logger().error(f"ignoring a bad target message: {err}")
             return
         self._record("target", raw)
-        if r.k >= 0 and r.q_cmd is not None:
-            self._try_sample(r)              # decide the pose before the next one begins
+        r.pending.append((t.stamp_ns, t.point))
+        self._follow(r)
+
+    def _follow(self, r):
+        """follow mode: decide the poses in target order from the stamps alone, as offline does.
+
+        A replayed target is its own topic: under load it overtakes the joint/board backlog
+        of the pose before it, so its arrival decides nothing. Pose k is given up only once
+        both streams have a message stamped at or after target k+1: the live calibrator
+        published target k+1 after deciding pose k from messages stamped before it, so every
+        message live used is here by then (each topic arrives in order)."""
+        while r.active:
             if r.q_cmd is not None:
-                self._skip(r, "the next target arrived first")
-        self._begin_pose(r, r.k + 1, t.point, t.stamp_ns)
+                if self._try_sample(r):
+                    continue
+                if not r.pending:
+                    return
+                t_next = r.pending[0][0]
+                if all((st.last_stamp() or -1) >= t_next for st in (r.joints, r.boards)):
+                    self._skip(r, "not settled before the next target's stamp")
+                    continue
+                return
+            if not r.pending:
+                return
+            t_ns, P = r.pending.pop(0)
+            self._begin_pose(r, r.k + 1, P, t_ns)
 
     # -- publishing ---------------------------------------------------------------------
     def _publish(self, name, msg, send=True):
@@ -424,6 +449,7 @@ class Calibrator(Node):
             self._record(topic, raw, t_ns)
             (r.joints if topic == "joint_states" else r.boards).append(stamp, value)
         self.prebuffer.clear()
+        self._prebuffer_newest = 0
         r.state = "moving"
         self._publish_status()
         if not p["follow_targets"]:
@@ -523,19 +549,24 @@ class Calibrator(Node):
                               f"(topic_timeout {p['topic_timeout']:g} s); is the "
                               f"{'encoder_sim' if topic == 'joint_states' else 'camera_sim'} running?")
                 return
-        if r.q_cmd is not None:
+        if follow:
+            self._follow(r)
+            # wall-clock move_timeout only for the last received pose (no later stamp decides it)
+            if r.active and r.q_cmd is not None and not r.pending \
+                    and now - r.t_pose > p["move_timeout"]:
+                self._skip(r, f"not settled within move_timeout {p['move_timeout']:g} s "
+                              "(target refused or unreachable?)")
+        elif r.q_cmd is not None:
             if self._try_sample(r):
-                if not follow:
-                    self._next_pose(r)
+                self._next_pose(r)
             elif now - r.t_pose > p["move_timeout"]:
                 self._skip(r, f"not settled within move_timeout {p['move_timeout']:g} s "
                               "(target refused or unreachable?)")
-                if not follow:
-                    self._next_pose(r)
-        elif not follow and r.k < len(r.planned) and r.state == "moving":
+                self._next_pose(r)
+        elif r.k < len(r.planned) and r.state == "moving":
             self._next_pose(r)
-        if (follow and r.q_cmd is None and r.planned is not None and r.k + 1 >= len(r.planned)
-                and r.active):
+        if (follow and r.q_cmd is None and not r.pending and r.planned is not None
+                and r.k + 1 >= len(r.planned) and r.active):
             self._finish(r)
 
     def _fail(self, r, reason):
