@@ -162,7 +162,9 @@ def test_replay_into_fresh_calibrator_equals_live(live, tmp_path):
         [sys.executable, "-m", "orthocal_ros.nodes.calibrator", "--ros-args", "-r", f"__ns:={rp}",
          "-p", "follow_targets:=true", "-p", f"bag_dir:={tmp_path / 'bags'}",
          "-p", f"output_dir:={tmp_path / 'results'}", "-p", "run_name:=replayed",
-         "-p", "samples_per_pose:=6", "-p", "settle_time:=0.05", "-p", "topic_timeout:=3.0"],
+         # topic_timeout is liveness only (the samples are decided from stamps): with margin
+         # for a reliable stream that stalls on a retransmission on a starved machine
+         "-p", "samples_per_pose:=6", "-p", "settle_time:=0.05", "-p", "topic_timeout:=10.0"],
         stdout=subprocess.DEVNULL, stderr=open(tmp_path / "calibrator.log", "w"))
     try:
         rep = subprocess.run(
@@ -191,7 +193,8 @@ def _replay_diff(replayed, live, rep, tmp_path):
     """Which samples differ between the replayed and the live result (for the failure text)."""
     sa, sb = replayed["pose_set"]["samples"], live["pose_set"]["samples"]
     bi = {s["index"]: s for s in sb}
-    lines = [f"replayed {len(sa)} samples skipped {replayed['pose_set']['skipped']}; live "
+    lines = [f"replayed run {replayed['run']}: {len(sa)} samples skipped "
+             f"{replayed['pose_set']['skipped']}; live "
              f"{len(sb)} skipped {live['pose_set']['skipped']}"]
     for s in sa:
         o = bi.get(s["index"])
