@@ -461,7 +461,7 @@ def _check_scaling(s):
 
 
 # --------------------------------------------------------------------------- public API
-def identify(model, X_cam, q, chains=(0, 1, 2), scaling=None, x0=None, max_iter=100, tol=TOL,
+def identify(model, X_cam, q, chains=(0, 1, 2), scaling=None, x0=None, max_iter=200, tol=TOL,
              gtol=GTOL, raise_on_failure=True):
     """Identify the parameters of `chains` from poses X_cam (N, 3) and joint values q.
 

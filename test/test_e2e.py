@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 import pytest
 
 pytestmark = pytest.mark.ros
@@ -86,17 +87,20 @@ def test_identified_parameters_within_covariance_bounds(live):
     res = live["result"]
     P = parameters_array(res)
     truth = truth_params(SEED, PERTURBATION)
+    dof = len(res["pose_set"]["samples"]) - 6
     z = []
     for j, c in enumerate(CHAINS):
         cov = np.array(res["identification"]["chains"][c]["covariance"])
         d = P[j] - truth[j]
-        # Mahalanobis distance of the 6-parameter error: chi2(6) 99.99 % quantile is 27.9
+        # Mahalanobis distance of the 6-parameter error with the covariance's sigma^2 estimated
+        # from the m - p = 12 residual degrees of freedom: m2 / 6 ~ F(6, 12); 99.99 % quantile
         m2 = float(d @ np.linalg.solve(cov, d))
-        assert m2 < 27.9, (c, m2)
+        assert m2 < 6 * stats.f.ppf(0.9999, 6, dof), (c, m2)
         z += list(np.abs(d) / np.sqrt(np.diag(cov)))
         std = np.array([res["std"][c][p] for p in CHAIN_PARAMS])
         assert np.allclose(std, np.sqrt(np.diag(cov)))
-    assert max(z) < 4.5, z
+    # each z ~ t(12); 18 of them: two-sided 99.99 % / 18 per value
+    assert max(z) < stats.t.ppf(1 - 0.0001 / 36, dof), z
     assert len(res["pose_set"]["samples"]) == 18 and res["pose_set"]["skipped"] == []
     assert res["residual_rms_m"] < 2e-4
 
