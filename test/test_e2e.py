@@ -157,57 +157,12 @@ def test_offline_identify_equals_live(live, tmp_path):
 
 def test_replay_into_fresh_calibrator_equals_live(live, tmp_path):
     """bag_replay republishes the run's inputs under /rp; a calibrator there follows them."""
-    from orthocal_ros.results import load_result, parameters_array
-    rp = "/rp"
-    topics = ["/orthocal/planned_poses", "/orthocal/target", "/orthocal/joint_states",
-              "/orthocal/board_pose"]
-    remaps = [x for t in topics for x in ("-r", f"{t}:={rp}/{t.rsplit('/', 1)[1]}")]
-    cal = subprocess.Popen(
-        [sys.executable, "-m", "orthocal_ros.nodes.calibrator", "--ros-args", "-r", f"__ns:={rp}",
-         "-p", "follow_targets:=true", "-p", f"bag_dir:={tmp_path / 'bags'}",
-         "-p", f"output_dir:={tmp_path / 'results'}", "-p", "run_name:=replayed",
-         # topic_timeout is liveness only (the samples are decided from stamps): with margin
-         # for a reliable stream that stalls on a retransmission on a starved machine
-         "-p", "samples_per_pose:=6", "-p", "settle_time:=0.05", "-p", "topic_timeout:=10.0"],
-        stdout=subprocess.DEVNULL, stderr=open(tmp_path / "calibrator.log", "w"))
-    try:
-        rep = subprocess.run(
-            [sys.executable, "-m", "orthocal_ros.nodes.bag_replay", str(live["bag"]), "--topics",
-             *topics, "--wait-for-subscribers", "1", "--wait-timeout", "30", "--ros-args", *remaps],
-            capture_output=True, text=True, timeout=120)
-        assert rep.returncode == 0, rep.stderr[-2000:]
-        out = tmp_path / "results" / "replayed.yaml"
-        end = time.monotonic() + 30
-        while not out.exists() and time.monotonic() < end and cal.poll() is None:
-            time.sleep(0.1)          # waiting for a file the calibrator writes, not discovery
-        assert out.exists(), "the fresh calibrator wrote no result"
-    finally:
-        cal.send_signal(signal.SIGINT)
-        try:
-            cal.wait(10)
-        except subprocess.TimeoutExpired:
-            cal.kill()
-    ra = load_result(out)
+    from orthocal_ros.results import parameters_array
+    from replay_check import replay_diff, replay_into_fresh_calibrator
+    ra, rep = replay_into_fresh_calibrator(live["bag"], tmp_path)
     a, b = parameters_array(ra), parameters_array(live["result"])
-    assert np.max(np.abs(a - b)) <= 1e-9, _replay_diff(ra, live["result"], rep, tmp_path)
+    assert np.max(np.abs(a - b)) <= 1e-9, replay_diff(ra, live["result"], rep, tmp_path)
     assert ra["pose_set"]["samples"] == live["result"]["pose_set"]["samples"]
-
-
-def _replay_diff(replayed, live, rep, tmp_path):
-    """Which samples differ between the replayed and the live result (for the failure text)."""
-    sa, sb = replayed["pose_set"]["samples"], live["pose_set"]["samples"]
-    bi = {s["index"]: s for s in sb}
-    lines = [f"replayed run {replayed['run']}: {len(sa)} samples skipped "
-             f"{replayed['pose_set']['skipped']}; live "
-             f"{len(sb)} skipped {live['pose_set']['skipped']}"]
-    for s in sa:
-        o = bi.get(s["index"])
-        if o != s:
-            lines.append(f"sample {s['index']}: replayed "
-                         f"{ {k: s[k] for k in ('t_settle_ns', 't_first_ns', 't_last_ns', 'n')} } "
-                         f"live {o and {k: o[k] for k in ('t_settle_ns', 't_first_ns', 't_last_ns', 'n')} }")
-    log = (tmp_path / "calibrator.log").read_text()[-3000:]
-    return "\n".join(lines) + "\nreplay: " + rep.stderr[-1500:] + "\ncalibrator log:\n" + log
 
 
 def test_bad_parameters_are_rejected_at_set_time(suite):

@@ -161,3 +161,12 @@ def test_offline_identify_of_the_vision_bag_equals_live(live, tmp_path):
     a, b = parameters_array(load_result(out)), parameters_array(live["result"])
     assert np.max(np.abs(a - b)) <= 1e-9
 
+
+def test_replay_of_the_vision_bag_into_fresh_calibrator_equals_live(live, tmp_path):
+    """The vision run's inputs replayed under /rpv into a follow-mode calibrator give the live
+    result (images are not replayed: 82 kB each, they only add load)."""
+    from orthocal_ros.results import parameters_array
+    from replay_check import replay_diff, replay_into_fresh_calibrator
+    ra, rep = replay_into_fresh_calibrator(live["bag"], tmp_path, ns="/rpv")
+    a, b = parameters_array(ra), parameters_array(live["result"])
+    assert np.max(np.abs(a - b)) <= 1e-9, replay_diff(ra, live["result"], rep, tmp_path)
