@@ -3,7 +3,6 @@
 The suite runs as separate processes (bringup --processes); a probe node introspects it with
 get_*_names_and_types_by_node and get_publishers_info_by_topic.
 """
-import time
 
 import pytest
 
@@ -101,7 +100,6 @@ def test_subscriptions_and_ground_truth_isolation(graph):
 
 
 def test_frames_units_and_joint_names(graph):
-    from diagnostic_msgs.msg import DiagnosticStatus
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from sensor_msgs.msg import JointState
     from orthocal_ros.nodes.common import TOPICS

@@ -9,7 +9,6 @@ stopped together on SIGINT/SIGTERM. Parameters from FILE in the standard `ros__p
 layout (default: config/orthocal.yaml of the source tree, when present).
 """
 import argparse
-import os
 import signal
 import subprocess
 import sys

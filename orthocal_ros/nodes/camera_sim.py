@@ -57,7 +57,6 @@ from sensor_msgs.msg import CameraInfo, Image
 from msg_bridge import convert
 from orthocal_ros.configurations import configuration
 from orthocal_ros.errors import OrthocalError
-from orthocal_ros.model.orthoglide import Orthoglide
 from orthocal_ros.vision import PinholeCamera as _PinholeCamera
 from orthocal_ros.vision import RenderSettings as _RenderSettings
 

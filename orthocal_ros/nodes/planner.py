@@ -87,7 +87,6 @@ def reachable_candidates(cfg, steps=24, min_transmission=0.1):
     straight line that crosses no singularity (a-priori model). Configuration 2's grid is
     filtered point by point, so it keeps pockets beyond a parallel singularity that no
     move can reach; the planner must not select them (the simulator refuses them too)."""
-    from orthocal_ros.configurations import configuration  # noqa: F401  (cfg given)
     s = np.linspace(0.0, 1.0, steps)[:, None, None]
     pts = s * cfg.candidates_base[None]                                  # (steps, M, 3)
     X = cfg.model.base_to_camera(pts)
