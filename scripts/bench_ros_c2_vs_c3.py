@@ -24,6 +24,14 @@ camera's), at the true positions the simulator reaches (true direct model of the
 joint command). The single-sample (study) prediction is given too.
 
     python scripts/bench_ros_c2_vs_c3.py [--runs 20] [--rounds 400] [--json out.json]
+
+Measured (2 cores, loaded): plans C2 seed 1 (C2 20.14, C3 658.1 mm, 616 mm from the camera;
+14-33 s per seed) and C3 seed 1 (C3 482.1 mm, 578 mm; 10-14 s per seed; the better seed-3 set,
+C3 479.1 mm, has a pose the true robot cannot reach and was dropped). Predicted E (effective
+noise, 1000 sims) 5.13 vs 3.81 mm. K = 20 (default, ~7 min): C2 4.10 +- 1.68, C3 4.18 +- 2.12 mm,
+p = 0.55; K = 40 (camera seeds 2000+): C2 4.71 +- 2.00, C3 3.35 +- 1.17 mm, p = 0.0002 (-29 %);
+pooled 60 each: -20 %, p = 0.003; KS against the predicted distributions p = 0.71 / 0.68. With
+the predicted spreads, K = 20 detects the -26 % with only ~60 % power: use --runs 40 or more.
 """
 import argparse
 import json
@@ -219,7 +227,8 @@ def _stats(E):
 
 
 def run_bench(runs=20, poses=7, restarts=20, rounds=400, plan_seeds=(1, 2, 3), n_sim=1000,
-              criteria=("C2", "C3"), speed=None, workdir=None, perturbation=1.0, log=print):
+              criteria=("C2", "C3"), speed=None, workdir=None, perturbation=1.0, log=print,
+              first_camera_seed=1000):
     from scipy import stats
 
     from orthocal_ros.results import configuration_context
@@ -227,7 +236,7 @@ def run_bench(runs=20, poses=7, restarts=20, rounds=400, plan_seeds=(1, 2, 3), n
     suite, client, watch, workdir = start(poses, restarts, rounds, speed, workdir, perturbation)
     out = {}
     try:
-        seeds = [1000 + k for k in range(runs)]
+        seeds = [first_camera_seed + k for k in range(runs)]
         for crit in criteria:
             tries, current = plan(client, watch, crit, plan_seeds, log=log)
             refused = []
@@ -287,6 +296,8 @@ def main(argv=None):
     ap.add_argument("--restarts", type=int, default=20)
     ap.add_argument("--rounds", type=int, default=400)
     ap.add_argument("--plan-seeds", default="1,2,3", help="planner seeds; the best plan is kept")
+    ap.add_argument("--first-camera-seed", type=int, default=1000,
+                    help="camera_sim seed of the first run (run k: + k)")
     ap.add_argument("--n-sim", type=int, default=1000, help="Monte Carlo simulations per plan")
     ap.add_argument("--speed", type=float, default=None, help="peak move speed [m/s] (fast: 1)")
     ap.add_argument("--perturbation", type=float, default=1.0)
@@ -304,7 +315,7 @@ def main(argv=None):
     t0 = time.monotonic()
     rep = run_bench(a.runs, a.poses, a.restarts, a.rounds,
                     [int(s) for s in a.plan_seeds.split(",")], a.n_sim, speed=a.speed,
-                    perturbation=a.perturbation)
+                    perturbation=a.perturbation, first_camera_seed=a.first_camera_seed)
     s = rep["summary"]
     print(f"\nconfiguration 2, {a.poses} poses, x chain, truth seed {TRUTH_SEED} x{a.perturbation:g}; "
           f"E = ||s (xi_hat - xi_true)|| per run [mm]")
