@@ -271,45 +271,41 @@ class Calibrator(Node):
                                     throttle_duration_sec=1.0)
         return True
 
-    def _on_joints(self, raw):
-        if self._qual_receive(raw, JointState, "joint_states"):
+    # topic -> (message class, decoder, field of the decoded tuple, Run stream attribute)
+    STREAMS = {
+        "joint_states": (JointState, convert.joint_state_from_msg, "positions", "joints"),
+        "board_pose": (PoseWithCovarianceStamped, convert.pose_with_covariance_from_msg,
+                       "position", "boards"),
+    }
+
+    def _on_stream(self, raw, name):
+        """A joint_states or board_pose message: to the qualification, the run or the prebuffer."""
+        cls, decode, field, attr = self.STREAMS[name]
+        if self._qual_receive(raw, cls, name):
             return
         r = self.run
         follow = self._params()["follow_targets"]
         if (r is None or not r.active) and not follow:
             return
         try:
-            s = convert.joint_state_from_msg(deserialize_message(raw, JointState))
+            s = decode(deserialize_message(raw, cls))
         except OrthocalError as err:
-            self.get_logger().error(f"ignoring a bad joint_states message: {err}",
+            self.get_logger().error(f"ignoring a bad {name} message: {err}",
                                     throttle_duration_sec=1.0)
             return
+        value = getattr(s, field)
         if r is None or not r.active:
-            self._buffer("joint_states", raw, s.stamp_ns, s.positions)
+            self._buffer(name, raw, s.stamp_ns, value)
             return
-        self._record("joint_states", raw)
-        r.joints.append(s.stamp_ns, s.positions)
-        r.last_rx["joint_states"] = time.monotonic()
+        self._record(name, raw)
+        getattr(r, attr).append(s.stamp_ns, value)
+        r.last_rx[name] = time.monotonic()
+
+    def _on_joints(self, raw):
+        self._on_stream(raw, "joint_states")
 
     def _on_board(self, raw):
-        if self._qual_receive(raw, PoseWithCovarianceStamped, "board_pose"):
-            return
-        r = self.run
-        follow = self._params()["follow_targets"]
-        if (r is None or not r.active) and not follow:
-            return
-        try:
-            s = convert.pose_with_covariance_from_msg(deserialize_message(raw, PoseWithCovarianceStamped))
-        except OrthocalError as err:
-            self.get_logger().error(f"ignoring a bad board_pose message: {err}",
-                                    throttle_duration_sec=1.0)
-            return
-        if r is None or not r.active:
-            self._buffer("board_pose", raw, s.stamp_ns, s.position)
-            return
-        self._record("board_pose", raw)
-        r.boards.append(s.stamp_ns, s.position)
-        r.last_rx["board_pose"] = time.monotonic()
+        self._on_stream(raw, "board_pose")
 
     def _on_target(self, raw):
         """Only in follow_targets mode: someone else (a bag replay) drives the poses."""
