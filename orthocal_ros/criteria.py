@@ -141,7 +141,7 @@ def evaluate(data, indices, criterion):
 def report(data, indices):
     """All criteria of a pose set, as natural values (O-indices positive, D as det^(1/p))."""
     idx = np.asarray(indices, int)
-    if idx.size * len(data.chains) < 6 * len(data.chains) or idx.size < 6:
+    if idx.size < 6:          # each pose gives one row per chain; 6 parameters per chain
         raise DegeneratePoseSetError(
             f"{idx.size} poses cannot identify 6 parameters per chain; select at least 6")
     lam = np.linalg.eigvalsh(gram(data.rows[idx]))
