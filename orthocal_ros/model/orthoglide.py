@@ -134,7 +134,8 @@ class Orthoglide:
         for _ in range(max_iter):
             qc, _, J = chain_jacobians(self.params, X[..., None, :])
             r = qc - q
-            ok = np.isfinite(r).all(-1) & (np.abs(np.linalg.det(J)) > 1e-12)
+            with np.errstate(invalid="ignore"):
+                ok = np.isfinite(r).all(-1) & (np.abs(np.linalg.det(J)) > 1e-12)
             if not np.all(ok):
                 break
             X -= np.linalg.solve(J, r[..., None])[..., 0]
