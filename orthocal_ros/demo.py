@@ -253,7 +253,8 @@ def print_report(result, truth, flat, out=sys.stdout):
     c = result.get("criteria", {})
     if c:
         w("criteria of the measured pose set: " + ", ".join(
-            f"{k}={c[k]:.4g}" for k in ("C1", "C2", "C3", "D") if k in c) + "\n")
+            f"{k}={c[k]:.4g}" for k in ("C1", "C2", "D") if k in c)
+          + (f", C3={c['C3'] * 1e3:.4g} mm" if "C3" in c else "") + "\n")
 
 
 def main(argv=None):
