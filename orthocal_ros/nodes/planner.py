@@ -85,8 +85,9 @@ def check_plan_params(p):
 def reachable_candidates(cfg, steps=24, min_transmission=0.1):
     """Indices of candidates the robot reaches from its home (the isotropic point) along a
     straight line that crosses no singularity (a-priori model). Configuration 2's grid is
-    filtered point by point, so it keeps pockets beyond a parallel singularity that no
-    move can reach; the planner must not select them (the simulator refuses them too)."""
+    already the region connected to home, but the simulator moves along straight Cartesian
+    lines, which may still cross a singular region between two connected points; the
+    planner must not select a pose the simulator would refuse."""
     s = np.linspace(0.0, 1.0, steps)[:, None, None]
     pts = s * cfg.candidates_base[None]                                  # (steps, M, 3)
     X = cfg.model.base_to_camera(pts)
