@@ -65,9 +65,9 @@ def predicted_errors(X_base, n_avg=1, n_sim=1000, seed=MC_SEED, perturbation=1.0
     (study.montecarlo.scaled_error's computation, kept per simulation for quantiles), with the
     robot where the simulator puts it: at the true direct model of the nominal-model joint
     command of each pose (simcore.RobotSim), a few mm from X_base."""
-    from orthocal_ros.identify import identify_batch
     from orthocal_ros.model.perturbation import perturbed_model
     from orthocal_ros.results import configuration_context
+    from orthocal_ros.study.montecarlo import noisy_measurements, scaled_errors
     cfg, s = configuration_context(CONFIGURATION, (CHAIN,))
     nominal = cfg.model
     truth = perturbed_model(nominal, TRUTH_SEED, perturbation)
@@ -76,12 +76,10 @@ def predicted_errors(X_base, n_avg=1, n_sim=1000, seed=MC_SEED, perturbation=1.0
     q_cmd = nominal.inverse(X_nom)                     # (N, 3): what the controller drives to
     X_true = truth.direct(q_cmd, X0_cam=X_nom)         # where the true robot then is
     q_true = q_cmd[:, CHAIN]
-    rng = np.random.default_rng(seed)
-    X_meas = X_true + rng.standard_normal((n_sim,) + X_true.shape) * cam.sigma(X_true)
-    q_meas = q_true + enc.sigma * rng.standard_normal((n_sim,) + q_true.shape)
-    params, conv = identify_batch(nominal.params[CHAIN], X_meas, q_meas, s[0], CHAIN)[:2]
-    err = np.linalg.norm((params - truth.params[CHAIN]) * s[0], axis=-1)
-    return err[conv & np.isfinite(err)]
+    X_meas, q_meas = noisy_measurements(X_true, q_true, cam, enc, n_sim,
+                                        np.random.default_rng(seed))
+    err, ok = scaled_errors(nominal, truth, X_meas, q_meas, CHAIN, s[0])
+    return err[ok]
 
 
 def _values(message):

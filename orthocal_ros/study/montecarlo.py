@@ -10,13 +10,27 @@ import numpy as np
 from ..identify import identify_batch
 
 
+def noisy_measurements(X_true, q_true, camera_noise, encoder_noise, n_sim, rng):
+    """n_sim draws of the measured (X_cam (n_sim, N, 3), q (n_sim, *q_true.shape)) around the
+    true board positions X_true (N, 3, camera frame) and true joint values q_true."""
+    X_meas = X_true + rng.standard_normal((n_sim,) + X_true.shape) * camera_noise.sigma(X_true)
+    q_meas = q_true + encoder_noise.sigma * rng.standard_normal((n_sim,) + q_true.shape)
+    return X_meas, q_meas
+
+
 def simulate(true_model, X_base, chains, camera_noise, encoder_noise, n_sim, rng):
     """Measured (X_cam (n_sim, N, 3), q (n_sim, N, c)) for the true robot at poses X_base."""
     X_true = true_model.base_to_camera(np.asarray(X_base, float))
     q_true = true_model.inverse(X_true, chains)
-    X_meas = X_true + rng.standard_normal((n_sim,) + X_true.shape) * camera_noise.sigma(X_true)
-    q_meas = q_true + encoder_noise.sigma * rng.standard_normal((n_sim,) + q_true.shape)
-    return X_meas, q_meas
+    return noisy_measurements(X_true, q_true, camera_noise, encoder_noise, n_sim, rng)
+
+
+def scaled_errors(nominal, true_model, X_meas, q_meas, chain, scaling):
+    """Per-simulation ||s * (xi_identified - xi_true)|| of one chain (batched LM, eq. 2), and
+    the mask of the simulations that converged to a finite result."""
+    params, converged = identify_batch(nominal.params[chain], X_meas, q_meas, scaling, chain)[:2]
+    err = np.linalg.norm((params - true_model.params[chain]) * scaling, axis=-1)
+    return err, converged & np.isfinite(err)
 
 
 def scaled_error(nominal, true_model, X_base, chain, scaling, camera_noise, encoder_noise,
@@ -25,10 +39,7 @@ def scaled_error(nominal, true_model, X_base, chain, scaling, camera_noise, enco
     rng = np.random.default_rng(seed)
     X_meas, q_meas = simulate(true_model, X_base, (chain,), camera_noise, encoder_noise,
                               n_sim, rng)
-    out = identify_batch(nominal.params[chain], X_meas, q_meas[..., 0], scaling, chain)
-    params, converged = out[0], out[1]
-    err = np.linalg.norm((params - true_model.params[chain]) * scaling, axis=-1)
-    ok = converged & np.isfinite(err)
+    err, ok = scaled_errors(nominal, true_model, X_meas, q_meas[..., 0], chain, scaling)
     return {
         "E": float(np.mean(err[ok])),
         "E_std": float(np.std(err[ok], ddof=1)) if ok.sum() > 1 else float("nan"),
