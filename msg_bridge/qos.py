@@ -139,10 +139,3 @@ def to_rclpy_qos(qos_list, min_depth=1):
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
-
-
-def is_transient_local(qos_list) -> bool:
-    """True when every recorded offer is transient local (a latched topic)."""
-    qos_list = list(qos_list)
-    return bool(qos_list) and all(q.durability == QosDurability.TRANSIENT_LOCAL
-                                  for q in qos_list)

@@ -21,6 +21,7 @@ import numpy as np
 
 from .errors import InvalidInputError
 from .measurement import CameraNoiseModel, EncoderNoiseModel
+from .scaling import extremal_scaling
 from .model.orthoglide import (CUBE_HIGH, CUBE_LOW, LEG_LENGTH, Orthoglide, cube_grid,
                                singularity_bounded_grid)
 
@@ -92,3 +93,39 @@ def configuration(name, **kwargs):
     if name == "2":
         return configuration_2(**kwargs)
     raise InvalidInputError(f"unknown measurement configuration {name!r}: use 1 or 2")
+
+
+# ---------------------------------------------------------------- facts derived per configuration
+_CONFIG_CACHE = {}
+
+
+def context(config, chains):
+    """(Configuration, scaling (c, 6)) for a configuration and chains, cached (pure)."""
+    key = (int(config), tuple(chains))
+    if key not in _CONFIG_CACHE:
+        cfg = configuration(str(int(config)))
+        s = extremal_scaling(cfg.model, cfg.candidates_cam, tuple(chains))
+        _CONFIG_CACHE[key] = (cfg, s)
+    return _CONFIG_CACHE[key]
+
+
+def commanded_joints(config, P_base):
+    """q_cmd: what the robot's (nominal-model) controller drives the joints to for P_base."""
+    cfg, _ = context(config, (0, 1, 2))
+    return cfg.model.inverse(cfg.model.base_to_camera(np.asarray(P_base, float)))
+
+
+def reachable_candidates(cfg, steps=24, min_transmission=0.1):
+    """Indices of candidates the robot reaches from its home (the isotropic point) along a
+    straight line that crosses no singularity (a-priori model). Configuration 2's grid is
+    already the region connected to home, but the simulator moves along straight Cartesian
+    lines, which may still cross a singular region between two connected points; the
+    planner must not select a pose the simulator would refuse."""
+    s = np.linspace(0.0, 1.0, steps)[:, None, None]
+    pts = s * cfg.candidates_base[None]                                  # (steps, M, 3)
+    X = cfg.model.base_to_camera(pts)
+    _, _, J = cfg.model.jacobians(X)
+    with np.errstate(invalid="ignore"):
+        sv = np.linalg.svd(J, compute_uv=False)[..., -1]
+    ok = np.all(np.isfinite(sv) & (sv >= min_transmission), axis=0)
+    return np.flatnonzero(ok)

@@ -50,7 +50,6 @@ class DesignResult:
     restart_costs: np.ndarray = field(default_factory=lambda: np.zeros(0))
     restart_times: np.ndarray = field(default_factory=lambda: np.zeros(0))  # cumulative wall [s]
     restart_cpu: np.ndarray = field(default_factory=lambda: np.zeros(0))    # cumulative CPU [s]
-    restart_designs: list = field(default_factory=list)
     evaluations: int = 0              # designs scored (by closed-form bound or exactly)
     exact_evaluations: int = 0        # designs evaluated exactly
     time: float = 0.0
@@ -460,7 +459,7 @@ class _Detmax:
         self.failures = set()
         self.forced = 0
 
-    def _add(self, S, Dset):
+    def _add(self, S):
         accept = None
         if self.failures:
             base = frozenset(S.tolist())
@@ -487,7 +486,7 @@ class _Detmax:
         for add in ((True, False) if up else (False, True)):
             for _ in range(min(k, self.ev.M - self.n) if up else k):
                 if add:
-                    m, forced = self._add(S, Dset)
+                    m, forced = self._add(S)
                     S = np.sort(np.append(S, m))
                 else:
                     pos, forced = self._remove(S, Dset)
@@ -583,7 +582,7 @@ def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, 
                             evaluations=1, exact_evaluations=1, converged="all candidates")
     rng = np.random.default_rng(seed)
     best_idx, best_cost = None, np.inf
-    costs, times, cpu, designs, reasons = [], [], [], [], []
+    costs, times, cpu, reasons = [], [], [], []
     n_exc = 0
     stop = None
     for r in range(restarts):
@@ -598,7 +597,6 @@ def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, 
         if polish:
             D, c, _, _ = _exchange(ev, D, c, fast=fast)
         costs.append(c)
-        designs.append(D)
         reasons.append(why)
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
@@ -618,7 +616,7 @@ def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, 
                         "detmax" + ("+fedorov" if polish else "")
                         + (" (iterated)" if perturb else ""),
                         restart_costs=np.array(costs), restart_times=np.array(times),
-                        restart_cpu=np.array(cpu), restart_designs=designs,
+                        restart_cpu=np.array(cpu),
                         evaluations=ev.evaluations, exact_evaluations=ev.exact_evaluations,
                         time=time.perf_counter() - t0,
                         converged=summary + (f"; {stop}" if stop else ""), iterations=n_exc)
@@ -679,7 +677,7 @@ def optimize(data, n_poses, criterion="C3", restarts=200, seed=0, polish=True, p
     return DesignResult(np.sort(best.indices), float(best.cost), criterion,
                         "detmax+fedorov" + (" (+iterated)" if rounds > 0 else ""),
                         restart_costs=res.restart_costs, restart_times=res.restart_times,
-                        restart_cpu=res.restart_cpu, restart_designs=res.restart_designs,
+                        restart_cpu=res.restart_cpu,
                         evaluations=evals, exact_evaluations=exact_evals,
                         time=time.perf_counter() - t0, converged="; ".join(notes),
                         iterations=iters)

@@ -350,11 +350,6 @@ class IdentificationResult:
     def message(self):
         return "; ".join(f"{CHAINS[j]}: {m}" for j, m in zip(self.chains, self.messages))
 
-    @property
-    def scaled_params(self):
-        """eta = s * xi (c, 6) of the identified chains, m of joint effect."""
-        return self.params[list(self.chains)] * self.scaling
-
     def to_dict(self):
         """Plain-Python, YAML-safe summary (floats, ints, bools, str, lists, dicts only).
 

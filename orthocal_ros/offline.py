@@ -14,7 +14,8 @@ import sys
 import numpy as np
 
 from .errors import BagError, OrthocalError
-from .results import build_result, commanded_joints, identify_samples, load_result, parameters_array, write_result
+from .configurations import commanded_joints
+from .results import build_result, identify_samples, load_result, parameters_array, write_result
 from .session import RunSettings, SampleStore, Stream, try_extract
 
 STATUS = "calibration_status"

@@ -23,40 +23,20 @@ Schema `orthocal.calibration/1` (every length in m, every angle in rad, stamps i
 import numpy as np
 import yaml
 
-from .configurations import configuration
+from .configurations import context
 from .criteria import pose_data, report
 from .identify import identify
-from .scaling import extremal_scaling
 
 SCHEMA = "orthocal.calibration/1"
 
-_CONFIG_CACHE = {}
-
-
-def configuration_context(config, chains):
-    """(Configuration, scaling (c, 6)) for a configuration and chains, cached (pure)."""
-    key = (int(config), tuple(chains))
-    if key not in _CONFIG_CACHE:
-        cfg = configuration(str(int(config)))
-        s = extremal_scaling(cfg.model, cfg.candidates_cam, tuple(chains))
-        _CONFIG_CACHE[key] = (cfg, s)
-    return _CONFIG_CACHE[key]
-
-
-def commanded_joints(config, P_base):
-    """q_cmd: what the robot's (nominal-model) controller drives the joints to for P_base."""
-    cfg, _ = configuration_context(config, (0, 1, 2))
-    return cfg.model.inverse(cfg.model.base_to_camera(np.asarray(P_base, float)))
-
-
 def identify_samples(store, settings):
     """Identify the run's chains from a SampleStore with the configuration's scaling."""
-    cfg, s = configuration_context(settings.configuration, settings.chains)
+    cfg, s = context(settings.configuration, settings.chains)
     return identify(cfg.model, store.X_cam, store.q, chains=settings.chains, scaling=s)
 
 
 def criterion_values(settings, X_base):
-    cfg, s = configuration_context(settings.configuration, settings.chains)
+    cfg, s = context(settings.configuration, settings.chains)
     X_base = np.asarray(X_base, float).reshape(-1, 3)
     if len(X_base) < 6:
         return {}
@@ -125,7 +105,7 @@ def scaled_error(params, truth, settings):
 
     The paper's E (sec. 4.2) is the mean of this norm over runs.
     """
-    _, s = configuration_context(settings.configuration, settings.chains)
+    _, s = context(settings.configuration, settings.chains)
     ch = list(settings.chains)
     d = (np.asarray(params, float)[ch] - np.asarray(truth, float)[ch]) * s
     return float(np.linalg.norm(d))

@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
-from .errors import DegeneratePoseSetError, InvalidInputError
+from .errors import InvalidInputError
 
 NS = 1_000_000_000
 PARAMS_PER_CHAIN = 6
@@ -261,10 +261,6 @@ class SampleStore:
     def q(self):
         return np.array([s.q for s in self.samples]).reshape(-1, 3)
 
-    def identifiable(self, model, chains, scaling=None):
-        """True when an estimate is meaningful: >= 7 samples and full rank for every chain."""
-        return identifiability(model, self.X_cam, chains, scaling) is None
-
     def as_list(self):
         return [s.as_dict() for s in self.samples]
 
@@ -288,12 +284,6 @@ def identifiability(model, X_cam, chains, scaling=None, rtol=1e-10):
     if np.any(bad):
         return f"the samples are rank deficient for chain(s) {np.flatnonzero(bad).tolist()}"
     return None
-
-
-def require_identifiable(model, X_cam, chains, scaling=None):
-    why = identifiability(model, X_cam, chains, scaling)
-    if why is not None:
-        raise DegeneratePoseSetError(why + "; collect more, better spread poses")
 
 
 def extract_samples(targets, joints, boards, settings, q_cmd_of):

@@ -25,13 +25,7 @@ joint command). The single-sample (study) prediction is given too.
 
     python scripts/bench_ros_c2_vs_c3.py [--runs 20] [--rounds 400] [--json out.json]
 
-Measured (2 cores, loaded): plans C2 seed 1 (C2 20.14, C3 658.1 mm, 616 mm from the camera;
-14-33 s per seed) and C3 seed 1 (C3 482.1 mm, 578 mm; 10-14 s per seed; the better seed-3 set,
-C3 479.1 mm, has a pose the true robot cannot reach and was dropped). Predicted E (effective
-noise, 1000 sims) 5.13 vs 3.81 mm. K = 20 (default, ~7 min): C2 4.10 +- 1.68, C3 4.18 +- 2.12 mm,
-p = 0.55; K = 40 (camera seeds 2000+): C2 4.71 +- 2.00, C3 3.35 +- 1.17 mm, p = 0.0002 (-29 %);
-pooled 60 each: -20 %, p = 0.003; KS against the predicted distributions p = 0.71 / 0.68. With
-the predicted spreads, K = 20 detects the -26 % with only ~60 % power: use --runs 40 or more.
+The measured figures are in the README (C3 vs C2 through the ROS pipeline).
 """
 import argparse
 import json
@@ -66,9 +60,9 @@ def predicted_errors(X_base, n_avg=1, n_sim=1000, seed=MC_SEED, perturbation=1.0
     robot where the simulator puts it: at the true direct model of the nominal-model joint
     command of each pose (simcore.RobotSim), a few mm from X_base."""
     from orthocal_ros.model.perturbation import perturbed_model
-    from orthocal_ros.results import configuration_context
+    from orthocal_ros.configurations import context
     from orthocal_ros.study.montecarlo import noisy_measurements, scaled_errors
-    cfg, s = configuration_context(CONFIGURATION, (CHAIN,))
+    cfg, s = context(CONFIGURATION, (CHAIN,))
     nominal = cfg.model
     truth = perturbed_model(nominal, TRUTH_SEED, perturbation)
     cam, enc = effective_noise(cfg, n_avg)
@@ -229,8 +223,8 @@ def run_bench(runs=20, poses=7, restarts=20, rounds=400, plan_seeds=(1, 2, 3), n
               first_camera_seed=1000):
     from scipy import stats
 
-    from orthocal_ros.results import configuration_context
-    cfg, _ = configuration_context(CONFIGURATION, (CHAIN,))
+    from orthocal_ros.configurations import context
+    cfg, _ = context(CONFIGURATION, (CHAIN,))
     suite, client, watch, workdir = start(poses, restarts, rounds, speed, workdir, perturbation)
     out = {}
     try:

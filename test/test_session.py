@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from orthocal_ros import results
+from orthocal_ros import configurations, results
 from orthocal_ros.errors import InfeasiblePoseError, InvalidInputError
 from orthocal_ros.model.orthoglide import Orthoglide
 from orthocal_ros.nodes.simcore import CameraSim, RobotSim, true_model
@@ -64,13 +64,13 @@ def _streams(robot, camera, t_end, dt_j=10 * MS, dt_b=33 * MS, t0=0):
 
 
 def test_extract_is_pure_and_order_independent():
-    cfg, _ = results.configuration_context(1, (0, 1, 2))
+    cfg, _ = configurations.context(1, (0, 1, 2))
     robot = RobotSim(seed=3, max_speed=1.0)
     camera = CameraSim(cfg.camera_noise, seed=3)
     P = np.array([0.02, -0.05, 0.01])
     robot.command(P, 0.0)
     settings = RunSettings(samples_per_pose=5, settle_time=0.05)
-    q_cmd = results.commanded_joints(1, P)
+    q_cmd = configurations.commanded_joints(1, P)
     joints, boards = _streams(robot, camera, 1 * NS)
     s = try_extract(0, 0, P, q_cmd, joints, boards, settings)
     assert s is not None and s.n == 5 and s.t_first > s.t_settle
@@ -101,7 +101,7 @@ def test_extract_is_pure_and_order_independent():
 
 
 def test_identifiability_rule():
-    cfg, s = results.configuration_context(1, (0, 1, 2))
+    cfg, s = configurations.context(1, (0, 1, 2))
     X = cfg.candidates_cam[np.random.default_rng(1).choice(len(cfg.candidates_cam), 7, replace=False)]
     assert identifiability(cfg.model, X, (0, 1, 2), s) is None
     assert "at least 7" in identifiability(cfg.model, X[:6], (0, 1, 2), s)
@@ -131,7 +131,7 @@ def test_robot_speed_is_bounded():
 
 
 def test_result_schema_and_yaml_round_trip(tmp_path):
-    cfg, s = results.configuration_context(1, (0, 1, 2))
+    cfg, s = configurations.context(1, (0, 1, 2))
     truth = true_model(1)
     settings = RunSettings()
     rng = np.random.default_rng(2)
@@ -140,7 +140,7 @@ def test_result_schema_and_yaml_round_trip(tmp_path):
     from orthocal_ros.session import Sample
     for k, i in enumerate(idx):
         P = cfg.candidates_base[i]
-        q = results.commanded_joints(1, P)
+        q = configurations.commanded_joints(1, P)
         X = cfg.camera_noise.sample(truth.direct(q), rng)
         store.add(Sample(k, P, k, k, k, k, 1, X, q))
     ident = results.identify_samples(store, settings)

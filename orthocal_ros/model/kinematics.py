@@ -103,10 +103,3 @@ def chain_jacobians(xi, X):
     dq_dxi = np.concatenate(
         [dq_dL[..., None], dq_dP, dq_dpsi[..., None], dq_dtheta[..., None]], axis=-1)
     return q, dq_dxi, dq_dX
-
-
-def leg_actuator_cosine(xi, X):
-    """cos of the angle between leg and actuator axis, sqrt(disc)/L: 0 at a serial singularity."""
-    L, _, _, _, _, _, disc = _solve(xi, X)
-    with np.errstate(invalid="ignore"):
-        return np.sqrt(np.maximum(disc, 0.0)) / L * np.where(disc >= 0, 1.0, np.nan)

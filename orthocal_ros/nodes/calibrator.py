@@ -56,7 +56,7 @@ from std_srvs.srv import Trigger
 
 from msg_bridge import convert
 from msg_bridge.bag import BagRecorder
-from orthocal_ros import results
+from orthocal_ros import configurations, results
 from orthocal_ros.errors import OrthocalError
 from orthocal_ros.session import (RunSettings, SampleStore, Stream, check_settings,
                                   identifiability, spread_poses, try_extract,
@@ -473,7 +473,7 @@ class Calibrator(Node):
 
     # -- the run --------------------------------------------------------------------------
     def _identify(self, r):
-        cfg, s = results.configuration_context(r.settings.configuration, r.settings.chains)
+        cfg, s = configurations.context(r.settings.configuration, r.settings.chains)
         why = identifiability(cfg.model, r.store.X_cam, r.settings.chains, s)
         if why is not None:
             return None, why
@@ -487,7 +487,7 @@ class Calibrator(Node):
         r.targets.append((t_ns, k, np.asarray(P, float)))
         r.t_pose = time.monotonic()
         try:
-            r.q_cmd = results.commanded_joints(r.settings.configuration, P)
+            r.q_cmd = configurations.commanded_joints(r.settings.configuration, P)
         except OrthocalError as err:
             r.q_cmd = None
             self._skip(r, f"pose {k} has no a-priori inverse model: {err}")
@@ -618,9 +618,8 @@ class Calibrator(Node):
             return response
         p = self._params()
         try:
-            from .planner import reachable_candidates
-            cfg, _ = results.configuration_context(p["configuration"], (0, 1, 2))
-            cand = cfg.candidates_base[reachable_candidates(cfg)]
+            cfg, _ = configurations.context(p["configuration"], (0, 1, 2))
+            cand = cfg.candidates_base[configurations.reachable_candidates(cfg)]
             poses = cand[spread_poses(cand, min(p["qualify_count"], len(cand)))]
             path = Path(p["noise_model_file"] or Path(p["output_dir"]) / "noise_model.yaml")
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -661,7 +660,7 @@ class Calibrator(Node):
         qu.t_target = self.get_clock().now().nanoseconds
         qu.t_pose = time.monotonic()
         try:
-            qu.q_cmd = results.commanded_joints(self._params()["configuration"], P)
+            qu.q_cmd = configurations.commanded_joints(self._params()["configuration"], P)
         except OrthocalError as err:
             qu.skipped.append(qu.k)
             qu.reason = f"pose {qu.k} skipped: {err}"

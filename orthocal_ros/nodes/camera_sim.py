@@ -9,10 +9,8 @@ model (default): at `rate_hz`. Position noise: the configuration's anisotropic,
   at the board (camera frame, m^2); orientation block = orientation_sigma^2 I (rad^2, rotation
   vector about the camera axes), off-diagonal blocks 0.
 
-vision: at `vision_rate_hz` (default 12 Hz: render + detect + PnP take ~27 ms per 1280 x 1024
-  frame on an idle core of this machine and ~40-50 ms in the node with the whole suite and
-  other jobs sharing the 2 cores; measured there: 15 Hz asked -> 14.1 Hz delivered, 30 Hz ->
-  21 Hz, so 12 Hz is the rate the node sustains with margin; frame_ms on camera_status).
+vision: at `vision_rate_hz` (default 12 Hz, the rate the node sustains with margin on 2
+  cores: see the README's benchmark section; frame_ms on camera_status).
   Per frame: the board (vision.Chessboard, 9 x 6 inner corners, 15 mm squares) is placed
   at the true position, mounted with a fixed rotation (`board_mounting: fixed` = vision.geometry.FACING, board square to the optical axis -- the
   Orthoglide only translates, so that is how a rigidly mounted board is seen everywhere) or
@@ -78,7 +76,7 @@ PARAMS = {
     "rate_hz": (30.0, "board_pose rate in model mode [Hz]"),
     "seed": (0, "seed of the camera noise"),
     "orientation_sigma": (float(ORIENTATION_SIGMA), "board orientation noise, 1 sigma [rad]"),
-    "vision_rate_hz": (VISION_RATE_HZ, "frame rate in vision mode [Hz] (~27 ms per frame)"),
+    "vision_rate_hz": (VISION_RATE_HZ, "frame rate in vision mode [Hz]"),
     "board_mounting": ("fixed", "board rotation: fixed (square to the optical axis) or "
                                 "line_of_sight (facing the camera centre)"),
     "blur_sigma_px": (float(_R.blur_sigma_px), "Gaussian lens blur, 1 sigma [px]"),

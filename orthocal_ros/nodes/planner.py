@@ -25,7 +25,7 @@ from std_srvs.srv import Trigger
 from msg_bridge import convert
 from orthocal_ros.criteria import pose_data, report
 from orthocal_ros.errors import OrthocalError
-from orthocal_ros.results import configuration_context
+from orthocal_ros.configurations import context, reachable_candidates
 from orthocal_ros.session import MIN_SAMPLES_ONLINE
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
@@ -82,28 +82,12 @@ def check_plan_params(p):
     return None
 
 
-def reachable_candidates(cfg, steps=24, min_transmission=0.1):
-    """Indices of candidates the robot reaches from its home (the isotropic point) along a
-    straight line that crosses no singularity (a-priori model). Configuration 2's grid is
-    already the region connected to home, but the simulator moves along straight Cartesian
-    lines, which may still cross a singular region between two connected points; the
-    planner must not select a pose the simulator would refuse."""
-    s = np.linspace(0.0, 1.0, steps)[:, None, None]
-    pts = s * cfg.candidates_base[None]                                  # (steps, M, 3)
-    X = cfg.model.base_to_camera(pts)
-    _, _, J = cfg.model.jacobians(X)
-    with np.errstate(invalid="ignore"):
-        sv = np.linalg.svd(J, compute_uv=False)[..., -1]
-    ok = np.all(np.isfinite(sv) & (sv >= min_transmission), axis=0)
-    return np.flatnonzero(ok)
-
-
 def plan(p):
     """(positions (N, 3) base, criteria report dict) for planner parameters p (ROS-free)."""
     from orthocal_ros.design import detmax, optimize
 
     chains = tuple(int(c) for c in p["chains"])
-    cfg, s = configuration_context(p["configuration"], chains)
+    cfg, s = context(p["configuration"], chains)
     if p["num_poses"] > len(cfg.candidates_base):
         raise OrthocalError(f"num_poses {p['num_poses']} exceeds the {len(cfg.candidates_base)} candidates")
     keep = reachable_candidates(cfg)

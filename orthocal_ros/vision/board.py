@@ -85,7 +85,3 @@ class Chessboard:
         pts = np.concatenate([np.stack([s * hx, -hy * e], -1), np.stack([hx * e, s * hy], -1),
                               np.stack([-s * hx, hy * e], -1), np.stack([-hx * e, -s * hy], -1)])
         return np.hstack([pts, np.zeros((len(pts), 1))])
-
-    def is_black(self, a, b):
-        """Square (a, b) colour (see the module docstring)."""
-        return (np.asarray(a) + np.asarray(b)) % 2 == 0

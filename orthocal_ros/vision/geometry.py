@@ -38,10 +38,6 @@ def rotation_from_rvec(rvec):
     return cv2.Rodrigues(np.asarray(rvec, float).reshape(3, 1))[0]
 
 
-def rvec_from_rotation(R):
-    return cv2.Rodrigues(np.asarray(R, float))[0].ravel()
-
-
 def axis_angle(axis, angle):
     axis = np.asarray(axis, float)
     return rotation_from_rvec(axis / np.linalg.norm(axis) * angle)

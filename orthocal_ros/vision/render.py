@@ -80,13 +80,6 @@ def _plane_coords(G, mx, my):
             (G[1, 0] * mx + G[1, 1] * my + G[1, 2]) / w, hit)
 
 
-def _line_distance(q, n_lines, spacing, offset):
-    """Distance from q to the nearest of the lines -offset + k*spacing, k = 0..n_lines."""
-    f = (q + offset) / spacing
-    k = np.clip(np.rint(f), 0, n_lines)
-    return np.abs(f - k) * spacing
-
-
 def _radical_inverse2(i):
     i = np.asarray(i, np.uint64)
     out = np.zeros(i.shape)
