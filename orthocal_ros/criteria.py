@@ -19,16 +19,14 @@ O1; inverse condition number O2; minimum singular value O3; noise amplification 
 O4 = s_min^2 / s_max (Nahvi & Hollerbach); O5 = 1 / sum(1/s_i) (Sun & Hollerbach)) are
 maximized; as costs they are negated.
 """
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Callable, Optional
 
 import numpy as np
 
 from .errors import DegeneratePoseSetError, InvalidInputError
 from .measurement import CONFIDENCE
 
-MINIMIZED = ("C1", "C2", "C3", "D", "A", "E")
-MAXIMIZED = ("O1", "O2", "O3", "O4", "O5")
-CRITERIA = MINIMIZED + MAXIMIZED
 # Relative eigenvalue floor of J^T J under which a pose set counts as rank deficient.
 RANK_TOL = 1e-12
 
@@ -80,53 +78,108 @@ def gram(rows):
     return np.einsum("...nci,...ncj->...cij", rows, rows)
 
 
+# ------------------------------------------------------------------------- the criterion table
+# Each criterion is a cost to minimize, written on the Gram eigenvalues lam = sigma^2.
+# `extremes` (lmin, lmax, noise_sq) -> cost exists for those that need only the extreme
+# eigenvalues: DETMAX's closed-form rank-one bounds (design.py) apply to exactly these.
+# `cost` (lam (..., P), noise_sq, n_rows) -> cost is the general form. `value` turns a cost into
+# the natural value that reports show (O-indices positive, D as det^(1/p)).
+def _via_extremes(f):
+    return lambda lam, noise_sq, n_rows: f(lam.min(-1), lam.max(-1), noise_sq)
+
+
+@dataclass(frozen=True)
+class Criterion:
+    """One pose-selection criterion: its formula, direction, and how to compute it."""
+
+    name: str
+    formula: str
+    goal: str                                   # "min" or "max" for the natural value
+    cost: Callable                              # (lam, noise_sq, n_rows) -> cost (minimized)
+    extremes: Optional[Callable] = None         # (lmin, lmax, noise_sq) -> cost, if enough
+    value: Callable = staticmethod(lambda c: c)  # cost -> natural value
+    planner: bool = False                       # offered by the planner node and the demo
+    unit: str = ""                              # of the natural value ("m" for C3, eq. 14)
+
+
+def _table():
+    # written as sigma = sqrt(lambda), exactly as the paper's formulas read
+    ext = {
+        "C1": ("sigma_max / sigma_min (eq. 9)", "min",
+               lambda a, b, n: np.sqrt(b) / np.sqrt(a)),
+        "C2": ("sigma_max / sigma_min^2 (eq. 10)", "min",
+               lambda a, b, n: np.sqrt(b) / np.sqrt(a) ** 2),
+        "C3": ("C2 * ||d eps||_sup (eq. 13-14)", "min",
+               lambda a, b, n: np.sqrt(b) / np.sqrt(a) ** 2 * np.sqrt(n)),
+        "E": ("1 / lambda_min(J^T J)", "min", lambda a, b, n: 1.0 / a),
+        "O2": ("sigma_min / sigma_max", "max", lambda a, b, n: -(np.sqrt(a) / np.sqrt(b))),
+        "O3": ("sigma_min", "max", lambda a, b, n: -np.sqrt(a)),
+        "O4": ("sigma_min^2 / sigma_max (noise amplification index)", "max",
+               lambda a, b, n: -(np.sqrt(a) ** 2 / np.sqrt(b))),
+    }
+    table = {k: Criterion(k, f, g, _via_extremes(fn), fn) for k, (f, g, fn) in ext.items()}
+    table["D"] = Criterion("D", "-log det(J^T J)^(1/p)", "min",
+                           lambda lam, n, m: -np.mean(np.log(lam), axis=-1),
+                           value=lambda c: np.exp(-c))
+    table["A"] = Criterion("A", "trace (J^T J)^-1", "min",
+                           lambda lam, n, m: np.sum(1.0 / lam, axis=-1))
+    table["O1"] = Criterion("O1", "(prod sigma_i)^(1/p) / sqrt(m) (Borm & Menq)", "max",
+                            lambda lam, n, m: -np.exp(np.mean(np.log(np.sqrt(lam)), -1))
+                            / np.sqrt(m))
+    table["O5"] = Criterion("O5", "1 / sum(1 / sigma_i) (Sun & Hollerbach)", "max",
+                            lambda lam, n, m: -1.0 / np.sum(1.0 / np.sqrt(lam), -1))
+    for name in ("C1", "C2", "C3", "D"):
+        table[name] = replace(table[name], planner=True)
+    table["C3"] = replace(table["C3"], unit="m")
+    for name, c in table.items():
+        if c.goal == "max":
+            table[name] = replace(c, value=lambda v: -v)
+    order = ("C1", "C2", "C3", "D", "A", "E", "O1", "O2", "O3", "O4", "O5")
+    return {k: table[k] for k in order}
+
+
+TABLE = _table()
+CRITERIA = tuple(TABLE)
+MINIMIZED = tuple(k for k, c in TABLE.items() if c.goal == "min")
+MAXIMIZED = tuple(k for k, c in TABLE.items() if c.goal == "max")
+PLANNER_CRITERIA = tuple(k for k, c in TABLE.items() if c.planner)
+EXTREME_CRITERIA = tuple(k for k, c in TABLE.items() if c.extremes is not None)
+
+
+def check_criterion(criterion):
+    """The table entry of a criterion name (InvalidInputError naming the choices if unknown)."""
+    if criterion not in TABLE:
+        raise InvalidInputError(f"unknown criterion {criterion!r}; choose from {', '.join(TABLE)}")
+    return TABLE[criterion]
+
+
+def rank_deficient(lmin, lmax):
+    """The rank rule on Gram eigenvalues: lmin not above RANK_TOL * lmax."""
+    return ~(lmin > RANK_TOL * lmax)
+
+
 def costs_from_spectrum(lam, noise_sq, n_rows, criterion):
     """Criterion cost (to minimize) from the Gram eigenvalues lam (..., c, 6).
 
     noise_sq is sum of n_ij^2 over the set (eq. 14 under the root), n_rows the number of
     residuals (for O1). Rank-deficient sets get +inf.
     """
+    crit = check_criterion(criterion)
     lam = np.asarray(lam, float)
     flat = lam.reshape(lam.shape[:-2] + (-1,))
-    lmax = flat.max(-1)
-    lmin = flat.min(-1)
-    bad = ~(lmin > RANK_TOL * lmax)
+    bad = rank_deficient(flat.min(-1), flat.max(-1))
     with np.errstate(divide="ignore", invalid="ignore"):
-        smax, smin = np.sqrt(lmax), np.sqrt(np.where(bad, np.nan, lmin))
-        if criterion == "C1":
-            c = smax / smin                                        # eq. 9
-        elif criterion == "C2":
-            c = smax / smin ** 2                                   # eq. 10
-        elif criterion == "C3":
-            c = smax / smin ** 2 * np.sqrt(noise_sq)               # eq. 13-14
-        elif criterion == "D":
-            c = -np.mean(np.log(np.where(bad[..., None], np.nan, flat)), axis=-1)
-        elif criterion == "A":
-            c = np.sum(1.0 / flat, axis=-1)
-        elif criterion == "E":
-            c = 1.0 / lmin
-        elif criterion in MAXIMIZED:
-            s = np.sqrt(np.where(bad[..., None], np.nan, flat))
-            if criterion == "O1":
-                o = np.exp(np.mean(np.log(s), -1)) / np.sqrt(n_rows)
-            elif criterion == "O2":
-                o = smin / smax
-            elif criterion == "O3":
-                o = smin
-            elif criterion == "O4":
-                o = smin ** 2 / smax
-            else:
-                o = 1.0 / np.sum(1.0 / s, -1)
-            c = -o
-        else:
-            raise InvalidInputError(f"unknown criterion {criterion!r}; choose from {CRITERIA}")
+        c = crit.cost(np.where(bad[..., None], np.nan, flat), noise_sq, n_rows)
     return np.where(bad | ~np.isfinite(c), np.inf, c)
 
 
-def check_criterion(criterion):
-    if criterion not in CRITERIA:
-        raise InvalidInputError(f"unknown criterion {criterion!r}; choose from {', '.join(CRITERIA)}")
-    return criterion
+def costs_from_extremes(lmin, lmax, noise_sq, criterion):
+    """The cost from the extreme eigenvalues alone (criteria with `extremes`; design.py's
+    rank-one bounds); rank-deficient or non-finite -> +inf."""
+    crit = TABLE[criterion]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = crit.extremes(lmin, lmax, noise_sq)
+    return np.where(~rank_deficient(lmin, lmax) & np.isfinite(c), c, np.inf)
 
 
 def evaluate(data, indices, criterion):
@@ -147,13 +200,9 @@ def report(data, indices):
     lam = np.linalg.eigvalsh(gram(data.rows[idx]))
     noise_sq = np.sum(data.noise[idx] ** 2)
     out = {}
-    for name in CRITERIA:
-        v = float(costs_from_spectrum(lam, noise_sq, idx.size * len(data.chains), name))
-        if name in MAXIMIZED:
-            v = -v
-        elif name == "D":
-            v = float(np.exp(-v))
-        out[name] = v
+    for name, crit in TABLE.items():
+        out[name] = float(crit.value(costs_from_spectrum(lam, noise_sq, idx.size * len(data.chains),
+                                                         name)))
     out["noise_bound"] = float(np.sqrt(noise_sq))          # ||d eps||_sup, eq. 14 [m]
     out["sigma_max"] = float(np.sqrt(lam.max()))
     out["sigma_min"] = float(np.sqrt(max(lam.min(), 0.0)))

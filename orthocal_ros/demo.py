@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .criteria import PLANNER_CRITERIA, TABLE
 from .model.kinematics import CHAIN_PARAMS
 from .model.orthoglide import CHAINS
 from .paths import default_params_file
@@ -253,14 +254,14 @@ def print_report(result, truth, flat, out=sys.stdout):
     c = result.get("criteria", {})
     if c:
         w("criteria of the measured pose set: " + ", ".join(
-            f"{k}={c[k]:.4g}" for k in ("C1", "C2", "D") if k in c)
-          + (f", C3={c['C3'] * 1e3:.4g} mm" if "C3" in c else "") + "\n")
+            f"{k}={c[k] * 1e3:.4g} mm" if TABLE[k].unit == "m" else f"{k}={c[k]:.4g}"
+            for k in PLANNER_CRITERIA if k in c) + "\n")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="orthocal demo", description=__doc__.splitlines()[0])
     ap.add_argument("--configuration", type=int, default=1, choices=(1, 2))
-    ap.add_argument("--criterion", default="C3", choices=("C1", "C2", "C3", "D"))
+    ap.add_argument("--criterion", default="C3", choices=PLANNER_CRITERIA)
     ap.add_argument("--poses", type=int, default=18)
     ap.add_argument("--seed", type=int, default=0, help="the simulated robot (truth, noise)")
     ap.add_argument("--perturbation", type=float, default=1.0)

@@ -7,8 +7,8 @@ A set needs at least 6 poses: each pose gives one row to every chain's 6x6 Gram 
 Speed. An addition step scores every candidate. With the current design's per-chain Gram blocks
 G_k = V diag(lam) V^T, adding pose m changes each block by r r^T (r = the pose's row for that
 chain, z = V^T r); the updated eigenvalues are the roots of the secular equation
-1 + sum_i z_i^2 / (lam_i - mu) = 0, interlaced with lam. C1/C2/C3/E/O2-O4 need only the extreme
-roots:
+1 + sum_i z_i^2 / (lam_i - mu) = 0, interlaced with lam. The criteria with `extremes` in
+criteria.TABLE (C1/C2/C3/E/O2-O4) need only the extreme roots:
 * `best_addition` (used by DETMAX and the exchange) scores all candidates with closed-form bounds
   (`_extreme_bounds`: an upper bound on the smallest root from a two-pole quadratic, the Rayleigh
   lower bound on the largest) and evaluates exactly (eigvalsh) only the few -- typically 1-3 of
@@ -16,8 +16,8 @@ roots:
 * `_Evaluator.addition_costs` gives the full cost array: monotone (safeguarded) Newton iterations
   for the extreme roots inside their interlacing brackets (`_smallest_root`, `_largest_root`).
 D and O1 use det(G + r r^T) = prod(lam) + sum_i z_i^2 prod_{j!=i} lam_j (the matrix determinant
-lemma, valid for singular G too); A uses tr B^-1 = e_5(B) / e_6(B) (Sherman-Morrison); O5 falls
-back to batched eigvalsh. The C3 noise term of eq. 14 is additive over poses. Removals use direct
+lemma, valid for singular G too); A uses tr B^-1 = e_5(B) / e_6(B) (Sherman-Morrison); O5 (and any
+other criterion of the table without `extremes`) falls back to batched eigvalsh. The C3 noise term of eq. 14 is additive over poses. Removals use direct
 eigvalsh over the n in-design points. Every design DETMAX compares is evaluated exactly.
 
 Finding (7 poses, 6 parameters): DETMAX's greedy additions rank the improving swaps' incoming
@@ -35,8 +35,10 @@ from .errors import DegeneratePoseSetError, InvalidInputError
 
 PARAMS_PER_CHAIN = 6          # a set needs at least 6 poses: each pose gives one row per chain
 REL_IMPROVEMENT = 1e-10       # a design must be better by this relative margin to count
-_EXTREME = ("C1", "C2", "C3", "E", "O2", "O3", "O4")
 _TINY = 1e-300
+# Criteria with an exact closed form through the matrix determinant lemma (addition_costs);
+# any other criterion without `extremes` in criteria.TABLE falls back to batched eigvalsh.
+_DETERMINANT_FORMS = ("D", "A", "O1")
 
 
 @dataclass
@@ -167,27 +169,6 @@ def _extreme_bounds(lam, z2):
     return lam[:, 0] + t1, lam[:, -1] + z2[:, -1]
 
 
-def _cost_from_extremes(lmin, lmax, noise_sq, criterion):
-    """criteria.costs_from_spectrum for the criteria that need only the extreme eigenvalues."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        if criterion == "C1":
-            c = np.sqrt(lmax / lmin)                                   # eq. 9
-        elif criterion == "C2":
-            c = np.sqrt(lmax) / lmin                                   # eq. 10
-        elif criterion == "C3":
-            c = np.sqrt(lmax * noise_sq) / lmin                        # eq. 13-14
-        elif criterion == "E":
-            c = 1.0 / lmin
-        elif criterion == "O2":
-            c = -np.sqrt(lmin / lmax)
-        elif criterion == "O3":
-            c = -np.sqrt(lmin)
-        else:                                                          # O4
-            c = -lmin / np.sqrt(lmax)
-    ok = (lmin > criteria.RANK_TOL * lmax) & np.isfinite(c)
-    return np.where(ok, c, np.inf)
-
-
 def _leave_one_out_products(lam):
     """P_i = prod_{j != i} lam_j and Q_i = sum_{k != i} prod_{j not in {i, k}} lam_j: (..., 6)."""
     p = lam.shape[-1]
@@ -203,7 +184,7 @@ class _Evaluator:
     """Criterion costs of designs and of all one-point additions/removals, counting evaluations."""
 
     def __init__(self, data, criterion):
-        self.criterion = criteria.check_criterion(criterion)
+        self.criterion = criteria.check_criterion(criterion).name
         self.data = data
         self.rows = np.asarray(data.rows, float)                       # (M, c, 6)
         self.rows_t = np.ascontiguousarray(self.rows.transpose(1, 0, 2))  # (c, M, 6)
@@ -258,7 +239,7 @@ class _Evaluator:
     def addition_scores(self, G, noise_sq, n):
         """(scores (M,), exact): exact costs of every one-point addition (D, A, O1, O5), or lower
         bounds of them (extreme-eigenvalue criteria) from `_extreme_bounds`."""
-        if self.criterion not in _EXTREME:
+        if self.criterion not in criteria.EXTREME_CRITERIA:
             return self.addition_costs(G, noise_sq, n), True
         self.evaluations += self.M
         lam, V = np.linalg.eigh(G)
@@ -269,7 +250,7 @@ class _Evaluator:
             ub1, lb6 = ub1.min(0), lb6.max(0)
         else:
             ub1, lb6 = ub1[0], lb6[0]
-        lb = _cost_from_extremes(ub1, lb6, noise_sq + self.nsq, self.criterion)
+        lb = criteria.costs_from_extremes(ub1, lb6, noise_sq + self.nsq, self.criterion)
         fin = np.isfinite(lb)
         lb[fin] -= 1e-9 * np.abs(lb[fin])              # margin against round-off
         return lb, False
@@ -335,12 +316,12 @@ class _Evaluator:
         crit = self.criterion
         nsq = noise_sq + self.nsq
         n_rows = (n + 1) * self.c
-        if not fast or crit == "O5":
+        if not fast or (crit not in criteria.EXTREME_CRITERIA and crit not in _DETERMINANT_FORMS):
             Gn = G[None] + self.rows[..., :, None] * self.rows[..., None, :]
             return criteria.costs_from_spectrum(np.linalg.eigvalsh(Gn), nsq, n_rows, crit)
         lam, V = np.linalg.eigh(G)                                     # (c, 6), (c, 6, 6)
         z2 = np.matmul(self.rows_t, V) ** 2                            # (c, M, 6)
-        if crit in _EXTREME:
+        if crit in criteria.EXTREME_CRITERIA:
             lmin = _smallest_root(lam, z2).min(0)
             lmax = _largest_root(lam, z2).max(0)
             spec = np.stack([lmin, lmax], axis=-1)[:, None, :]          # (M, 1, 2)

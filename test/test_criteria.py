@@ -64,3 +64,48 @@ def test_rank_deficient_and_bad_requests(cfg):
         evaluate(data, range(7), "C7")
     with pytest.raises(DegeneratePoseSetError, match="at least 6"):
         report(data, range(5))
+
+
+def test_table_extremes_form_equals_general_form():
+    """A criterion with `extremes` (DETMAX's fast bounds apply) gives the same cost from the
+    extreme eigenvalues alone as from the whole spectrum."""
+    from orthocal_ros.criteria import TABLE, costs_from_extremes, costs_from_spectrum
+    lam = np.sort(np.random.default_rng(0).uniform(1e-3, 10.0, (50, 2, 6)), axis=-1)
+    nsq = np.random.default_rng(1).uniform(1e-8, 1e-6, 50)
+    flat = lam.reshape(50, -1)
+    for name, crit in TABLE.items():
+        if crit.extremes is None:
+            continue
+        a = costs_from_spectrum(lam, nsq, 14, name)
+        b = costs_from_extremes(flat.min(-1), flat.max(-1), nsq, name)
+        assert np.allclose(a, b, rtol=1e-13, atol=0), name
+
+
+def test_planner_and_demo_offer_the_tables_planner_criteria():
+    from orthocal_ros.criteria import PLANNER_CRITERIA, TABLE
+    from orthocal_ros.nodes.planner import check_plan_params, PARAMS
+    assert PLANNER_CRITERIA == ("C1", "C2", "C3", "D")
+    assert TABLE["C3"].unit == "m"
+    p = {k: v[0] for k, v in PARAMS.items()}
+    for name in TABLE:
+        why = check_plan_params({**p, "criterion": name})
+        assert (why is None) == (name in PLANNER_CRITERIA), (name, why)
+
+
+def test_a_criterion_added_to_the_table_runs_through_design(cfg, monkeypatch):
+    """One place to add a criterion: a new table entry (here sigma_max^2 / sigma_min^3, with
+    no closed form in design.py) is evaluated, reported and optimized by DETMAX (through the
+    eigvalsh fallback) with nothing else changed."""
+    from orthocal_ros import criteria
+    from orthocal_ros.design import detmax
+    new = criteria.Criterion("T", "sigma_max^2 / sigma_min^3", "min",
+                             lambda lam, n, m: lam.max(-1) / lam.min(-1) ** 1.5)
+    monkeypatch.setitem(criteria.TABLE, "T", new)
+    data = pose_data(cfg.model, cfg.candidates_base, cfg.camera_noise, cfg.encoder_noise, (0,))
+    res = detmax(data, 7, "T", restarts=3, seed=0)
+    lam = np.linalg.eigvalsh(np.einsum("ni,nj->ij", data.rows[res.indices, 0],
+                                       data.rows[res.indices, 0]))
+    assert res.cost == pytest.approx(lam[-1] / lam[0] ** 1.5, rel=1e-12)
+    rand = np.random.default_rng(0).choice(data.size, 7, replace=False)
+    assert res.cost <= evaluate(data, rand, "T")
+    assert report(data, res.indices)["T"] == pytest.approx(res.cost, rel=1e-12)

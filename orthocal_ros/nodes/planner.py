@@ -23,6 +23,7 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from msg_bridge import convert
+from orthocal_ros.criteria import PLANNER_CRITERIA as CRITERIA
 from orthocal_ros.criteria import pose_data, report
 from orthocal_ros.errors import OrthocalError
 from orthocal_ros.configurations import context, reachable_candidates
@@ -30,7 +31,6 @@ from orthocal_ros.session import MIN_SAMPLES_ONLINE
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
 
-CRITERIA = ("C1", "C2", "C3", "D")
 PARAMS = {
     "criterion": ("C3", "pose-selection criterion: C1, C2, C3 (eq. 9, 10, 13-14) or D"),
     "num_poses": (18, f"number of poses to select (>= {MIN_SAMPLES_ONLINE})"),
