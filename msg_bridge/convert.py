@@ -21,7 +21,9 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import (Point, PointStamped, Pose, PoseArray, PoseStamped,
                                PoseWithCovarianceStamped, Quaternion)
+from builtin_interfaces.msg import Duration
 from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from orthocal_ros.errors import InvalidInputError, require_finite
 from orthocal_ros.model.orthoglide import CHAINS
@@ -52,6 +54,14 @@ class JointSample(NamedTuple):
     stamp_ns: int
     names: tuple
     positions: np.ndarray
+
+
+class JointGoal(NamedTuple):
+    """A joint trajectory as a controller takes it: start stamp (ns, 0 = now), positions (K, n)
+    in the controller's joint order, times from start (K,) s, strictly increasing."""
+    stamp_ns: int
+    positions: np.ndarray
+    times: np.ndarray
 
 
 class StampedPoint(NamedTuple):
@@ -224,6 +234,59 @@ def joint_state_from_msg(msg, names=JOINT_NAMES) -> JointSample:
         raise InvalidInputError(
             f"joint_states lacks joint(s) {missing} (has {have}); check the encoder's joint names")
     return JointSample(stamp_ns(msg), names, pos[[index[n] for n in names]])
+
+
+# ------------------------------------------------------------------------ JointTrajectory
+def joint_trajectory_to_msg(stamp_ns, positions, time_from_start, names=JOINT_NAMES
+                            ) -> JointTrajectory:
+    """A one-point JointTrajectory to `positions` (n,) m reached `time_from_start` s after
+    `stamp_ns` (0: "start now", as ros2_control's joint_trajectory_controller reads it), with
+    zero end velocity. The message a calibration pose is commanded with."""
+    names = tuple(str(n) for n in names)
+    q = _vector("positions", positions, len(names))
+    t = float(time_from_start)
+    if not (math.isfinite(t) and t > 0):
+        raise InvalidInputError(f"time_from_start must be a positive number of s, not {t!r}")
+    msg = _header(JointTrajectory(), stamp_ns, "")
+    msg.joint_names = list(names)
+    sec, nanosec = divmod(int(round(t * NS_PER_S)), NS_PER_S)
+    msg.points = [JointTrajectoryPoint(positions=q.tolist(), velocities=[0.0] * len(names),
+                                       time_from_start=Duration(sec=sec, nanosec=nanosec))]
+    return msg
+
+
+def joint_trajectory_from_msg(msg, names=JOINT_NAMES) -> JointGoal:
+    """The goal of a JointTrajectory for a controller of joints `names`, validated as
+    joint_trajectory_controller's validate_trajectory_msg does (no partial goals): every
+    controller joint named once and nothing else, at least one point, time_from_start strictly
+    increasing, positions for every joint, velocities/accelerations empty or complete, no
+    effort, zero velocity at the end. Positions are reordered to `names`."""
+    names = tuple(str(n) for n in names)
+    have = [str(n) for n in msg.joint_names]
+    if sorted(have) != sorted(names):
+        raise InvalidInputError(
+            f"trajectory joints {have} do not match the controller's joints {list(names)}")
+    if not msg.points:
+        raise InvalidInputError("empty trajectory (no points)")
+    order = [have.index(n) for n in names]
+    pos, times = [], []
+    for i, pt in enumerate(msg.points):
+        t = int(pt.time_from_start.sec) * NS_PER_S + int(pt.time_from_start.nanosec)
+        if times and t <= times[-1]:
+            raise InvalidInputError(
+                f"trajectory point {i}: time_from_start is not strictly increasing")
+        times.append(t)
+        pos.append(_vector(f"points[{i}].positions", pt.positions, len(have))[order])
+        for field in ("velocities", "accelerations"):
+            v = list(getattr(pt, field))
+            if v and len(v) != len(have):
+                raise InvalidInputError(
+                    f"trajectory point {i}: {len(v)} {field} for {len(have)} joints")
+        if list(pt.effort):
+            raise InvalidInputError(f"trajectory point {i}: effort is not a position command")
+    if any(abs(v) > 1e-7 for v in msg.points[-1].velocities):
+        raise InvalidInputError("the trajectory's last point has a non-zero velocity")
+    return JointGoal(stamp_ns(msg), np.array(pos), np.asarray(times, float) / NS_PER_S)
 
 
 # ------------------------------------------------------------------ PointStamped / Pose

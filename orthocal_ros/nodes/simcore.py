@@ -68,28 +68,56 @@ class RobotSim:
             raise InvalidInputError(f"target {P_base!r} is not a finite 3D point")
         X_nom = self.nominal.base_to_camera(P)
         q1 = self.nominal.inverse(X_nom)           # raises InfeasiblePoseError
+        self._check_reachable(P, X_nom, q1)
+        self._start(t, P[None], q1, detour=True)
+
+    def command_joints(self, q_points, t, times=None):
+        """Follow joint waypoints q_points (K, 3) [m], as a joint trajectory controller does: the
+        joints end exactly at the last point, passing the nominal Cartesian point of each; the
+        move takes max(the speed profile's duration, times[-1]) s from time t [s]. Refused like
+        a Cartesian target if a waypoint or the path is out of the true robot's reach."""
+        q = np.asarray(q_points, float)
+        if q.size == 0 or q.size % 3 or not np.all(np.isfinite(q)):
+            raise InvalidInputError(f"joint targets {q_points!r} are not finite 3-joint points")
+        q = q.reshape(-1, 3)
+        X_nom = self.nominal.direct(q)              # raises InfeasiblePoseError
+        P = self.nominal.camera_to_base(X_nom)
+        for k in range(len(q)):
+            self._check_reachable(P[k], X_nom[k], q[k])
+        T_min = 0.0 if times is None else float(np.asarray(times, float).reshape(-1)[-1])
+        self._start(t, P, q[-1], detour=len(q) == 1, min_duration=T_min)
+
+    def _check_reachable(self, P, X_nom, q1):
         cos = self.nominal.leg_cosines(X_nom)
         if not np.all(cos >= MIN_LEG_COSINE):
             raise InfeasiblePoseError(
-                f"target {P.tolist()} m is within {90 - np.degrees(np.arccos(np.nanmin(cos))):.1f} "
-                "deg of a serial singularity; choose a point inside the workspace")
+                f"target {np.round(P, 6).tolist()} m is within "
+                f"{90 - np.degrees(np.arccos(np.nanmin(cos))):.1f} deg of a serial singularity; "
+                "choose a point inside the workspace")
         self.truth.direct(q1, X0_cam=X_nom)        # the true robot must reach it too
+
+    def _start(self, t, waypoints, q1, detour, min_duration=0.0):
+        """Begin the move along here -> waypoints (base), ending at joints q1."""
         self.advance(t)
         here = self.nominal.camera_to_base(self._X_nom)
+        P = waypoints[-1]
         # A straight line (nominal Cartesian space), else through the workspace centre: both
         # must stay reachable by the true robot all along, or the target is refused.
-        for way in ([here, P], [here, np.zeros(3), P]):
-            path = np.array(way)
+        ways = [np.vstack([here, waypoints])]
+        if detour:
+            ways.append(np.array([here, np.zeros(3), P]))
+        for path in ways:
             if self._path_ok(path):
                 break
         else:
             raise InfeasiblePoseError(
-                f"no feasible path from {np.round(here, 4).tolist()} to {P.tolist()} m (the true "
-                "robot would cross a singularity); choose a target inside the workspace")
+                f"no feasible path from {np.round(here, 4).tolist()} to {np.round(P, 6).tolist()} "
+                "m (the true robot would cross a singularity); choose a target inside the workspace")
         seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
         length = float(seg.sum())
         T = 0.5 * np.pi * length / self.max_speed if self.max_speed > 0 else 0.0
-        self._move = (float(t), T, path, np.concatenate([[0.0], np.cumsum(seg)]), q1)
+        self._move = (float(t), max(T, float(min_duration)), path,
+                      np.concatenate([[0.0], np.cumsum(seg)]), np.asarray(q1, float).copy())
         self.P_cmd = P
 
     def _path_ok(self, path, step=0.005):

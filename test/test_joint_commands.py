@@ -1,0 +1,89 @@
+"""Joint-space robot commands: the JointTrajectory a joint_trajectory_controller accepts, and
+the simulated controller following it (ROS-free)."""
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Duration
+from trajectory_msgs.msg import JointTrajectoryPoint
+
+from msg_bridge import convert as c
+from orthocal_ros.errors import InfeasiblePoseError, InvalidInputError
+from orthocal_ros.model.orthoglide import Orthoglide
+from orthocal_ros.nodes.simcore import RobotSim
+
+from test_msg_bridge import decoded
+
+
+def test_joint_trajectory_round_trip_rclpy_and_bag():
+    msg = c.joint_trajectory_to_msg(5_000_000_123, [0.01, -0.02, 0.03], 1.25)
+    assert msg.joint_names == list(c.JOINT_NAMES)
+    for m in (msg, decoded(msg)):
+        g = c.joint_trajectory_from_msg(m)
+        assert g.stamp_ns == 5_000_000_123
+        np.testing.assert_array_equal(g.positions, [[0.01, -0.02, 0.03]])
+        np.testing.assert_array_equal(g.times, [1.25])
+
+
+def test_joint_trajectory_reorders_to_the_controllers_joints():
+    msg = c.joint_trajectory_to_msg(0, [3.0, 1.0, 2.0], 1.0, names=("z_axis", "x_axis", "y_axis"))
+    np.testing.assert_array_equal(c.joint_trajectory_from_msg(msg).positions, [[1.0, 2.0, 3.0]])
+
+
+def _point(pos, t, **kw):
+    sec, ns = divmod(int(t * 1e9), 1_000_000_000)
+    return JointTrajectoryPoint(positions=list(pos), time_from_start=Duration(sec=sec, nanosec=ns),
+                                **kw)
+
+
+@pytest.mark.parametrize("edit, why", [
+    (lambda m: setattr(m, "joint_names", ["x_axis", "y_axis"]), "do not match"),
+    (lambda m: setattr(m, "joint_names", ["x_axis", "y_axis", "w_axis"]), "do not match"),
+    (lambda m: setattr(m, "points", []), "empty trajectory"),
+    (lambda m: m.points.append(_point([0, 0, 0], 0.5)), "strictly increasing"),
+    (lambda m: setattr(m, "points", [_point([0, 0], 1.0)]), "3 elements"),
+    (lambda m: setattr(m, "points", [_point([0, 0, float("nan")], 1.0)]), "non-finite"),
+    (lambda m: setattr(m, "points", [_point([0, 0, 0], 1.0, velocities=[0.0])]), "velocities"),
+    (lambda m: setattr(m, "points", [_point([0, 0, 0], 1.0, effort=[1.0, 1.0, 1.0])]), "effort"),
+    (lambda m: setattr(m, "points", [_point([0, 0, 0], 1.0, velocities=[0.1, 0, 0])]),
+     "non-zero velocity"),
+])
+def test_joint_trajectory_refusals_name_the_problem(edit, why):
+    msg = c.joint_trajectory_to_msg(0, [0.0, 0.0, 0.0], 1.0)
+    edit(msg)
+    with pytest.raises(InvalidInputError, match=why):
+        c.joint_trajectory_from_msg(msg)
+
+
+def test_joint_command_ends_exactly_at_the_joints_like_the_cartesian_one():
+    P = np.array([0.04, -0.03, -0.06])
+    nominal = Orthoglide.nominal()
+    q = nominal.inverse(nominal.base_to_camera(P))
+    a, b = RobotSim(seed=4, max_speed=0.2), RobotSim(seed=4, max_speed=0.2)
+    a.command(P, 0.0)
+    b.command_joints(q, 0.0)
+    assert b._move[1] == pytest.approx(a._move[1], rel=1e-9)
+    for t in (0.1, 0.3, 10.0):
+        np.testing.assert_allclose(b.advance(t), a.advance(t), atol=1e-9)
+    np.testing.assert_array_equal(b.q, q)
+    np.testing.assert_allclose(b.true_position_base(), a.true_position_base(), atol=1e-9)
+
+
+def test_joint_command_takes_at_least_time_from_start_and_passes_waypoints():
+    nominal = Orthoglide.nominal()
+    P1, P2 = np.array([0.05, 0.0, 0.0]), np.array([0.05, 0.05, 0.0])
+    q = nominal.inverse(nominal.base_to_camera(np.array([P1, P2])))
+    robot = RobotSim(seed=1, max_speed=0.1)
+    robot.command_joints(q, 0.0, times=[4.0, 8.0])
+    assert robot._move[1] == pytest.approx(8.0)            # slower than the speed profile
+    np.testing.assert_allclose(robot._move[2], [[0, 0, 0], P1, P2], atol=1e-9)
+    robot.advance(8.0)
+    np.testing.assert_array_equal(robot.q, q[-1])
+
+
+def test_joint_command_refusals_keep_the_robot_still():
+    robot = RobotSim(seed=0)
+    q0 = robot.q.copy()
+    for bad in ([np.nan, 0, 0], [0.5, 0.5, 0.5], [0.0, 0.0]):
+        with pytest.raises((InfeasiblePoseError, InvalidInputError)):
+            robot.command_joints(bad, 0.0)
+    robot.advance(10.0)
+    np.testing.assert_array_equal(robot.q, q0)
