@@ -84,6 +84,26 @@ def load_result(path):
         return yaml.safe_load(f)
 
 
+def model_from_result(path, base):
+    """The model in use from a result YAML: `base` (the a-priori model: its frames) with the
+    identified parameters. Raises InvalidInputError saying what is wrong with the file, so a
+    parameter naming it can be refused at set time."""
+    from .errors import InvalidInputError, OrthocalError
+    try:
+        res = load_result(path)
+    except (OSError, yaml.YAMLError) as err:
+        raise InvalidInputError(f"cannot read the result {path}: {err}") from None
+    if not isinstance(res, dict) or res.get("schema") != SCHEMA:
+        raise InvalidInputError(f"{path} is not an orthocal result (schema {SCHEMA} expected)")
+    try:
+        params = parameters_array(res)
+        return base.with_params(params)
+    except (KeyError, TypeError, ValueError) as err:
+        if isinstance(err, OrthocalError):
+            raise InvalidInputError(f"{path}: {err}") from None
+        raise InvalidInputError(f"{path} lacks identified parameters ({err!r})") from None
+
+
 def status_values(ident):
     """The `calibration` DiagnosticStatus values: parameters, std devs, RMS (floats via repr)."""
     from .model.kinematics import CHAIN_PARAMS
