@@ -1,0 +1,32 @@
+"""rosbag2 bags in MCAP storage, on rosbags' Jazzy typestore: crash-safe recording and reading.
+
+Layout (what Jazzy's `ros2 bag info` / `ros2 bag play` read): a directory NAME/ holding
+metadata.yaml (version 9, storage_identifier mcap, per-topic offered_qos_profiles as a YAML list
+and type_description_hash RIHS01_..., ros_distro jazzy) and NAME_0.mcap (profile ros2, one
+schema + one cdr channel per topic, log times in ns).
+
+Modules, split as rosbags splits its own rosbag2 package:
+  metadata  metadata.yaml's layout, TopicInfo, constants;
+  typesys   the Jazzy typestore, RIHS01 hashes, types a bag defines itself;
+  recorder  BagRecorder: crash-safe journal while recording, complete bag on close();
+  writer    the complete, indexed bag (mcap's Writer) swapped in atomically;
+  stream    record-by-record reading of MCAP files without footer;
+  reader    BagReader, read_bag, bag_info;
+  recovery  recover_bag.
+
+A bag killed before close() has a journal without summary/footer. BagReader reads it anyway
+(mcap's stream reader, up to the last whole record), flags `truncated` and says so in
+`problem`; `strict=True` turns that into BagError. `recover_bag()` rewrites such a bag (or a
+chunked one cut short) into a complete one (the equivalent of `ros2 bag reindex`, plus the
+missing index and footer); the damaged file is kept next to it as *.mcap.truncated.
+Missing, empty, non-MCAP or unreadable bags raise BagError saying what is wrong.
+"""
+from .metadata import MCAP_MAGIC, METADATA_VERSION, ROS_DISTRO, STATE_KEY, TopicInfo
+from .reader import BagMessage, BagReader, bag_info, read_bag
+from .recorder import BagRecorder
+from .recovery import recover_bag
+from .typesys import type_hash, typestore
+
+__all__ = ["MCAP_MAGIC", "METADATA_VERSION", "ROS_DISTRO", "STATE_KEY", "BagMessage",
+           "BagReader", "BagRecorder", "TopicInfo", "bag_info", "read_bag", "recover_bag",
+           "type_hash", "typestore"]
