@@ -451,6 +451,120 @@ def test_sigkill_midway_leaves_a_readable_bag(tmp_path):
         assert rr.message_count == len(got)
 
 
+# ------------------------------------------------------- damage the readers must report
+def test_damaged_chunk_is_reported_not_hidden(tmp_path, recorded_big):
+    """A chunk whose CRC fails ends the readable prefix, and the problem names the error."""
+    src, msgs = recorded_big
+    path = tmp_path / "run_a"
+    shutil.copytree(src, path)
+    data = path / "run_a_0.mcap"
+    with open(data, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes,
+                        key=lambda ci: ci.chunk_start_offset)
+    assert len(chunks) >= 3
+    second = chunks[1]
+    with open(data, "r+b") as f:
+        f.seek(second.chunk_start_offset + second.chunk_length // 2)
+        byte = f.read(1)
+        f.seek(-1, 1)
+        f.write(bytes([byte[0] ^ 0xFF]))
+        f.truncate(chunks[-1].chunk_start_offset)            # and no footer: read record by record
+    with pytest.raises(BagError, match="CRCValidationError"):
+        BagReader(path, strict=True)
+    with BagReader(path) as r:
+        assert r.truncated and "CRCValidationError" in r.problem
+        assert f"from offset {second.chunk_start_offset} " in r.problem
+        partial = list(r.messages(decode=False))
+    assert 0 < len(partial) < len(msgs)
+    whole = {(topic, t): d for topic, t, d in msgs}
+    assert all(m.data == whole[m.topic, m.log_time_ns] for m in partial)
+    recover_bag(path)
+    with RosbagsReader(path) as rr:
+        assert rr.message_count == len(partial)
+
+
+def test_undecodable_message_raises_bag_error(tmp_path):
+    rec = BagRecorder(tmp_path / "bad", TOPICS)
+    rec.write(NS + "joint_states", b"\x00\x01\x00\x00\x07", T0)    # CDR header, then junk
+    rec.close()
+    with pytest.raises(BagError, match="JointState message .* does not decode"):
+        list(read_bag(tmp_path / "bad"))
+    (m,) = read_bag(tmp_path / "bad", decode=False)
+    assert m.data == b"\x00\x01\x00\x00\x07" and m.msg is None
+
+
+def foreign_bag(path, *, footer=True):
+    """A bag (one .mcap, no metadata.yaml) of a type Jazzy lacks and one whose text is broken."""
+    from mcap.writer import CompressionType, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    good_def, broken_def = "float64 value\nstring label\n", "string[ label\n"
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg(good_def, "my_pkg/msg/Reading"))
+    reading = store.types["my_pkg/msg/Reading"]
+    path.mkdir()
+    with open(path / f"{path.name}_0.mcap", "wb") as f:
+        w = Writer(f, compression=CompressionType.NONE)
+        w.start(profile="ros2", library="test")
+        channels = {}
+        for topic, name, text in (("/reading", "my_pkg/msg/Reading", good_def),
+                                  ("/broken", "my_pkg/msg/Broken", broken_def)):
+            sid = w.register_schema(name=name, encoding="ros2msg", data=text.encode())
+            channels[topic] = w.register_channel(topic=topic, message_encoding="cdr",
+                                                 schema_id=sid)
+        for i in range(3):
+            data = store.serialize_cdr(reading(value=0.5 * i, label=f"r{i}"), "my_pkg/msg/Reading")
+            w.add_message(channels["/reading"], T0 + 2 * i, bytes(data), T0 + 2 * i)
+            w.add_message(channels["/broken"], T0 + 2 * i + 1, b"\x00\x01\x00\x00", T0)
+        if footer:
+            w.finish()
+        else:
+            w.flush()           # one whole chunk on disk, then neither summary nor footer
+    return path
+
+
+@pytest.mark.parametrize("footer", [True, False], ids=["indexed", "stream"])
+def test_foreign_definitions_decode_or_are_reported(tmp_path, footer):
+    path = foreign_bag(tmp_path / "foreign", footer=footer)
+    with BagReader(path) as r:
+        assert r.truncated is not footer
+        (warning,) = r.warnings
+        assert "my_pkg/msg/Broken" in warning and "does not parse" in warning
+        assert warning in r.problem
+        topics = r.topics
+        readings = list(r.messages("/reading"))
+        raw = list(r.messages("/broken", decode=False))
+        with pytest.raises(BagError, match="my_pkg/msg/Broken message .* no definition"):
+            list(r.messages("/broken"))
+    assert [(m.msg.value, m.msg.label) for m in readings] == [(0.0, "r0"), (0.5, "r1"),
+                                                              (1.0, "r2")]
+    assert topics["/reading"].type_hash.startswith("RIHS01_")
+    assert topics["/broken"].type_hash == ""
+    assert len(raw) == 3 and all(m.data == b"\x00\x01\x00\x00" for m in raw)
+    assert "my_pkg/msg/Reading" not in typestore().fielddefs     # the shared store is untouched
+    assert bag_info(path)["warnings"] == [warning]
+
+
+def test_empty_bag_reads_with_all_three_readers(tmp_path):
+    BagRecorder(tmp_path / "empty", TOPICS).close()
+    with BagReader(tmp_path / "empty", strict=True) as r:
+        assert r.message_count == 0 and (r.start_ns, r.end_ns) == (0, 0)
+        assert {k: v.count for k, v in r.topics.items()} == {t: 0 for t in TOPICS}
+    with RosbagsReader(tmp_path / "empty") as rr:
+        assert rr.message_count == 0 and {x.topic for x in rr.connections} == set(TOPICS)
+        assert rr.ros_distro == "jazzy"
+    with open(tmp_path / "empty" / "empty_0.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert {ch.topic for ch in summary.channels.values()} == set(TOPICS)
+        assert list(reader.iter_decoded_messages()) == []
+        (meta,) = [m for m in reader.iter_metadata() if m.name == "rosbag2"]
+    embedded = YAML(typ="safe").load(meta.metadata["serialized_metadata"])
+    on_disk = YAML(typ="safe").load((tmp_path / "empty" / "metadata.yaml").read_text())
+    assert embedded == on_disk["rosbag2_bagfile_information"]
+    assert embedded["starting_time"]["nanoseconds_since_epoch"] == 0
+
+
 # ------------------------------------------------------------------------- load test
 @pytest.mark.ros
 @pytest.mark.slow
