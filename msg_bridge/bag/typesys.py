@@ -42,6 +42,7 @@ class BagTypes:
     def __init__(self) -> None:
         self.store = typestore()
         self.problems: list[str] = []
+        self._unparsed: set[str] = set()
 
     def learn(self, msgtype: str, msgdef_text: str) -> None:
         """Teach the store a type it lacks from the definition stored in the bag.
@@ -49,15 +50,18 @@ class BagTypes:
         A definition that does not parse, or that clashes with a known one, is not fatal:
         the bag's other topics still decode. It is recorded in `problems` instead.
         """
-        if not msgtype or not msgdef_text or msgtype in self.store.fielddefs:
+        if (not msgtype or not msgdef_text or msgtype in self.store.fielddefs
+                or msgtype in self._unparsed):
             return
         if self.store is _TYPESTORE:
             self.store = get_typestore(Stores.ROS2_JAZZY)
         try:
             self.store.register(get_types_from_msg(msgdef_text, msgtype))
         except TypesysError as err:
-            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-            self.problems.append(f"the bag's definition of {msgtype} does not parse ({first}); "
+            self._unparsed.add(msgtype)
+            lines = str(err).strip().splitlines() or [type(err).__name__]
+            what = lines[0].rstrip(":") + (f" at {lines[-1].strip()!r}" if len(lines) > 1 else "")
+            self.problems.append(f"the bag's definition of {msgtype} does not parse ({what}); "
                                  "its messages are read as raw bytes only")
 
     def hash(self, msgtype: str) -> str:
