@@ -25,7 +25,8 @@ Rules (each a function below):
 A sample is final only once a joint reading at or after its last board stamp exists, so
 messages arriving later can never change it (each topic arrives in order from one publisher).
 """
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
+from typing import get_args, get_origin
 
 import numpy as np
 
@@ -38,50 +39,56 @@ PARAMS_PER_CHAIN = 6
 MIN_SAMPLES_ONLINE = PARAMS_PER_CHAIN + 1
 
 
+def _as_field(ftype, value):
+    """value as the field type says: int, float, or tuple[int, ...]."""
+    if get_origin(ftype) is tuple:
+        (item, _) = get_args(ftype)
+        return tuple(item(v) for v in value)
+    return ftype(value)
+
+
+def _from_string(ftype, text):
+    if get_origin(ftype) is tuple:
+        return _as_field(ftype, [v for v in text.split(",") if v])
+    return _as_field(ftype, text)
+
+
 @dataclass
 class RunSettings:
-    """Everything (besides the messages) that decides the samples; recorded at run start."""
+    """Everything (besides the messages) that decides the samples; recorded at run start.
+
+    The field types drive the conversions (node parameters, status strings), so a new
+    setting is one field here plus its node parameter."""
 
     configuration: int = 1
-    chains: tuple = (0, 1, 2)
+    chains: tuple[int, ...] = (0, 1, 2)
     samples_per_pose: int = 10
     settle_time: float = 0.2          # s
     settle_tolerance: float = 5.0e-5  # m, per joint, vs the commanded joints
 
     def __post_init__(self):
-        self.configuration = int(self.configuration)
-        self.chains = tuple(int(c) for c in self.chains)
-        self.samples_per_pose = int(self.samples_per_pose)
-        self.settle_time = float(self.settle_time)
-        self.settle_tolerance = float(self.settle_tolerance)
+        for f in fields(self):
+            setattr(self, f.name, _as_field(f.type, getattr(self, f.name)))
         check_settings(self)
 
     def to_strings(self):
         """Key/value strings for a DiagnosticStatus (floats via repr: exact round trip)."""
-        return {f"setting.{f.name}": (",".join(map(str, getattr(self, f.name)))
-                                      if f.name == "chains" else repr(getattr(self, f.name)))
-                for f in fields(self)}
+        def text(v):
+            return ",".join(map(str, v)) if isinstance(v, tuple) else repr(v)
+        return {f"setting.{f.name}": text(getattr(self, f.name)) for f in fields(self)}
 
     @classmethod
     def from_strings(cls, kv):
         """Inverse of `to_strings` (ignores other keys)."""
-        vals = {}
-        for f in fields(cls):
-            key = f"setting.{f.name}"
-            if key in kv:
-                v = kv[key]
-                vals[f.name] = tuple(int(c) for c in v.split(",") if c) if f.name == "chains" else v
+        vals = {f.name: _from_string(f.type, kv[f"setting.{f.name}"])
+                for f in fields(cls) if f"setting.{f.name}" in kv}
         if not vals:
             raise InvalidInputError("no run settings found (expected setting.* keys)")
-        vals = {k: (float(v) if k in ("settle_time", "settle_tolerance") else
-                    int(v) if k in ("configuration", "samples_per_pose") else v)
-                for k, v in vals.items()}
         return cls(**vals)
 
     def as_dict(self):
-        d = asdict(self)
-        d["chains"] = list(self.chains)
-        return d
+        return {f.name: (list(v) if isinstance(v, tuple) else v)
+                for f in fields(self) for v in [getattr(self, f.name)]}
 
 
 def check_settings(s):
