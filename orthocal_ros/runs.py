@@ -1,0 +1,528 @@
+"""The calibrator's run logic without ROS: a calibration run and a noise qualification.
+
+Each run is a plain object fed with time-stamped inputs (joint readings, board poses, targets
+received in follow mode, and ticks carrying the monotonic time `now` [s] and the clock stamp
+`stamp_ns` a published target gets). Every input returns a list of *actions*, which the node
+carries out in order: publish (Target, Status, Estimate), write a file (WriteFile), log (Log),
+end the run (Finish: record the final status, close the bag, publish it). The run never does
+I/O itself. When carrying out an action raises OSError, the node asks
+``run.io_error(action, err, rest)`` what to do instead of `rest` (the actions still to do).
+
+Samples stay a pure function of the recorded stamps (session.try_extract), so
+`orthocal identify --bag` rebuilds exactly what a live run collected.
+"""
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import configurations, results
+from .errors import OrthocalError
+from .session import (SampleStore, Stream, identifiability, spread_poses, try_extract,
+                      try_static_window)
+
+OK, WARN, ERROR = 0, 1, 2          # diagnostic_msgs/DiagnosticStatus levels
+PREBUFFER_NS = 3_000_000_000
+STREAM_SOURCES = {"joint_states": "encoder_sim", "board_pose": "camera_sim"}
+
+
+# ------------------------------------------------------------------------------- actions
+@dataclass(frozen=True)
+class Target:
+    """Publish `target` (base frame)."""
+    stamp_ns: int
+    point: np.ndarray
+
+
+@dataclass(frozen=True)
+class Status:
+    """Publish `calibration_status` (cumulative values: the latest one describes the run)."""
+    level: int
+    text: str
+    values: dict
+    hardware_id: str = ""
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Publish `calibration`: an online (final False) or the final identification."""
+    level: int
+    text: str
+    values: dict
+    hardware_id: str
+    final: bool
+
+
+@dataclass(frozen=True)
+class WriteFile:
+    """Write `content` to `path` with `writer(path, content)` (may raise OSError)."""
+    path: Path
+    content: object
+    writer: object = field(repr=False)
+
+
+@dataclass(frozen=True)
+class Log:
+    severity: str                  # "info", "warn", "error"
+    text: str
+    throttle_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Finish:
+    """The run is over: record `status` in the bag, close the bag, then publish `status` (so
+    whoever reacts to the end finds a complete bag)."""
+    status: Status
+
+    @property
+    def state(self):
+        return self.status.values["state"]
+
+
+def _retarget(rest, finish):
+    """`rest` with its Finish replaced by `finish` (the end now reports what went wrong)."""
+    return [a for a in rest if not isinstance(a, (Finish, Log))] + finish
+
+
+# ------------------------------------------------------------------------- calibration run
+class CalibrationRun:
+    """One calibration run over planned poses (live) or over received targets (follow).
+
+    Live, pose by pose: publish target k; wait until session.try_extract decides sample k
+    (settle test on the joints, then samples_per_pose time-aligned board/joint samples
+    averaged); store it; once the samples identify every chain (session.identifiability: 6
+    parameters per chain + one redundant pose, full rank) publish the running estimate. A
+    pose not settled within move_timeout is skipped (WARN; the robot refused or cannot reach
+    it). Follow: poses are decided in target order from the stamps alone, as offline does
+    (see `_follow`). No joint reading or board pose for topic_timeout ends the run with
+    ERROR and the reason; the bag keeps what was collected.
+    """
+
+    def __init__(self, name, settings, planned, now, follow=False, move_timeout=15.0,
+                 topic_timeout=3.0, bag="", result_path="", topics=None):
+        self.name, self.settings, self.follow = name, settings, bool(follow)
+        self.planned = None if planned is None else np.array(planned, float).reshape(-1, 3)
+        self.move_timeout, self.topic_timeout = float(move_timeout), float(topic_timeout)
+        self.bag, self.result_path = str(bag), result_path
+        self.topics = {t: t for t in STREAM_SOURCES} if topics is None else dict(topics)
+        self.store = SampleStore()
+        self.joints, self.boards = Stream(3), Stream(3)
+        self.k = -1                      # current pose index
+        self.targets = []                # (t_ns, index, P)
+        self.skipped = []
+        self.state, self.level, self.reason = "starting", OK, ""
+        self.t_pose = None               # monotonic time the current pose began
+        self.q_cmd = None                # joints the current pose waits for; None: none pending
+        self.last_rx = {t: now for t in STREAM_SOURCES}
+        self.ident = None
+        self.active = True
+        self.last_sample = None
+        self.pending = []                # follow mode: received targets not begun yet (t_ns, P)
+
+    @property
+    def n_planned(self):
+        return len(self.planned) if self.planned is not None else 0
+
+    # -- inputs ---------------------------------------------------------------------------
+    def start(self, now, stamp_ns):
+        self.state = "moving"
+        out = [self.status()]
+        if not self.follow:
+            out += self._next_pose(now, stamp_ns)
+        return out
+
+    def set_plan(self, planned):
+        """A plan received during a follow-mode run that began without one."""
+        if self.active and self.planned is None:
+            self.planned = np.asarray(planned, float).reshape(-1, 3).copy()
+
+    def joint_reading(self, stamp_ns, q, now):
+        return self._receive("joint_states", self.joints, stamp_ns, q, now)
+
+    def board_pose(self, stamp_ns, X_cam, now):
+        return self._receive("board_pose", self.boards, stamp_ns, X_cam, now)
+
+    def target(self, stamp_ns, P, now):
+        """follow mode: a target someone else (a bag replay) published."""
+        if not self.active:
+            return []
+        self.pending.append((int(stamp_ns), np.asarray(P, float)))
+        return self._follow(now)
+
+    def tick(self, now, stamp_ns):
+        if not self.active:
+            return []
+        for topic in STREAM_SOURCES:
+            quiet = now - self.last_rx[topic]
+            if quiet > self.topic_timeout:
+                if self.follow and self.k >= 0 and len(self.store) + len(self.skipped) >= self.n_planned:
+                    break                # a replay that has ended: nothing more to wait for
+                return self.fail(f"no {self.topics[topic]} message for {quiet:.1f} s "
+                                 f"(topic_timeout {self.topic_timeout:g} s); is the "
+                                 f"{STREAM_SOURCES[topic]} running?")
+        out = []
+        if self.follow:
+            out += self._follow(now)
+            # wall-clock move_timeout only for the last received pose (no later stamp decides it)
+            if self.active and self.q_cmd is not None and not self.pending and self._timed_out(now):
+                out += self._skip_timed_out()
+            if (self.active and self.q_cmd is None and not self.pending and self.planned is not None
+                    and self.k + 1 >= len(self.planned)):
+                out += self._finish()
+        elif self.q_cmd is not None:
+            got = self._try_sample()
+            if got is not None:
+                out += got + self._next_pose(now, stamp_ns)
+            elif self._timed_out(now):
+                out += self._skip_timed_out() + self._next_pose(now, stamp_ns)
+        elif self.k < self.n_planned and self.state == "moving":
+            out += self._next_pose(now, stamp_ns)      # the last pose had no inverse model
+        return out
+
+    def identify(self):
+        """(IdentificationResult, None) once the samples identify every chain, else (None, why)."""
+        cfg, s = configurations.context(self.settings.configuration, self.settings.chains)
+        why = identifiability(cfg.model, self.store.X_cam, self.settings.chains, s)
+        if why is not None:
+            return None, why
+        try:
+            return results.identify_samples(self.store, self.settings), None
+        except OrthocalError as err:
+            return None, str(err)
+
+    def identify_request(self):
+        """The `identify` service: (success, message, actions)."""
+        if len(self.store) == 0:
+            return False, "refused: no samples yet; call calibrate", []
+        ident, why = self.identify()
+        if ident is None:
+            return False, f"refused: {why}", []
+        est = self.estimate(ident, final=not self.active and self.state == "done")
+        return True, (f"identified from {ident.n_poses} samples: residual RMS "
+                      f"{est.values['residual_rms_m'] * 1e3:.4f} mm, converged "
+                      f"{ident.converged}"), [est]
+
+    def fail(self, reason):
+        """End the run with ERROR and `reason`; the bag keeps what was collected."""
+        self.state, self.level, self.reason = "error", ERROR, reason
+        return [Log("error", f"run {self.name}: {reason}")] + self._close("error")
+
+    def io_error(self, action, err, rest):
+        """What to do instead of `rest` after carrying out `action` raised OSError `err`
+        (action None: recording a received message). A result that cannot be written turns
+        the run into an error; a failed bag write is logged and the run goes on."""
+        if isinstance(action, WriteFile):
+            self.state, self.level = "error", ERROR
+            self.reason = f"cannot write the result {action.path}: {err}"
+            return _retarget(rest, self._finish_actions())
+        return [Log("error", f"bag write failed: {err}", throttle_s=1.0)] + list(rest)
+
+    # -- outputs --------------------------------------------------------------------------
+    def status(self):
+        vals = {"state": self.state, "run": self.name, "bag": self.bag,
+                "result": str(self.result_path) if self.state == "done" else "",
+                "samples_collected": len(self.store), "samples_planned": self.n_planned,
+                "pose_index": self.k, "skipped": ",".join(map(str, self.skipped)),
+                "reason": self.reason}
+        vals.update(self.settings.to_strings())
+        if self.last_sample is not None:
+            vals.update(self.last_sample.window_strings())
+        text = (f"{self.state}: {len(self.store)}/{self.n_planned} samples"
+                + (f", {len(self.skipped)} skipped" if self.skipped else "")
+                + (f" ({self.reason})" if self.reason else ""))
+        return Status(self.level, text, vals, self.name)
+
+    def estimate(self, ident, final):
+        vals = results.status_values(ident)
+        vals.update({"run": self.name, "final": bool(final)})
+        text = (f"{'final' if final else 'online'} estimate from {ident.n_poses} poses, "
+                f"residual RMS {vals['residual_rms_m'] * 1e3:.4f} mm")
+        return Estimate(OK if ident.converged else WARN, text, vals, self.name, bool(final))
+
+    # -- the poses ------------------------------------------------------------------------
+    def _receive(self, topic, stream, stamp_ns, value, now):
+        if not self.active:
+            return []
+        v = np.asarray(value, float).reshape(-1)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            return [Log("error", f"ignoring a bad {topic} reading {v.tolist()} (not 3 finite "
+                                 "values)", throttle_s=1.0)]
+        stream.append(int(stamp_ns), v)
+        self.last_rx[topic] = now
+        return []
+
+    def _timed_out(self, now):
+        return now - self.t_pose > self.move_timeout
+
+    def _skip_timed_out(self):
+        return self._skip(f"not settled within move_timeout {self.move_timeout:g} s "
+                          "(target refused or unreachable?)")
+
+    def _begin_pose(self, k, P, t_ns, now):
+        self.k = k
+        self.targets.append((int(t_ns), k, np.asarray(P, float)))
+        self.t_pose = now
+        try:
+            self.q_cmd = configurations.commanded_joints(self.settings.configuration, P)
+        except OrthocalError as err:
+            self.q_cmd = None
+            return self._skip(f"pose {k} has no a-priori inverse model: {err}")
+        self.state = "moving"
+        return [self.status()]
+
+    def _next_pose(self, now, stamp_ns):
+        k = self.k + 1
+        if k >= self.n_planned:
+            return self._finish()
+        P = self.planned[k]
+        return [Target(int(stamp_ns), P.copy())] + self._begin_pose(k, P, stamp_ns, now)
+
+    def _skip(self, why):
+        self.skipped.append(self.k)
+        self.q_cmd = None
+        self.level = WARN
+        self.reason = f"pose {self.k} skipped: {why}"
+        return [Log("warn", self.reason), self.status()]
+
+    def _try_sample(self):
+        """The actions of a newly decided sample, or None while the pose is pending."""
+        t_ns, k, P = self.targets[-1]
+        s = try_extract(k, t_ns, P, self.q_cmd, self.joints, self.boards, self.settings)
+        if s is None:
+            return None
+        self.store.add(s)
+        self.last_sample = s
+        self.q_cmd = None
+        out = [self.status()]
+        ident, _ = self.identify()
+        if ident is not None:
+            self.ident = ident
+            out.append(self.estimate(ident, final=False))      # online estimate
+        return out
+
+    def _follow(self, now):
+        """follow mode: decide the poses in target order from the stamps alone, as offline does.
+
+        A replayed target is its own topic: under load it overtakes the joint/board backlog
+        of the pose before it, so its arrival decides nothing. Pose k is given up only once
+        both streams have a message stamped at or after target k+1: the live calibrator
+        published target k+1 after deciding pose k from messages stamped before it, so every
+        message live used is here by then (each topic arrives in order)."""
+        out = []
+        while self.active:
+            if self.q_cmd is not None:
+                got = self._try_sample()
+                if got is not None:
+                    out += got
+                    continue
+                if not self.pending:
+                    return out
+                t_next = self.pending[0][0]
+                if all((st.last_stamp() or -1) >= t_next for st in (self.joints, self.boards)):
+                    out += self._skip("not settled before the next target's stamp")
+                    continue
+                return out
+            if not self.pending:
+                return out
+            t_ns, P = self.pending.pop(0)
+            out += self._begin_pose(self.k + 1, P, t_ns, now)
+        return out
+
+    def _finish(self):
+        ident, why = self.identify()
+        if ident is None:
+            return self.fail(f"identification impossible: {why}")
+        self.ident = ident
+        self.state = "done"
+        return self._close("done")
+
+    def _close(self, state):
+        """Write the result (when identifiable), publish the end, close the bag."""
+        self.active = False
+        self.q_cmd = None
+        ident = self.ident if state == "done" else self.identify()[0]
+        out = []
+        if ident is not None:
+            planned = self.planned if self.planned is not None else [P for _, _, P in self.targets]
+            res = results.build_result(ident, self.store, self.settings, planned, name=self.name,
+                                       state=state, reason=self.reason, bag=self.bag,
+                                       skipped=self.skipped)
+            out += [WriteFile(Path(self.result_path), res, results.write_result),
+                    self.estimate(ident, final=(state == "done"))]
+        return out + self._finish_actions()
+
+    def _finish_actions(self):
+        return [Finish(self.status()),
+                Log("info", f"run {self.name} {self.state}: {len(self.store)} samples, bag "
+                            f"{self.bag}" + (f", result {self.result_path}"
+                                             if self.state == "done" else ""))]
+
+
+# ------------------------------------------------------------------------ follow prebuffer
+class Prebuffer:
+    """follow mode, no run yet: the last PREBUFFER_NS of the streams, by message stamp (not
+    arrival time, which a starved CPU stretches or squeezes). A replayed joint reading may
+    overtake the replayed target it follows (topics are not ordered with each other), and the
+    first sample needs every reading after the target."""
+
+    def __init__(self, span_ns=PREBUFFER_NS):
+        self.span_ns = span_ns
+        self.items = []                  # (topic, stamp_ns, value, payload)
+        self._newest = 0
+
+    def add(self, topic, stamp_ns, value, payload=None):
+        self.items.append((topic, int(stamp_ns), value, payload))
+        self._newest = max(int(stamp_ns), self._newest)
+        if self.items[0][1] < self._newest - 2 * self.span_ns:      # prune in batches
+            self.items = [m for m in self.items if m[1] >= self._newest - self.span_ns]
+
+    def drain(self):
+        out, self.items, self._newest = self.items, [], 0
+        return out
+
+
+# ------------------------------------------------------------------ noise qualification
+class QualificationRun:
+    """Noise qualification (issue 4): visit static poses, take `samples` consecutive board
+    positions at each once the joints have settled (session.try_static_window, not averaged),
+    then fit the per-axis model (vision.qualify.qualify, with the per-pose mean as the
+    position: the calibrator never knows the truth) and write it to `path`. A pose with no
+    full window within move_timeout is skipped; fewer than 3 measured poses is an error."""
+
+    def __init__(self, poses, samples, path, configuration, settle_time, settle_tolerance,
+                 move_timeout):
+        self.poses, self.samples, self.path = np.asarray(poses, float), int(samples), Path(path)
+        self.configuration = int(configuration)
+        self.settle_time, self.settle_tolerance = float(settle_time), float(settle_tolerance)
+        self.move_timeout = float(move_timeout)
+        self.joints, self.boards = Stream(3), Stream(3)
+        self.k = -1
+        self.t_target = self.q_cmd = self.t_pose = None
+        self.measured = []               # (mean position (3,), samples (n, 3)), camera frame
+        self.skipped = []
+        self.state, self.level, self.reason = "qualifying", OK, ""
+        self.result = {}
+        self.active = True
+
+    def start(self, now, stamp_ns):
+        return self._next(now, stamp_ns)
+
+    def joint_reading(self, stamp_ns, q, now):
+        return self._receive("joint_states", self.joints, stamp_ns, q)
+
+    def board_pose(self, stamp_ns, X_cam, now):
+        return self._receive("board_pose", self.boards, stamp_ns, X_cam)
+
+    def tick(self, now, stamp_ns):
+        if not self.active:
+            return []
+        X = try_static_window(self.t_target, self.q_cmd, self.joints, self.boards,
+                              self.settle_time, self.settle_tolerance, self.samples)
+        if X is not None:
+            self.measured.append((X.mean(axis=0), X))
+            return self._next(now, stamp_ns)
+        if now - self.t_pose > self.move_timeout:
+            self.skipped.append(self.k)
+            self.level = WARN
+            self.reason = (f"pose {self.k} skipped: no {self.samples} board_pose samples after "
+                           f"settling within move_timeout {self.move_timeout:g} s (board not "
+                           "detected?)")
+            return [Log("warn", self.reason)] + self._next(now, stamp_ns)
+        return []
+
+    def io_error(self, action, err, rest):
+        """The model file cannot be written: the qualification ends with ERROR."""
+        self.result = {}
+        return self._failed(f"qualification failed: {err}")
+
+    def status(self):
+        vals = {"state": self.state, "run": "qualify_noise", "qualify.poses": len(self.poses),
+                "qualify.pose_index": self.k, "qualify.measured": len(self.measured),
+                "qualify.samples": self.samples,
+                "qualify.skipped": ",".join(map(str, self.skipped)), "reason": self.reason}
+        vals.update(self.result)
+        text = (f"noise qualification {self.state}: {len(self.measured)}/{len(self.poses)} poses"
+                + (f", {len(self.skipped)} skipped" if self.skipped else "")
+                + (f" ({self.reason})" if self.reason else ""))
+        if self.state == "qualified":
+            r = self.result
+            text += (f"; sigma_z/sigma_xy {r['qualify.z_over_xy_mean']:.2f}, R^2 x "
+                     f"{r['qualify.x.r2']:.2f} y {r['qualify.y.r2']:.2f} z "
+                     f"{r['qualify.z.r2']:.2f}; {self.path}")
+        return Status(self.level, text, vals, "qualify_noise")
+
+    def _receive(self, topic, stream, stamp_ns, value):
+        if not self.active:
+            return []
+        v = np.asarray(value, float).reshape(-1)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            return [Log("error", f"ignoring a bad {topic} reading {v.tolist()} (not 3 finite "
+                                 "values)", throttle_s=1.0)]
+        stream.append(int(stamp_ns), v)
+        return []
+
+    def _next(self, now, stamp_ns):
+        while True:
+            self.k += 1
+            if self.k >= len(self.poses):
+                return self._finish()
+            P = self.poses[self.k]
+            self.t_target, self.t_pose = int(stamp_ns), now
+            try:
+                self.q_cmd = configurations.commanded_joints(self.configuration, P)
+            except OrthocalError as err:
+                self.skipped.append(self.k)
+                self.reason = f"pose {self.k} skipped: {err}"
+                continue
+            return [Target(self.t_target, P.copy()), self.status()]
+
+    def _failed(self, reason):
+        self.state, self.level, self.reason = "error", ERROR, reason
+        return [Log("error", reason), self.status()]
+
+    def _finish(self):
+        from .vision.qualify import qualify, save_noise_model
+        self.active = False
+        self.q_cmd = None
+        try:
+            q = qualify(self.measured, source=f"calibrator qualify_noise ({len(self.measured)} "
+                                              f"poses x {self.samples} samples)")
+        except OrthocalError as err:
+            return self._failed(f"qualification failed: {err}")
+        a = q.anisotropy
+        res = {"qualify.file": str(self.path),
+               "qualify.distance_min_m": float(q.distances.min()),
+               "qualify.distance_max_m": float(q.distances.max())}
+        for ax, f in q.fits.items():
+            res.update({f"qualify.{ax}.intercept": f.intercept, f"qualify.{ax}.slope": f.slope,
+                        f"qualify.{ax}.r2": f.r2,
+                        f"qualify.{ax}.chi2_dof": f.chi2_dof if f.dof > 0 else 0.0})
+        for k in ("z_over_xy_mean", "z_over_xy_std", "z_over_xy_min", "z_over_xy_max",
+                  "x_over_y_mean"):
+            res[f"qualify.{k}"] = a[k]
+        for ax, v in (q.extra.get("power_exponent") or {}).items():
+            res[f"qualify.power.{ax}"] = v
+        self.result = {k: v for k, v in res.items()
+                       if not isinstance(v, float) or math.isfinite(v)}
+        self.state = "qualified"
+        return [WriteFile(self.path, q, lambda path, q: save_noise_model(path, q.model, q)),
+                Log("info", f"noise qualification written to {self.path}:\n{q.summary()}"),
+                self.status()]
+
+
+def qualification_poses(configuration, count):
+    """`count` static poses spread over the configuration's reachable candidates
+    (session.spread_poses: farthest-point sampling, so near and far poses are both visited)."""
+    cfg, _ = configurations.context(configuration, (0, 1, 2))
+    cand = cfg.candidates_base[configurations.reachable_candidates(cfg)]
+    return cand[spread_poses(cand, min(count, len(cand)))]
+
+
+def unique_run_name(bag_dir, output_dir, name):
+    """`name`, or name_1, name_2, ... : the first with neither a bag folder nor a result file."""
+    bag_path, k = Path(bag_dir) / name, 1
+    while bag_path.exists() or (Path(output_dir) / f"{bag_path.name}.yaml").exists():
+        bag_path = Path(bag_dir) / f"{name}_{k}"
+        k += 1
+    return bag_path.name

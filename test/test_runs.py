@@ -1,0 +1,363 @@
+"""The calibrator's run state machines (runs.py) without ROS, on simulated time.
+
+A `Cell` is the simulated robot and camera (simcore's pure RobotSim and CameraSim) stepping a
+clock: joint readings at 100 Hz, board poses at 33 Hz, both stamped with the exposure time, a
+tick after every step. It carries out the run's Target actions (the robot moves, or refuses),
+so every input the run sees is what the live nodes would send, at a test's chosen time.
+"""
+import numpy as np
+import pytest
+
+from orthocal_ros import configurations, results
+from orthocal_ros.nodes.simcore import CameraSim, RobotSim
+from orthocal_ros.runs import (ERROR, OK, WARN, CalibrationRun, Estimate, Finish, Log, Prebuffer,
+                               QualificationRun, Status, Target, WriteFile, qualification_poses,
+                               unique_run_name)
+from orthocal_ros.session import NS, RunSettings, Stream, extract_samples
+from orthocal_ros.vision import qualify  # noqa: F401  (imported by runs at the first fit)
+
+MS = 1_000_000
+SETTINGS = RunSettings(samples_per_pose=4, settle_time=0.03)
+CORNERS = qualification_poses(1, 8)          # 8 well-spread poses of configuration 1
+UNREACHABLE = np.array([1.0, 1.0, 1.0])
+
+
+class Cell:
+    def __init__(self, run, seed=3, camera_every=3, start_ns=10 * NS):
+        cfg, _ = configurations.context(1, (0, 1, 2))
+        self.robot = RobotSim(seed=seed, max_speed=1.0)
+        self.camera = CameraSim(cfg.camera_noise, seed=seed)
+        self.run, self.t, self.step = run, start_ns, 0
+        self.camera_every = camera_every
+        self.actions, self.joints_log, self.boards_log = [], [], []
+        self.ignore_targets = set()          # indices of targets the robot does not get
+        self.camera_on = self.encoders_on = True
+        self.n_targets = 0
+
+    @property
+    def now(self):
+        return self.t / NS
+
+    def carry_out(self, actions):
+        for a in actions:
+            self.actions.append(a)
+            if isinstance(a, Target):
+                k, self.n_targets = self.n_targets, self.n_targets + 1
+                if k not in self.ignore_targets:
+                    try:
+                        self.robot.command(a.point, self.now)
+                    except Exception:          # the robot refuses, as encoder_sim does
+                        pass
+
+    def start(self):
+        self.carry_out(self.run.start(self.now, self.t))
+        return self
+
+    def advance(self, seconds=None, until=None, limit_s=60.0):
+        """Step the cell for `seconds`, or until `until(cell)` (or the run ends)."""
+        end = self.t + int((limit_s if seconds is None else seconds) * NS)
+        while self.t < end and self.run.active and not (until and until(self)):
+            self.t += 10 * MS
+            self.step += 1
+            self.robot.advance(self.now)
+            if self.encoders_on:
+                q = self.robot.read_encoders()
+                self.joints_log.append((self.t, q))
+                self.carry_out(self.run.joint_reading(self.t, q, self.now))
+            if self.camera_on and self.step % self.camera_every == 0:
+                X, _, _ = self.camera.measure(self.robot.true_position_base())
+                self.boards_log.append((self.t, X))
+                self.carry_out(self.run.board_pose(self.t, X, self.now))
+            self.carry_out(self.run.tick(self.now, self.t))
+        return self
+
+    def of(self, kind):
+        return [a for a in self.actions if isinstance(a, kind)]
+
+
+def live_run(planned, **kw):
+    opts = dict(move_timeout=2.0, topic_timeout=0.5, bag="bags/t", result_path="results/t.yaml")
+    opts.update(kw)
+    return CalibrationRun("t", SETTINGS, planned, now=10.0, **opts)
+
+
+@pytest.fixture(scope="module")
+def finished():
+    cell = Cell(live_run(CORNERS)).start().advance()
+    return cell
+
+
+def test_live_run_visits_every_pose_and_finishes_with_the_result(finished):
+    cell, run = finished, finished.run
+    assert not run.active and run.state == "done" and run.skipped == []
+    assert len(cell.of(Target)) == len(CORNERS) == len(run.store)
+    assert np.array_equal(np.array([a.point for a in cell.of(Target)]), CORNERS)
+    est = cell.of(Estimate)
+    assert [e.values["n_poses"] for e in est] == [7, 8, 8]          # online from 7, then final
+    assert [e.final for e in est] == [False, False, True]
+    (w,) = cell.of(WriteFile)
+    assert str(w.path) == "results/t.yaml" and w.writer is results.write_result
+    assert w.content["run"]["state"] == "done" and len(w.content["pose_set"]["samples"]) == 8
+    # the end: result written, final estimate, then Finish with the done status, last
+    kinds = [type(a) for a in cell.actions]
+    assert kinds[-4:] == [WriteFile, Estimate, Finish, Log]
+    fin = cell.of(Finish)[0].status
+    assert fin.values["state"] == "done" and fin.values["result"] == "results/t.yaml"
+    assert fin.values["samples_collected"] == 8 and fin.level == OK
+    assert RunSettings.from_strings(fin.values) == SETTINGS
+    # each sample's window begins after its target and after the settle stamp
+    for (t_ns, k, _), s in zip(run.targets, run.store.samples):
+        assert s.index == k and t_ns < s.t_settle < s.t_first <= s.t_last and s.n == 4
+
+
+def test_samples_are_a_pure_function_of_the_recorded_stamps(finished):
+    """offline (session.extract_samples on the same messages) == what the live run took."""
+    joints, boards = Stream(3), Stream(3)
+    for st, log in ((joints, finished.joints_log), (boards, finished.boards_log)):
+        for t, v in log:
+            st.append(t, v)
+    off = extract_samples(finished.run.targets, joints, boards, SETTINGS,
+                          lambda P: configurations.commanded_joints(1, P))
+    live = finished.run.store.samples
+    assert [s.as_dict() for s in off] == [s.as_dict() for s in live]
+
+
+def test_pose_not_settled_within_move_timeout_is_skipped_and_the_run_goes_on():
+    cell = Cell(live_run(CORNERS, move_timeout=0.8))
+    cell.ignore_targets = {2}               # the robot never gets target 2
+    cell.start().advance()
+    run = cell.run
+    assert run.state == "done" and run.skipped == [2] and len(run.store) == 7
+    (warn,) = [a for a in cell.of(Log) if a.severity == "warn"]
+    assert "pose 2 skipped" in warn.text and "move_timeout 0.8 s" in warn.text
+    # skipped once, after move_timeout, then target 3 at once
+    i = cell.actions.index(warn)
+    assert isinstance(cell.actions[i + 1], Status) and cell.actions[i + 1].level == WARN
+    assert isinstance(cell.actions[i + 2], Target)
+    t2, t3 = run.targets[2][0], run.targets[3][0]
+    assert 0.8 * NS < t3 - t2 <= 0.8 * NS + 20 * MS
+    assert cell.of(Finish)[0].status.values["skipped"] == "2"
+
+
+def test_topic_timeout_fails_the_run_with_the_reason():
+    cell = Cell(live_run(CORNERS, topics={"joint_states": "/x/joint_states",
+                                          "board_pose": "/x/board_pose"})).start()
+    cell.advance(until=lambda c: len(c.run.store) == 2)
+    cell.camera_on = False
+    t_off = cell.t
+    cell.advance(2.0)
+    run = cell.run
+    assert not run.active and run.state == "error" and run.level == ERROR
+    assert "no /x/board_pose message" in run.reason and "camera_sim" in run.reason
+    assert 0.5 * NS < cell.t - t_off <= 0.5 * NS + 20 * MS
+    fin = cell.of(Finish)[0]
+    assert fin.state == "error" and fin.status.level == ERROR
+    assert not cell.of(WriteFile)            # 2 samples identify nothing: no result file
+
+
+def test_unreachable_pose_and_bad_reading_in_the_middle_of_a_run():
+    planned = np.vstack([CORNERS[:3], UNREACHABLE, CORNERS[3:]])
+    cell = Cell(live_run(planned)).start()
+    cell.advance(until=lambda c: c.run.k == 1)
+    # a non-finite reading while pose 1 is pending: refused, the pose still gets its sample
+    acts = cell.run.joint_reading(cell.t + 5 * MS, [np.nan, 0.0, 0.0], cell.now)
+    assert len(acts) == 1 and acts[0].severity == "error" and "bad joint_states" in acts[0].text
+    cell.advance()
+    run = cell.run
+    assert run.state == "done" and run.skipped == [3] and len(run.store) == 8
+    assert "pose 3 skipped" in run.reason and "no a-priori inverse model" in run.reason
+    assert [s.index for s in run.store.samples] == [0, 1, 2, 4, 5, 6, 7, 8]
+    assert len(cell.of(Target)) == 9         # the target was sent; the robot refused it
+    res = cell.of(WriteFile)[0].content
+    assert res["pose_set"]["skipped"] == [3] and len(res["pose_set"]["planned_base"]) == 9
+
+
+def test_identify_is_refused_until_the_samples_identify_every_chain():
+    run = live_run(CORNERS)
+    ok, msg, acts = run.identify_request()
+    assert not ok and "no samples yet" in msg and acts == []
+    cell = Cell(run).start().advance(until=lambda c: len(c.run.store) == 3)
+    ok, msg, acts = run.identify_request()
+    assert not ok and msg == "refused: 3 samples; identification needs at least 7" and acts == []
+    cell.advance(until=lambda c: len(c.run.store) == 7)
+    ok, msg, acts = run.identify_request()
+    assert ok and "identified from 7 samples" in msg
+    (est,) = acts
+    assert isinstance(est, Estimate) and not est.final and est.values["n_poses"] == 7
+
+
+def test_too_few_samples_at_the_end_fail_with_identification_impossible():
+    cell = Cell(live_run(CORNERS[:5])).start().advance()
+    run = cell.run
+    assert run.state == "error" and "identification impossible: 5 samples" in run.reason
+    assert cell.of(Finish)[0].state == "error"
+
+
+def test_a_result_that_cannot_be_written_turns_the_end_into_an_error():
+    run = live_run(CORNERS)
+    cell = Cell(run).start().advance()
+    i = next(i for i, a in enumerate(cell.actions) if isinstance(a, WriteFile))
+    rest = cell.actions[i + 1:]
+    assert [type(a) for a in rest] == [Estimate, Finish, Log]
+    instead = run.io_error(cell.actions[i], PermissionError(13, "Permission denied"), rest)
+    assert [type(a) for a in instead] == [Estimate, Finish, Log]
+    assert instead[0] is rest[0] and instead[0].final       # the estimate is still the final one
+    st = instead[1].status
+    assert st.level == ERROR and st.values["state"] == "error" and st.values["result"] == ""
+    assert st.values["reason"].startswith("cannot write the result results/t.yaml")
+    # a failed bag write is logged and changes nothing else
+    again = run.io_error(None, OSError("disk full"), ["x"])
+    assert again[0].severity == "error" and "bag write failed" in again[0].text
+    assert again[1:] == ["x"]
+
+
+# ----------------------------------------------------------------------------- follow mode
+def _recorded(cell):
+    """Every message of a finished live run, as (stamp, kind, value), per topic in order."""
+    return ([(t, "target", P) for t, _, P in cell.run.targets],
+            [(t, "joint", q) for t, q in cell.joints_log],
+            [(t, "board", X) for t, X in cell.boards_log])
+
+
+def _follow_run():
+    return CalibrationRun("f", SETTINGS, CORNERS, now=0.0, follow=True, move_timeout=5.0,
+                          topic_timeout=100.0)
+
+
+def _feed(run, msgs, now=0.0):
+    out = []
+    for t, kind, v in msgs:
+        f = {"target": run.target, "joint": run.joint_reading, "board": run.board_pose}[kind]
+        out += f(t, v, now)
+    return out
+
+
+def test_follow_mode_gives_the_live_samples_whatever_the_topic_interleaving(finished):
+    targets, joints, boards = _recorded(finished)
+    run = _follow_run()
+    run.start(0.0, 0)
+    # worst case for a naive follower: every target first, then the streams' backlog
+    acts = _feed(run, targets)
+    assert run.skipped == [] and not any(isinstance(a, Target) for a in acts)
+    _feed(run, joints)
+    assert run.skipped == [] and len(run.store) == 0          # no board pose yet
+    _feed(run, boards)
+    acts = run.tick(0.0, 0)
+    assert run.state == "done" and run.skipped == []
+    live = [s.as_dict() for s in finished.run.store.samples]
+    assert [s.as_dict() for s in run.store.samples] == live
+    assert any(isinstance(a, Finish) for a in acts)
+
+
+def test_follow_mode_skips_only_once_both_streams_reach_the_next_target(finished):
+    """Pose 0's streams never settle (the robot did not move): it is given up only when both
+    joint_states and board_pose hold a message stamped at or after target 1."""
+    targets, joints, boards = _recorded(finished)
+    t1 = targets[1][0]
+    still = [(t, kind, q + 0.01) for t, kind, q in joints if t < t1]   # never at q_cmd
+    run = _follow_run()
+    run.start(0.0, 0)
+    _feed(run, targets[:2])
+    _feed(run, still)
+    _feed(run, [m for m in boards if m[0] < t1])
+    run.tick(0.0, 0)
+    assert run.skipped == [] and run.k == 0
+    _feed(run, [m for m in joints if m[0] >= t1][:1])           # joints past target 1 only
+    run.tick(0.0, 0)
+    assert run.skipped == [] and run.k == 0
+    _feed(run, [m for m in boards if m[0] >= t1][:1])           # now both streams are past it
+    acts = run.tick(0.0, 0)
+    assert run.skipped == [0] and run.k == 1
+    assert "not settled before the next target's stamp" in run.reason
+    assert sum(isinstance(a, Log) and a.severity == "warn" for a in acts) == 1
+
+
+def test_follow_mode_last_pose_uses_the_wall_clock_move_timeout(finished):
+    targets, joints, boards = _recorded(finished)
+    run = _follow_run()
+    run.start(0.0, 0)
+    _feed(run, targets[:1])
+    run.tick(1.0, 0)
+    assert run.skipped == [] and run.active
+    acts = run.tick(5.5, 0)                   # no data, no later target: move_timeout decides
+    assert run.skipped == [0] and "move_timeout 5 s" in run.reason
+    assert any(isinstance(a, Status) for a in acts)
+
+
+def test_prebuffer_keeps_the_recent_stamps():
+    pb = Prebuffer(span_ns=1 * NS)
+    for i in range(40):
+        pb.add("joint_states", i * 100 * MS, np.zeros(3), i)
+    items = pb.drain()
+    assert items[-1][3] == 39 and items[0][1] >= 39 * 100 * MS - 2 * NS
+    assert pb.drain() == []
+
+
+def test_unique_run_name(tmp_path):
+    (tmp_path / "bags" / "r").mkdir(parents=True)
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "r_1.yaml").write_text("")
+    assert unique_run_name(tmp_path / "bags", tmp_path / "results", "r") == "r_2"
+    assert unique_run_name(tmp_path / "bags", tmp_path / "results", "s") == "s"
+
+
+# ------------------------------------------------------------------------ qualification
+def qual_run(poses, **kw):
+    opts = dict(samples=6, path="results/noise.yaml", configuration=1, settle_time=0.03,
+                settle_tolerance=5e-5, move_timeout=1.0)
+    opts.update(kw)
+    return QualificationRun(poses, **opts)
+
+
+def test_qualification_takes_a_static_window_after_settling_at_each_pose():
+    cell = Cell(qual_run(CORNERS[:5]), camera_every=2).start().advance()
+    qu = cell.run
+    assert qu.state == "qualified" and qu.skipped == [] and len(qu.measured) == 5
+    for k, (mean, X) in enumerate(qu.measured):
+        assert X.shape == (6, 3) and np.allclose(X.mean(0), mean)
+        # a static window: the spread is the camera noise (um), not motion (mm)
+        assert X.std(0).max() < 1e-3
+        X_true = cell.robot.truth.direct(configurations.commanded_joints(1, CORNERS[k]),
+                                         X0_cam=cell.robot.nominal.base_to_camera(CORNERS[k]))
+        assert np.linalg.norm(mean - X_true) < 1e-3
+    w, log, st = cell.actions[-3:]
+    assert isinstance(w, WriteFile) and str(w.path) == "results/noise.yaml"
+    assert len(w.content.distances) == 5                  # the Qualification to save
+    assert log.severity == "info" and st.values["state"] == "qualified"
+    assert st.values["qualify.file"] == "results/noise.yaml" and "qualify.z.r2" in st.values
+
+
+def test_qualification_skips_a_pose_without_a_window_and_errors_below_3_poses():
+    cell = Cell(qual_run(CORNERS[:4]), camera_every=2)
+    cell.ignore_targets = {1}                    # never reached: no static window there
+    cell.start().advance()
+    qu = cell.run
+    assert qu.skipped == [1] and len(qu.measured) == 3 and qu.state == "qualified"
+    assert qu.status().values["qualify.skipped"] == "1"
+    assert "move_timeout 1 s" in [a for a in cell.of(Log) if a.severity == "warn"][0].text
+    # board not detected at two of four poses: 2 measured, an error, no file
+    cell = Cell(qual_run(CORNERS[:4]), camera_every=2)
+    cell.ignore_targets = {0, 2}
+    cell.start().advance()
+    qu = cell.run
+    assert qu.skipped == [0, 2] and qu.state == "error" and qu.level == ERROR
+    assert "at least 3 static poses" in qu.reason
+    assert not cell.of(WriteFile) and cell.actions[-1].values["state"] == "error"
+
+
+def test_qualification_pose_with_no_inverse_model_is_skipped_without_a_target():
+    qu = qual_run(np.vstack([UNREACHABLE, CORNERS[:3]]))
+    acts = qu.start(0.0, 0)
+    assert qu.skipped == [0] and qu.k == 1 and "pose 0 skipped" in qu.reason
+    assert isinstance(acts[0], Target) and np.array_equal(acts[0].point, CORNERS[0])
+
+
+def test_qualification_model_file_that_cannot_be_written_is_an_error():
+    cell = Cell(qual_run(CORNERS[:3]), camera_every=2).start().advance()
+    qu = cell.run
+    w = cell.of(WriteFile)[0]
+    instead = qu.io_error(w, OSError("read-only file system"), cell.actions[-2:])
+    assert [type(a) for a in instead] == [Log, Status]
+    assert instead[1].level == ERROR and instead[1].values["state"] == "error"
+    assert "qualification failed: read-only" in instead[1].values["reason"]
+    assert "qualify.file" not in instead[1].values
