@@ -14,7 +14,7 @@
     configuration: 1        # 1: cube, sigma_xy 0.13-0.23 mm; 2: singularity-bounded, 5x slope
     rate_hz: 30.0           # board_pose
     seed: 0
-    orientation_sigma: 0.000872664626   # rad (0.05 deg)
+    orientation_sigma: 0.0008726646259971648   # rad (0.05 deg)
     # vision mode (issue 4): render -> corner detection -> PnP, ~27 ms per frame
     mode: model             # model (noise model, default) or vision
     vision_rate_hz: 12.0    # frames/s in vision mode (sustained with the other nodes running)
@@ -41,6 +41,7 @@
     restarts: 10
     seed: 0
     polish: true            # Fedorov-exchange polish of DETMAX's best set
+    rounds: 0               # iterated-local-search rounds after the polish (0 = none)
     noise_model_file: ""    # qualified camera noise model (qualify_noise output) for C3; "" = configuration's
 /orthocal/calibrator:
   ros__parameters:

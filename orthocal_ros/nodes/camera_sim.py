@@ -43,7 +43,6 @@ keeps the executor free and, when several nodes share one process (bringup witho
 seed or mode at run time rebuilds the camera (a new worker: ~1-3 s).
 """
 import array
-import math
 import time
 
 import numpy as np
@@ -55,6 +54,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from msg_bridge import convert
 from orthocal_ros.configurations import configuration
 from orthocal_ros.errors import OrthocalError
+from orthocal_ros.parameters import check_values, choice, flag, integer, real, reals
 from orthocal_ros.vision import PinholeCamera as _PinholeCamera
 from orthocal_ros.vision import RenderSettings as _RenderSettings
 
@@ -71,36 +71,39 @@ STATUS_NAME = "orthocal/camera_sim"
 VISION_RATE_HZ = 12.0
 
 PARAMS = {
-    "mode": ("model", "model: noise-model measurements; vision: render -> detect -> PnP"),
-    "configuration": (1, "measurement configuration (1 or 2): the camera noise model"),
-    "rate_hz": (30.0, "board_pose rate in model mode [Hz]"),
-    "seed": (0, "seed of the camera noise"),
-    "orientation_sigma": (float(ORIENTATION_SIGMA), "board orientation noise, 1 sigma [rad]"),
-    "vision_rate_hz": (VISION_RATE_HZ, "frame rate in vision mode [Hz]"),
-    "board_mounting": ("fixed", "board rotation: fixed (square to the optical axis) or "
-                                "line_of_sight (facing the camera centre)"),
-    "blur_sigma_px": (float(_R.blur_sigma_px), "Gaussian lens blur, 1 sigma [px]"),
-    "pixel_noise": (float(_R.noise_sigma), "sensor noise, 1 sigma [grey levels of 255]"),
-    "fx": (float(_C.fx), "focal length x [px]"),
-    "fy": (float(_C.fy), "focal length y [px]"),
-    "cx": (float(_C.cx), "principal point x [px]"),
-    "cy": (float(_C.cy), "principal point y [px]"),
-    "width": (int(_C.width), "image width [px]"),
-    "height": (int(_C.height), "image height [px]"),
-    "distortion": ([float(v) for v in _C.dist], "plumb_bob distortion [k1, k2, p1, p2, k3]"),
-    "image_every": (10, "publish image_raw for every n-th measured frame (>= 1)"),
-    "image_downscale": (4, "image_raw downscale factor (integer >= 1; binning in camera_info)"),
-    "publish_images": (True, "publish image_raw and camera_info in vision mode"),
-    "vision_worker": (True, "vision mode: render/detect/PnP in a worker process, so the "
-                            "frame's ~30 ms hold neither this node's executor nor the GIL of "
-                            "nodes sharing the process (bringup without --processes)"),
+    "mode": choice("model", "model: noise-model measurements; vision: render -> detect -> PnP",
+                   MODES),
+    "configuration": choice(1, "measurement configuration (1 or 2): the camera noise model",
+                            (1, 2)),
+    "rate_hz": real(30.0, "board_pose rate in model mode [Hz]", low=0, open_low=True),
+    "seed": integer(0, "seed of the camera noise", low=0),
+    "orientation_sigma": real(float(ORIENTATION_SIGMA), "board orientation noise, 1 sigma [rad]",
+                              low=0),
+    "vision_rate_hz": real(VISION_RATE_HZ, "frame rate in vision mode [Hz]", low=0,
+                           open_low=True),
+    "board_mounting": choice("fixed", "board rotation: fixed (square to the optical axis) or "
+                                      "line_of_sight (facing the camera centre)", MOUNTINGS),
+    "blur_sigma_px": real(float(_R.blur_sigma_px), "Gaussian lens blur, 1 sigma [px]", low=0),
+    "pixel_noise": real(float(_R.noise_sigma), "sensor noise, 1 sigma [grey levels of 255]",
+                        low=0),
+    "fx": real(float(_C.fx), "focal length x [px]", low=0, open_low=True),
+    "fy": real(float(_C.fy), "focal length y [px]", low=0, open_low=True),
+    "cx": real(float(_C.cx), "principal point x [px]"),
+    "cy": real(float(_C.cy), "principal point y [px]"),
+    "width": integer(int(_C.width), "image width [px]", low=1),
+    "height": integer(int(_C.height), "image height [px]", low=1),
+    "distortion": reals([float(v) for v in _C.dist], "plumb_bob distortion [k1, k2, p1, p2, k3]",
+                        5),
+    "image_every": integer(10, "publish image_raw for every n-th measured frame (>= 1)", low=1),
+    "image_downscale": integer(4, "image_raw downscale factor (integer >= 1; binning in "
+                                  "camera_info)", low=1),
+    "publish_images": flag(True, "publish image_raw and camera_info in vision mode"),
+    "vision_worker": flag(True, "vision mode: render/detect/PnP in a worker process, so the "
+                                "frame's ~30 ms hold neither this node's executor nor the GIL "
+                                "of nodes sharing the process (bringup without --processes)"),
 }
 VISION_KEYS = ("fx", "fy", "cx", "cy", "width", "height", "distortion", "blur_sigma_px",
                "pixel_noise", "board_mounting", "mode", "seed", "vision_worker")
-
-
-def _positive(v):
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
 
 
 def camera_info_msg(info, stamp_ns, binning=1):
@@ -165,28 +168,9 @@ class CameraSimNode(Node):
 
     @staticmethod
     def _check(p):
-        if p["mode"] not in MODES:
-            return f"mode must be one of {', '.join(MODES)}, not {p['mode']!r}"
-        if p["configuration"] not in (1, 2):
-            return f"configuration must be 1 or 2, not {p['configuration']!r}"
-        for k in ("rate_hz", "vision_rate_hz"):
-            if not _positive(p[k]):
-                return f"{k} must be a positive number, not {p[k]!r}"
-        if not isinstance(p["seed"], int) or p["seed"] < 0:
-            return f"seed must be an integer >= 0, not {p['seed']!r}"
-        if not (math.isfinite(p["orientation_sigma"]) and p["orientation_sigma"] >= 0):
-            return "orientation_sigma must be a number >= 0"
-        if p["board_mounting"] not in MOUNTINGS:
-            return f"board_mounting must be one of {', '.join(MOUNTINGS)}, not {p['board_mounting']!r}"
-        for k in ("blur_sigma_px", "pixel_noise"):
-            if not (isinstance(p[k], (int, float)) and math.isfinite(p[k]) and p[k] >= 0):
-                return f"{k} must be a number >= 0, not {p[k]!r}"
-        for k in ("image_every", "image_downscale"):
-            if not isinstance(p[k], int) or isinstance(p[k], bool) or p[k] < 1:
-                return f"{k} must be an integer >= 1, not {p[k]!r}"
-        for k in ("publish_images", "vision_worker"):
-            if not isinstance(p[k], bool):
-                return f"{k} must be true or false"
+        why = check_values(PARAMS, p)
+        if why:
+            return why
         try:
             camera_from_params(p)
         except (OrthocalError, ValueError, TypeError) as err:

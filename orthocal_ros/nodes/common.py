@@ -5,7 +5,8 @@ The table is DESIGN.md's contract; tests check the running graph against it.
 import sys
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -54,15 +55,25 @@ SERVICES = {
 }
 
 
-def describe(text, read_only=False):
-    return ParameterDescriptor(description=text, read_only=read_only)
+def describe(spec):
+    """The ParameterDescriptor of a parameters.Spec: its description, read_only, and the
+    range ROS enforces itself (before any callback) when the spec has bounds."""
+    d = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+    if spec.bounds is not None:
+        lo, hi = spec.bounds
+        if isinstance(spec.default, float):
+            d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi),
+                                                         step=0.0)]
+        elif isinstance(spec.default, int):
+            d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+    return d
 
 
-def declare(node, spec):
-    """Declare {name: (default, description)}; returns {name: value}."""
-    for name, (default, text) in spec.items():
-        node.declare_parameter(name, default, describe(text))
-    return {name: node.get_parameter(name).value for name in spec}
+def declare(node, specs):
+    """Declare {name: parameters.Spec}; returns {name: value}."""
+    for name, spec in specs.items():
+        node.declare_parameter(name, spec.default, describe(spec))
+    return {name: node.get_parameter(name).value for name in specs}
 
 
 def validating_callback(node, validate):

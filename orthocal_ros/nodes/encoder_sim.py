@@ -9,7 +9,6 @@ Parameters: seed (int, truth + encoder noise), perturbation (scale of the truth'
 max_speed (m/s, 0.1), encoder_sigma (m, 1e-5). Changing seed/perturbation re-draws the truth
 in place and homes the robot (benchmarks run many robots on one graph).
 """
-import math
 import time
 
 import numpy as np
@@ -20,16 +19,18 @@ from sensor_msgs.msg import JointState
 from msg_bridge import convert
 from orthocal_ros.errors import OrthocalError
 from orthocal_ros.measurement import ENCODER_SIGMA
+from orthocal_ros.parameters import check_values, integer, real
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
 from .simcore import RobotSim
 
 PARAMS = {
-    "seed": (0, "seed of the true geometry and of the encoder noise"),
-    "perturbation": (1.0, "scale of the true geometry's error (1.0: 2 mm, 1 deg per parameter)"),
-    "rate_hz": (100.0, "joint_states / sim/true_pose rate [Hz]"),
-    "max_speed": (0.1, "peak Cartesian speed of a move [m/s]"),
-    "encoder_sigma": (ENCODER_SIGMA, "encoder noise, 1 sigma [m]"),
+    "seed": integer(0, "seed of the true geometry and of the encoder noise", low=0),
+    "perturbation": real(1.0, "scale of the true geometry's error (1.0: 2 mm, 1 deg per "
+                              "parameter)", low=0),
+    "rate_hz": real(100.0, "joint_states / sim/true_pose rate [Hz]", low=0, open_low=True),
+    "max_speed": real(0.1, "peak Cartesian speed of a move [m/s]", low=0, open_low=True),
+    "encoder_sigma": real(ENCODER_SIGMA, "encoder noise, 1 sigma [m]", low=0),
 }
 
 
@@ -37,7 +38,9 @@ class EncoderSim(Node):
     def __init__(self, **kw):
         super().__init__("encoder_sim", namespace=kw.pop("namespace", NAMESPACE), **kw)
         p = declare(self, PARAMS)
-        self._check(p)
+        why = self._check(p)
+        if why:
+            raise ValueError(why)
         self.robot = RobotSim(p["seed"], p["perturbation"], p["max_speed"], p["encoder_sigma"])
         self.pub_joints = self.create_publisher(JointState, "joint_states", TOPICS["joint_states"][1])
         self.pub_true = self.create_publisher(PoseStamped, "sim/true_pose", TOPICS["sim/true_pose"][1])
@@ -51,15 +54,7 @@ class EncoderSim(Node):
 
     @staticmethod
     def _check(p):
-        for k in ("rate_hz", "max_speed"):
-            if not (isinstance(p[k], (int, float)) and math.isfinite(p[k]) and p[k] > 0):
-                return f"{k} must be a positive number, not {p[k]!r}"
-        for k in ("perturbation", "encoder_sigma"):
-            if not (isinstance(p[k], (int, float)) and math.isfinite(p[k]) and p[k] >= 0):
-                return f"{k} must be a number >= 0, not {p[k]!r}"
-        if not isinstance(p["seed"], int) or p["seed"] < 0:
-            return f"seed must be an integer >= 0, not {p['seed']!r}"
-        return None
+        return check_values(PARAMS, p)
 
     def _validate(self, new):
         return self._check(merged(self, PARAMS, new))

@@ -25,6 +25,7 @@ from std_srvs.srv import Trigger
 from msg_bridge import convert
 from orthocal_ros.criteria import pose_data, report
 from orthocal_ros.errors import OrthocalError
+from orthocal_ros.parameters import chain_list, check_values, choice, flag, integer, text
 from orthocal_ros.configurations import context, reachable_candidates
 from orthocal_ros.session import MIN_SAMPLES_ONLINE
 
@@ -32,16 +33,20 @@ from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
 
 CRITERIA = ("C1", "C2", "C3", "D")
 PARAMS = {
-    "criterion": ("C3", "pose-selection criterion: C1, C2, C3 (eq. 9, 10, 13-14) or D"),
-    "num_poses": (18, f"number of poses to select (>= {MIN_SAMPLES_ONLINE})"),
-    "chains": ([0, 1, 2], "chains the poses must identify (0 x_axis, 1 y_axis, 2 z_axis)"),
-    "configuration": (1, "candidate workspace and noise model: 1 (cube) or 2 (singularity-bounded)"),
-    "restarts": (10, "DETMAX random restarts"),
-    "seed": (0, "seed of the DETMAX restarts"),
-    "polish": (True, "polish DETMAX's best set with Fedorov exchange (design.optimize)"),
-    "rounds": (0, "iterated-local-search rounds after the polish (design.optimize; 0 = none)"),
-    "noise_model_file": ("", "camera noise-model YAML (qualify_noise output) for C3; "
-                             "empty: the configuration's assumed model"),
+    "criterion": choice("C3", "pose-selection criterion: C1, C2, C3 (eq. 9, 10, 13-14) or D",
+                        CRITERIA),
+    "num_poses": integer(18, f"number of poses to select (>= {MIN_SAMPLES_ONLINE}: 6 parameters "
+                             "per chain plus one redundant pose)", low=MIN_SAMPLES_ONLINE),
+    "chains": chain_list([0, 1, 2], "chains the poses must identify (0 x_axis, 1 y_axis, 2 z_axis)"),
+    "configuration": choice(1, "candidate workspace and noise model: 1 (cube) or 2 "
+                               "(singularity-bounded)", (1, 2)),
+    "restarts": integer(10, "DETMAX random restarts", low=1),
+    "seed": integer(0, "seed of the DETMAX restarts", low=0),
+    "polish": flag(True, "polish DETMAX's best set with Fedorov exchange (design.optimize)"),
+    "rounds": integer(0, "iterated-local-search rounds after the polish (design.optimize; "
+                         "0 = none)", low=0),
+    "noise_model_file": text("", "camera noise-model YAML (qualify_noise output) for C3; "
+                                 "empty: the configuration's assumed model"),
 }
 
 
@@ -53,27 +58,10 @@ def load_camera_noise(path):
 
 def check_plan_params(p):
     """None, or why these planner parameters cannot work."""
-    if p["criterion"] not in CRITERIA:
-        return f"criterion must be one of {', '.join(CRITERIA)}, not {p['criterion']!r}"
-    if not isinstance(p["num_poses"], int) or p["num_poses"] < MIN_SAMPLES_ONLINE:
-        return (f"num_poses must be an integer >= {MIN_SAMPLES_ONLINE} (6 parameters per chain "
-                f"plus one redundant pose), not {p['num_poses']!r}")
-    ch = list(p["chains"]) if not isinstance(p["chains"], (str, int)) else None
-    if not ch or any(not isinstance(c, int) or c not in (0, 1, 2) for c in ch) or len(set(ch)) != len(ch):
-        return f"chains must be distinct integers among 0, 1, 2, not {p['chains']!r}"
-    if p["configuration"] not in (1, 2):
-        return f"configuration must be 1 or 2, not {p['configuration']!r}"
-    if not isinstance(p["restarts"], int) or p["restarts"] < 1:
-        return f"restarts must be an integer >= 1, not {p['restarts']!r}"
-    if not isinstance(p["seed"], int) or p["seed"] < 0:
-        return f"seed must be an integer >= 0, not {p['seed']!r}"
-    if not isinstance(p.get("rounds", 0), int) or p.get("rounds", 0) < 0:
-        return f"rounds must be an integer >= 0, not {p.get('rounds')!r}"
-    if not isinstance(p.get("polish", True), bool):
-        return "polish must be true or false"
+    why = check_values(PARAMS, p)
+    if why:
+        return why
     path = p.get("noise_model_file", "")
-    if not isinstance(path, str):
-        return "noise_model_file must be a path (string)"
     if path:
         try:
             load_camera_noise(path)

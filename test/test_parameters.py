@@ -1,0 +1,128 @@
+"""Node parameters declared once (parameters.Spec): config/orthocal.yaml against every node's
+declared defaults, the builders' checks, and rejection by set_parameters on real nodes."""
+import math
+from dataclasses import fields
+
+import pytest
+import yaml
+
+from orthocal_ros import parameters as P
+from orthocal_ros.paths import SOURCE_ROOT
+from orthocal_ros.session import RunSettings
+
+
+def _node_modules():
+    pytest.importorskip("rclpy")
+    from orthocal_ros.nodes import calibrator, camera_sim, encoder_sim, planner
+    return {"calibrator": calibrator, "camera_sim": camera_sim, "encoder_sim": encoder_sim,
+            "planner": planner}
+
+
+def test_config_file_holds_every_nodes_declared_defaults():
+    with open(SOURCE_ROOT / "config" / "orthocal.yaml") as f:
+        cfg = yaml.safe_load(f)
+    mods = _node_modules()
+    assert set(cfg) == {f"/orthocal/{n}" for n in mods}
+    for name, mod in mods.items():
+        values = cfg[f"/orthocal/{name}"]["ros__parameters"]
+        assert set(values) == set(mod.PARAMS), name
+        for k, spec in mod.PARAMS.items():
+            assert values[k] == spec.default and type(values[k]) is type(spec.default), (name, k)
+
+
+def test_calibrator_settings_come_from_run_settings():
+    cal = _node_modules()["calibrator"]
+    assert cal.SETTING_NAMES == tuple(f.name for f in fields(RunSettings))
+    p = P.defaults(cal.PARAMS)
+    assert cal.settings_from(p) == RunSettings()
+    assert cal.check_params(p) is None
+    assert cal.check_params({**p, "chains": [0, 0]}).startswith("chains must be distinct")
+
+
+def test_builders_check_and_bound():
+    s = P.real(1.0, "x", low=0, open_low=True)
+    assert s.bounds == (0.0, math.inf)
+    assert s.reason("t", 0.0) == "t must be a positive number, not 0.0"
+    assert s.reason("t", float("nan")) and s.reason("t", True) and s.reason("t", 1e-9) is None
+    assert P.real(0.0, "x", low=0).reason("t", -1.0) == "t must be a number >= 0, not -1.0"
+    n = P.integer(8, "x", low=3)
+    assert n.bounds == (3, P.INT64_MAX) and n.reason("n", 2) == "n must be an integer >= 3, not 2"
+    assert n.reason("n", 3.0) and n.reason("n", 3) is None
+    c = P.choice(1, "x", (1, 2))
+    assert c.bounds == (1, 2) and c.reason("c", 3) == "c must be 1 or 2, not 3"
+    assert P.choice("C3", "x", ("C1", "C2", "C3")).reason("k", "C9") == \
+        "k must be one of C1, C2, C3, not 'C9'"
+    assert P.chain_list([0, 1], "x").reason("ch", [0, 5]).startswith("ch must be distinct")
+    assert P.reals([0.0] * 5, "x", 5).reason("d", [0.0] * 4)
+    assert P.text("", "x", P.non_empty).reason("dir", "") == "dir must be a folder path"
+    assert P.check_values({"a": s, "b": n}, {"a": 2.0, "b": 1}) == "b must be an integer >= 3, not 1"
+
+
+def test_run_settings_round_trip_through_strings_by_field_types():
+    s = RunSettings(configuration=2, chains=[2, 0], samples_per_pose=3, settle_time=0.1,
+                    settle_tolerance=1e-5)
+    back = RunSettings.from_strings({**s.to_strings(), "other": "x"})
+    assert back == s and back.chains == (2, 0) and isinstance(back.settle_time, float)
+
+
+@pytest.fixture(scope="module")
+def nodes():
+    rclpy = pytest.importorskip("rclpy")
+    mods = _node_modules()
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    made = {"calibrator": mods["calibrator"].Calibrator(context=ctx, namespace="/param_test"),
+            "planner": mods["planner"].Planner(context=ctx, namespace="/param_test"),
+            "camera_sim": mods["camera_sim"].CameraSimNode(context=ctx, namespace="/param_test"),
+            "encoder_sim": mods["encoder_sim"].EncoderSim(context=ctx, namespace="/param_test")}
+    yield made, mods
+    for n in made.values():
+        getattr(n, "close", lambda: None)()
+        n.destroy_node()
+    ctx.try_shutdown()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("node,name,value", [
+    ("calibrator", "move_timeout", 0.0), ("calibrator", "tick_hz", 0.0),
+    ("calibrator", "run_name", "a/b"), ("calibrator", "bag_dir", ""),
+    ("encoder_sim", "max_speed", 0.0), ("camera_sim", "fx", 0.0),
+    ("planner", "criterion", "C9"), ("planner", "chains", [0, 5]),
+])
+def test_set_parameters_rejects_with_the_checks_reason(nodes, node, name, value):
+    from rclpy.parameter import Parameter
+    made, mods = nodes
+    (r,) = made[node].set_parameters([Parameter(name, value=value)])
+    assert not r.successful
+    assert r.reason == mods[node].PARAMS[name].reason(name, value)
+    assert made[node].get_parameter(name).value == mods[node].PARAMS[name].default
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("node,name,value", [
+    ("calibrator", "move_timeout", -1.0), ("calibrator", "qualify_count", 2),
+    ("calibrator", "configuration", 4), ("planner", "num_poses", 3),
+    ("encoder_sim", "seed", -1), ("camera_sim", "image_every", 0),
+])
+def test_bounds_are_in_the_descriptor_and_enforced_by_ros(nodes, node, name, value):
+    """Below the descriptor's range ROS rejects before any callback (its own reason); the
+    spec's check rejects the same value too."""
+    from rclpy.parameter import Parameter
+    made, mods = nodes
+    spec = mods[node].PARAMS[name]
+    d = made[node].describe_parameter(name)
+    rng = d.floating_point_range or d.integer_range
+    assert (rng[0].from_value, rng[0].to_value) == spec.bounds
+    assert d.description == spec.description and not d.read_only
+    (r,) = made[node].set_parameters([Parameter(name, value=value)])
+    assert not r.successful and f"Parameter {name} out of range" in r.reason
+    assert spec.reason(name, value)
+
+
+@pytest.mark.ros
+def test_tick_hz_takes_effect(nodes):
+    from rclpy.parameter import Parameter
+    cal = nodes[0]["calibrator"]
+    assert cal.timer.timer_period_ns == 20_000_000
+    (r,) = cal.set_parameters([Parameter("tick_hz", value=10.0)])
+    assert r.successful and cal.timer.timer_period_ns == 100_000_000
