@@ -432,9 +432,12 @@ class QualificationRun:
         return []
 
     def io_error(self, action, err, rest):
-        """The model file cannot be written: the qualification ends with ERROR."""
-        self.result = {}
-        return self._failed(f"qualification failed: {err}")
+        """What to do instead of `rest` after `action` raised OSError `err`: a model file
+        that cannot be written ends the qualification with ERROR."""
+        if isinstance(action, WriteFile):
+            self.result = {}
+            return self._failed(f"qualification failed: {err}")
+        return [Log("error", f"{action!r} failed: {err}", throttle_s=1.0)] + list(rest)
 
     def status(self):
         vals = {"state": self.state, "run": "qualify_noise", "qualify.poses": len(self.poses),

@@ -182,6 +182,9 @@ class Calibrator(Node):
     def _params(self):
         return merged(self, PARAMS, {})
 
+    def _follow(self):
+        return self.get_parameter("follow_targets").value
+
     def _topic(self, name):
         return (self.pubs.get(name) or self.subs[name]).topic_name
 
@@ -222,7 +225,7 @@ class Calibrator(Node):
         """joint_states / board_pose, decoded once: to the qualification, the run (and its
         bag) or, in follow mode before a run, the prebuffer."""
         r = self.qual if _active(self.qual) else self.run if _active(self.run) else None
-        if r is None and not self._params()["follow_targets"]:
+        if r is None and not self._follow():
             return
         cls, decode, field = STREAMS[name]
         try:
@@ -242,7 +245,7 @@ class Calibrator(Node):
 
     def _on_target(self, raw):
         """Only in follow_targets mode: someone else (a bag replay) drives the poses."""
-        if not self._params()["follow_targets"]:
+        if not self._follow():
             return
         if not _active(self.run) and not self._start_run()[0]:     # a replay starts a run
             return
@@ -330,7 +333,7 @@ class Calibrator(Node):
             return self._answer(response, False, f"refused: run {r.name} is in progress (pose "
                                                  f"{r.k + 1}/{r.n_planned}, {len(r.store)} "
                                                  "samples); wait for it to end")
-        if (self.plan is None or len(self.plan) == 0) and not self._params()["follow_targets"]:
+        if (self.plan is None or len(self.plan) == 0) and not self._follow():
             return self._answer(response, False, f"refused: no planned poses received on "
                                                  f"{self._topic('planned_poses')}; call "
                                                  "plan_poses first")
