@@ -81,7 +81,8 @@ class Finish:
 
 
 def _retarget(rest, finish):
-    """`rest` with its Finish replaced by `finish` (the end now reports what went wrong)."""
+    """`rest` without its end (Finish and the closing log), then `finish`: the end now
+    reports what went wrong."""
     return [a for a in rest if not isinstance(a, (Finish, Log))] + finish
 
 

@@ -116,7 +116,8 @@ def test_vision_camera_core_both_mountings():
     """ROS-free part of vision mode: fixed and line-of-sight mountings both measure the
     board at the workspace centre; a position beside the view gives the reason, no pose."""
     from orthocal_ros.nodes.camera_sim import PARAMS, VisionCamera
-    p = {k: v[0] for k, v in PARAMS.items()}
+    from orthocal_ros.parameters import defaults
+    p = defaults(PARAMS)
     for mounting in ("fixed", "line_of_sight"):
         cam = VisionCamera(dict(p, board_mounting=mounting))
         det, img = cam.measure(np.array(IN_VIEW))
