@@ -66,7 +66,8 @@ def choice(default, description, options, read_only=False):
 
     def check(name, v):
         ok = v in options and isinstance(v, type(default)) and not isinstance(v, bool)
-        return None if ok else f"{name} must be {'one of ' if len(options) > 2 else ''}{words}, not {v!r}"
+        some = "one of " if len(options) > 2 else ""
+        return None if ok else f"{name} must be {some}{words}, not {v!r}"
     ints = all(isinstance(o, int) for o in options)
     bounds = (min(options), max(options)) if ints else None
     return Spec(default, description, check, bounds, read_only)

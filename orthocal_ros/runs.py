@@ -157,7 +157,8 @@ class CalibrationRun:
         for topic in STREAM_SOURCES:
             quiet = now - self.last_rx[topic]
             if quiet > self.topic_timeout:
-                if self.follow and self.k >= 0 and len(self.store) + len(self.skipped) >= self.n_planned:
+                decided = len(self.store) + len(self.skipped)
+                if self.follow and self.k >= 0 and decided >= self.n_planned:
                     break                # a replay that has ended: nothing more to wait for
                 return self.fail(f"no {self.topics[topic]} message for {quiet:.1f} s "
                                  f"(topic_timeout {self.topic_timeout:g} s); is the "

@@ -55,7 +55,8 @@ def test_builders_check_and_bound():
     assert P.chain_list([0, 1], "x").reason("ch", [0, 5]).startswith("ch must be distinct")
     assert P.reals([0.0] * 5, "x", 5).reason("d", [0.0] * 4)
     assert P.text("", "x", P.non_empty).reason("dir", "") == "dir must be a folder path"
-    assert P.check_values({"a": s, "b": n}, {"a": 2.0, "b": 1}) == "b must be an integer >= 3, not 1"
+    assert P.check_values({"a": s, "b": n}, {"a": 2.0, "b": 1}) == \
+        "b must be an integer >= 3, not 1"
 
 
 def test_run_settings_round_trip_through_strings_by_field_types():

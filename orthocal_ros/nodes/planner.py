@@ -37,7 +37,8 @@ PARAMS = {
                         CRITERIA),
     "num_poses": integer(18, f"number of poses to select (>= {MIN_SAMPLES_ONLINE}: 6 parameters "
                              "per chain plus one redundant pose)", low=MIN_SAMPLES_ONLINE),
-    "chains": chain_list([0, 1, 2], "chains the poses must identify (0 x_axis, 1 y_axis, 2 z_axis)"),
+    "chains": chain_list([0, 1, 2], "chains the poses must identify (0 x_axis, 1 y_axis, "
+                                    "2 z_axis)"),
     "configuration": choice(1, "candidate workspace and noise model: 1 (cube) or 2 "
                                "(singularity-bounded)", (1, 2)),
     "restarts": integer(10, "DETMAX random restarts", low=1),
