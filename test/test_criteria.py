@@ -84,9 +84,10 @@ def test_table_extremes_form_equals_general_form():
 def test_planner_and_demo_offer_the_tables_planner_criteria():
     from orthocal_ros.criteria import PLANNER_CRITERIA, TABLE
     from orthocal_ros.nodes.planner import check_plan_params, PARAMS
+    from orthocal_ros.parameters import defaults
     assert PLANNER_CRITERIA == ("C1", "C2", "C3", "D")
     assert TABLE["C3"].unit == "m"
-    p = {k: v[0] for k, v in PARAMS.items()}
+    p = defaults(PARAMS)
     for name in TABLE:
         why = check_plan_params({**p, "criterion": name})
         assert (why is None) == (name in PLANNER_CRITERIA), (name, why)
