@@ -22,8 +22,11 @@ import numpy as np
 from .errors import InvalidInputError
 from .measurement import CameraNoiseModel, EncoderNoiseModel
 from .scaling import extremal_scaling
-from .model.orthoglide import (CUBE_HIGH, CUBE_LOW, LEG_LENGTH, Orthoglide, cube_grid,
-                               singularity_bounded_grid)
+from .model.orthoglide import Orthoglide, cube_grid, singularity_bounded_grid
+
+# The mechanism the configurations (and so the nodes) are built on: the one place that binds
+# the product to the Orthoglide. The core below works with any model.mechanism.Mechanism.
+MECHANISM = Orthoglide
 
 SERIAL_MARGIN_DEG = 75.0
 MIN_DIRECT_TRANSMISSION = 0.2
@@ -36,7 +39,7 @@ class Configuration:
     """A workspace (candidate poses, base frame), the a-priori model and the noise models."""
 
     name: str
-    model: Orthoglide
+    model: object            # a model.mechanism.Mechanism (the a-priori model)
     candidates_base: np.ndarray
     camera_noise: CameraNoiseModel
     encoder_noise: EncoderNoiseModel = field(default_factory=EncoderNoiseModel)
@@ -56,24 +59,24 @@ class Configuration:
 
 
 def _cube_corner_distances(model):
-    corners = np.array([[x, y, z] for x in (CUBE_LOW, CUBE_HIGH)
-                        for y in (CUBE_LOW, CUBE_HIGH) for z in (CUBE_LOW, CUBE_HIGH)])
+    lo, hi = model.workspace_box
+    corners = np.array([[x, y, z] for x in (lo, hi) for y in (lo, hi) for z in (lo, hi)])
     d = np.linalg.norm(corners - model.camera_centre, axis=1)
     return d.min(), d.max()
 
 
 def configuration_1(points_per_axis=CONFIG1_POINTS_PER_AXIS, model=None):
-    model = Orthoglide.nominal() if model is None else model
+    model = MECHANISM.nominal() if model is None else model
     d_near, d_far = _cube_corner_distances(model)
     noise = CameraNoiseModel.through(d_near, 0.13e-3, d_far, 0.23e-3)
-    return Configuration("1", model, cube_grid(points_per_axis), noise,
+    return Configuration("1", model, cube_grid(points_per_axis, *model.workspace_box), noise,
                          description="prototype workspace cube, sigma_xy 0.13-0.23 mm")
 
 
 def configuration_2(spacing=CONFIG2_SPACING, serial_margin_deg=SERIAL_MARGIN_DEG,
                     min_direct_transmission=MIN_DIRECT_TRANSMISSION, model=None):
-    model = Orthoglide.nominal() if model is None else model
-    n = int(round(2 * LEG_LENGTH / spacing)) + 1
+    model = MECHANISM.nominal() if model is None else model
+    n = int(round(2 * model.reach / spacing)) + 1
     pts = singularity_bounded_grid(model, n, np.cos(np.radians(serial_margin_deg)),
                                    min_direct_transmission)
     slope1 = configuration_1(model=model).camera_noise.slope

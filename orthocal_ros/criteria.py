@@ -3,13 +3,15 @@
 Everything is computed from two per-pose quantities, precomputed once per candidate set:
 
 * the scaled identification Jacobian rows  J_P,i = d eps_i / d eta = -(dq_c/dxi) diag(1/s)
-  (eq. 6, with the extremal parameter scaling of `scaling.py`), one 6-row per chain;
+  (eq. 6, with the extremal parameter scaling of `scaling.py`), one p-row per chain (p the
+  mechanism's parameters per chain, 6 for the Orthoglide);
 * the per-pose noise bound of eq. 14,      n_i = b_q_sup + |d eps_i / dX| b_X_sup(X_i),
   with |.| element-wise, d eps/dX = -dq_c/dX in the camera frame, and b_X_sup the camera's
   pose-dependent, anisotropic per-axis bound (measurement.py).
 
-For a pose set, the chains are independent, so J_P^T J_P is block diagonal with one 6x6 Gram
-block per chain; its singular values are the union of the blocks' ones. Then
+For a pose set, the chains are independent, so J_P^T J_P is block diagonal with one p x p Gram
+block per chain; its singular values are the union of the blocks' ones. A set whose blocks fail
+rank.py's rule costs +inf under every criterion. Then
     C1 = s_max / s_min                               (eq. 9)
     C2 = s_max / s_min^2                             (eq. 10)
     C3 = C2 * ||d eps||_sup,  ||d eps||_sup = sqrt(sum_i sum_j n_ij^2)     (eq. 13-14)
@@ -25,28 +27,32 @@ import numpy as np
 
 from .errors import DegeneratePoseSetError, InvalidInputError
 from .measurement import CONFIDENCE
+from .rank import RANK_TOL, full_rank, scaled_rows  # noqa: F401  (RANK_TOL: the one rank rule)
 
 MINIMIZED = ("C1", "C2", "C3", "D", "A", "E")
 MAXIMIZED = ("O1", "O2", "O3", "O4", "O5")
 CRITERIA = MINIMIZED + MAXIMIZED
-# Relative eigenvalue floor of J^T J under which a pose set counts as rank deficient.
-RANK_TOL = 1e-12
 
 
 @dataclass
 class PoseData:
     """Precomputed per-candidate rows and noise bounds for the chosen chains."""
 
-    rows: np.ndarray        # (M, c, 6) scaled d eps / d eta
+    rows: np.ndarray        # (M, c, p) scaled d eps / d eta
     noise: np.ndarray       # (M, c)    eq. 14 term b_q_sup + |d eps/dX| b_X_sup   [m]
     X_cam: np.ndarray       # (M, 3)
     X_base: np.ndarray      # (M, 3)
     chains: tuple
-    scaling: np.ndarray     # (c, 6)
+    scaling: np.ndarray     # (c, p)
 
     @property
     def size(self):
         return self.rows.shape[0]
+
+    @property
+    def n_params(self):
+        """Parameters per chain (the mechanism's), so the least number of poses of a set."""
+        return self.rows.shape[-1]
 
     def subset(self, indices):
         i = np.asarray(indices)
@@ -64,11 +70,11 @@ def pose_data(model, X_base, camera_noise, encoder_noise, chains=(0,), scaling=N
     chains = tuple(int(c) for c in chains)
     if scaling is None:
         scaling = extremal_scaling(model, X_cam, chains)
-    scaling = np.asarray(scaling, float).reshape(len(chains), 6)
+    scaling = np.asarray(scaling, float).reshape(len(chains), model.n_params)
     _, dq_dxi, dq_dX = model.jacobians(X_cam, chains)
     if not np.all(np.isfinite(dq_dxi)):
         raise InvalidInputError("a candidate pose is unreachable or singular for the model")
-    rows = -dq_dxi / scaling                                   # eq. 6, scaled
+    rows = scaled_rows(dq_dxi, scaling)                        # eq. 6, scaled
     bX = camera_noise.bound(X_cam, confidence)                 # (M, 3) per camera axis
     noise = encoder_noise.bound(confidence) + np.einsum(       # eq. 14 inner term
         "mck,mk->mc", np.abs(dq_dX), bX)
@@ -76,12 +82,12 @@ def pose_data(model, X_base, camera_noise, encoder_noise, chains=(0,), scaling=N
 
 
 def gram(rows):
-    """Per-chain Gram blocks sum_i r_i^T r_i: rows (..., n, c, 6) -> (..., c, 6, 6)."""
+    """Per-chain Gram blocks sum_i r_i^T r_i: rows (..., n, c, p) -> (..., c, p, p)."""
     return np.einsum("...nci,...ncj->...cij", rows, rows)
 
 
 def costs_from_spectrum(lam, noise_sq, n_rows, criterion):
-    """Criterion cost (to minimize) from the Gram eigenvalues lam (..., c, 6).
+    """Criterion cost (to minimize) from the Gram eigenvalues lam (..., c, p).
 
     noise_sq is sum of n_ij^2 over the set (eq. 14 under the root), n_rows the number of
     residuals (for O1). Rank-deficient sets get +inf.
@@ -90,7 +96,7 @@ def costs_from_spectrum(lam, noise_sq, n_rows, criterion):
     flat = lam.reshape(lam.shape[:-2] + (-1,))
     lmax = flat.max(-1)
     lmin = flat.min(-1)
-    bad = ~(lmin > RANK_TOL * lmax)
+    bad = ~full_rank(lmin, lmax)
     with np.errstate(divide="ignore", invalid="ignore"):
         smax, smin = np.sqrt(lmax), np.sqrt(np.where(bad, np.nan, lmin))
         if criterion == "C1":
@@ -141,9 +147,10 @@ def evaluate(data, indices, criterion):
 def report(data, indices):
     """All criteria of a pose set, as natural values (O-indices positive, D as det^(1/p))."""
     idx = np.asarray(indices, int)
-    if idx.size < 6:          # each pose gives one row per chain; 6 parameters per chain
+    p = data.n_params
+    if idx.size < p:          # each pose gives one row per chain; p parameters per chain
         raise DegeneratePoseSetError(
-            f"{idx.size} poses cannot identify 6 parameters per chain; select at least 6")
+            f"{idx.size} poses cannot identify {p} parameters per chain; select at least {p}")
     lam = np.linalg.eigvalsh(gram(data.rows[idx]))
     noise_sq = np.sum(data.noise[idx] ** 2)
     out = {}

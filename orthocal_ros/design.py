@@ -2,7 +2,8 @@
 
 Every criterion of `criteria.py` (C1, C2, C3 of eq. 9, 10, 13-14; D, A, E; O1..O5) is a cost to
 minimize over N-point subsets of the candidate poses, without replicates (a pose is measured once).
-A set needs at least 6 poses: each pose gives one row to every chain's 6x6 Gram block.
+A set needs at least p poses (p = data.n_params, the mechanism's parameters per chain: 6 for the
+Orthoglide): each pose gives one row to every chain's p x p Gram block.
 
 Speed. An addition step scores every candidate. With the current design's per-chain Gram blocks
 G_k = V diag(lam) V^T, adding pose m changes each block by r r^T (r = the pose's row for that
@@ -32,8 +33,8 @@ import numpy as np
 
 from . import criteria
 from .errors import DegeneratePoseSetError, InvalidInputError
+from .rank import full_rank
 
-PARAMS_PER_CHAIN = 6          # a set needs at least 6 poses: each pose gives one row per chain
 REL_IMPROVEMENT = 1e-10       # a design must be better by this relative margin to count
 _EXTREME = ("C1", "C2", "C3", "E", "O2", "O3", "O4")
 _TINY = 1e-300
@@ -184,7 +185,7 @@ def _cost_from_extremes(lmin, lmax, noise_sq, criterion):
             c = -np.sqrt(lmin)
         else:                                                          # O4
             c = -lmin / np.sqrt(lmax)
-    ok = (lmin > criteria.RANK_TOL * lmax) & np.isfinite(c)
+    ok = full_rank(lmin, lmax) & np.isfinite(c)
     return np.where(ok, c, np.inf)
 
 
@@ -368,10 +369,10 @@ class _Evaluator:
 
 def _check(data, n_poses):
     n_poses = int(n_poses)
-    if n_poses < PARAMS_PER_CHAIN:
+    p = data.n_params
+    if n_poses < p:
         raise DegeneratePoseSetError(
-            f"{n_poses} poses cannot identify {PARAMS_PER_CHAIN} parameters per chain; "
-            f"select at least {PARAMS_PER_CHAIN}")
+            f"{n_poses} poses cannot identify {p} parameters per chain; select at least {p}")
     if n_poses > data.size:
         raise InvalidInputError(
             f"cannot select {n_poses} distinct poses from {data.size} candidates")
@@ -441,8 +442,9 @@ class _Detmax:
 
     An excursion of length k goes out by k steps and comes back by k steps: "up" adds the best k
     points one at a time (never a point already in the design: no replicates; at most the M - N
-    points left), then removes the best k; "down", only where N - k >= 6 keeps the set identifiable, removes k then adds k. Every
-    step takes the best move whose resulting design is not in the failure set F (the designs
+    points left), then removes the best k; "down", only where N - k >= p (data.n_params) keeps
+    the set identifiable, removes k then adds k. Every step takes the best move whose resulting
+    design is not in the failure set F (the designs
     reached by earlier failed excursions from D), and the final N-point design may not be D
     itself. The excursion succeeds if it ends on an N-design better than D: D is replaced, F
     emptied, k reset to 1. Otherwise all designs it reached join F. When both directions have
@@ -504,7 +506,7 @@ class _Detmax:
         while n_exc < self.max_excursions:
             improved = False
             directions = [True] if self.ev.M > self.n else []
-            if self.n - k >= PARAMS_PER_CHAIN:
+            if self.n - k >= self.ev.data.n_params:
                 directions.append(False)
             for up in directions:
                 n_exc += 1

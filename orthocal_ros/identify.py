@@ -1,10 +1,10 @@
-"""Levenberg-Marquardt identification of the Orthoglide chains (paper eq. 1-2, 5-7).
+"""Levenberg-Marquardt identification of a mechanism's chains (paper eq. 1-2, 5-7).
 
 For chain j and the N measured pairs (X_i, q_i), eq. 1 gives the residual
     eps_i = q_ij - q_c,j(X_i, xi_j)                    (joint-space error, m)
-and eq. 2 the cost chi^2 = eps^T eps, unweighted (sec. 3.1: no a-priori W). Each chain's six
-parameters only enter its own q_c,j (eq. 15-17), so J_P is block diagonal and every chain is
-identified on its own: N residuals, p = 6 parameters.
+and eq. 2 the cost chi^2 = eps^T eps, unweighted (sec. 3.1: no a-priori W). Each chain's p
+parameters only enter its own q_c,j (model/mechanism.py; the Orthoglide's eq. 15-17, p = 6), so
+J_P is block diagonal and every chain is identified on its own: N residuals, p parameters.
 
 The unknowns are the scaled parameters eta = s * xi (extremal scaling, sec. 2.2, scaling.py),
 so the scaled Jacobian J = d eps / d eta = -(dq_c/dxi) diag(1/s) is the eq. 6 matrix whose
@@ -21,29 +21,24 @@ There the step is accepted when the gradient J^T eps shrinks, which stays well r
 
 The same batched core serves one identification (`identify`, B = 1 per chain) and a Monte
 Carlo of many independent identifications of one chain (`identify_batch`): residuals and
-Jacobians for all problems come from one broadcast call of `chain_jacobians`, the 6x6
-systems are solved as one stacked `np.linalg.solve`, and each problem keeps its own mu.
+Jacobians for all problems come from one broadcast call of the mechanism's `chain_jacobians`,
+the p x p systems are solved as one stacked `np.linalg.solve`, and each problem keeps its own mu.
 
 Covariance (first order, i.i.d. residual noise): cov(xi) = sigma^2 (J_xi^T J_xi)^-1 with
-sigma^2 = eps^T eps / (m - p), m = N residuals, p = 6, J_xi = dq_c/dxi at the solution (SI).
+sigma^2 = eps^T eps / (m - p), m = N residuals, J_xi = dq_c/dxi at the solution (SI).
+A set is refused before LM starts when its scaled Jacobian is rank deficient by rank.py's rule,
+the one the planner and the online gate use.
 With m == p the fit is exact, sigma^2 cannot be estimated, and it is reported as NaN.
 """
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
 
+from . import rank
 from .errors import (DegeneratePoseSetError, IdentificationError, InfeasiblePoseError,
                      InvalidInputError, require_finite)
-from .model.kinematics import CHAIN_PARAMS, N_CHAIN_PARAMS, chain_jacobians
-from .model.orthoglide import CHAINS, parameter_names
-
-# A pose set whose scaled Jacobian (eq. 6) at the start point has s_min / s_max below this is
-# refused as rank deficient. It is the square root of criteria.RANK_TOL (which acts on the
-# eigenvalues of J^T J), so a set the planner calls degenerate is also refused here; at that
-# conditioning eq. 8 amplifies relative measurement noise a million times.
-RANK_RCOND = 1e-6
+from .model.mechanism import check_chains, parameter_names
 # Default stopping tolerance: relative size of the last step in scaled parameters,
 # ||h|| <= tol (||eta|| + tol). Noise-free data converge quadratically (the tests recover eta
 # to 1e-9 m and better). Noisy 7-pose sets are large-residual problems on which Gauss-Newton
@@ -74,13 +69,24 @@ _REASONS = {
 
 
 # --------------------------------------------------------------------------- batched core
-def _evaluate(eta, s, X, q):
+class _Chain:
+    """One chain of a mechanism, as the LM core evaluates it."""
+
+    def __init__(self, mech, j):
+        self.mech, self.j = mech, int(j)
+        self.name = mech.chain_names[self.j]
+
+    def jacobians(self, xi, X):
+        return self.mech.chain_jacobians(self.j, xi, X)
+
+
+def _evaluate(chain, eta, s, X, q):
     """Residuals eps (eq. 1), scaled Jacobian J = d eps/d eta (eq. 6) and chi^2 (eq. 2).
 
-    eta (B, 6), s (B, 6), X (B, N, 3), q (B, N). chi^2 is +inf where a pose has no real
+    eta (B, p), s (B, p), X (B, N, 3), q (B, N). chi^2 is +inf where a pose has no real
     inverse-model root for these parameters (a trial step the LM must reject).
     """
-    qc, dq_dxi, _ = chain_jacobians((eta / s)[:, None, :], X)
+    qc, dq_dxi, _ = chain.jacobians((eta / s)[:, None, :], X)
     r = q - qc
     J = dq_dxi * (-1.0 / s)[:, None, :]              # d eps/d eta = -(dq_c/dxi) diag(1/s)
     chi2 = np.einsum("bn,bn->b", r, r)
@@ -102,10 +108,10 @@ def _gradient_small(A, g, chi2, gtol):
     return np.all(g * g <= (gtol * gtol) * d * chi2[:, None], axis=1)
 
 
-def _lm_core(eta0, s, X, q, max_iter, tol, gtol, start=None):
+def _lm_core(chain, eta0, s, X, q, max_iter, tol, gtol, start=None):
     """Batched LM on B independent problems of one chain, in scaled parameters eta.
 
-    Returns eta (B, 6), reason (B,) int (> 0 converged) and iterations (B,). Only the
+    Returns eta (B, p), reason (B,) int (> 0 converged) and iterations (B,). Only the
     problems still running are carried from one iteration to the next (a compressed working
     set), so late iterations of a few slow problems cost little. `start` may pass the
     (eps, J, chi2) already computed at eta0. The start point must be feasible.
@@ -115,16 +121,16 @@ def _lm_core(eta0, s, X, q, max_iter, tol, gtol, start=None):
     accept the step if chi^2 decreased (gain ratio rho > 0), updating mu by Nielsen's rule.
     """
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        return _lm_loop(eta0, s, X, q, max_iter, tol, gtol, start)
+        return _lm_loop(chain, eta0, s, X, q, max_iter, tol, gtol, start)
 
 
-def _lm_loop(eta0, s, X, q, max_iter, tol, gtol, start):
+def _lm_loop(chain, eta0, s, X, q, max_iter, tol, gtol, start):
     B = q.shape[0]
     out_eta = np.array(eta0, float, copy=True)
     out_reason = np.zeros(B, dtype=int)
     out_iter = np.zeros(B, dtype=int)
 
-    r, J, chi2 = _evaluate(eta0, s, X, q) if start is None else start
+    r, J, chi2 = _evaluate(chain, eta0, s, X, q) if start is None else start
     A, g = _normal(J, r)
     del r, J
     dmax = np.max(np.diagonal(A, axis1=1, axis2=2), axis=1)
@@ -136,12 +142,13 @@ def _lm_loop(eta0, s, X, q, max_iter, tol, gtol, start):
     reason = np.zeros(B, dtype=int)
     reason[_gradient_small(A, g, chi2, gtol)] = _GTOL
     reason[chi2 == 0.0] = _ZERO
-    eye = np.eye(N_CHAIN_PARAMS)
+    eye = np.eye(eta0.shape[-1])
     tol2 = tol * tol
     # |rounding of chi^2| <~ 2 sum_i |eps_i| |delta q_c,i| <= 2 sqrt(N chi^2) max|delta q_c|, and
-    # q_c = R + sqrt(R^2 - S) (eq. 17) is rounded to a few ulps of |MB' - X| + L + |q|
+    # q_c is rounded to a few ulps of the mechanism's rounding scale + |X| + |q| (for eq. 17:
+    # |MB' - X| + L + |q|)
     xi0 = eta0 / s
-    wscale = np.sqrt(q.shape[1]) * (np.abs(xi0[:, 0]) + np.linalg.norm(xi0[:, 1:4], axis=1)
+    wscale = np.sqrt(q.shape[1]) * (chain.mech.rounding_scale(chain.j, xi0)
                                     + np.max(np.linalg.norm(X, axis=-1), axis=-1)
                                     + np.max(np.abs(q), axis=-1))
 
@@ -173,11 +180,11 @@ def _lm_loop(eta0, s, X, q, max_iter, tol, gtol, start):
                 continue
             e = np.flatnonzero(~small)
             he, mue, ge, chi2e, nue = h[e], mu[e], g[e], chi2[e], nu[e]
-            r_new, J_new, chi2_new = _evaluate(eta[e] + he, ws[e], wX[e], wq[e])
+            r_new, J_new, chi2_new = _evaluate(chain, eta[e] + he, ws[e], wX[e], wq[e])
         else:
             e = slice(None)
             he, mue, ge, chi2e, nue = h, mu, g, chi2, nu
-            r_new, J_new, chi2_new = _evaluate(eta + h, ws, wX, wq)
+            r_new, J_new, chi2_new = _evaluate(chain, eta + h, ws, wX, wq)
         A_new, g_new = _normal(J_new, r_new)
         pred = np.einsum("bk,bk->b", he, mue[:, None] * he - ge)   # chi2 - ||eps + J h||^2
         dchi2 = chi2e - chi2_new
@@ -214,14 +221,15 @@ def _lm_loop(eta0, s, X, q, max_iter, tol, gtol, start):
     return out_eta, out_reason, out_iter
 
 
-def _singular_value_ratio(A):
-    """s_min / s_max of J from A = J^T J (B, 6, 6), exact wherever it matters.
+def _rank_deficient(chain, eta0, s, X, A):
+    """Which problems fail rank.py's rule at the start point, and their s_min / s_max of J.
 
-    The eigenvalues of A are the squared singular values of J. A cheap certificate goes
-    first: with A = L L^T (Cholesky), 1 / trace(A^-1) <= lambda_min and lambda_max <= trace(A),
-    so sqrt(1 / (trace(A^-1) trace(A))) is a lower bound of the ratio, within a factor 6 of it.
-    Problems whose bound does not clear RANK_RCOND get the exact eigenvalues (eigvalsh).
-    Returned values are exact below RANK_RCOND and lower bounds above it.
+    A cheap certificate goes first, on A = J^T J (B, p, p) of the LM: with A = L L^T
+    (Cholesky), 1 / trace(A^-1) <= lambda_min and lambda_max <= trace(A), so
+    sqrt(1 / (trace(A^-1) trace(A))) is a lower bound of s_min / s_max, within a factor p of
+    it. Problems whose bound does not clear rank.RANK_RCOND by a factor 2 are decided exactly,
+    by rank.full_rank on the rows rank.scaled_rows builds (the planner's and the online gate's
+    rows), so all three agree. Ratios are exact for those and lower bounds for the others.
     """
     B, n = A.shape[0], A.shape[-1]
     ratio = np.zeros(B)
@@ -237,81 +245,102 @@ def _singular_value_ratio(A):
             tr_inv = np.einsum("bij,bij->b", Linv, Linv)          # trace(A^-1)
             bound = np.sqrt(1.0 / (tr_inv * np.einsum("bii->b", A)))
         ratio = np.where(np.isfinite(bound), bound, 0.0)
-        unsure = np.flatnonzero(~(ratio >= RANK_RCOND))
+        unsure = np.flatnonzero(~(ratio >= 2.0 * rank.RANK_RCOND))
     except np.linalg.LinAlgError:                      # some A not positive definite
         unsure = np.arange(B)
+    bad = np.zeros(B, bool)
     if unsure.size:
-        lam = np.linalg.eigvalsh(A[unsure])
+        _, dq_dxi, _ = chain.jacobians((eta0[unsure] / s[unsure])[:, None, :], X[unsure])
+        lam = rank.gram_spectrum(rank.scaled_rows(dq_dxi, s[unsure][:, None, :]))
+        bad[unsure] = ~rank.full_rank(lam[:, 0], lam[:, -1])
         with np.errstate(invalid="ignore", divide="ignore"):
             ratio[unsure] = np.sqrt(np.maximum(lam[:, 0], 0.0) / lam[:, -1])
-    return np.where(np.isfinite(ratio), ratio, 0.0)
+    return bad, np.where(np.isfinite(ratio), ratio, 0.0)
 
 
-def _check_start(eta0, s, X, q, what):
-    """Feasibility (eq. 17 real root) and rank (eq. 6 singular values) at the start point.
+def _check_start(chain, eta0, s, X, q, what):
+    """Feasibility (a real inverse-model solution) and rank (rank.py) at the start point.
 
     Returns (eps, J, chi2) at eta0 for the LM to reuse.
     """
-    r, J, chi2 = _evaluate(eta0, s, X, q)
+    r, J, chi2 = _evaluate(chain, eta0, s, X, q)
     if not np.all(np.isfinite(r)):
         b, i = np.argwhere(~np.isfinite(r))[0]
         raise InfeasiblePoseError(
-            f"{what(b)}: pose index {i} has no real inverse-model solution (R^2 - S < 0 in "
-            "eq. 17) at the start parameters; it is out of the leg's reach or measured in the "
-            "wrong frame; drop that pose or check the camera-frame transform")
+            f"{what(b)}: pose index {i} has no real inverse-model solution at the start "
+            "parameters (for the Orthoglide R^2 - S < 0 in eq. 17); it is out of the leg's reach "
+            "or measured in the wrong frame; drop that pose or check the camera-frame transform")
     sing = ~np.all(np.isfinite(J), axis=-1)
     if np.any(sing):
         b, i = np.argwhere(sing)[0]
         raise InfeasiblePoseError(
-            f"{what(b)}: pose index {i} lies exactly on a serial singularity (leg perpendicular "
-            "to its actuator, R^2 = S in eq. 17), where dq/dxi is unbounded; drop that pose")
-    ratio = _singular_value_ratio(np.matmul(J.transpose(0, 2, 1), J))
-    bad = ~(ratio >= RANK_RCOND)
+            f"{what(b)}: pose index {i} lies exactly on a serial singularity (for the Orthoglide "
+            "the leg is perpendicular to its actuator, R^2 = S in eq. 17), where dq/dxi is "
+            "unbounded; drop that pose")
+    bad, ratio = _rank_deficient(chain, eta0, s, X, np.matmul(J.transpose(0, 2, 1), J))
     if np.any(bad):
         b = int(np.argmax(bad))
         raise DegeneratePoseSetError(
             f"{what(b)}: the pose set is rank deficient (smallest/largest singular value of the "
-            f"scaled identification Jacobian, eq. 6, is {ratio[b]:.2e} < {RANK_RCOND:g}), so some "
-            "parameter combination is not identifiable; use more distinct poses spread over the "
-            "workspace (e.g. a set chosen by the planner)")
+            f"scaled identification Jacobian, eq. 6, is {ratio[b]:.2e} < {rank.RANK_RCOND:g}), "
+            "so some parameter combination is not identifiable; use more distinct poses spread "
+            "over the workspace (e.g. a set chosen by the planner)")
     return r, J, chi2
 
 
-def _check_count(N):
-    if N < N_CHAIN_PARAMS:
+def _check_joint_rank(model, chains, xi0, s, X):
+    """rank.py's rule on J_P of all the identified chains together (block diagonal, eq. 6),
+    as the planner applies it to the set; each chain alone passed `_check_start`."""
+    if len(chains) < 2:
+        return
+    rows = np.stack([rank.scaled_rows(model.chain_jacobians(j, xi0[k], X)[1], s[k])
+                     for k, j in enumerate(chains)], axis=1)             # (N, c, p)
+    bad = rank.deficient_chains(rows)
+    if bad:
+        names = ", ".join(model.chain_names[chains[k]] for k in bad)
         raise DegeneratePoseSetError(
-            f"{N} poses give {N} residuals per chain, fewer than the {N_CHAIN_PARAMS} parameters "
-            f"of a chain; measure at least {N_CHAIN_PARAMS} poses (at least "
-            f"{N_CHAIN_PARAMS + 1} to estimate the parameter covariance)")
+            f"the pose set is rank deficient for chain(s) {names} relative to the other "
+            f"identified chains (scaled Jacobian of eq. 6 with Cond(J_P) above "
+            f"{1 / rank.RANK_RCOND:g}, rank.py); use more distinct poses spread over the "
+            "workspace (e.g. a set chosen by the planner), or identify that chain alone")
+
+
+def _check_count(N, p):
+    if N < p:
+        raise DegeneratePoseSetError(
+            f"{N} poses give {N} residuals per chain, fewer than the {p} parameters "
+            f"of a chain; measure at least {p} poses (at least "
+            f"{p + 1} to estimate the parameter covariance)")
 
 
 # --------------------------------------------------------------------------- default scaling
-@lru_cache(maxsize=8)
-def _default_scaling_cached(params_b, centre_b, rot_b):
-    from .configurations import configuration_1
-    from .model.orthoglide import Orthoglide
-    from .scaling import extremal_scaling
-
-    params = np.frombuffer(params_b).reshape(3, 6)
-    model = Orthoglide(params.copy(), np.frombuffer(centre_b).copy(),
-                       np.frombuffer(rot_b).reshape(3, 3).copy())
-    s = extremal_scaling(model, configuration_1(model=model).candidates_cam)
-    s.setflags(write=False)
-    return s
+_SCALING_CACHE = {}
+_SCALING_CACHE_SIZE = 8
 
 
 def default_scaling(model):
-    """Extremal scaling (3, 6) over configuration 1's cube grid, for this a-priori model.
+    """Extremal scaling (n_chains, p) over configuration 1's cube grid, for this a-priori model.
 
     The scaling must not depend on the poses being identified (criteria and identification
-    must share one s per configuration), so the default is the prototype cube's 11^3 grid,
-    evaluated with `model` as the a-priori model, computed once per model geometry and
-    cached. Callers working in another configuration should pass that configuration's s.
+    must share one s per configuration), so the default is the 11^3 grid of the mechanism's
+    workspace box (configuration 1), evaluated with `model` as the a-priori model, computed
+    once per model geometry and cached. Callers working in another configuration should pass
+    that configuration's s.
     """
-    p = np.ascontiguousarray(model.params, float)
-    c = np.ascontiguousarray(model.camera_centre, float)
-    R = np.ascontiguousarray(model.R_bc, float)
-    return _default_scaling_cached(p.tobytes(), c.tobytes(), R.tobytes()).copy()
+    from .configurations import configuration_1
+    from .scaling import extremal_scaling
+
+    key = (type(model), tuple(np.asarray(model.workspace_box, float).tolist()),
+           *(np.ascontiguousarray(a, float).tobytes()
+             for a in (model.params, model.camera_centre, model.R_bc)))
+    s = _SCALING_CACHE.get(key)
+    if s is None:
+        s = extremal_scaling(model, configuration_1(model=model).candidates_cam,
+                             tuple(range(len(model.chain_names))))
+        if len(_SCALING_CACHE) >= _SCALING_CACHE_SIZE:
+            _SCALING_CACHE.pop(next(iter(_SCALING_CACHE)))
+        _SCALING_CACHE[key] = s
+    return s.copy()
 
 
 # --------------------------------------------------------------------------- results
@@ -319,9 +348,10 @@ def default_scaling(model):
 class IdentificationResult:
     """Identified parameters and per-chain statistics; arrays are in the order of `chains`.
 
-    params (3, 6) SI, rows per chain [L, mb_x, mb_y, mb_z, psi, theta]; chains that were not
-    identified keep the model's values. covariance (c, 6, 6) and std (c, 6) are SI (m, rad);
-    sigma2 (c,) is the residual variance estimate [m^2] (NaN when N == 6); residuals (N, c)
+    params (n_chains, p) SI, rows per chain in the order of `param_names` (the Orthoglide's
+    [L, mb_x, mb_y, mb_z, psi, theta]); chains that were not identified keep the model's
+    values. covariance (c, p, p) and std (c, p) are SI (m, rad); sigma2 (c,) is the residual
+    variance estimate [m^2] (NaN when N == p); residuals (N, c)
     are eps of eq. 1 at the solution [m]; rms (c,) their RMS [m]; cond (c,) the condition
     number of the scaled Jacobian (eq. 6, 9) at the solution.
     """
@@ -340,6 +370,8 @@ class IdentificationResult:
     messages: tuple
     cond: np.ndarray
     n_poses: int = 0
+    chain_names: tuple = ()         # the mechanism's, all chains
+    param_names: tuple = ()         # the mechanism's, one chain
 
     @property
     def converged(self):
@@ -348,40 +380,42 @@ class IdentificationResult:
 
     @property
     def message(self):
-        return "; ".join(f"{CHAINS[j]}: {m}" for j, m in zip(self.chains, self.messages))
+        return "; ".join(f"{self.chain_names[j]}: {m}" for j, m in zip(self.chains, self.messages))
 
     def to_dict(self):
         """Plain-Python, YAML-safe summary (floats, ints, bools, str, lists, dicts only).
 
         Keys:
           units             {"length": "m", "angle": "rad"}
-          parameter_order   the six per-chain parameter names (L, mb_x, mb_y, mb_z, psi, theta)
-          parameters        {chain: {name: value}} for all three chains (SI, camera frame)
+          parameter_order   the per-chain parameter names (L, mb_x, mb_y, mb_z, psi, theta)
+          parameters        {chain: {name: value}} for every chain (SI, camera frame)
           parameter_names   flat "chain.name" list in the order of `params` rows
           identified_chains list of identified chain names
           n_poses           number of poses (= residuals per chain)
           chains            {chain: {...}} for the identified chains:
               parameters, initial_parameters, std   {name: value}, SI
-              covariance    6x6 nested list, SI, rows/cols in parameter_order
+              covariance    p x p nested list, SI, rows/cols in parameter_order
               scaling       {name: s} extremal scaling (m/m or m/rad)
-              sigma2_m2     residual variance estimate eps^T eps / (N - 6), .nan if N == 6
+              sigma2_m2     residual variance estimate eps^T eps / (N - p), .nan if N == p
               residual_rms_m, residuals_m (list of N)
               cond_scaled_jacobian, iterations, converged, message
         """
+        names = self.chain_names
+
         def named(row):
-            return {n: float(v) for n, v in zip(CHAIN_PARAMS, row)}
+            return {n: float(v) for n, v in zip(self.param_names, row)}
 
         out = {
             "units": {"length": "m", "angle": "rad"},
-            "parameter_order": list(CHAIN_PARAMS),
-            "parameters": {CHAINS[j]: named(self.params[j]) for j in range(3)},
-            "parameter_names": parameter_names(),
-            "identified_chains": [CHAINS[j] for j in self.chains],
+            "parameter_order": list(self.param_names),
+            "parameters": {names[j]: named(self.params[j]) for j in range(len(names))},
+            "parameter_names": parameter_names(self),
+            "identified_chains": [names[j] for j in self.chains],
             "n_poses": int(self.n_poses),
             "chains": {},
         }
         for k, j in enumerate(self.chains):
-            out["chains"][CHAINS[j]] = {
+            out["chains"][names[j]] = {
                 "parameters": named(self.params[j]),
                 "initial_parameters": named(self.initial_params[j]),
                 "std": named(self.std[k]),
@@ -399,7 +433,7 @@ class IdentificationResult:
 
 
 class BatchIdentificationResult(NamedTuple):
-    """identify_batch output: params (B, 6) SI, converged (B,) bool, iterations (B,) int."""
+    """identify_batch output: params (B, p) SI, converged (B,) bool, iterations (B,) int."""
 
     params: np.ndarray
     converged: np.ndarray
@@ -407,46 +441,38 @@ class BatchIdentificationResult(NamedTuple):
 
 
 # --------------------------------------------------------------------------- input handling
-def _chain_tuple(chains):
-    try:
-        chains = tuple(int(c) for c in np.atleast_1d(chains))
-    except (TypeError, ValueError) as exc:
-        raise InvalidInputError("chains must be chain indices 0 (x), 1 (y), 2 (z)") from exc
-    if not chains or len(set(chains)) != len(chains) or not all(0 <= c <= 2 for c in chains):
-        raise InvalidInputError(f"chains {chains!r}: give distinct indices among 0, 1, 2")
-    return chains
+def _per_chain(name, a, chains, by_chain, shape):
+    """Rows of `a` for `chains`, as (c, p); shape = (n_chains, p) of the mechanism's params.
 
-
-def _per_chain(name, a, chains, by_chain):
-    """Rows of `a` for `chains`, as (c, 6).
-
-    (c, 6) with c = len(chains) < 3 is in the order of `chains`; (6,) for one chain; (3, 6)
-    is indexed by chain number when `by_chain` (like model.params) or when fewer than three
-    chains are identified, else in the order of `chains` (like extremal_scaling's output).
+    (c, p) with c = len(chains) < n_chains is in the order of `chains`; (p,) for one chain;
+    (n_chains, p) is indexed by chain number when `by_chain` (like model.params) or when fewer
+    chains than all are identified, else in the order of `chains` (like extremal_scaling's
+    output).
     """
     a = np.asarray(a, float)
     c = len(chains)
-    if a.shape == (N_CHAIN_PARAMS,) and c == 1:
+    n, p = shape
+    if a.shape == (p,) and c == 1:
         return a[None, :].copy()
-    if a.shape == (3, N_CHAIN_PARAMS) and (by_chain or c < 3):
+    if a.shape == (n, p) and (by_chain or c < n):
         return a[list(chains)].copy()
-    if a.shape == (c, N_CHAIN_PARAMS):
+    if a.shape == (c, p):
         return a.copy()
     raise InvalidInputError(
-        f"{name} has shape {a.shape}; give (3, 6) indexed by chain, or ({c}, 6) in the order "
-        f"of chains={chains}")
+        f"{name} has shape {a.shape}; give ({n}, {p}) indexed by chain, or ({c}, {p}) in the "
+        f"order of chains={chains}")
 
 
-def _joint_columns(q, chains, N):
+def _joint_columns(q, chains, N, n_chains):
     q = np.asarray(q, float)
     if q.ndim == 1 and len(chains) == 1 and q.shape[0] == N:
         return q[:, None].copy()
-    if q.ndim == 2 and q.shape == (N, 3):
+    if q.ndim == 2 and q.shape == (N, n_chains):
         return q[:, list(chains)].copy()
     if q.ndim == 2 and q.shape == (N, len(chains)):
         return q.copy()
     raise InvalidInputError(
-        f"q has shape {q.shape}; give ({N}, 3) joint values of all chains, or ({N}, "
+        f"q has shape {q.shape}; give ({N}, {n_chains}) joint values of all chains, or ({N}, "
         f"{len(chains)}) for chains={chains}, one row per pose of X_cam")
 
 
@@ -456,48 +482,51 @@ def _check_scaling(s):
 
 
 # --------------------------------------------------------------------------- public API
-def identify(model, X_cam, q, chains=(0, 1, 2), scaling=None, x0=None, max_iter=200, tol=TOL,
+def identify(model, X_cam, q, chains=None, scaling=None, x0=None, max_iter=200, tol=TOL,
              gtol=GTOL, raise_on_failure=True):
     """Identify the parameters of `chains` from poses X_cam (N, 3) and joint values q.
 
-    model    a-priori Orthoglide (its params are the default start point, eq. 2 from nominal)
+    model    a-priori mechanism (model/mechanism.py; its params are the default start point,
+             eq. 2 from nominal); n chains of p parameters
     X_cam    measured board positions (N, 3), camera frame, m
-    q        measured joint values (N, 3) of all joints x, y, z, or (N, c) in the order of
-             `chains` (c < 3)
-    scaling  extremal scaling s (c, 6) in the order of `chains`, as extremal_scaling(model,
-             X, chains) returns it (or (3, 6) by chain when c < 3); None -> the cached
+    q        measured joint values (N, n) of all joints, or (N, c) in the order of `chains`
+             (c < n)
+    chains   chain indices; None -> all
+    scaling  extremal scaling s (c, p) in the order of `chains`, as extremal_scaling(model,
+             X, chains) returns it (or (n, p) by chain when c < n); None -> the cached
              default over configuration 1's cube grid (`default_scaling`)
-    x0       start parameters, (3, 6) like model.params or (c, 6) in chains order, SI;
+    x0       start parameters, (n, p) like model.params or (c, p) in chains order, SI;
              None -> model.params
     tol      stop when the step satisfies ||h|| <= tol (||eta|| + tol), eta = s xi
     raise_on_failure  raise IdentificationError if a chain does not converge (else report it
              in chain_converged / messages)
 
     The inputs are not modified. Raises InvalidInputError (NaN/inf, shapes),
-    DegeneratePoseSetError (N < 6 or rank-deficient scaled Jacobian at the start point),
-    InfeasiblePoseError (a pose with no real root of eq. 17), IdentificationError.
+    DegeneratePoseSetError (N < p or rank-deficient scaled Jacobian at the start point,
+    rank.py), InfeasiblePoseError (a pose with no inverse-model solution), IdentificationError.
     """
-    chains = _chain_tuple(chains)
+    n_ch, p = np.shape(model.params)
+    chains = check_chains(model, range(n_ch) if chains is None else chains)
     X = require_finite("measured poses X_cam", X_cam)
     if X.ndim != 2 or X.shape[1] != 3:
         raise InvalidInputError(f"X_cam has shape {X.shape}; give (N, 3) positions in metres")
     N = X.shape[0]
-    qc = _joint_columns(require_finite("measured joint values q", q), chains, N)
-    _check_count(N)
+    qc = _joint_columns(require_finite("measured joint values q", q), chains, N, n_ch)
+    _check_count(N, p)
     if scaling is None:
         s = default_scaling(model)[list(chains)]
     else:
-        s = _per_chain("scaling", require_finite("scaling", scaling), chains, by_chain=False)
+        s = _per_chain("scaling", require_finite("scaling", scaling), chains, False, (n_ch, p))
     _check_scaling(s)
     xi0 = _per_chain("x0", model.params if x0 is None else require_finite("x0", x0), chains,
-                     by_chain=True)
+                     True, (n_ch, p))
 
     c = len(chains)
     params = np.array(model.params, float, copy=True)
     initial = params.copy()
     initial[list(chains)] = xi0
-    cov = np.full((c, 6, 6), np.nan)
-    std = np.full((c, 6), np.nan)
+    cov = np.full((c, p, p), np.nan)
+    std = np.full((c, p), np.nan)
     sigma2 = np.full(c, np.nan)
     res = np.zeros((N, c))
     rms = np.zeros(c)
@@ -505,12 +534,17 @@ def identify(model, X_cam, q, chains=(0, 1, 2), scaling=None, x0=None, max_iter=
     conv = np.zeros(c, dtype=bool)
     cond = np.zeros(c)
     msgs = []
+    problems = []
     for k, j in enumerate(chains):
+        ch = _Chain(model, j)
         eta0 = (xi0[k] * s[k])[None, :]
         sk, Xk, qk = s[k][None, :], X[None], qc[None, :, k]
-        start = _check_start(eta0, sk, Xk, qk, lambda b, j=j: f"chain {CHAINS[j]}")
-        eta, reason, it = _lm_core(eta0, sk, Xk, qk, max_iter, tol, gtol, start)
-        r, J, chi2 = _evaluate(eta, sk, Xk, qk)               # eq. 1-2 at the solution
+        start = _check_start(ch, eta0, sk, Xk, qk, lambda b, ch=ch: f"chain {ch.name}")
+        problems.append((ch, eta0, sk, Xk, qk, start))
+    _check_joint_rank(model, chains, xi0, s, X)
+    for k, (j, (ch, eta0, sk, Xk, qk, start)) in enumerate(zip(chains, problems)):
+        eta, reason, it = _lm_core(ch, eta0, sk, Xk, qk, max_iter, tol, gtol, start)
+        r, J, chi2 = _evaluate(ch, eta, sk, Xk, qk)           # eq. 1-2 at the solution
         xi = eta[0] / s[k]
         params[j] = xi
         res[:, k] = r[0]
@@ -519,7 +553,7 @@ def identify(model, X_cam, q, chains=(0, 1, 2), scaling=None, x0=None, max_iter=
         conv[k] = reason[0] > 0
         U, sv, Vt = np.linalg.svd(J[0], full_matrices=False)
         cond[k] = sv[0] / sv[-1]
-        dof = N - N_CHAIN_PARAMS
+        dof = N - p
         msg = _REASONS[int(reason[0])]
         if dof > 0:
             sigma2[k] = chi2[0] / dof                           # sigma^2 = eps^T eps / (m - p)
@@ -527,27 +561,33 @@ def identify(model, X_cam, q, chains=(0, 1, 2), scaling=None, x0=None, max_iter=
             cov[k] = cov_eta / np.outer(s[k], s[k])              # back to SI: J_xi = J diag(s)
             std[k] = np.sqrt(np.diag(cov[k]))
         else:
-            msg += ("; N == 6 poses fit exactly, so sigma^2 and the covariance are undefined "
-                    "(NaN): measure at least 7 poses")
+            msg += (f"; N == {p} poses fit exactly, so sigma^2 and the covariance are undefined "
+                    f"(NaN): measure at least {p + 1} poses")
         msgs.append(msg)
         if raise_on_failure and not conv[k]:
-            raise IdentificationError(f"chain {CHAINS[j]}: {msg} (after {it[0]} iterations)")
+            raise IdentificationError(f"chain {ch.name}: {msg} (after {it[0]} iterations)")
     return IdentificationResult(params, chains, initial, s, cov, std, sigma2, res, rms, iters,
-                                conv, tuple(msgs), cond, n_poses=N)
+                                conv, tuple(msgs), cond, n_poses=N,
+                                chain_names=tuple(model.chain_names),
+                                param_names=tuple(model.param_names))
 
 
-def identify_batch(xi0, X_cam, q, scaling, chain=0, max_iter=200, tol=TOL, gtol=GTOL,
-                   raise_on_failure=False):
+def identify_batch(model, X_cam, q, scaling, chain=0, xi0=None, max_iter=200, tol=TOL,
+                   gtol=GTOL, raise_on_failure=False):
     """B independent identifications of one chain at once (Monte Carlo of paper sec. 4).
 
-    xi0      start parameters (6,) shared or (B, 6), SI
+    model    the mechanism (its chain `chain`'s inverse model; model.params[chain] is the
+             default start point)
     X_cam    measured poses (B, N, 3) (or (N, 3) shared), camera frame, m
     q        measured joint values of this chain (B, N), m
-    scaling  extremal scaling (6,) of this chain (or (B, 6))
-    chain    chain index (0 x, 1 y, 2 z): for messages only, xi0 carries the geometry
-    Returns BatchIdentificationResult(params (B, 6), converged (B,), iterations (B,)).
+    scaling  extremal scaling (p,) of this chain (or (B, p))
+    chain    chain index
+    xi0      start parameters (p,) shared or (B, p), SI; None -> model.params[chain]
+    Returns BatchIdentificationResult(params (B, p), converged (B,), iterations (B,)).
     Same algorithm and stopping rule as `identify`, so both give the same parameters.
     """
+    chain = check_chains(model, chain)[0]
+    p = model.n_params
     q = require_finite("measured joint values q", q)
     if q.ndim != 2:
         raise InvalidInputError(f"q has shape {q.shape}; give (B, N) joint values of one chain")
@@ -555,26 +595,26 @@ def identify_batch(xi0, X_cam, q, scaling, chain=0, max_iter=200, tol=TOL, gtol=
     X = require_finite("measured poses X_cam", X_cam)
     if X.shape[-1:] != (3,) or X.ndim not in (2, 3):
         raise InvalidInputError(f"X_cam has shape {X.shape}; give (B, N, 3) or (N, 3)")
-    xi = require_finite("xi0", xi0)
+    xi = require_finite("xi0", model.params[chain] if xi0 is None else xi0)
     s = require_finite("scaling", scaling)
     try:
         X = np.broadcast_to(X, (B, N, 3))
-        xi = np.broadcast_to(xi, (B, N_CHAIN_PARAMS))
-        s = np.broadcast_to(s, (B, N_CHAIN_PARAMS))
+        xi = np.broadcast_to(xi, (B, p))
+        s = np.broadcast_to(s, (B, p))
     except ValueError as exc:
         raise InvalidInputError(
             f"shapes do not match: q {q.shape} (B, N), X_cam {np.shape(X_cam)} (B, N, 3), "
-            f"xi0 {np.shape(xi0)} (6,) or (B, 6), scaling {np.shape(scaling)} (6,)") from exc
-    _check_count(N)
+            f"xi0 {np.shape(xi0)} ({p},) or (B, {p}), scaling {np.shape(scaling)} ({p},)") from exc
+    _check_count(N, p)
     _check_scaling(s)
-    name = CHAINS[int(chain)] if 0 <= int(chain) <= 2 else str(chain)
+    ch = _Chain(model, chain)
     eta0 = xi * s
-    start = _check_start(eta0, s, X, q, lambda b: f"chain {name}, sample {b}")
-    eta, reason, iters = _lm_core(eta0, s, X, q, max_iter, tol, gtol, start)
+    start = _check_start(ch, eta0, s, X, q, lambda b: f"chain {ch.name}, sample {b}")
+    eta, reason, iters = _lm_core(ch, eta0, s, X, q, max_iter, tol, gtol, start)
     conv = reason > 0
     if raise_on_failure and not np.all(conv):
         b = int(np.argmin(conv))
         raise IdentificationError(
-            f"chain {name}: {np.count_nonzero(~conv)} of {B} identifications did not converge; "
-            f"first is sample {b}: {_REASONS[int(reason[b])]}")
+            f"chain {ch.name}: {np.count_nonzero(~conv)} of {B} identifications did not "
+            f"converge; first is sample {b}: {_REASONS[int(reason[b])]}")
     return BatchIdentificationResult(eta / s, conv, iters)

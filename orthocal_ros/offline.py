@@ -1,8 +1,9 @@
 """`orthocal identify --bag BAG`: re-identify a recorded run offline, with no ROS graph.
 
 The samples are rebuilt from the recorded messages by the calibrator's own code
-(session.try_extract on the bag's target / joint_states / board_pose streams, with the run
-settings and skipped poses read from the last calibration_status message), then identified
+(session.extract_samples, i.e. session.try_extract, on the bag's target / joint_states /
+board_pose streams, with the run settings and skipped poses read from the last
+calibration_status message), then identified
 and written with results.build_result. Same messages, same code: the parameters equal the live
 run's to the last bit (the tests check 1e-9).
 
@@ -16,7 +17,7 @@ import numpy as np
 from .errors import BagError, OrthocalError
 from .configurations import commanded_joints
 from .results import build_result, identify_samples, load_result, parameters_array, write_result
-from .session import RunSettings, SampleStore, Stream, try_extract
+from .session import RunSettings, SampleStore, Stream, extract_samples
 
 STATUS = "calibration_status"
 
@@ -64,16 +65,8 @@ def samples_from_bag(bag_path):
     """(SampleStore, settings, planned, skipped, last status, run name) rebuilt from the bag."""
     settings, planned, targets, joints, boards, skipped, last, name = read_run(bag_path)
     store = SampleStore()
-    for t_ns, k, P in sorted(targets, key=lambda x: x[0]):
-        if k in skipped:
-            continue
-        try:
-            q_cmd = commanded_joints(settings.configuration, P)
-        except OrthocalError:
-            continue
-        s = try_extract(k, t_ns, P, q_cmd, joints, boards, settings)
-        if s is None:
-            break                          # the run was cut short here
+    for s in extract_samples(targets, joints, boards, settings,
+                             lambda P: commanded_joints(settings.configuration, P), skipped):
         store.add(s)
     return store, settings, planned, skipped, last, name
 

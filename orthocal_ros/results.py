@@ -38,7 +38,7 @@ def identify_samples(store, settings):
 def criterion_values(settings, X_base):
     cfg, s = context(settings.configuration, settings.chains)
     X_base = np.asarray(X_base, float).reshape(-1, 3)
-    if len(X_base) < 6:
+    if len(X_base) < cfg.model.n_params:
         return {}
     data = pose_data(cfg.model, X_base, cfg.camera_noise, cfg.encoder_noise,
                      settings.chains, scaling=s)
@@ -67,10 +67,10 @@ def build_result(ident, store, settings, planned_base, name="", state="done", re
 
 
 def parameters_array(result):
-    """(3, 6) parameters of a result dict (schema above), in model.params order."""
-    from .model.kinematics import CHAIN_PARAMS
-    from .model.orthoglide import CHAINS
-    return np.array([[result["parameters"][c][p] for p in CHAIN_PARAMS] for c in CHAINS])
+    """(n_chains, p) parameters of a result dict (schema above), in model.params order: chains
+    as listed in `parameters`, parameters in identification.parameter_order."""
+    order = result["identification"]["parameter_order"]
+    return np.array([[vals[p] for p in order] for vals in result["parameters"].values()])
 
 
 def write_result(path, result):
@@ -86,14 +86,13 @@ def load_result(path):
 
 def status_values(ident):
     """The `calibration` DiagnosticStatus values: parameters, std devs, RMS (floats via repr)."""
-    from .model.kinematics import CHAIN_PARAMS
-    from .model.orthoglide import CHAINS
     v = {}
     for k, j in enumerate(ident.chains):
-        for i, p in enumerate(CHAIN_PARAMS):
-            v[f"{CHAINS[j]}.{p}"] = float(ident.params[j, i])
-            v[f"{CHAINS[j]}.{p}.std"] = float(ident.std[k, i])
-        v[f"{CHAINS[j]}.rms_m"] = float(ident.rms[k])
+        c = ident.chain_names[j]
+        for i, p in enumerate(ident.param_names):
+            v[f"{c}.{p}"] = float(ident.params[j, i])
+            v[f"{c}.{p}.std"] = float(ident.std[k, i])
+        v[f"{c}.rms_m"] = float(ident.rms[k])
     v["residual_rms_m"] = float(np.sqrt(np.mean(np.asarray(ident.residuals) ** 2)))
     v["n_poses"] = int(ident.n_poses)
     v["converged"] = bool(ident.converged)

@@ -16,8 +16,10 @@ import numpy as np
 from .errors import DegenerateParameterizationError
 
 
-def extremal_scaling(model, X_cam, chains=(0, 1, 2)):
-    """s (len(chains), 6): per-parameter maximum |dq/dxi| over the poses X_cam (M, 3)."""
+def extremal_scaling(model, X_cam, chains=None):
+    """s (len(chains), p): per-parameter maximum |dq/dxi| over the poses X_cam (M, 3);
+    chains None -> all of the mechanism's."""
+    chains = tuple(range(len(model.chain_names))) if chains is None else chains
     _, dq_dxi, _ = model.jacobians(np.asarray(X_cam, float), chains)
     s = np.nanmax(np.abs(dq_dxi), axis=0)
     if np.any(~(s > 0)):

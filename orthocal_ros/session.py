@@ -29,13 +29,25 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
-from .errors import InvalidInputError
+from .errors import InvalidInputError, OrthocalError
+from .rank import deficient_chains, scaled_rows
 
 NS = 1_000_000_000
-PARAMS_PER_CHAIN = 6
-# Online estimates need one redundant equation per chain (residual dof >= 1, so a residual
-# variance and thus a covariance exist) and a full-rank scaled Jacobian: N >= 7 and rank 6.
-MIN_SAMPLES_ONLINE = PARAMS_PER_CHAIN + 1
+
+
+def min_samples_online(n_params):
+    """Online estimates need one redundant equation per chain (residual dof >= 1, so a residual
+    variance and thus a covariance exist) besides the n_params of a chain."""
+    return int(n_params) + 1
+
+
+def _product_min_samples():
+    from .configurations import MECHANISM
+    return min_samples_online(MECHANISM.n_params)
+
+
+# For the product's mechanism (configurations.MECHANISM, the Orthoglide: 6 + 1 = 7).
+MIN_SAMPLES_ONLINE = _product_min_samples()
 
 
 @dataclass
@@ -265,37 +277,49 @@ class SampleStore:
         return [s.as_dict() for s in self.samples]
 
 
-def identifiability(model, X_cam, chains, scaling=None, rtol=1e-10):
-    """None if the poses X_cam can identify every chain's 6 parameters, else the reason.
+def identifiability(model, X_cam, chains, scaling=None):
+    """None if the poses X_cam can identify every chain's parameters, else the reason.
 
-    Rule: N >= MIN_SAMPLES_ONLINE (6 parameters per chain + 1 residual dof) and, per chain,
-    a scaled Jacobian dq/dxi diag(1/s) of full rank 6 (eigenvalue floor rtol * largest).
+    Rule: N >= min_samples_online(p) (p parameters per chain + 1 residual dof) and, per chain,
+    a scaled Jacobian -dq/dxi diag(1/s) of full rank p by rank.py's rule (the planner's and the
+    identifier's). scaling None: unscaled (s = 1).
     """
     X_cam = np.asarray(X_cam, float).reshape(-1, 3)
-    if len(X_cam) < MIN_SAMPLES_ONLINE:
-        return f"{len(X_cam)} samples; identification needs at least {MIN_SAMPLES_ONLINE}"
-    _, J, _ = model.jacobians(X_cam, chains)                     # (N, c, 6)
-    if scaling is not None:
-        J = J / np.asarray(scaling, float).reshape(len(chains), 6)
-    if not np.all(np.isfinite(J)):
+    need = min_samples_online(model.n_params)
+    if len(X_cam) < need:
+        return f"{len(X_cam)} samples; identification needs at least {need}"
+    _, J, _ = model.jacobians(X_cam, chains)                     # (N, c, p)
+    s = 1.0 if scaling is None else np.asarray(scaling, float).reshape(len(chains), -1)
+    rows = scaled_rows(J, s)
+    if not np.all(np.isfinite(rows)):
         return "a sample is at a singular or unreachable pose of the a-priori model"
-    lam = np.linalg.eigvalsh(np.einsum("nci,ncj->cij", J, J))
-    bad = lam[:, 0] <= rtol * lam[:, -1]
-    if np.any(bad):
-        return f"the samples are rank deficient for chain(s) {np.flatnonzero(bad).tolist()}"
+    bad = deficient_chains(rows)
+    if bad:
+        names = [model.chain_names[chains[k]] for k in bad]
+        return (f"the samples are rank deficient for chain(s) {', '.join(names)}; "
+                "add samples at other poses")
     return None
 
 
-def extract_samples(targets, joints, boards, settings, q_cmd_of):
+def extract_samples(targets, joints, boards, settings, q_cmd_of, skipped=()):
     """Offline: every sample the recorded streams decide, in target order.
 
     targets: list of (t_ns, index, target_base (3,)); joints, boards: `Stream`s;
     q_cmd_of: function target_base -> commanded joints (the nominal inverse model).
+    Poses in `skipped` (the run skipped them) and poses with no commanded joints (q_cmd_of
+    raises OrthocalError: the controller, and so the live run, refused them) give no sample.
     Stops at the first pose the streams do not decide (a run cut short).
     """
+    skipped = {int(i) for i in skipped}
     out = []
     for t_ns, index, P in sorted(targets, key=lambda x: x[0]):
-        s = try_extract(index, t_ns, P, q_cmd_of(P), joints, boards, settings)
+        if index in skipped:
+            continue
+        try:
+            q_cmd = q_cmd_of(P)
+        except OrthocalError:
+            continue
+        s = try_extract(index, t_ns, P, q_cmd, joints, boards, settings)
         if s is None:
             break
         out.append(s)

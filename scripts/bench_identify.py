@@ -69,7 +69,8 @@ def simulate(n_sims=1000, seed=7, indices=None, perturbation=(1e-3, np.radians(0
     q_true, _ = chain_inverse_unchecked(xi_true, X_true)
     X_meas = cfg.camera_noise.sample(np.broadcast_to(X_true, (n_sims,) + X_true.shape), rng)
     q_meas = cfg.encoder_noise.sample(np.broadcast_to(q_true, (n_sims, len(indices))), rng)
-    return dict(xi_nom=xi_nom, xi_true=xi_true, s=s, X=X_meas, q=q_meas, indices=indices,
+    return dict(model=model, xi_nom=xi_nom, xi_true=xi_true, s=s, X=X_meas, q=q_meas,
+                indices=indices,
                 X_base=cfg.candidates_base[indices])
 
 
@@ -122,7 +123,7 @@ def run(report=print, n_sims=1000, seed=7, indices=None, repeat=3):
     """
     prob = simulate(n_sims, seed, indices)
     B = n_sims
-    args = (prob["xi_nom"], prob["X"], prob["q"], prob["s"], CHAIN)
+    args = (prob["model"], prob["X"], prob["q"], prob["s"], CHAIN, prob["xi_nom"])
     identify_batch(*args)                               # warm-up (imports, caches)
     t_batch = t_sp = np.inf
     ratios = []

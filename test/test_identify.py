@@ -150,7 +150,7 @@ def test_batch_equals_single_identifications(nominal, truth, s, grid_cam):
     B, j = 25, 2
     X = cfg.camera_noise.sample(np.broadcast_to(X_true, (B, 7, 3)), rng)
     q = cfg.encoder_noise.sample(np.broadcast_to(truth.inverse(X_true), (B, 7, 3)), rng)
-    out = identify_batch(nominal.params[j], X, q[..., j], s[j], j)
+    out = identify_batch(nominal, X, q[..., j], s[j], j)
     params, converged, iterations = out                        # unpacks like a tuple
     assert params.shape == (B, 6) and converged.all()
     for b in range(B):
@@ -163,7 +163,7 @@ def test_batch_accepts_shared_poses_and_per_sample_starts(nominal, truth, s, gri
     X = pose_subset(grid_cam, 9, seed=2)
     q = np.repeat(truth.inverse(X)[None, :, 1], 4, axis=0)
     xi0 = nominal.params[1] + np.random.default_rng(0).normal(0, 1e-4, (4, 6))
-    out = identify_batch(xi0, X, q, s[1], 1)
+    out = identify_batch(nominal, X, q, s[1], 1, xi0=xi0)
     assert np.max(np.abs((out.params - truth.params[1]) * s[1])) < 1e-9
 
 
@@ -215,7 +215,7 @@ def test_inputs_are_not_modified(nominal, truth, grid_cam):
     for a in (X, q):
         a.setflags(write=False)                                # any write would raise
     identify(nominal, X, q)
-    identify_batch(nominal.params[0], X[None], q[None, :, 0], default_scaling(nominal)[0], 0)
+    identify_batch(nominal, X[None], q[None, :, 0], default_scaling(nominal)[0], 0)
     np.testing.assert_array_equal(X, X_before)
     np.testing.assert_array_equal(q, q_before)
     np.testing.assert_array_equal(nominal.params, params_before)
@@ -227,7 +227,7 @@ def test_too_few_poses(nominal, truth, s, grid_cam):
     with pytest.raises(DegeneratePoseSetError, match="at least 6"):
         identify(nominal, X, truth.inverse(X))
     with pytest.raises(DegeneratePoseSetError, match="at least 6"):
-        identify_batch(nominal.params[0], X[None], truth.inverse(X)[None, :, 0], s[0], 0)
+        identify_batch(nominal, X[None], truth.inverse(X)[None, :, 0], s[0], 0)
 
 
 @pytest.mark.parametrize("kind", ["repeated", "line"])
@@ -251,8 +251,8 @@ def test_non_finite_input(nominal, truth, s, grid_cam, what):
     with pytest.raises(InvalidInputError, match="non-finite"):
         identify(nominal, **args)
     with pytest.raises(InvalidInputError, match="non-finite"):
-        identify_batch(args["x0"][0], args["X_cam"][None], args["q"][None, :, 0],
-                       args["scaling"][0], 0)
+        identify_batch(nominal, args["X_cam"][None], args["q"][None, :, 0],
+                       args["scaling"][0], 0, xi0=args["x0"][0])
 
 
 def test_bad_shapes_and_scaling(nominal, truth, s, grid_cam):
@@ -278,7 +278,7 @@ def test_unreachable_pose_is_named(nominal, truth, s, grid_cam):
     Xb[:, 4] = X[0]
     Xb[3, 6] = X[4]
     with pytest.raises(InfeasiblePoseError, match="sample 3: pose index 6"):
-        identify_batch(nominal.params[0], Xb, np.repeat(q[None, :, 0], 5, axis=0), s[0], 0)
+        identify_batch(nominal, Xb, np.repeat(q[None, :, 0], 5, axis=0), s[0], 0)
 
 
 def test_non_convergence(nominal, truth, s, grid_cam):
@@ -288,8 +288,8 @@ def test_non_convergence(nominal, truth, s, grid_cam):
         identify(nominal, X, q, max_iter=1)
     res = identify(nominal, X, q, max_iter=1, raise_on_failure=False)
     assert not res.converged and not res.chain_converged.any() and "max_iter" in res.message
-    out = identify_batch(nominal.params[0], X[None], q[None, :, 0], s[0], 0, max_iter=1)
+    out = identify_batch(nominal, X[None], q[None, :, 0], s[0], 0, max_iter=1)
     assert not out.converged.any() and out.iterations[0] == 1
     with pytest.raises(IdentificationError, match="did not converge"):
-        identify_batch(nominal.params[0], X[None], q[None, :, 0], s[0], 0, max_iter=1,
+        identify_batch(nominal, X[None], q[None, :, 0], s[0], 0, max_iter=1,
                        raise_on_failure=True)

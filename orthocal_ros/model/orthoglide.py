@@ -22,8 +22,9 @@ import numpy as np
 
 from ..errors import (DegenerateParameterizationError, InfeasiblePoseError, InvalidInputError,
                       require_finite)
-from .kinematics import (CHAIN_PARAMS, angles_from_direction, chain_inverse_unchecked,
-                         chain_jacobians)
+from .kinematics import (CHAIN_PARAMS, N_CHAIN_PARAMS, angles_from_direction,
+                         chain_inverse_unchecked, chain_jacobians)
+from .mechanism import newton_direct
 
 CHAINS = ("x_axis", "y_axis", "z_axis")
 LEG_LENGTH = 0.31025                                   # m, the IRCCyN prototype
@@ -65,11 +66,22 @@ def check_parameterization(params):
 
 @dataclass
 class Orthoglide:
-    """An Orthoglide: 3x6 chain parameters (camera frame, SI) plus the base->camera transform."""
+    """An Orthoglide: 3x6 chain parameters (camera frame, SI) plus the base->camera transform.
+
+    The first implementation of model.mechanism.Mechanism. `nominal()` is the IRCCyN prototype;
+    `from_geometry()` builds another nominal geometry of the same family from data.
+    """
 
     params: np.ndarray
     camera_centre: np.ndarray = field(default_factory=lambda: CAMERA_CENTRE_BASE.copy())
     R_bc: np.ndarray = field(default_factory=camera_rotation)
+    home_base: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    workspace_box: tuple = (CUBE_LOW, CUBE_HIGH)
+    reach: float = LEG_LENGTH
+
+    chain_names = CHAINS
+    param_names = CHAIN_PARAMS
+    n_params = N_CHAIN_PARAMS
 
     def __post_init__(self):
         self.params = require_finite("kinematic parameters", self.params).reshape(3, 6).copy()
@@ -79,18 +91,55 @@ class Orthoglide:
     def nominal(cls, leg_length=LEG_LENGTH, camera_centre=CAMERA_CENTRE_BASE,
                 look_at=WORKSPACE_CENTRE_BASE):
         """The a-priori model of the prototype, in the camera frame."""
-        R_bc = camera_rotation(camera_centre, look_at)
+        return cls.from_geometry({"leg_length": leg_length, "camera_centre": camera_centre,
+                                  "look_at": look_at})
+
+    @classmethod
+    def from_geometry(cls, geometry):
+        """A nominal Orthoglide from data (a dict, e.g. loaded from YAML), base frame, SI.
+
+        Keys (all optional; the prototype's values by default):
+          leg_length            L, one for all chains or one per chain            [m]
+          actuator_directions   (3, 3) rows: the direction chain j's carriage travels for
+                                growing q (the prototype: the base axes)
+          carriage_points       (3, 3) rows: chain j's carriage at q = 0 (the prototype:
+                                L e_j, so that q = 0 at the isotropic point)            [m]
+          camera_centre, look_at  the camera's centre and the point its axis goes through [m]
+          home                  where the robot is homed (the prototype: the origin)     [m]
+          workspace_box         (low, high): the box the robot is used in              [m]
+        With eq. 17's A = MB' - q u, MB'_j is the carriage point and u_j = -direction_j, both
+        in the camera frame (q = 0 carriage offsets are absorbed in MB', sec. 4.1).
+        """
+        g = dict(geometry)
+        unknown = set(g) - {"leg_length", "actuator_directions", "carriage_points",
+                            "camera_centre", "look_at", "home", "workspace_box"}
+        if unknown:
+            raise InvalidInputError(f"unknown Orthoglide geometry keys {sorted(unknown)}")
+        L = np.broadcast_to(np.asarray(g.get("leg_length", LEG_LENGTH), float), (3,))
+        e = require_finite("actuator_directions", g.get("actuator_directions", np.eye(3)))
+        if e.shape != (3, 3) or np.any(np.linalg.norm(e, axis=1) == 0):
+            raise InvalidInputError("actuator_directions must be three non-zero 3D vectors")
+        e = e / np.linalg.norm(e, axis=1, keepdims=True)
+        A0 = require_finite("carriage_points", g.get("carriage_points", L[:, None] * e))
+        centre = require_finite("camera_centre", g.get("camera_centre", CAMERA_CENTRE_BASE))
+        box = tuple(float(v) for v in g.get("workspace_box", (CUBE_LOW, CUBE_HIGH)))
+        look = g.get("look_at", np.full(3, 0.5 * (box[0] + box[1])))
+        home = require_finite("home", g.get("home", np.zeros(3)))
+        if A0.shape != (3, 3) or centre.shape != (3,) or home.shape != (3,) or len(box) != 2:
+            raise InvalidInputError("carriage_points must be (3, 3), camera_centre and home 3D "
+                                    "points, workspace_box (low, high)")
+        R_bc = camera_rotation(centre, look)
         params = np.zeros((3, 6))
         for j in range(3):
-            e = np.eye(3)[j]
-            P_cam = R_bc.T @ (leg_length * e - camera_centre)
-            u_cam = R_bc.T @ (-e)
-            psi, theta = angles_from_direction(u_cam)
-            params[j] = [leg_length, *P_cam, psi, theta]
-        return cls(params, np.asarray(camera_centre, float).copy(), R_bc)
+            P_cam = R_bc.T @ (A0[j] - centre)
+            psi, theta = angles_from_direction(R_bc.T @ (-e[j]))
+            params[j] = [L[j], *P_cam, psi, theta]
+        reach = float(np.max(L + np.linalg.norm(A0 - home, axis=1)) / 2)
+        return cls(params, centre.copy(), R_bc, home.copy(), box, reach)
 
     def with_params(self, params):
-        return Orthoglide(np.asarray(params, float), self.camera_centre.copy(), self.R_bc.copy())
+        return Orthoglide(np.asarray(params, float), self.camera_centre.copy(), self.R_bc.copy(),
+                          self.home_base.copy(), self.workspace_box, self.reach)
 
     # frames -------------------------------------------------------------------------------
     def base_to_camera(self, X_base):
@@ -100,8 +149,19 @@ class Orthoglide:
         return np.asarray(X_cam, float) @ self.R_bc.T + self.camera_centre
 
     # inverse model -----------------------------------------------------------------------
+    def chain_jacobians(self, chain, xi, X_cam):
+        """q, dq/dxi, dq/dX of eq. 17 for parameter sets xi (..., 6): every chain has the same
+        form, so `chain` only says which one is meant."""
+        return chain_jacobians(xi, X_cam)
+
+    def rounding_scale(self, chain, xi):
+        """|L| + |MB'|: with |X| and |q|, what q_c = R + sqrt(R^2 - S) is rounded relative to."""
+        xi = np.asarray(xi, float)
+        return np.abs(xi[..., 0]) + np.linalg.norm(xi[..., 1:4], axis=-1)
+
     def inverse(self, X_cam, chains=(0, 1, 2)):
         """q_c(X, xi) for the chosen chains, (..., len(chains)); raises on unreachable poses."""
+        chains = (0, 1, 2) if chains is None else chains
         X_cam = require_finite("pose", X_cam)
         q, disc = chain_inverse_unchecked(self.params[list(chains)], X_cam[..., None, :])
         if np.any(~(disc >= 0.0)):
@@ -113,6 +173,7 @@ class Orthoglide:
 
     def jacobians(self, X_cam, chains=(0, 1, 2)):
         """q (..., c), dq/dxi (..., c, 6) and dq/dX (..., c, 3) for chains c."""
+        chains = (0, 1, 2) if chains is None else chains
         return chain_jacobians(self.params[list(chains)], np.asarray(X_cam, float)[..., None, :])
 
     def leg_cosines(self, X_cam):
@@ -122,36 +183,16 @@ class Orthoglide:
 
     # direct model ------------------------------------------------------------------------
     def direct(self, q, X0_cam=None, tol=1e-12, max_iter=50):
-        """Numerical direct model X(q), camera frame, by Newton on q_c(X) = q (batched).
+        """Numerical direct model X(q), camera frame (mechanism.newton_direct).
 
         Starts from the nominal-geometry guess X_base = q (exact at the isotropic point) unless
-        X0_cam is given. Raises InfeasiblePoseError if it does not converge (q outside the
-        reachable joint space or at a parallel singularity).
+        X0_cam is given. Raises InfeasiblePoseError if it does not converge.
         """
-        q = require_finite("joint values", q)
-        X = self.base_to_camera(q) if X0_cam is None else np.array(X0_cam, float)
-        X = np.broadcast_to(X, q.shape).copy()
-        for _ in range(max_iter):
-            qc, _, J = chain_jacobians(self.params, X[..., None, :])
-            r = qc - q
-            with np.errstate(invalid="ignore"):
-                ok = np.isfinite(r).all(-1) & (np.abs(np.linalg.det(J)) > 1e-12)
-            if not np.all(ok):
-                break
-            X -= np.linalg.solve(J, r[..., None])[..., 0]
-            if np.all(np.abs(r) < tol):
-                break
-        qc, _ = chain_inverse_unchecked(self.params, X[..., None, :])
-        err = np.where(np.isfinite(qc), np.abs(qc - q), np.inf)
-        if not np.all(err < 1e-9):
-            raise InfeasiblePoseError(
-                f"direct model did not converge (max joint mismatch {err.max():.3g} m): the "
-                "joint values are outside the reachable joint space or near a parallel singularity")
-        return X
+        return newton_direct(self, q, X0_cam, tol, max_iter)
 
 
 def cube_grid(n_per_axis, low=CUBE_LOW, high=CUBE_HIGH):
-    """Equally spaced n^3 grid of the prototype cube, base frame, (n^3, 3)."""
+    """Equally spaced n^3 grid of the cube [low, high]^3 (the prototype's), base frame, (n^3, 3)."""
     if n_per_axis < 2:
         raise InvalidInputError("a workspace grid needs at least 2 points per axis")
     g = np.linspace(low, high, n_per_axis)
@@ -159,10 +200,10 @@ def cube_grid(n_per_axis, low=CUBE_LOW, high=CUBE_HIGH):
 
 
 def singularity_bounded_grid(model, n_per_axis, min_leg_cosine, min_direct_transmission=0.0,
-                             extent=LEG_LENGTH):
+                             extent=None):
     """Grid of the workspace bounded only by singularities (configuration 2), base frame.
 
-    Keeps the points of an n^3 grid of [-extent, extent]^3 at which every chain's leg/actuator
+    Keeps the points of an n^3 grid of [-extent, extent]^3 (extent: model.reach) at which every chain's leg/actuator
     cosine is at least `min_leg_cosine` (the margin to the serial singularities) and the
     smallest singular value of dq/dX is at least `min_direct_transmission` (the margin to the
     parallel singularities), evaluated on `model` (the a-priori model: the planner knows
@@ -171,6 +212,7 @@ def singularity_bounded_grid(model, n_per_axis, min_leg_cosine, min_direct_trans
     """
     from scipy import ndimage
 
+    extent = model.reach if extent is None else extent
     g = np.linspace(-extent, extent, n_per_axis)
     pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
     X = model.base_to_camera(pts)
@@ -182,7 +224,9 @@ def singularity_bounded_grid(model, n_per_axis, min_leg_cosine, min_direct_trans
         sub[keep] = np.linalg.svd(J, compute_uv=False)[:, -1] >= min_direct_transmission
         keep = sub
     labels, _ = ndimage.label(keep.reshape((n_per_axis,) * 3))
-    home = np.unravel_index(np.argmin(np.linalg.norm(pts, axis=1)), labels.shape)
+    home = np.unravel_index(np.argmin(np.linalg.norm(pts - model.home_base, axis=1)),
+                            labels.shape)
     if labels[home] == 0:
-        raise InvalidInputError("the isotropic point itself violates the singularity margins")
+        raise InvalidInputError("the home point (the isotropic point) itself violates the "
+                                "singularity margins; lower the margins")
     return pts[(labels == labels[home]).reshape(-1)]

@@ -28,7 +28,7 @@ def simulate(true_model, X_base, chains, camera_noise, encoder_noise, n_sim, rng
 def scaled_errors(nominal, true_model, X_meas, q_meas, chain, scaling):
     """Per-simulation ||s * (xi_identified - xi_true)|| of one chain (batched LM, eq. 2), and
     the mask of the simulations that converged to a finite result."""
-    params, converged = identify_batch(nominal.params[chain], X_meas, q_meas, scaling, chain)[:2]
+    params, converged = identify_batch(nominal, X_meas, q_meas, scaling, chain)[:2]
     err = np.linalg.norm((params - true_model.params[chain]) * scaling, axis=-1)
     return err, converged & np.isfinite(err)
 

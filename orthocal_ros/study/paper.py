@@ -113,12 +113,11 @@ def equally_spaced_pool(candidates_base, n, start=None):
 
 
 def _identify_sets(nominal, X_meas, q_meas, sets, scaling):
-    """Identify the three chains for each pose subset (rows of `sets`) of one campaign."""
+    """Identify every chain for each pose subset (rows of `sets`) of one campaign."""
     params = np.repeat(nominal.params[None], len(sets), axis=0)
     ok = np.ones(len(sets), bool)
-    for j in range(3):
-        p, conv = identify_batch(nominal.params[j], X_meas[sets], q_meas[sets][..., j],
-                                 scaling[j], j)[:2]
+    for j in range(len(nominal.chain_names)):
+        p, conv = identify_batch(nominal, X_meas[sets], q_meas[sets][..., j], scaling[j], j)[:2]
         params[:, j] = p
         ok &= conv
     return params, ok
@@ -165,7 +164,7 @@ def section5(settings, progress=True):
     c3_closest = per_chain_report(pool_data, closest, "C3")
     c3_random = np.array([[v for v in per_chain_report(pool_data, s, "C3").values()]
                           for s in random_sets]) * 1e3
-    from ..model.orthoglide import CHAINS
+    CHAINS = nominal.chain_names
     return {
         "table2_C3_mm": {CHAINS[c]: v * 1e3 for c, v in per_chain_report(data, res.indices, "C3").items()},
         "table2_C3_closest_mm": {CHAINS[c]: v * 1e3 for c, v in c3_closest.items()},

@@ -87,8 +87,7 @@ def _monte_carlo(nominal, truth, X_base, scaling, encoder_noise, n_runs, rng):
     err = np.full(n_runs, np.nan)
     conv = np.zeros(n_runs, bool)
     if good.any():
-        params, c = identify_batch(nominal.params[CHAIN], X_meas[good], q_meas[good],
-                                   scaling, CHAIN)[:2]
+        params, c = identify_batch(nominal, X_meas[good], q_meas[good], scaling, CHAIN)[:2]
         err[good] = np.linalg.norm((params - truth.params[CHAIN]) * scaling, axis=-1)
         conv[good] = c
     use = conv & np.isfinite(err)
