@@ -1,3 +1,5 @@
-"""Mechanism models: the Orthoglide chain (paper eq. 15-17), Jacobians, direct model."""
+"""Mechanism models: the Mechanism protocol (mechanism.py) and its first implementation, the
+Orthoglide (paper eq. 15-17): Jacobians, direct model."""
 from .kinematics import CHAIN_PARAMS, chain_inverse, chain_jacobians  # noqa: F401
 from .orthoglide import CHAINS, Orthoglide, cube_grid, parameter_names, singularity_bounded_grid  # noqa: F401
+from .mechanism import Mechanism, newton_direct  # noqa: F401

@@ -23,9 +23,8 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from msg_bridge import convert
-from orthocal_ros.criteria import pose_data, report
 from orthocal_ros.errors import OrthocalError
-from orthocal_ros.configurations import context, reachable_candidates
+from orthocal_ros.planning import load_camera_noise, plan  # noqa: F401  (ROS-free planning)
 from orthocal_ros.session import MIN_SAMPLES_ONLINE
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
@@ -43,12 +42,6 @@ PARAMS = {
     "noise_model_file": ("", "camera noise-model YAML (qualify_noise output) for C3; "
                              "empty: the configuration's assumed model"),
 }
-
-
-def load_camera_noise(path):
-    """The qualified noise model of a file (raises OrthocalError with the reason)."""
-    from orthocal_ros.vision.qualify import load_noise_model
-    return load_noise_model(path)
 
 
 def check_plan_params(p):
@@ -80,29 +73,6 @@ def check_plan_params(p):
         except OrthocalError as err:
             return f"noise_model_file does not load: {err}"
     return None
-
-
-def plan(p):
-    """(positions (N, 3) base, criteria report dict) for planner parameters p (ROS-free)."""
-    from orthocal_ros.design import detmax, optimize
-
-    chains = tuple(int(c) for c in p["chains"])
-    cfg, s = context(p["configuration"], chains)
-    if p["num_poses"] > len(cfg.candidates_base):
-        raise OrthocalError(f"num_poses {p['num_poses']} exceeds the {len(cfg.candidates_base)} candidates")
-    keep = reachable_candidates(cfg)
-    path = p.get("noise_model_file", "")
-    noise = load_camera_noise(path) if path else cfg.camera_noise   # eq. 14's b_X_sup
-    data = pose_data(cfg.model, cfg.candidates_base[keep], noise, cfg.encoder_noise,
-                     chains, scaling=s)
-    if p.get("polish", True):
-        res = optimize(data, int(p["num_poses"]), p["criterion"], restarts=int(p["restarts"]),
-                       seed=int(p["seed"]), rounds=int(p.get("rounds", 0)))
-    else:
-        res = detmax(data, int(p["num_poses"]), p["criterion"], restarts=int(p["restarts"]),
-                     seed=int(p["seed"]))
-    idx = np.asarray(res.indices, int)
-    return cfg.candidates_base[keep][idx], report(data, idx)
 
 
 class Planner(Node):

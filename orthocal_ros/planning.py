@@ -1,0 +1,59 @@
+"""ROS-free pose planning: candidates -> pose_data -> DETMAX (paper sec. 3.3) -> the pose set.
+
+`plan_poses` works for any mechanism (model/mechanism.py) and candidate set; `plan` is what the
+planner node serves: the same for one of the measurement configurations (configurations.py),
+with its reachable candidates, its scaling and its noise model, or a qualified camera noise
+model from a file (`load_camera_noise`) for C3's eq. 14 term.
+"""
+import numpy as np
+
+from .criteria import pose_data, report
+from .errors import InvalidInputError
+
+
+def load_camera_noise(path):
+    """The qualified noise model of a file (raises OrthocalError with the reason)."""
+    from .vision.qualify import load_noise_model
+    return load_noise_model(path)
+
+
+def plan_poses(model, candidates_base, camera_noise, encoder_noise, chains, n_poses,
+               criterion="C3", scaling=None, restarts=10, seed=0, polish=True, rounds=0):
+    """(positions (N, 3) base, candidate indices (N,), criteria report) of the best N-pose set.
+
+    polish: design.optimize (DETMAX restarts, Fedorov-exchange polish, `rounds` iterated
+    local-search rounds); else plain design.detmax. scaling None: extremal scaling over the
+    candidates (scaling.py).
+    """
+    from .design import detmax, optimize
+
+    cand = np.atleast_2d(np.asarray(candidates_base, float))
+    if int(n_poses) > len(cand):
+        raise InvalidInputError(f"num_poses {n_poses} exceeds the {len(cand)} candidates")
+    data = pose_data(model, cand, camera_noise, encoder_noise, tuple(chains), scaling=scaling)
+    if polish:
+        res = optimize(data, int(n_poses), criterion, restarts=int(restarts), seed=int(seed),
+                       rounds=int(rounds))
+    else:
+        res = detmax(data, int(n_poses), criterion, restarts=int(restarts), seed=int(seed))
+    idx = np.asarray(res.indices, int)
+    return cand[idx], idx, report(data, idx)
+
+
+def plan(p):
+    """(positions (N, 3) base, criteria report dict) for planner parameters p (node PARAMS)."""
+    from .configurations import context, reachable_candidates
+
+    chains = tuple(int(c) for c in p["chains"])
+    cfg, s = context(p["configuration"], chains)
+    if p["num_poses"] > len(cfg.candidates_base):
+        raise InvalidInputError(
+            f"num_poses {p['num_poses']} exceeds the {len(cfg.candidates_base)} candidates")
+    keep = reachable_candidates(cfg)
+    path = p.get("noise_model_file", "")
+    noise = load_camera_noise(path) if path else cfg.camera_noise   # eq. 14's b_X_sup
+    X, _, rep = plan_poses(cfg.model, cfg.candidates_base[keep], noise, cfg.encoder_noise,
+                           chains, int(p["num_poses"]), p["criterion"], scaling=s,
+                           restarts=int(p["restarts"]), seed=int(p["seed"]),
+                           polish=p.get("polish", True), rounds=int(p.get("rounds", 0)))
+    return X, rep
