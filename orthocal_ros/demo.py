@@ -19,8 +19,6 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .model.kinematics import CHAIN_PARAMS
-from .model.orthoglide import CHAINS
 from .paths import default_params_file
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -234,14 +232,15 @@ def print_report(result, truth, flat, out=sys.stdout):
     from .results import parameters_array
     P = parameters_array(result)
     from .model.orthoglide import Orthoglide
-    nom = Orthoglide.nominal().params
+    nominal = Orthoglide.nominal()
+    nom = nominal.params
     w = out.write
     w("\nidentified parameters vs the simulator's truth (camera frame; mm and deg)\n")
     w(f"{'parameter':<14}{'a priori':>12}{'identified':>12}{'truth':>12}{'error':>10}{'std':>9}"
       f"{'a-priori err':>14}\n")
-    for j, c in enumerate(CHAINS):
+    for j, c in enumerate(nominal.chain_names):
         std = result["std"].get(c, {})
-        for i, p in enumerate(CHAIN_PARAMS):
+        for i, p in enumerate(nominal.param_names):
             f = 1e3 if i < 4 else np.degrees(1.0)
             s = std.get(p, float("nan"))
             w(f"{c + '.' + p:<14}{nom[j, i] * f:12.4f}{P[j, i] * f:12.4f}{truth[j, i] * f:12.4f}"

@@ -17,7 +17,6 @@ is rejected at set time; empty: the configuration's model).
 """
 import time
 
-import numpy as np
 from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from std_srvs.srv import Trigger

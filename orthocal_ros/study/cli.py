@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..model.orthoglide import CUBE_HIGH, CUBE_LOW
 from .figures import flatness_figure, pose_sets_figure, qualification_figure
 from .paper import StudySettings, section5, table1
 from .report import write_report
@@ -53,7 +52,7 @@ def run(out_dir, settings, progress=True, vision_runs=0):
             {"C2": rec["C2"]["poses_base_mm"], "C3": rec["C3"]["poses_base_mm"]},
             cfg.model.camera_centre * 1e3,
             candidates_mm=cfg.candidates_base * 1e3,
-            cube_mm=(CUBE_LOW * 1e3, CUBE_HIGH * 1e3))
+            cube_mm=tuple(v * 1e3 for v in cfg.model.workspace_box))
         figs[name] = fname
     flatness_figure(out / "flatness.png", s5["_flat_mm"][:, 1:], s5["optimized_mm"], s5["apriori_mm"])
     figs["flatness"] = "flatness.png"
