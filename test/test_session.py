@@ -153,3 +153,36 @@ def test_result_schema_and_yaml_round_trip(tmp_path):
     assert len(back["pose_set"]["samples"]) == 12
     assert back["identification"]["n_poses"] == 12
     assert np.isfinite(results.scaled_error(ident.params, truth.params, settings))
+
+
+def test_extract_samples_skips_skipped_and_refused_poses_like_the_live_run():
+    """Offline (session.extract_samples) leaves out the poses the run skipped and those the
+    controller refused (no commanded joints), and stops where the streams end."""
+    from orthocal_ros.session import extract_samples
+
+    settings = RunSettings(samples_per_pose=2, settle_time=0.0)
+    joints, boards = Stream(3), Stream(3)
+    targets, q_of = [], {}
+    for k in range(5):                          # pose k: robot at q = k mm from t = k s
+        t0 = k * NS
+        targets.append((t0, k, np.array([k, 0.0, 0.0])))
+        q_of[k] = np.full(3, k * 1e-3)
+        for i in range(1, 6):
+            joints.append(t0 + i * 100 * MS, q_of[k])
+            boards.append(t0 + i * 100 * MS + 5 * MS, [k, k, k])
+
+    def q_cmd_of(P):
+        if P[0] == 3:
+            raise InfeasiblePoseError("pose 3 is out of reach")
+        return q_of[int(P[0])]
+
+    got = extract_samples(targets, joints, boards, settings, q_cmd_of, skipped=[1])
+    assert [s.index for s in got] == [0, 2, 4]
+    for s in got:
+        live = try_extract(s.index, s.t_target, s.target_base, q_of[s.index], joints, boards,
+                           settings)
+        assert s.as_dict() == live.as_dict()
+        np.testing.assert_array_equal(s.X_cam, [s.index] * 3)
+        np.testing.assert_array_equal(s.q, q_of[s.index])
+    assert [s.index for s in extract_samples(targets[:3] + [(9 * NS, 9, np.zeros(3))], joints,
+                                             boards, settings, lambda P: np.zeros(3))] == [0]
