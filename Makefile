@@ -7,11 +7,16 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test study bench clean
 
-$(STAMP): requirements.txt requirements-test.txt setup.py package.xml
+INTERFACES := requirements-interfaces.txt scripts/build_interfaces.py scripts/wheel_targets.cmake \
+	$(wildcard vendor/tf2_msgs/* vendor/tf2_msgs/msg/*)
+
+$(STAMP): requirements.txt requirements-test.txt setup.py package.xml $(INTERFACES)
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt -r requirements-test.txt
 	$(BIN)/python -m pip install --quiet --no-deps -e .
+	$(BIN)/python -m pip install --quiet -r requirements-interfaces.txt
+	$(BIN)/python scripts/build_interfaces.py
 	touch $(STAMP)
 
 demo: $(STAMP)

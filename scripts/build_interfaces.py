@@ -2,8 +2,7 @@
 """Generate and install the tf2_msgs Python interface into this virtual environment.
 
 ROS 2 Jazzy comes from the Python package index here, and the index has no tf2_msgs wheel.
-This runs rosidl on the vendored definitions (vendor/tf2_msgs: TFMessage, TF2Error,
-FrameGraph, LookupTransform) with the generator wheels, through CMake, and installs the result
+This runs rosidl on the vendored definitions (vendor/tf2_msgs: TFMessage, TF2Error) with the generator wheels, through CMake, and installs the result
 where the wheels' own interface packages are: lib/ (the C libraries, found like the wheels'
 by the LD_LIBRARY_PATH the ros_wheels_bootstrapper gives every interpreter of the venv),
 lib/pythonX.Y/site-packages/tf2_msgs and share/ (the ament index entries beside the wheels').
@@ -56,13 +55,10 @@ CMAKE_PACKAGES = {
 CHECK = """
 from rclpy.serialization import deserialize_message, serialize_message
 from tf2_msgs.msg import TF2Error, TFMessage
-from tf2_msgs.srv import FrameGraph
-from tf2_msgs.action import LookupTransform
 from geometry_msgs.msg import TransformStamped
 t = TransformStamped()
 t.header.frame_id, t.child_frame_id, t.transform.rotation.w = "a", "b", 1.0
-for msg in (TFMessage(transforms=[t]), TF2Error(error=TF2Error.LOOKUP_ERROR, error_string="x"),
-            FrameGraph.Response(frame_yaml="y"), LookupTransform.Goal(target_frame="z")):
+for msg in (TFMessage(transforms=[t]), TF2Error(error=TF2Error.LOOKUP_ERROR, error_string="x")):
     assert deserialize_message(serialize_message(msg), type(msg)) == msg, msg
 """
 
@@ -106,8 +102,8 @@ def main(argv=None) -> int:
                     sys.stderr.write(f"{PACKAGE}: build tree kept in {kept}\n")
                     raise
         if not _check(prefix, quiet=False):
-            raise BuildError("installed, but the check (import, serialize, deserialize every "
-                             "interface) failed: see above")
+            raise BuildError("installed, but the check (import, serialize, deserialize each "
+                             "message) failed: see above")
         stamp.write_text(digest + "\n")
     except BuildError as exc:
         return _fail(str(exc))
@@ -198,6 +194,8 @@ def _build(cmake: str, prefix: Path, build: Path, env: dict) -> dict:
     }
     times = {}
     for name, cmd in steps.items():
+        if name == "install":
+            _remove_installed(prefix)
         log = build / f"{name}.log"
         t0 = time.monotonic()
         with open(log, "w") as fh:
@@ -215,8 +213,21 @@ def _build(cmake: str, prefix: Path, build: Path, env: dict) -> dict:
     return times
 
 
+def _remove_installed(prefix: Path) -> None:
+    """What an earlier build installed, so that no file of an older generation stays behind
+    (called once the new build has succeeded)."""
+    site = Path(sysconfig.get_paths()["purelib"])
+    for path in (site / PACKAGE, prefix / "share" / PACKAGE, prefix / "include" / PACKAGE,
+                 *site.glob(f"{PACKAGE}-*.egg-info"), *(prefix / "lib").glob(f"lib{PACKAGE}__*"),
+                 *(prefix / "share" / "ament_index" / "resource_index").glob(f"*/{PACKAGE}")):
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        elif path.exists() or path.is_symlink():
+            path.unlink()
+
+
 def _check(prefix: Path, quiet: bool) -> bool:
-    """A fresh interpreter of the venv imports, serializes and deserializes every interface."""
+    """A fresh interpreter of the venv imports, serializes and deserializes each message."""
     env = {k: v for k, v in os.environ.items()
            if k not in ("PYTHONPATH", "LD_LIBRARY_PATH", "_ROS_WHEELS_BOOTSTRAP_COMPLETE")}
     res = subprocess.run([str(prefix / "bin" / "python"), "-c", CHECK], capture_output=True,
