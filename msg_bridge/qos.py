@@ -43,6 +43,12 @@ def transient_local_qos(depth=1) -> Qos:
     return make_qos(durability="transient_local", depth=depth)
 
 
+def tf_static_qos() -> Qos:
+    """/tf_static as tf2_ros' StaticTransformBroadcaster offers it: reliable, transient local,
+    keep_last 1 (tf2_ros StaticBroadcasterQoS; tf2_ros_py's default profile)."""
+    return transient_local_qos(depth=1)
+
+
 def _enum(kind, value):
     enum = _ENUMS[kind]
     if isinstance(value, enum):

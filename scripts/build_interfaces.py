@@ -2,10 +2,11 @@
 """Generate and install the tf2_msgs Python interface into this virtual environment.
 
 ROS 2 Jazzy comes from the Python package index here, and the index has no tf2_msgs wheel.
-This runs rosidl on the vendored definitions (vendor/tf2_msgs: TFMessage, TF2Error) with the generator wheels, through CMake, and installs the result
-where the wheels' own interface packages are: lib/ (the C libraries, found like the wheels'
-by the LD_LIBRARY_PATH the ros_wheels_bootstrapper gives every interpreter of the venv),
-lib/pythonX.Y/site-packages/tf2_msgs and share/ (the ament index entries beside the wheels').
+This runs rosidl on the vendored definitions (vendor/tf2_msgs: TFMessage, TF2Error) with the
+generator wheels, through CMake, and installs the result where the wheels' own interface
+packages are: lib/ (the C libraries, found like the wheels' through the LD_LIBRARY_PATH that
+the ros_wheels_bootstrapper gives every interpreter of the venv), lib/pythonX.Y/site-packages/
+tf2_msgs, and share/ (the ament index entries beside the wheels').
 
     .venv/bin/python scripts/build_interfaces.py [--force] [--keep-build DIR]
 
