@@ -80,7 +80,7 @@ def main(argv=None) -> int:
                      "(.venv/bin/python), not a system interpreter")
     started = time.monotonic()
     try:
-        digest = _inputs_digest()
+        digest = _inputs_digest(prefix)
         stamp = prefix / "share" / PACKAGE / STAMP_NAME
         if not args.force and stamp.is_file() and stamp.read_text().strip() == digest:
             if _check(prefix, quiet=True):
@@ -119,12 +119,18 @@ def _fail(message: str) -> int:
     return 1
 
 
-def _inputs_digest() -> str:
-    """Hash of everything the installed package is made from (sources, build files, Python)."""
+def _inputs_digest(prefix: Path) -> str:
+    """Hash of everything the installed package is made from: sources, build files, Python,
+    and the installed versions of the packages it is built with and links to (a pip upgrade
+    of geometry_msgs, say, rebuilds it)."""
     h = hashlib.sha256()
     files = sorted(p for p in SOURCE.rglob("*") if p.is_file()) + [WHEEL_FIX, Path(__file__)]
     for path in files:
         h.update(str(path.relative_to(ROOT)).encode() + b"\0" + path.read_bytes() + b"\0")
+    for pkg in sorted(set(CMAKE_PACKAGES) | {"rclpy", "rmw_fastrtps_cpp"}):
+        manifest = prefix / "share" / pkg / "package.xml"
+        h.update(pkg.encode() + b"\0" + (manifest.read_bytes() if manifest.is_file() else b"")
+                 + b"\0")
     h.update(sys.version.encode())
     return h.hexdigest()
 

@@ -171,6 +171,30 @@ def test_generated_tf2_msgs_is_installed_like_the_wheels():
         assert "not found" not in ldd.stdout, (lib, ldd.stdout)
 
 
+def load_build_script():
+    import importlib.util
+
+    path = Path(__file__).resolve().parent.parent / "scripts" / "build_interfaces.py"
+    spec = importlib.util.spec_from_file_location("build_interfaces", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_build_script_says_what_is_missing(tmp_path):
+    build = load_build_script()
+    (tmp_path / "share" / "geometry_msgs" / "cmake").mkdir(parents=True)
+    with pytest.raises(build.BuildError) as err:
+        build._preflight(tmp_path)            # a prefix without the CMake packages
+    for pip_name in ("ros-jazzy-ament-cmake-ros", "ros-jazzy-python-cmake-module",
+                     "ros-jazzy-common-interfaces", "requirements-interfaces.txt"):
+        assert pip_name in str(err.value)
+    # The installed package's inputs hash is this venv's (what `make` checks to skip work).
+    stamp = Path(sys.prefix) / "share" / "tf2_msgs" / build.STAMP_NAME
+    assert stamp.read_text().strip() == build._inputs_digest(Path(sys.prefix))
+    assert build._inputs_digest(tmp_path) != build._inputs_digest(Path(sys.prefix))
+
+
 # -------------------------------------------------------------------------------- bags
 def test_tf_message_bag_round_trip(tmp_path):
     model = Orthoglide.nominal()
