@@ -2,9 +2,8 @@
 
 The main check renders the board at a few dozen known poses, measures them through the whole
 chain (render -> corners -> PnP) and asks whether the position errors are explained by the
-covariance the chain reports: with sigma_px estimated from the 2N - 6 residual dof, each
-Mahalanobis^2 / 3 is F(3, 2N - 6) distributed, and the mean over the poses must lie inside the
-central 99 % interval of the mean of that many such variables (computed, not tuned).
+covariance the chain reports (vision_stats: the mean Mahalanobis^2 inside the central 99 %
+interval of the mean of that many 3 F(3, 2N - 6) variables).
 """
 import cv2
 import numpy as np
@@ -17,6 +16,7 @@ from orthocal_ros.vision import (FACING, Chessboard, PinholeCamera, RenderSettin
 from orthocal_ros.vision.detect import detect
 from orthocal_ros.vision.geometry import min_square_px, rotation_from_rvec, tilt_deg
 from orthocal_ros.vision.render import render
+from vision_stats import mahalanobis2, mean_m2_interval
 
 
 @pytest.fixture(scope="module")
@@ -158,8 +158,7 @@ def test_pose_recovery_within_predicted_covariance(cam, board):
         if not det.ok:
             fails.append(det.reason)
             continue
-        e = det.t - t
-        m2.append(e @ np.linalg.solve(det.position_covariance, e))
+        m2.append(mahalanobis2(det.t - t, det.position_covariance))
         s = det.position_sigma
         ratios.append(s[2] / np.hypot(s[0], s[1]) * np.sqrt(2))
         nu = det.dof
@@ -168,9 +167,7 @@ def test_pose_recovery_within_predicted_covariance(cam, board):
     # detection rate at >= 8 px squares is ~97-100 %; a miss is reported, never a bad pose
     assert len(fails) <= 2 and all(r == "corners not found" for r in fails)
     m2 = np.array(m2)
-    null = 3.0 * stats.f.rvs(3, nu, size=(200000, len(m2)),
-                             random_state=np.random.default_rng(1)).mean(axis=1)
-    lo, hi = np.quantile(null, [0.005, 0.995])
+    lo, hi = mean_m2_interval(nu, len(m2))
     print(f"\nmean Mahalanobis^2 of position error over {len(m2)} poses: {m2.mean():.3f} "
           f"(expected {3 * nu / (nu - 2):.3f}, 99 % interval [{lo:.3f}, {hi:.3f}]); "
           f"predicted sigma_z/sigma_xy {np.min(ratios):.1f}-{np.max(ratios):.1f}")

@@ -7,6 +7,7 @@ the projected corners (cv2.projectPoints) and sigma_px the corner noise, estimat
 residuals with 2N - 6 degrees of freedom unless given. A board that cannot be measured gives
 ok=False and the reason in words -- never a guessed pose.
 """
+import time
 from dataclasses import dataclass, field
 
 import cv2
@@ -196,15 +197,28 @@ def estimate_pose(corners, camera, board, sigma_px=None):
 
 
 def detect(image, camera, board, sigma_px=None, limits=VisibilityLimits(), detector="classic"):
-    """Corners + pose + covariance from one image; ok=False with the reason otherwise."""
+    """Corners + pose + covariance from one image; ok=False with the reason otherwise.
+
+    extra["detect_ms"] (corner search, refinement, ordering) and extra["pnp_ms"] (PnP,
+    covariance, checks; 0 when no corners were found) say where a frame's time went.
+    """
     image = np.asarray(image)
     if image.shape != camera.shape:
         raise InvalidInputError(f"image is {image.shape}, the camera is {camera.shape}")
+    t0 = time.perf_counter()
     corners = find_corners(image, board, detector)
-    if corners is None:
-        return _fail("corners not found")
-    corners = order_corners(image, board, corners)
-    det = estimate_pose(corners, camera, board, sigma_px)
+    if corners is not None:
+        corners = order_corners(image, board, corners)
+    t1 = time.perf_counter()
+    det = _fail("corners not found") if corners is None else _checked(
+        estimate_pose(corners, camera, board, sigma_px), corners, camera, board, limits)
+    t2 = time.perf_counter()
+    det.extra.update(detect_ms=1e3 * (t1 - t0), pnp_ms=1e3 * (t2 - t1) if corners is not None else 0.0)
+    return det
+
+
+def _checked(det, corners, camera, board, limits):
+    """The pose, or why it is not trusted (oblique, mirrored, too far, at the edge, misfit)."""
     if not det.ok:
         return det
     if det.tilt_deg > limits.max_tilt_deg:
@@ -215,6 +229,12 @@ def detect(image, camera, board, sigma_px=None, limits=VisibilityLimits(), detec
     side = _min_spacing(corners, board)
     if side < limits.min_square_px:
         return _fail(f"board too far: squares only {side:.1f} px (min {limits.min_square_px:g} px)",
+                     corners=corners)
+    # a corner's refinement window (see refine_corners) must lie inside the image, or its
+    # border replication pulls the corner
+    edge = min(np.floor(0.4 * side), 15) + limits.border_px
+    if not np.all(camera.in_image(corners, edge)):
+        return _fail(f"board at the image edge: a corner within {edge:.0f} px of it",
                      corners=corners)
     if det.reprojection_rms > limits.max_rms_px:
         return _fail(f"reprojection error too large: {det.reprojection_rms:.2f} px "
