@@ -2,7 +2,8 @@
 from setuptools import find_packages, setup
 
 PACKAGE = "orthocal_ros"
-NODES = ("camera_sim", "encoder_sim", "planner", "calibrator", "bag_replay", "bringup")
+NODES = ("camera_sim", "encoder_sim", "planner", "calibrator", "bag_replay", "bringup",
+         "board_detector")
 
 setup(
     name=PACKAGE,

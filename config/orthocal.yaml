@@ -15,7 +15,7 @@
     rate_hz: 30.0           # board_pose
     seed: 0
     orientation_sigma: 0.000872664626   # rad (0.05 deg)
-    # vision mode (issue 4): render -> corner detection -> PnP, ~27 ms per frame
+    # vision mode: renders image_raw + camera_info like a driver (board_detector measures)
     mode: model             # model (noise model, default) or vision
     vision_rate_hz: 12.0    # frames/s in vision mode (sustained with the other nodes running)
     board_mounting: fixed   # fixed: square to the optical axis; line_of_sight: faces the camera
@@ -28,10 +28,17 @@
     width: 1280
     height: 1024
     distortion: [-0.1, 0.02, 0.0, 0.0, 0.0]   # plumb_bob k1 k2 p1 p2 k3
-    image_every: 10         # image_raw for every 10th frame (1.2 Hz at 12 Hz)
-    image_downscale: 4      # 320 x 256 mono8 (82 kB); camera_info binning_x/y = 4
-    publish_images: true
-    vision_worker: true     # frames computed in a worker process (keeps executor and GIL free)
+    vision_worker: true     # frames rendered in a worker process (keeps executor and GIL free)
+/orthocal/board_detector:   # started by bringup when camera_sim is in vision mode
+  ros__parameters:
+    board_cols: 9           # inner corners
+    board_rows: 6
+    square_size: 0.015      # m
+    detector: classic       # classic, adaptive (uneven light) or sb
+    max_tilt_deg: 60.0      # no pose beyond these
+    min_square_px: 8.0
+    max_rms_px: 1.0
+    record_every: 10        # image_recorded (what the calibrator records): every 10th frame
 /orthocal/planner:
   ros__parameters:
     criterion: C3           # C1, C2, C3 or D

@@ -6,7 +6,9 @@ One process (default): all nodes on a MultiThreadedExecutor (each node's callbac
 mutually exclusive; the planner's DETMAX does not stall the simulators' timers). --processes:
 one child process per node (`python -m orthocal_ros.nodes.NODE --ros-args --params-file FILE`),
 stopped together on SIGINT/SIGTERM. Parameters from FILE in the standard `ros__parameters`
-layout (default: config/orthocal.yaml of the source tree, when present).
+layout (default: config/orthocal.yaml of the source tree, when present). board_detector is
+started (by default) when FILE puts camera_sim in vision mode; with it, the calibrator records
+its decimated `image_recorded` in place of the full-rate image_raw (a remapping).
 """
 import argparse
 import signal
@@ -16,17 +18,32 @@ import time
 from pathlib import Path
 from orthocal_ros.paths import default_params_file
 
-NODES = ("encoder_sim", "camera_sim", "planner", "calibrator")
+NODES = ("encoder_sim", "camera_sim", "board_detector", "planner", "calibrator")
 DEFAULT_PARAMS = default_params_file()
+RECORD_DECIMATED = ["-r", "calibrator:image_raw:=image_recorded"]
+
+
+def camera_mode(params):
+    """camera_sim's `mode` in a parameters file (default model)."""
+    if params is None:
+        return "model"
+    import yaml
+    with open(params) as f:
+        doc = yaml.safe_load(f) or {}
+    for key, val in doc.items():
+        if str(key).strip("/").split("/")[-1] == "camera_sim" and isinstance(val, dict):
+            return (val.get("ros__parameters") or {}).get("mode", "model")
+    return "model"
 
 
 def _factories():
     from .calibrator import Calibrator
     from .camera_sim import CameraSimNode
+    from .board_detector import BoardDetectorNode
     from .encoder_sim import EncoderSim
     from .planner import Planner
     return {"encoder_sim": EncoderSim, "camera_sim": CameraSimNode, "planner": Planner,
-            "calibrator": Calibrator}
+            "calibrator": Calibrator, "board_detector": BoardDetectorNode}
 
 
 def parse(argv):
@@ -38,16 +55,23 @@ def parse(argv):
     ap = argparse.ArgumentParser(prog="orthocal bringup", description=__doc__.splitlines()[0])
     ap.add_argument("--params", help="parameters YAML (ros__parameters layout)")
     ap.add_argument("--processes", action="store_true", help="one process per node")
-    ap.add_argument("--nodes", default=",".join(NODES), help="comma-separated subset of " + ", ".join(NODES))
+    ap.add_argument("--nodes", help="comma-separated subset of " + ", ".join(NODES)
+                    + " (default: all; board_detector when camera_sim is in vision mode)")
     a = ap.parse_args(argv)
-    a.nodes = [n for n in a.nodes.split(",") if n]
-    bad = [n for n in a.nodes if n not in NODES]
-    if bad:
-        ap.error(f"unknown node(s) {bad}; choose from {', '.join(NODES)}")
     if a.params is None and DEFAULT_PARAMS.exists():
         a.params = str(DEFAULT_PARAMS)
     if a.params is not None and not Path(a.params).is_file():
         ap.error(f"parameters file {a.params} does not exist")
+    if a.nodes is None:
+        vision = camera_mode(a.params) == "vision"
+        a.nodes = [n for n in NODES if n != "board_detector" or vision]
+    else:
+        a.nodes = [n for n in a.nodes.split(",") if n]
+    bad = [n for n in a.nodes if n not in NODES]
+    if bad:
+        ap.error(f"unknown node(s) {bad}; choose from {', '.join(NODES)}")
+    if "board_detector" in a.nodes and "calibrator" in a.nodes:
+        ros = ros + RECORD_DECIMATED
     return a, ros
 
 

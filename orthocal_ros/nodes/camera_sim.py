@@ -1,55 +1,46 @@
 """camera_sim: the simulated camera looking at the board on the end effector.
 
-Subscribes `sim/true_pose` (the only node allowed to); publishes `board_pose`
-(PoseWithCovarianceStamped, frame `camera`), stamped with the stamp of the true pose it
-measured (the exposure time: joint_states carries the same stamp). Two modes (`mode`):
+Subscribes `sim/true_pose` (the only node allowed to). Two modes (`mode`):
 
-model (default): at `rate_hz`. Position noise: the configuration's anisotropic,
+model (default): publishes `board_pose` (PoseWithCovarianceStamped, frame `camera`) at
+  `rate_hz`, stamped with the stamp of the true pose it measured (the exposure time:
+  joint_states carries the same stamp). Position noise: the configuration's anisotropic,
   distance-dependent CameraNoiseModel; covariance position block = CameraNoiseModel.covariance
   at the board (camera frame, m^2); orientation block = orientation_sigma^2 I (rad^2, rotation
   vector about the camera axes), off-diagonal blocks 0.
 
-vision: at `vision_rate_hz` (default 12 Hz, the rate the node sustains with margin on 2
-  cores: see the README's benchmark section; frame_ms on camera_status).
-  Per frame: the board (vision.Chessboard, 9 x 6 inner corners, 15 mm squares) is placed
-  at the true position, mounted with a fixed rotation (`board_mounting: fixed` = vision.geometry.FACING, board square to the optical axis -- the
+vision: a camera driver. At `vision_rate_hz` (default 12 Hz: see the README's benchmark
+  section for what the chain sustains on 2 cores) the board (vision.Chessboard, 9 x 6 inner
+  corners, 15 mm squares) is placed at the true position, mounted with a fixed rotation
+  (`board_mounting: fixed` = vision.geometry.FACING, board square to the optical axis -- the
   Orthoglide only translates, so that is how a rigidly mounted board is seen everywhere) or
-  turned to face the camera centre (`line_of_sight`, vision.geometry.facing_line_of_sight);
-  rendered with blur (`blur_sigma_px`) and pixel noise (`pixel_noise`, grey levels), corners
-  detected and the pose solved by PnP (vision.pipeline.measure). board_pose = that estimate,
-  covariance = Detection.pose_covariance_ros() (first-order PnP covariance, rotation about the
-  camera axes). A board that cannot be measured (out of view, too oblique, too far, corners
-  not found) gives NO board_pose -- never a guessed pose -- and a `camera_status` WARN with
-  the reason. camera_status (DiagnosticStatus, latched) is published when the state changes
-  and at most once a second otherwise (values: state, reason, frames, detected, frame_ms =
-  moving average of the render + detect + PnP time, reprojection_rms_px, tilt_deg).
-  `image_raw` (sensor_msgs/Image, mono8, same stamp) is published for every
-  `image_every`-th measured frame, downscaled by `image_downscale` (INTER_AREA), so that
-  bags stay small (defaults 10 and 4: 320 x 256 px, 82 kB, at 1.2 Hz); `camera_info`
-  (sensor_msgs/CameraInfo, latched) goes with each image, binning_x = binning_y =
-  image_downscale (the ROS convention for a binned image of the calibrated sensor), and once
-  at start-up. publish_images:=false publishes neither image nor per-image camera_info.
+  turned to face the camera centre (`line_of_sight`, vision.geometry.facing_line_of_sight),
+  and rendered wherever it is, with blur (`blur_sigma_px`) and pixel noise (`pixel_noise`,
+  grey levels). Published as a driver does: `image_raw` (sensor_msgs/Image mono8, full
+  resolution, sensor-data QoS: best effort, volatile, depth 5) and `camera_info` (each frame,
+  same stamp and frame_id; reliable and latched, so a recorder or a detector joining late
+  has the intrinsics), both stamped with the exposure time. No board_pose: board_detector
+  measures the board in the images, as it does with a real camera's.
   Intrinsics (fx, fy, cx, cy, width, height in px) and plumb_bob distortion
   ([k1, k2, p1, p2, k3]) are parameters (defaults: vision.PinholeCamera).
 
 Parameters: mode, configuration (1 or 2), rate_hz (30), seed (camera noise), orientation_sigma
 (rad); vision mode: vision_rate_hz, board_mounting, blur_sigma_px, pixel_noise, fx, fy, cx, cy,
-width, height, distortion, image_every, image_downscale, publish_images, vision_worker.
-vision_worker (default true): each frame is computed in one spawned worker process (no rclpy
+width, height, distortion, vision_worker.
+vision_worker (default true): each frame is rendered in one spawned worker process (no rclpy
 there); while it works the timer skips ticks (a busy camera drops frames, it never queues
-them) and the result is published from the next tick, stamped with its exposure time. This
+them) and the image is published from the next tick, stamped with its exposure time. This
 keeps the executor free and, when several nodes share one process (bringup without
---processes), keeps the ~30 ms of numpy/OpenCV per frame off their GIL. Changing intrinsics,
-seed or mode at run time rebuilds the camera (a new worker: ~1-3 s).
+--processes), keeps the ~25 ms of numpy per frame off their GIL. Changing intrinsics, seed or
+mode at run time rebuilds the camera (a new worker: ~1-3 s).
 """
 import array
 import math
-import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 
 from msg_bridge import convert
@@ -59,19 +50,18 @@ from orthocal_ros.vision import PinholeCamera as _PinholeCamera
 from orthocal_ros.vision import RenderSettings as _RenderSettings
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
-from .simcore import (ORIENTATION_SIGMA, CameraSim, VisionCamera, camera_from_params,  # noqa: F401
-                      prepare_image, rotation_to_quaternion, vision_worker_init,
-                      vision_worker_measure)
+from .simcore import (ORIENTATION_SIGMA, CameraSim, VisionCamera, camera_from_params,
+                      vision_worker_init, vision_worker_render)
 
 _C, _R = _PinholeCamera(), _RenderSettings()      # defaults of the vision parameters
 
 MODES = ("model", "vision")
 MOUNTINGS = ("fixed", "line_of_sight")
-STATUS_NAME = "orthocal/camera_sim"
 VISION_RATE_HZ = 12.0
 
 PARAMS = {
-    "mode": ("model", "model: noise-model measurements; vision: render -> detect -> PnP"),
+    "mode": ("model", "model: noise-model board_pose; vision: rendered image_raw + "
+                       "camera_info (board_detector measures them)"),
     "configuration": (1, "measurement configuration (1 or 2): the camera noise model"),
     "rate_hz": (30.0, "board_pose rate in model mode [Hz]"),
     "seed": (0, "seed of the camera noise"),
@@ -88,13 +78,12 @@ PARAMS = {
     "width": (int(_C.width), "image width [px]"),
     "height": (int(_C.height), "image height [px]"),
     "distortion": ([float(v) for v in _C.dist], "plumb_bob distortion [k1, k2, p1, p2, k3]"),
-    "image_every": (10, "publish image_raw for every n-th measured frame (>= 1)"),
-    "image_downscale": (4, "image_raw downscale factor (integer >= 1; binning in camera_info)"),
-    "publish_images": (True, "publish image_raw and camera_info in vision mode"),
-    "vision_worker": (True, "vision mode: render/detect/PnP in a worker process, so the "
-                            "frame's ~30 ms hold neither this node's executor nor the GIL of "
+    "vision_worker": (True, "vision mode: render in a worker process, so the frame's "
+                            "~25 ms hold neither this node's executor nor the GIL of "
                             "nodes sharing the process (bringup without --processes)"),
 }
+# a driver's image stream: best effort, volatile, keep_last 5 (a late frame is worth nothing)
+IMAGE_QOS = qos_profile_sensor_data
 VISION_KEYS = ("fx", "fy", "cx", "cy", "width", "height", "distortion", "blur_sigma_px",
                "pixel_noise", "board_mounting", "mode", "seed", "vision_worker")
 
@@ -103,7 +92,7 @@ def _positive(v):
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
 
 
-def camera_info_msg(info, stamp_ns, binning=1):
+def camera_info_msg(info, stamp_ns):
     """sensor_msgs/CameraInfo from PinholeCamera.to_camera_info()'s dict."""
     m = CameraInfo()
     m.header.stamp = convert.ns_to_time(stamp_ns)
@@ -114,8 +103,6 @@ def camera_info_msg(info, stamp_ns, binning=1):
     m.k = [float(v) for v in info["k"]]
     m.r = [float(v) for v in info["r"]]
     m.p = [float(v) for v in info["p"]]
-    b = int(binning) if binning > 1 else 0        # 0 and 1 both mean "no binning"
-    m.binning_x = m.binning_y = b
     return m
 
 
@@ -142,16 +129,14 @@ class CameraSimNode(Node):
             raise ValueError(why)
         self.vision = None                        # in-process VisionCamera (vision_worker false)
         self.pool = None                          # worker process (vision_worker true)
-        self.inflight = None                      # (future, stamp_ns, want_image)
+        self.inflight = None                      # (future, stamp_ns)
         self.vision_mode = False
         self.latest = None
         self.last_sent = None
-        self.frames = self.detected = 0
-        self.frame_ms = None                      # moving average of measure() time
-        self.last_status = (None, 0.0)            # (reason or "", monotonic time)
-        self.pub = self.create_publisher(PoseWithCovarianceStamped, "board_pose",
-                                         TOPICS["board_pose"][1])
-        self.pub_image = self.pub_info = self.pub_status = None   # created for vision mode
+        self.frames = 0
+        self.frame_ms = None                      # moving average of the render time
+        # only the mode's own topics are offered (a recorder records what is published)
+        self.pub = self.pub_image = self.pub_info = None
         self._build(p)
         self.create_subscription(PoseStamped, "sim/true_pose", self._on_true,
                                  TOPICS["sim/true_pose"][1])
@@ -181,12 +166,8 @@ class CameraSimNode(Node):
         for k in ("blur_sigma_px", "pixel_noise"):
             if not (isinstance(p[k], (int, float)) and math.isfinite(p[k]) and p[k] >= 0):
                 return f"{k} must be a number >= 0, not {p[k]!r}"
-        for k in ("image_every", "image_downscale"):
-            if not isinstance(p[k], int) or isinstance(p[k], bool) or p[k] < 1:
-                return f"{k} must be an integer >= 1, not {p[k]!r}"
-        for k in ("publish_images", "vision_worker"):
-            if not isinstance(p[k], bool):
-                return f"{k} must be true or false"
+        if not isinstance(p["vision_worker"], bool):
+            return "vision_worker must be true or false"
         try:
             camera_from_params(p)
         except (OrthocalError, ValueError, TypeError) as err:
@@ -198,13 +179,13 @@ class CameraSimNode(Node):
         self.camera = CameraSim(cfg.camera_noise, p["seed"], p["orientation_sigma"])
         self.p = p
         if p["mode"] == "vision":
+            if self.pub is not None:
+                self.destroy_publisher(self.pub)
+                self.pub = None
             if self.pub_image is None:
-                # only a vision-mode camera offers these (a recorder then records them)
-                self.pub_image = self.create_publisher(Image, "image_raw", TOPICS["image_raw"][1])
+                self.pub_image = self.create_publisher(Image, "image_raw", IMAGE_QOS)
                 self.pub_info = self.create_publisher(CameraInfo, "camera_info",
                                                       TOPICS["camera_info"][1])
-                self.pub_status = self.create_publisher(DiagnosticStatus, "camera_status",
-                                                        TOPICS["camera_status"][1])
             if rebuild_vision or not self.vision_mode:
                 self._stop_worker()
                 self.vision = None
@@ -217,26 +198,29 @@ class CameraSimNode(Node):
                         initializer=vision_worker_init, initargs=(p,))
                 else:
                     self.vision = VisionCamera(p, self.camera.nominal)
-                cam = camera_from_params(p)
-                self.info = cam.to_camera_info(convert.FRAME_CAMERA)
-                self._publish_info(self.get_clock().now().nanoseconds, 1)
+                self.info = camera_from_params(p).to_camera_info(convert.FRAME_CAMERA)
+                # latched at once: a detector has the intrinsics before the first frame
+                self.pub_info.publish(camera_info_msg(self.info,
+                                                      self.get_clock().now().nanoseconds))
             self.vision_mode = True
             cam = camera_from_params(p)
             self.get_logger().info(
                 f"camera: vision mode ({'worker process' if self.pool else 'in process'}), "
-                f"{cam.width}x{cam.height} px, "
-                f"fx {cam.fx:g}, {p['vision_rate_hz']:g} Hz, mounting "
-                f"{p['board_mounting']}, image every {p['image_every']} frames / "
-                f"{p['image_downscale']}x down, seed {p['seed']}")
+                f"{cam.width}x{cam.height} px, fx {cam.fx:g}, {p['vision_rate_hz']:g} Hz, "
+                f"mounting {p['board_mounting']}, seed {p['seed']}")
         else:
             self._stop_worker()
             self.vision = None
             self.vision_mode = False
+            for pub in (self.pub_image, self.pub_info):
+                if pub is not None:
+                    self.destroy_publisher(pub)
+            self.pub_image = self.pub_info = None
+            if self.pub is None:
+                self.pub = self.create_publisher(PoseWithCovarianceStamped, "board_pose",
+                                                 TOPICS["board_pose"][1])
             self.get_logger().info(f"camera: configuration {cfg.name} ({cfg.description}), "
                                    f"{p['rate_hz']:g} Hz, seed {p['seed']}")
-
-    def _publish_info(self, stamp_ns, binning):
-        self.pub_info.publish(camera_info_msg(self.info, stamp_ns, binning))
 
     def _apply(self, params):
         p = merged(self, PARAMS, {})
@@ -264,19 +248,18 @@ class CameraSimNode(Node):
         """Publish the worker's finished frame; True while it is still busy."""
         if self.inflight is None:
             return False
-        fut, stamp_ns, _ = self.inflight
+        fut, stamp_ns = self.inflight
         if not fut.done():
             return True
         self.inflight = None
         try:
-            det, img, reason, ms = fut.result()
+            img, reason, ms = fut.result()
         except Exception as err:          # a dead worker: say so, restart it on the next frame
             self.get_logger().error(f"vision worker failed: {err!r}; restarting it")
             self._stop_worker()
             self._build(self.p)
-            self._status(f"vision worker failed: {err!r}", stamp_ns, None)
             return False
-        self._publish_frame(stamp_ns, det, img, reason, ms)
+        self._publish_frame(stamp_ns, img, reason, ms)
         return False
 
     def _tick(self):
@@ -301,52 +284,21 @@ class CameraSimNode(Node):
                                                              frame_id=convert.FRAME_CAMERA))
 
     def _vision_frame(self, s):
-        p = self.p
         self.frames += 1
-        want = p["publish_images"] and (self.frames - 1) % p["image_every"] == 0
         point = np.asarray(s.point, float)
         if self.pool is not None:
-            fut = self.pool.submit(vision_worker_measure, point, want, p["image_downscale"])
-            self.inflight = (fut, s.stamp_ns, want)
+            self.inflight = (self.pool.submit(vision_worker_render, point), s.stamp_ns)
             return
-        det, img, reason, ms = vision_worker_measure(point, want, p["image_downscale"],
-                                                     self.vision)
-        self._publish_frame(s.stamp_ns, det, img, reason, ms)
+        self._publish_frame(s.stamp_ns, *vision_worker_render(point, self.vision))
 
-    def _publish_frame(self, stamp_ns, det, img, reason, ms):
-        """board_pose (detected) or the reason; the (downscaled) image when one was wanted."""
+    def _publish_frame(self, stamp_ns, img, reason, ms):
+        """image_raw and its camera_info, as a driver publishes them."""
         self.frame_ms = ms if self.frame_ms is None else 0.9 * self.frame_ms + 0.1 * ms
-        if img is not None:
-            self.pub_image.publish(image_msg(img, stamp_ns))
-            self._publish_info(stamp_ns, self.p["image_downscale"])
-        if det is not None and det.ok:
-            self.detected += 1
-            q = rotation_to_quaternion(det.R)
-            self.pub.publish(convert.pose_with_covariance_to_msg(
-                stamp_ns, det.position, q, det.pose_covariance_ros(),
-                frame_id=convert.FRAME_CAMERA))
-            self._status("", stamp_ns, det)
-        else:
-            self._status(det.reason if det is not None else reason, stamp_ns, det)
-
-    def _status(self, reason, stamp_ns, det):
-        """camera_status on a change of state, else at most once a second."""
-        now = time.monotonic()
-        last_reason, last_t = self.last_status
-        if reason == last_reason and now - last_t < 1.0:
+        if img is None:
+            self.get_logger().warn(f"no image: {reason}", throttle_duration_sec=2.0)
             return
-        self.last_status = (reason, now)
-        vals = {"mode": "vision", "state": "detected" if not reason else "not_detected",
-                "reason": reason, "frames": self.frames, "detected": self.detected,
-                "stamp_ns": str(int(stamp_ns)), "frame_ms": float(self.frame_ms or 0.0)}
-        if det is not None and det.ok:
-            vals.update(reprojection_rms_px=float(det.reprojection_rms),
-                        tilt_deg=float(det.tilt_deg))
-        text = "board detected" if not reason else f"no board_pose: {reason}"
-        level = convert.OK if not reason else convert.WARN
-        if reason:
-            self.get_logger().warn(text, throttle_duration_sec=2.0)
-        self.pub_status.publish(convert.diagnostic_status_to_msg(level, STATUS_NAME, text, vals))
+        self.pub_image.publish(image_msg(img, stamp_ns))
+        self.pub_info.publish(camera_info_msg(self.info, stamp_ns))
 
 
 def main(argv=None):

@@ -39,10 +39,13 @@ TOPICS = {
     "planned_poses": ("geometry_msgs/msg/PoseArray", QOS_LATCHED),
     "calibration_status": ("diagnostic_msgs/msg/DiagnosticStatus", QOS_LATCHED),
     "calibration": ("diagnostic_msgs/msg/DiagnosticStatus", QOS_LATCHED),
-    # camera_sim vision mode (issue 4): the rendered image (downscaled, every n-th frame; kept
-    # shallow so a slow subscriber never holds megabytes), its CameraInfo (latched: a late
-    # joiner and a bag get the intrinsics) and why a frame gave no board_pose (latched).
+    # The camera (camera_sim vision mode or a driver) publishes image_raw (full rate, sensor-data
+    # QoS: board_detector matches whatever a publisher offers) and its CameraInfo (camera_sim:
+    # latched, so a late joiner and a bag get the intrinsics); board_detector publishes why a
+    # frame gave no board_pose (latched) and every n-th frame on image_recorded. The QoS here
+    # is the recorder's: reliable and shallow, so a slow subscriber never holds megabytes.
     "image_raw": ("sensor_msgs/msg/Image", QOS_IMAGE),
+    "image_recorded": ("sensor_msgs/msg/Image", QOS_IMAGE),
     "camera_info": ("sensor_msgs/msg/CameraInfo", QOS_LATCHED),
     "camera_status": ("diagnostic_msgs/msg/DiagnosticStatus", QOS_LATCHED),
 }

@@ -216,7 +216,11 @@ def camera_from_params(p):
 
 
 class VisionCamera:
-    """ROS-free part of vision mode: true position (base) -> (Detection, image or None)."""
+    """ROS-free part of vision mode: true position (base) -> the camera's image (uint8).
+
+    A camera, not a measurement: the board is rendered wherever it is (partly or not at all in
+    view, oblique, far); what can be measured in the image is board_detector's business.
+    """
 
     def __init__(self, p, nominal=None):
         from ..vision import Chessboard, RenderSettings
@@ -233,22 +237,12 @@ class VisionCamera:
         from ..vision import FACING, facing_line_of_sight
         return FACING if self.mounting == "fixed" else facing_line_of_sight(X_cam)
 
-    def measure(self, X_base_true):
-        from ..vision import measure
+    def render(self, X_base_true):
+        """(image (height, width) uint8, true board pose (R, t) camera <- board)."""
+        from ..vision.render import render
         X_cam = self.nominal.base_to_camera(np.asarray(X_base_true, float))
-        return measure(self.camera, self.board, self.rotation(X_cam), X_cam, self.rng,
-                       self.settings, return_image=True)
-
-
-
-
-def prepare_image(img, downscale):
-    """The image as published: downscaled by an integer factor (INTER_AREA: pixel averages)."""
-    k = int(downscale)
-    if img is None or k <= 1:
-        return img
-    import cv2
-    return cv2.resize(img, (img.shape[1] // k, img.shape[0] // k), interpolation=cv2.INTER_AREA)
+        R = self.rotation(X_cam)
+        return render(self.camera, self.board, R, X_cam, self.rng, self.settings), (R, X_cam)
 
 
 _WORKER_CAMERA = None
@@ -260,16 +254,14 @@ def vision_worker_init(p):
     _WORKER_CAMERA = VisionCamera(p)
 
 
-def vision_worker_measure(point, want_image, downscale, camera=None):
-    """One frame: (Detection or None, image to publish or None, failure reason, ms)."""
+def vision_worker_render(point, camera=None):
+    """One frame: (image uint8 or None, failure reason, ms)."""
     import time
     from ..errors import OrthocalError
     cam = _WORKER_CAMERA if camera is None else camera
     t0 = time.perf_counter()
     try:
-        det, img = cam.measure(point)
-        reason = ""
-    except OrthocalError as err:        # e.g. a degenerate pose: report, never guess
-        det, img, reason = None, None, f"measurement failed: {err}"
-    img = prepare_image(img, downscale) if want_image else None
-    return det, img, reason, 1e3 * (time.perf_counter() - t0)
+        img, reason = cam.render(point)[0], ""
+    except OrthocalError as err:        # e.g. a pose the renderer refuses: report, never guess
+        img, reason = None, f"render failed: {err}"
+    return img, reason, 1e3 * (time.perf_counter() - t0)
