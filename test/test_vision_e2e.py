@@ -1,7 +1,7 @@
-"""Vision mode end to end over real DDS (issue 4): every node its own process, the camera
-rendering, detecting and solving PnP. qualify_noise through the service writes the model
+"""Vision mode end to end over real DDS (issue 4): every node its own process, camera_sim
+rendering images like a driver and board_detector measuring them (corners, PnP). qualify_noise through the service writes the model
 file; the planner plans C3 with it; a calibration run passes like the model-mode e2e and its
-bag also holds the images and camera_info."""
+bag also holds the decimated images (image_recorded) and camera_info."""
 import numpy as np
 import pytest
 
@@ -17,8 +17,8 @@ def suite(tmp_path_factory):
     d = tmp_path_factory.mktemp("vision_e2e")
     params = suite_params(configuration=1, criterion="C3", poses=POSES, seed=SEED, restarts=2,
                           bag_dir=d / "bags", output_dir=d / "results", fast=True)
-    params["/orthocal/camera_sim"]["ros__parameters"].update(
-        mode="vision", image_every=5, image_downscale=4)
+    params["/orthocal/camera_sim"]["ros__parameters"].update(mode="vision")
+    params["/orthocal/board_detector"] = {"ros__parameters": {"record_every": 5}}
     params["/orthocal/calibrator"]["ros__parameters"].update(
         qualify_count=6, qualify_samples=10, noise_model_file=str(d / "noise_model.yaml"),
         topic_timeout=10.0, move_timeout=10.0)      # margins for a CPU-starved machine
@@ -127,22 +127,23 @@ def test_vision_bag_holds_images_and_camera_info(live):
         for conn, _, raw in r.messages():
             m = ts.deserialize_cdr(raw, conn.msgtype)
             counts[conn.topic] = counts.get(conn.topic, 0) + 1
-            if conn.topic.endswith("/image_raw"):
+            if conn.topic.endswith("/image_recorded"):
                 img = m
             elif conn.topic.endswith("/camera_info"):
                 info = m
         types = {c.topic: c.msgtype for c in r.connections}
     ns = "/orthocal/"
-    assert types[ns + "image_raw"] == "sensor_msgs/msg/Image"
+    assert types[ns + "image_recorded"] == "sensor_msgs/msg/Image"
+    assert ns + "image_raw" not in types                 # never the full-rate stream
     assert types[ns + "camera_info"] == "sensor_msgs/msg/CameraInfo"
     assert counts[ns + "target"] == POSES
     assert counts[ns + "board_pose"] >= 6 * POSES
-    # every 5th frame an image, each with its camera_info (+ the latched one at the start)
-    assert counts[ns + "image_raw"] == pytest.approx(counts[ns + "board_pose"] / 5, rel=0.35)
-    assert counts[ns + "camera_info"] >= counts[ns + "image_raw"]
-    assert (img.encoding, img.width, img.height) == ("mono8", 320, 256)
-    assert len(img.data) == 320 * 256
-    assert info.k[0] == pytest.approx(660.0) and info.binning_x == 4
+    # every 5th processed frame an image (full resolution), camera_info with every frame
+    assert counts[ns + "image_recorded"] == pytest.approx(counts[ns + "board_pose"] / 5, rel=0.35)
+    assert counts[ns + "camera_info"] >= counts[ns + "image_recorded"]
+    assert (img.encoding, img.width, img.height) == ("mono8", 1280, 1024)
+    assert len(img.data) == 1280 * 1024
+    assert info.k[0] == pytest.approx(660.0) and info.binning_x == 0
     from pathlib import Path
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -164,7 +165,7 @@ def test_offline_identify_of_the_vision_bag_equals_live(live, tmp_path):
 
 def test_replay_of_the_vision_bag_into_fresh_calibrator_equals_live(live, tmp_path):
     """The vision run's inputs replayed under /rpv into a follow-mode calibrator give the live
-    result (images are not replayed: 82 kB each, they only add load)."""
+    result (images are not replayed: 1.3 MB each, they only add load)."""
     from orthocal_ros.results import parameters_array
     from replay_check import replay_diff, replay_into_fresh_calibrator
     ra, rep = replay_into_fresh_calibrator(live["bag"], tmp_path, ns="/rpv")
