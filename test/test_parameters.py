@@ -13,9 +13,9 @@ from orthocal_ros.session import RunSettings
 
 def _node_modules():
     pytest.importorskip("rclpy")
-    from orthocal_ros.nodes import calibrator, camera_sim, encoder_sim, planner
+    from orthocal_ros.nodes import board_detector, calibrator, camera_sim, encoder_sim, planner
     return {"calibrator": calibrator, "camera_sim": camera_sim, "encoder_sim": encoder_sim,
-            "planner": planner}
+            "planner": planner, "board_detector": board_detector}
 
 
 def test_config_file_holds_every_nodes_declared_defaults():
@@ -103,7 +103,7 @@ def test_set_parameters_rejects_with_the_checks_reason(nodes, node, name, value)
 @pytest.mark.parametrize("node,name,value", [
     ("calibrator", "move_timeout", -1.0), ("calibrator", "qualify_count", 2),
     ("calibrator", "configuration", 4), ("planner", "num_poses", 3),
-    ("encoder_sim", "seed", -1), ("camera_sim", "image_every", 0),
+    ("encoder_sim", "seed", -1), ("camera_sim", "width", 0),
 ])
 def test_bounds_are_in_the_descriptor_and_enforced_by_ros(nodes, node, name, value):
     """Below the descriptor's range ROS rejects before any callback (its own reason); the
