@@ -14,9 +14,13 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", ["config/fastdds-loopback.xml", "config/orthocal.yaml",
                                      "config/ros-env.sh"]),
+        (f"share/{PACKAGE}/launch", ["launch/orthocal.launch.xml"]),
     ],
     install_requires=["setuptools", "numpy", "scipy", "matplotlib", "PyYAML",
                       "opencv-python-headless", "rosbags", "mcap", "mcap-ros2-support"],
+    # what `colcon test` looks for to run pytest (pytest.ini: testpaths = test)
+    extras_require={"test": ["pytest"]},
+    tests_require=["pytest"],
     zip_safe=True,
     maintainer="orthocal developers",
     maintainer_email="orthocal@example.com",

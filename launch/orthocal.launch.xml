@@ -1,0 +1,30 @@
+<?xml version="1.0"?>
+<!-- The simulated calibration cell under namespace /orthocal, one process per node.
+       ros2 launch orthocal_ros orthocal.launch.xml [params_file:=FILE] [vision:=true]
+     then: ros2 service call /orthocal/plan_poses std_srvs/srv/Trigger
+           ros2 service call /orthocal/calibrate std_srvs/srv/Trigger -->
+<launch>
+  <arg name="params_file" default="$(find-pkg-share orthocal_ros)/config/orthocal.yaml"
+       description="node parameters (ros__parameters per /orthocal/NODE)"/>
+  <arg name="vision" default="false"
+       description="true: camera_sim renders, detects and runs PnP (mode vision); false: the params file's mode (model by default)"/>
+
+  <node pkg="orthocal_ros" exec="encoder_sim" name="encoder_sim" namespace="orthocal" output="screen">
+    <param from="$(var params_file)"/>
+  </node>
+  <node pkg="orthocal_ros" exec="camera_sim" name="camera_sim" namespace="orthocal" output="screen"
+        unless="$(var vision)">
+    <param from="$(var params_file)"/>
+  </node>
+  <node pkg="orthocal_ros" exec="camera_sim" name="camera_sim" namespace="orthocal" output="screen"
+        if="$(var vision)">
+    <param from="$(var params_file)"/>
+    <param name="mode" value="vision"/>
+  </node>
+  <node pkg="orthocal_ros" exec="planner" name="planner" namespace="orthocal" output="screen">
+    <param from="$(var params_file)"/>
+  </node>
+  <node pkg="orthocal_ros" exec="calibrator" name="calibrator" namespace="orthocal" output="screen">
+    <param from="$(var params_file)"/>
+  </node>
+</launch>
