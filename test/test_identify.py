@@ -8,7 +8,7 @@ from scipy.optimize import least_squares
 from orthocal_ros.configurations import configuration_1
 from orthocal_ros.errors import (DegeneratePoseSetError, IdentificationError, InfeasiblePoseError,
                                  InvalidInputError)
-from orthocal_ros.identify import (IdentificationResult, default_scaling, identify,
+from orthocal_ros.identify import (TOL, IdentificationResult, default_scaling, identify,
                                    identify_batch)
 from orthocal_ros.model import CHAIN_PARAMS, CHAINS, Orthoglide, chain_jacobians, cube_grid
 from orthocal_ros.scaling import extremal_scaling
@@ -140,7 +140,19 @@ def test_agrees_with_scipy_least_squares(nominal, truth, s, grid_cam):
             return -chain_jacobians(eta / s[j], X)[1] / s[j]
         ref = least_squares(fun, nominal.params[j] * s[j], jac=jac, method="lm",
                             xtol=1e-15, ftol=1e-15, gtol=1e-15)
-        np.testing.assert_allclose(res.params[j] * s[j], ref.x, rtol=0, atol=1e-10)
+        # MINPACK accepts or refuses a step by comparing chi^2 values, so it places the
+        # minimum only within the region where chi^2 computed in double is flat: r_i = q_i - f_i
+        # carries a rounding error ~eps |q_i|, so chi^2 one of ~2 eps sum |r_i| |q_i| (its
+        # noise floor), and chi^2(eta* + d) - chi^2(eta*) = d^T J^T J d. Two points within
+        # 2 floors differ by at most sqrt(2 floor (J^T J)^-1_kk) in component k (~1e-9 here);
+        # where inside it MINPACK stops depends on scipy's version (1.2e-10 from identify's
+        # result with 1.11, 4e-11 with 1.17). identify's own stop (relative step <= TOL, linear
+        # rate ~0.1 here) adds less than TOL ||eta||.
+        eta = res.params[j] * s[j]
+        r, J = fun(eta), jac(eta)
+        floor = 2 * np.finfo(float).eps * np.sum(np.abs(r) * np.abs(q[:, j]))
+        bound = np.sqrt(2 * floor * np.diag(np.linalg.inv(J.T @ J))) + TOL * np.linalg.norm(eta)
+        assert np.all(np.abs(eta - ref.x) <= bound), (np.abs(eta - ref.x), bound)
 
 
 def test_batch_equals_single_identifications(nominal, truth, s, grid_cam):
