@@ -13,7 +13,8 @@ from scipy import stats
 
 from orthocal_ros.errors import InvalidInputError
 from orthocal_ros.vision import (FACING, Chessboard, PinholeCamera, RenderSettings,
-                                 estimate_pose, measure, render_clean, tilted, visibility)
+                                 VisibilityLimits, estimate_pose, measure, render_clean, tilted,
+                                 visibility)
 from orthocal_ros.vision.detect import detect
 from orthocal_ros.vision.geometry import min_square_px, rotation_from_rvec, tilt_deg
 from orthocal_ros.vision.render import render
@@ -229,10 +230,27 @@ def test_unmeasurable_boards_say_why(cam, board, R, t, reason):
 
 
 def test_detector_rejects_oblique_board_it_can_still_find(cam, board):
+    """detect() alone (no true pose, as on a real camera's image) rejects a tilt over its limit.
+
+    It can judge the tilt only once it has found the corners, and how oblique a board OpenCV's
+    findChessboardCorners still finds depends on its version (turned about a board axis 10 deg
+    from its x axis, at 0.45 m: to 68 deg with OpenCV 5.1, to 64 deg with 4.6, Ubuntu Noble's;
+    about an axis at 45 deg, to 52 deg with 4.6). So the rejection is checked against a lowered
+    limit on a board every version finds, and beyond the default limit only that no pose comes
+    out.
+    """
     rng = np.random.default_rng(4)
+    img = render(cam, board, tilted(48, 10), np.array([0.0, 0.0, 0.45]), rng)
+    assert detect(img, cam, board).ok                          # found, within the default 60 deg
+    det = detect(img, cam, board, limits=VisibilityLimits(max_tilt_deg=40.0))
+    assert not det.ok and det.reason.startswith("board too oblique: 48 deg (limit 40 deg)"), \
+        det.reason
+    assert det.corners is not None and det.t is None
     img = render(cam, board, tilted(66, 10), np.array([0.0, 0.0, 0.45]), rng)
     det = detect(img, cam, board)
-    assert not det.ok and det.reason.startswith("board too oblique: 66 deg"), det.reason
+    assert not det.ok and det.t is None
+    assert det.reason == "corners not found" or det.reason.startswith("board too oblique: 66 deg"), \
+        det.reason
     blank = render(cam, board, FACING, np.array([0.0, 0.0, -1.0]), rng)
     assert detect(blank, cam, board).reason == "corners not found"
 
