@@ -32,7 +32,8 @@ ROSDEP_KEY = {
     "numpy": "python3-numpy", "scipy": "python3-scipy", "matplotlib": "python3-matplotlib",
     "yaml": "python3-yaml", "ruamel": "python3-ruamel.yaml", "cv2": "python3-opencv",
     "rosbags": "python3-rosbags-pip",
-    "mcap": "mcap-ros2-support", "mcap_ros2": "mcap-ros2-support",   # mcap has no key: comes with it
+    "mcap": "mcap-ros2-support",            # mcap has no key of its own: mcap-ros2-support's pip
+    "mcap_ros2": "mcap-ros2-support",       # install brings it
     "pytest": "python3-pytest",
 }
 LOCAL = {"orthocal_ros", "msg_bridge", "conftest", "replay_check"}

@@ -249,8 +249,8 @@ def test_detector_rejects_oblique_board_it_can_still_find(cam, board):
     img = render(cam, board, tilted(66, 10), np.array([0.0, 0.0, 0.45]), rng)
     det = detect(img, cam, board)
     assert not det.ok and det.t is None
-    assert det.reason == "corners not found" or det.reason.startswith("board too oblique: 66 deg"), \
-        det.reason
+    assert (det.reason == "corners not found"
+            or det.reason.startswith("board too oblique: 66 deg")), det.reason
     blank = render(cam, board, FACING, np.array([0.0, 0.0, -1.0]), rng)
     assert detect(blank, cam, board).reason == "corners not found"
 
