@@ -525,23 +525,43 @@ def _exchange(ev, S, cost, max_iter=500, fast=True):
     return S, cost, f"max_iter {max_iter} reached", max_iter
 
 
-def _perturb(ev, rng, D, q, tries=100):
-    """D with 1..q of its points replaced by random other candidates (finite cost)."""
+def _perturb(ev, rng, D, q, tries=100, neighbours=None, p_global=0.3):
+    """D with 1..q of its points replaced by other candidates (finite cost): uniformly random
+    ones, or (neighbours: (M, K) candidate indices) mostly one of the replaced point's K nearest
+    candidates, since near-optimal sets on a grid often differ by a few short moves."""
     for _ in range(tries):
         j = int(rng.integers(1, min(q, D.size) + 1))
         P = D.copy()
         pool = np.setdiff1d(np.arange(ev.M), D)
         j = min(j, pool.size)
-        P[rng.choice(D.size, j, replace=False)] = rng.choice(pool, j, replace=False)
+        repl = rng.choice(pool, j, replace=False)          # drawn before pos, as always
+        pos = rng.choice(D.size, j, replace=False)
+        P[pos] = repl
+        if neighbours is not None:
+            near = rng.random(j) >= p_global
+            P[pos[near]] = neighbours[D[pos[near]], rng.integers(neighbours.shape[1],
+                                                                 size=near.sum())]
         P = np.sort(P)
+        if np.unique(P).size < P.size:
+            continue
         c = ev.exact(P)
         if np.isfinite(c):
             return P, c
     return _random_start(ev, rng, D.size)
 
 
+def _nearest_candidates(data, k):
+    """(M, k) indices of each candidate's k nearest other candidates (base frame)."""
+    from scipy.spatial import cKDTree
+
+    X = np.asarray(data.X_base, float)
+    k = min(int(k), X.shape[0] - 1)
+    return cKDTree(X).query(X, k + 1)[1][:, 1:]
+
+
 def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, start=None,
-           progress=None, polish=False, perturb=0, target=None, time_limit=None, fast=True):
+           progress=None, polish=False, perturb=0, target=None, time_limit=None, fast=True,
+           local_kick=0, cpu_limit=None):
     """DETMAX with seeded restarts; the best design over the restarts.
 
     data: criteria.PoseData (any chains); criterion: any of criteria.CRITERIA; start: optional
@@ -549,8 +569,9 @@ def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, 
     polish: follow each restart's DETMAX descent by a Fedorov exchange. perturb: 0 for
     independent random restarts; q > 0 for iterated local search, every restart after the first
     starting from the best design so far with 1..q of its points replaced at random.
-    target: stop once the best cost is <= target; time_limit: stop starting restarts after that
-    many seconds (wall). fast=False scores additions by plain eigvalsh (to check the fast path).
+    local_kick: K > 0 draws most replacements among the replaced point's K nearest candidates
+    (`_perturb`). target: stop once the best cost is <= target; time_limit / cpu_limit: stop
+    starting restarts after that many seconds (wall / process CPU). fast=False scores additions by plain eigvalsh (to check the fast path).
     """
     t0, c0 = time.perf_counter(), time.process_time()
     n = _check(data, n_poses)
@@ -562,6 +583,7 @@ def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, 
         return DesignResult(idx, float(c), criterion, "detmax", restart_costs=np.array([c]),
                             evaluations=1, exact_evaluations=1, converged="all candidates")
     rng = np.random.default_rng(seed)
+    neighbours = _nearest_candidates(data, local_kick) if local_kick and perturb else None
     best_idx, best_cost = None, np.inf
     costs, times, cpu, reasons = [], [], [], []
     n_exc = 0
@@ -570,7 +592,7 @@ def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, 
         if r == 0 and start is not None:
             D, c = _start_from(ev, start, n)
         elif perturb and best_idx is not None:
-            D, c = _perturb(ev, rng, best_idx, int(perturb))
+            D, c = _perturb(ev, rng, best_idx, int(perturb), neighbours=neighbours)
         else:
             D, c = _random_start(ev, rng, n)
         D, c, why, ne = _Detmax(ev, n, max_excursion, fast).run(D, c)
@@ -590,6 +612,9 @@ def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, 
             break
         if time_limit is not None and times[-1] >= time_limit:
             stop = f"time limit {time_limit:g} s reached after {r + 1} restarts"
+            break
+        if cpu_limit is not None and cpu[-1] >= cpu_limit:
+            stop = f"CPU limit {cpu_limit:g} s reached after {r + 1} restarts"
             break
     uniq = sorted(set(reasons))
     summary = f"{len(costs)} restarts; " + "; ".join(f"{reasons.count(u)}x {u}" for u in uniq)

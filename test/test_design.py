@@ -241,3 +241,40 @@ def test_tiny_candidate_set_matches_brute_force(data1):
     assert np.unique(res.indices).size == 7
     full = design.detmax(sub, 10, "C3")
     assert np.array_equal(full.indices, np.arange(10))
+
+
+# ------------------------------------------------------------------ iterated restarts, local kicks
+
+def test_local_kick_replaces_by_near_candidates(data1):
+    ev = design._Evaluator(data1, "C3")
+    nbr = design._nearest_candidates(data1, 6)
+    d = np.linalg.norm(data1.X_base[nbr] - data1.X_base[:, None], axis=-1)
+    brute = np.sort(np.linalg.norm(data1.X_base[:, None] - data1.X_base[None], axis=-1), 1)
+    np.testing.assert_allclose(np.sort(d, 1), brute[:, 1:7])        # the 6 nearest, not itself
+    rng = np.random.default_rng(0)
+    D, _ = design._random_start(ev, rng, 7)
+    for _ in range(50):
+        P, c = design._perturb(ev, rng, D, 3, neighbours=nbr, p_global=0.0)
+        new = np.setdiff1d(P, D)
+        assert np.unique(P).size == 7 and 1 <= new.size <= 3 and np.isfinite(c)
+        assert c == pytest.approx(criteria.evaluate(data1, P, "C3"), rel=1e-12)
+        assert all(np.isin(m, nbr[np.setdiff1d(D, P)]) for m in new)
+
+
+def test_local_kick_reproducible_never_worse_and_optimal_on_tiny_set(data1):
+    start = design.detmax(data1, 7, "C3", restarts=1, seed=3).indices
+    runs = [design.detmax(data1, 7, "C3", restarts=6, seed=4, start=start, polish=True, perturb=3,
+                          local_kick=20) for _ in range(2)]
+    assert np.array_equal(runs[0].indices, runs[1].indices)
+    np.testing.assert_array_equal(runs[0].restart_costs, runs[1].restart_costs)
+    assert runs[0].cost <= criteria.evaluate(data1, start, "C3")
+    rng = np.random.default_rng(5)
+    sub = data1.subset(np.sort(rng.choice(data1.size, 11, replace=False)))
+    brute = min(criteria.evaluate(sub, c, "C3") for c in itertools.combinations(range(11), 7))
+    res = design.detmax(sub, 7, "C3", restarts=8, seed=0, polish=True, perturb=3, local_kick=4)
+    assert res.cost == pytest.approx(brute, rel=1e-12)
+
+
+def test_cpu_limit_stops_restarts(data1):
+    res = design.detmax(data1, 7, "C3", restarts=10 ** 6, seed=0, cpu_limit=0.2)
+    assert "CPU limit" in res.converged and res.restart_cpu[-1] >= 0.2
