@@ -14,12 +14,17 @@ For 7 poses on the x-axis chain, in configuration 1 (cube grid) and 2 (singulari
 * growth with the candidate count: each configuration regridded at 4 sizes; time per addition
   step, per restart, and to the brief's target, with power-law exponents (time ~ M^alpha);
 * for information, the best known C2- and C3-optimal values in both configurations and whether
-  configuration 1's C2- and C3-optimal 7-sets are identical (paper sec. 4.2, Table 1).
+  configuration 1's C2- and C3-optimal 7-sets are identical (paper sec. 4.2, Table 1);
+* side by side (`--compare` runs only this): time to within 1 % of the best C3 ever found
+  (BEST_EVER) for today's iterated restarts and for iterated restarts with local kicks
+  (`detmax(local_kick=K)`), per seed, with CPU and wall seconds and the load average; runs are
+  cut by CPU time, not wall time, so that a loaded machine does not shorten them.
 
-    .venv/bin/python scripts/bench_detmax.py [--quick] [--json FILE]
+    .venv/bin/python scripts/bench_detmax.py [--quick] [--compare] [--json FILE]
 """
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -41,6 +46,13 @@ METHODS = {
     "iterated": dict(polish=True, perturb=3),          # restarts from the perturbed best
 }
 GRIDS = {"1": [7, 9, 11, 13], "2": [0.04, 0.033, 0.025, 0.02]}   # points/axis, spacing [m]
+# Best C3 [m] ever found for 7 poses, x chain (long iterated runs; the sets are printed by
+# `--compare` when a run reaches them)
+BEST_EVER = {"1": 1.1207231879241164, "2": 0.46888496988315853}
+COMPARE = {
+    "iterated": dict(polish=True, perturb=3),
+    "iterated, local kicks": dict(polish=True, perturb=3, local_kick=60),
+}
 
 
 def pose_data(name, grid=None):
@@ -89,6 +101,46 @@ def time_to_target(data, criterion, target, method, seeds, budget):
     return dict(method=method, runs=runs, reached=sum(r["reached"] for r in runs),
                 median_cpu_s=med("cpu_s"), median_wall_s=med("wall_s"),
                 median_restarts=med("restarts"), cpu_per_restart_ms=med("cpu_per_restart_ms"))
+
+
+def compare(seeds, cpu_budget):
+    """Time to within TOL of BEST_EVER, per configuration, method and seed (CPU-limited runs)."""
+    out = {}
+    print(f"time to within {TOL:.0%} of the best C3 ever found; {len(seeds)} seeds; runs cut at "
+          f"{cpu_budget:g} s CPU; load = 1-min load average at the end of each run (2 cores)")
+    print(f"{'config':>6} {'method':>22} {'reached':>8} {'CPU s median [range]':>26} "
+          f"{'wall s median [range]':>26} {'load':>10} {'restarts':>8}")
+    for name in ("1", "2"):
+        data = pose_data(name)
+        target = BEST_EVER[name] * (1 + TOL)
+        out[name] = dict(M=data.size, best_ever=BEST_EVER[name], target=target, methods={})
+        for method, kw in COMPARE.items():
+            runs = []
+            for s in seeds:
+                res = design.detmax(data, N_POSES, "C3", restarts=10 ** 6, seed=1000 + s,
+                                    target=target, cpu_limit=cpu_budget, **kw)
+                hit = bool(res.cost <= target)
+                inf = float("inf")
+                runs.append(dict(seed=s, reached=hit, best=float(res.cost),
+                                 indices=[int(i) for i in res.indices],
+                                 restarts=int(res.restart_costs.size),
+                                 cpu_s=float(res.restart_cpu[-1]) if hit else inf,
+                                 wall_s=float(res.restart_times[-1]) if hit else inf,
+                                 load=os.getloadavg()[0]))
+            col = lambda k: np.array([r[k] for r in runs], float)  # noqa: E731
+            row = dict(runs=runs, reached=int(sum(r["reached"] for r in runs)),
+                       median_cpu_s=float(np.median(col("cpu_s"))),
+                       median_wall_s=float(np.median(col("wall_s"))))
+            out[name]["methods"][method] = row
+            rng = lambda k: f"{_fmt_s(np.median(col(k))).strip()} [{_fmt_s(col(k).min()).strip()}, " \
+                f"{_fmt_s(col(k).max()).strip()}]"  # noqa: E731
+            print(f"{name:>6} {method:>22} {row['reached']:>4}/{len(seeds):<3} {rng('cpu_s'):>26} "
+                  f"{rng('wall_s'):>26} {col('load').min():4.1f}-{col('load').max():<4.1f} "
+                  f"{np.median(col('restarts')):>8.0f}", flush=True)
+            best = min(runs, key=lambda r: r["best"])
+            if best["best"] < BEST_EVER[name] * (1 - 1e-9):
+                print(f"       new best C3 {best['best']:.10g}: {best['indices']}")
+    return out
 
 
 def addition_step_ms(data, criterion="C3", reps=100, seed=0):
@@ -234,9 +286,15 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer seeds, sizes and restarts")
+    ap.add_argument("--compare", action="store_true",
+                    help="only the side-by-side time to the best C3 ever found")
     ap.add_argument("--json", default=None, help="save the numbers to this file")
     args = ap.parse_args(argv)
-    out = run(quick=args.quick)
+    if args.compare:
+        out = compare(list(range(3 if args.quick else 5)), 8.0 if args.quick else 30.0)
+    else:
+        out = run(quick=args.quick)
+        out["compare"] = compare(out["seeds"], 3.0 * out["budget_s"])
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2, default=float))
     return 0
