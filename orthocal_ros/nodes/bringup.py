@@ -1,23 +1,39 @@
-"""bringup: every orthocal node at once, like a component container (or one process each).
+"""bringup: every orthocal node at once, one process each (as a launch file would start them).
 
-    orthocal bringup [--params FILE] [--processes] [--nodes a,b,...] [--ros-args ...]
+    orthocal bringup [--params FILE] [--nodes a,b,...] [--single-process] [--ros-args ...]
 
-One process (default): all nodes on a MultiThreadedExecutor (each node's callbacks stay
-mutually exclusive; the planner's DETMAX does not stall the simulators' timers). --processes:
-one child process per node (`python -m orthocal_ros.nodes.NODE --ros-args --params-file FILE`),
-stopped together on SIGINT/SIGTERM. Parameters from FILE in the standard `ros__parameters`
-layout (default: config/orthocal.yaml of the source tree, when present).
+Default: one child process per node (`python -m orthocal_ros.nodes.NODE --ros-args
+--params-file FILE ...`), so the planner's DETMAX and the calibrator's identification never
+hold the simulators' interpreter lock. On SIGINT, SIGTERM or SIGHUP every child gets one SIGTERM
+(rclpy shuts a node down on it as on Ctrl-C; a child still importing just exits quietly). Each
+child has its own process group, so a terminal's Ctrl-C reaches it only through bringup, and it
+gets SIGTERM if bringup itself dies. bringup waits for them and exits 0. A
+child that exits on its own is named on stderr, the others are stopped, and bringup exits
+non-zero.
+
+--single-process: all nodes on one MultiThreadedExecutor in this process (fewer processes and
+less memory; every node's callbacks share one interpreter lock, so a long plan_poses or
+identification delays the streams: see the README for its measured limits).
+
+Parameters from FILE in the standard `ros__parameters` layout (default: config/orthocal.yaml
+of the source tree, when present).
 """
 import argparse
+import ctypes
+import os
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+
 from orthocal_ros.paths import default_params_file
 
 NODES = ("encoder_sim", "camera_sim", "planner", "calibrator")
 DEFAULT_PARAMS = default_params_file()
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+STOP_GRACE_S = 5.0          # a child still running this long after SIGTERM is killed
+PR_SET_PDEATHSIG = 1
 
 
 def _factories():
@@ -37,7 +53,13 @@ def parse(argv):
         argv, ros = argv[:i], argv[i:]
     ap = argparse.ArgumentParser(prog="orthocal bringup", description=__doc__.splitlines()[0])
     ap.add_argument("--params", help="parameters YAML (ros__parameters layout)")
-    ap.add_argument("--processes", action="store_true", help="one process per node")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--single-process", action="store_true",
+                      help="all nodes in this process on one MultiThreadedExecutor; they share "
+                           "one interpreter lock, so streams slow down while the planner or the "
+                           "calibrator computes (see the README's measured limits)")
+    mode.add_argument("--processes", action="store_true",
+                      help="one process per node (the default; kept for older scripts)")
     ap.add_argument("--nodes", default=",".join(NODES), help="comma-separated subset of " + ", ".join(NODES))
     a = ap.parse_args(argv)
     a.nodes = [n for n in a.nodes.split(",") if n]
@@ -60,33 +82,76 @@ def ros_args(params, extra):
     return out
 
 
+def _child_setup():
+    """In the child before exec: its own process group (signals come from bringup, once) and
+    SIGTERM when bringup dies, so no node outlives it."""
+    os.setpgid(0, 0)
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+def _exit_text(code):
+    return f"signal {signal.Signals(-code).name}" if code < 0 else f"code {code}"
+
+
+def _say(text):
+    print(f"orthocal bringup: {text}", file=sys.stderr, flush=True)
+
+
 def run_processes(nodes, args):
-    children = []
-    stop = {"now": False}
+    """One child per node; returns 0 when stopped by a signal and every child stopped cleanly."""
+    children = {}
+    stop = {"signal": None}
 
     def on_signal(signum, frame):
-        stop["now"] = True
+        if stop["signal"] is None:
+            stop["signal"] = signum
+        else:                               # a second signal while stopping: no more grace
+            for c in children.values():
+                if c.poll() is None:
+                    c.kill()
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
+    died = []
+    unclean = []
     try:
         for n in nodes:
-            children.append(subprocess.Popen([sys.executable, "-m", f"orthocal_ros.nodes.{n}", *args]))
-        while not stop["now"] and all(c.poll() is None for c in children):
-            time.sleep(0.2)
+            if stop["signal"] is not None:
+                break
+            children[n] = subprocess.Popen([sys.executable, "-m", f"orthocal_ros.nodes.{n}", *args],
+                                           stdin=subprocess.DEVNULL, preexec_fn=_child_setup)
+        while stop["signal"] is None and not died:
+            died = [n for n, c in children.items() if c.poll() is not None]
+            if not died:
+                time.sleep(0.1)
+        for n in died:
+            _say(f"node {n} exited with {_exit_text(children[n].returncode)}; stopping the others")
     finally:
-        for c in children:
+        for c in children.values():
             if c.poll() is None:
-                c.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + 5.0
-        for c in children:
+                c.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for n, c in children.items():
             try:
                 c.wait(max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
+                _say(f"node {n} still running {STOP_GRACE_S:g} s after SIGTERM; killed")
                 c.kill()
                 c.wait()
+                unclean.append(n)
         for s, h in old.items():
             signal.signal(s, h)
-    return max([abs(c.returncode or 0) for c in children] + [0]) if not stop["now"] else 0
+    if died:
+        return max(1, *(abs(children[n].returncode) for n in died))
+    # a child still starting up (before rclpy took over the handler) dies of our SIGTERM
+    clean = (0, -signal.SIGINT, -signal.SIGTERM)
+    for n, c in children.items():
+        if n not in unclean and c.returncode not in clean:
+            _say(f"node {n} stopped with {_exit_text(c.returncode)}")
+            unclean.append(n)
+    return 1 if unclean else 0
 
 
 def run_in_process(nodes, args):
@@ -119,9 +184,9 @@ def run_in_process(nodes, args):
 def main(argv=None):
     a, extra = parse(argv)
     args = ros_args(a.params, extra)
-    if a.processes:
-        return run_processes(a.nodes, args)
-    return run_in_process(a.nodes, args)
+    if a.single_process:
+        return run_in_process(a.nodes, args)
+    return run_processes(a.nodes, args)
 
 
 if __name__ == "__main__":
