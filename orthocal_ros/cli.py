@@ -3,7 +3,7 @@
     orthocal study [--quick] [--out DIR]       reproduce the paper's simulation study
     orthocal demo                              the whole simulated calibration over ROS 2
     orthocal run NODE [--ros-args ...]         what `ros2 run orthocal_ros NODE` does
-    orthocal bringup [--params FILE]           every node in one process (or --processes)
+    orthocal bringup [--params FILE]           every node, one process each (or --single-process)
     orthocal replay BAG [--rate R]             what `ros2 bag play BAG` does
     orthocal identify --bag BAG                re-identify a recorded run offline, no ROS graph
 
@@ -18,7 +18,7 @@ NODES = ("camera_sim", "encoder_sim", "planner", "calibrator", "bag_replay", "br
 COMMANDS = {
     "study": ("orthocal_ros.study.cli", "main", "reproduce the paper's Table 1, Fig. 2-3, flatness"),
     "demo": ("orthocal_ros.demo", "main", "simulated calibration end to end over ROS 2"),
-    "bringup": ("orthocal_ros.nodes.bringup", "main", "start all nodes"),
+    "bringup": ("orthocal_ros.nodes.bringup", "main", "start all nodes, one process each"),
     "replay": ("orthocal_ros.nodes.bag_replay", "main", "republish a bag on its topics"),
     "identify": ("orthocal_ros.offline", "main", "re-identify from a bag, offline"),
 }

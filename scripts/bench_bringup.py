@@ -166,7 +166,8 @@ def run_suite(mode, runs, restarts=None, fresh=False, progress=print):
             for i in range(runs):
                 if proc is None:
                     t = time.monotonic()
-                    proc = start_bringup(params, mode, d, log=open(Path(d) / f"bringup{i}.log", "w"))
+                    log = Path(d) / f"bringup{i}.log"
+                    proc = start_bringup(params, mode, d, log=open(log, "w"))
                     client = Client(f"bench_client_{i}")
                     monitor = StreamMonitor(client.node)
                     wait_streams(client, monitor)
@@ -177,16 +178,25 @@ def run_suite(mode, runs, restarts=None, fresh=False, progress=print):
                 progress(_line(r))
                 if fresh:
                     client.close()
-                    r["exit_code"] = stop_bringup(proc)
+                    r["exit_code"] = _stopped(proc, log, progress)
                     proc, client = None, None
         finally:
             if client is not None:
                 client.close()
             if proc is not None:
-                code = stop_bringup(proc)
+                code = _stopped(proc, log, progress)
                 if out:
                     out[-1]["exit_code"] = code
     return out
+
+
+def _stopped(proc, log, progress):
+    """Stop bringup; its exit code, and what it said on a non-zero one."""
+    code = stop_bringup(proc)
+    progress(f"  bringup stopped, exit code {code}")
+    if code != 0:
+        progress("".join(log.read_text().splitlines(keepends=True)[-40:]))
+    return code
 
 
 def _line(r):

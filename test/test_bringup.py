@@ -102,8 +102,8 @@ def run(bringup):
 
 def test_default_bringup_is_one_process_per_node(bringup):
     proc = bringup[0]
-    cmds = sorted(c.split("orthocal_ros.nodes.")[1].split()[0] for c in _children(proc.pid).values()
-                  if "orthocal_ros.nodes." in c)
+    cmds = sorted(c.split("--child orthocal_ros.nodes.")[1].split()[0]
+                  for c in _children(proc.pid).values() if "--child" in c)
     assert cmds == ["calibrator", "camera_sim", "encoder_sim", "planner"]
 
 

@@ -2,9 +2,11 @@
 
     orthocal bringup [--params FILE] [--nodes a,b,...] [--single-process] [--ros-args ...]
 
-Default: one child process per node (`python -m orthocal_ros.nodes.NODE --ros-args
---params-file FILE ...`), so the planner's DETMAX and the calibrator's identification never
-hold the simulators' interpreter lock. On SIGINT, SIGTERM or SIGHUP every child gets one SIGTERM
+Default: one child process per node, running the node's own main() (as `ros2 run` does) with
+`--ros-args --params-file FILE ...`, so the planner's DETMAX and the calibrator's
+identification never hold the simulators' interpreter lock. A child whose callback meets the
+context already shut down by the stop signal (a publish racing the shutdown) counts as
+stopped, not failed. On SIGINT, SIGTERM or SIGHUP every child gets one SIGTERM
 (rclpy shuts a node down on it as on Ctrl-C; a child still importing just exits quietly). Each
 child has its own process group, so a terminal's Ctrl-C reaches it only through bringup, and it
 gets SIGTERM if bringup itself dies. bringup waits for them and exits 0. A
@@ -120,8 +122,9 @@ def run_processes(nodes, args):
         for n in nodes:
             if stop["signal"] is not None:
                 break
-            children[n] = subprocess.Popen([sys.executable, "-m", f"orthocal_ros.nodes.{n}", *args],
-                                           stdin=subprocess.DEVNULL, preexec_fn=_child_setup)
+            children[n] = subprocess.Popen(
+                [sys.executable, "-m", "orthocal_ros.nodes.bringup", "--child", f"orthocal_ros.nodes.{n}", *args],
+                stdin=subprocess.DEVNULL, preexec_fn=_child_setup)
         while stop["signal"] is None and not died:
             died = [n for n, c in children.items() if c.poll() is not None]
             if not died:
@@ -137,7 +140,13 @@ def run_processes(nodes, args):
             try:
                 c.wait(max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                _say(f"node {n} still running {STOP_GRACE_S:g} s after SIGTERM; killed")
+                _say(f"node {n} still running {STOP_GRACE_S:g} s after SIGTERM; its threads, "
+                     "then SIGKILL:")
+                c.send_signal(signal.SIGUSR1)
+                try:
+                    c.wait(1.0)
+                except subprocess.TimeoutExpired:
+                    pass
                 c.kill()
                 c.wait()
                 unclean.append(n)
@@ -154,8 +163,38 @@ def run_processes(nodes, args):
     return 1 if unclean else 0
 
 
+def run_child(module, args):
+    """A node module's main(args) in a bringup child; a stop that races a callback is clean.
+
+    rclpy's signal handler shuts the context down from another thread, so a timer callback
+    (or a node still being built) can meet an invalid context and raise RCLError out of
+    spin(); the node's main has already cleaned up by then."""
+    import faulthandler
+    import importlib
+
+    from rclpy._rclpy_pybind11 import RCLError
+
+    faulthandler.register(signal.SIGUSR1, all_threads=True)   # bringup asks before a kill
+
+    main = importlib.import_module(module).main
+    try:
+        return main(args)
+    except RCLError as err:
+        if not _shut_down_under(err):
+            raise
+        return 0
+
+
+def _shut_down_under(err):
+    """True when an RCLError says the context was shut down under the call (nothing else
+    shuts it down but a stop signal)."""
+    text = str(err)
+    return "context" in text and ("is invalid" in text or "is not valid" in text)
+
+
 def run_in_process(nodes, args):
     import rclpy
+    from rclpy._rclpy_pybind11 import RCLError
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
     from .common import init_args
@@ -171,6 +210,9 @@ def run_in_process(nodes, args):
         ex.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError as err:
+        if not _shut_down_under(err):
+            raise
     finally:
         for n in made:
             close = getattr(n, "close", None)
@@ -182,6 +224,9 @@ def run_in_process(nodes, args):
 
 
 def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["--child"]:
+        return run_child(argv[1], argv[2:])
     a, extra = parse(argv)
     args = ros_args(a.params, extra)
     if a.single_process:
