@@ -48,7 +48,7 @@ def start_bringup(params, mode="processes", workdir=None, log=None):
                             if log else subprocess.DEVNULL, start_new_session=True)
 
 
-def stop_bringup(proc, timeout=15.0):
+def stop_bringup(proc, timeout=20.0):
     """SIGINT to bringup alone (it forwards to its nodes); its exit code."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)

@@ -64,7 +64,7 @@ def _params(d, restarts):
     return p
 
 
-def _stop(proc, sig=signal.SIGINT, timeout=15.0):
+def _stop(proc, sig=signal.SIGINT, timeout=20.0):
     if proc.poll() is None:
         proc.send_signal(sig)
         try:

@@ -34,7 +34,7 @@ from orthocal_ros.paths import default_params_file
 NODES = ("encoder_sim", "camera_sim", "planner", "calibrator")
 DEFAULT_PARAMS = default_params_file()
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-STOP_GRACE_S = 5.0          # a child still running this long after SIGTERM is killed
+STOP_GRACE_S = 10.0         # a child still running this long after SIGTERM is killed
 PR_SET_PDEATHSIG = 1
 
 
