@@ -8,6 +8,8 @@ and the rates are measured over a window worth measuring; motion and settling ar
 count messages by stamp (what the simulators published), so a slow client cannot fail them;
 a miss needs the publishing processes to lose more than 10 % of their timer ticks, i.e. over
 0.3 s of CPU denied per 3 s of planning (the window is asserted to be at least that long).
+That is what the planner's own process cannot do to them here; other jobs that load the
+machine well beyond its cores can, and then this test fails with the rates they left.
 """
 import os
 import signal

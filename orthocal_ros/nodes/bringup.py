@@ -15,7 +15,7 @@ non-zero.
 
 --single-process: all nodes on one MultiThreadedExecutor in this process (fewer processes and
 less memory; every node's callbacks share one interpreter lock, so a long plan_poses or
-identification delays the streams: see the README for its measured limits).
+identification delays the streams: see --help and the README for its measured limits).
 
 Parameters from FILE in the standard `ros__parameters` layout (default: config/orthocal.yaml
 of the source tree, when present).
@@ -57,9 +57,10 @@ def parse(argv):
     ap.add_argument("--params", help="parameters YAML (ros__parameters layout)")
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--single-process", action="store_true",
-                      help="all nodes in this process on one MultiThreadedExecutor; they share "
-                           "one interpreter lock, so streams slow down while the planner or the "
-                           "calibrator computes (see the README's measured limits)")
+                      help="all nodes in this process on one MultiThreadedExecutor. They share "
+                           "one interpreter lock: measured on 2 cores, joint_states fell to about "
+                           "2/3 of its rate while planning (45-93 Hz of 100) and to 73-85 Hz "
+                           "during runs, and a long plan took up to 2x longer (README, Speed)")
     mode.add_argument("--processes", action="store_true",
                       help="one process per node (the default; kept for older scripts)")
     ap.add_argument("--nodes", default=",".join(NODES), help="comma-separated subset of " + ", ".join(NODES))
