@@ -172,11 +172,14 @@ def run_suite(mode, runs, restarts=None, fresh=False, progress=print):
                     monitor = StreamMonitor(client.node)
                     wait_streams(client, monitor)
                     up = time.monotonic() - t
-                r = one_run(client, monitor)
+                try:
+                    r = one_run(client, monitor)
+                except TimeoutError as err:           # counted as a failed run; next on a new bringup
+                    r = {"state": "timeout", "reason": str(err), "plan_s": float("nan")}
                 r.update(run=i + 1, mode=mode, load=os.getloadavg()[0], startup_s=up)
                 out.append(r)
                 progress(_line(r))
-                if fresh:
+                if fresh or r["state"] == "timeout":
                     client.close()
                     r["exit_code"] = _stopped(proc, log, progress)
                     proc, client = None, None
@@ -218,8 +221,9 @@ def summary(rows):
         return (min(vals), statistics.median(vals), max(vals)) if vals else (float("nan"),) * 3
 
     s = {"mode": rows[0]["mode"], "runs": len(rows), "done": len(ok),
-         "plan_s": rng([r["plan_s"] for r in rows]), "run_s": rng([r["run_s"] for r in timed]),
-         "load": rng([r["load"] for r in rows])}
+         "plan_s": rng([r["plan_s"] for r in rows if r["plan_s"] == r["plan_s"]]), "run_s": rng([r["run_s"] for r in timed]),
+         "load": rng([r["load"] for r in rows]),
+         "stops": [r["exit_code"] for r in rows if "exit_code" in r]}
     for w in ("planning", "running"):
         for st in STREAMS:
             s[f"{w}.{st}.rate_hz"] = rng([r[w][st]["rate_hz"] for r in timed])
@@ -230,7 +234,8 @@ def summary(rows):
 def print_summary(s):
     r3 = lambda t, f="{:.2f}": "/".join(f.format(x) for x in t)  # noqa: E731
     print(f"\n{s['mode']}: {s['done']}/{s['runs']} runs done; plan {r3(s['plan_s'])} s, run "
-          f"{r3(s['run_s'], '{:.1f}')} s (min/median/max); load (1 min) {r3(s['load'])}")
+          f"{r3(s['run_s'], '{:.1f}')} s (min/median/max); load (1 min) {r3(s['load'])}; "
+          f"bringup exit codes {s['stops']}")
     for w in ("planning", "running"):
         for st in STREAMS:
             print(f"  {w:<9}{st:<13} rate {r3(s[f'{w}.{st}.rate_hz'], '{:.1f}')} Hz, "
@@ -261,7 +266,7 @@ def main(argv=None):
         Path(a.json).write_text(json.dumps({"runs": rows, "summary": sums}, indent=2, default=str))
     import rclpy
     rclpy.try_shutdown()
-    return 0 if all(s["done"] == s["runs"] for s in sums) else 1
+    return 0 if all(s["done"] == s["runs"] and not any(s["stops"]) for s in sums) else 1
 
 
 if __name__ == "__main__":

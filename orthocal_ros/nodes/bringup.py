@@ -123,9 +123,9 @@ def run_processes(nodes, args):
         for n in nodes:
             if stop["signal"] is not None:
                 break
-            children[n] = subprocess.Popen(
-                [sys.executable, "-m", "orthocal_ros.nodes.bringup", "--child", f"orthocal_ros.nodes.{n}", *args],
-                stdin=subprocess.DEVNULL, preexec_fn=_child_setup)
+            cmd = [sys.executable, "-m", "orthocal_ros.nodes.bringup",
+                   "--child", f"orthocal_ros.nodes.{n}", *args]
+            children[n] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, preexec_fn=_child_setup)
         while stop["signal"] is None and not died:
             died = [n for n, c in children.items() if c.poll() is not None]
             if not died:
