@@ -221,7 +221,8 @@ def summary(rows):
         return (min(vals), statistics.median(vals), max(vals)) if vals else (float("nan"),) * 3
 
     s = {"mode": rows[0]["mode"], "runs": len(rows), "done": len(ok),
-         "plan_s": rng([r["plan_s"] for r in rows if r["plan_s"] == r["plan_s"]]), "run_s": rng([r["run_s"] for r in timed]),
+         "plan_s": rng([r["plan_s"] for r in rows if r["plan_s"] == r["plan_s"]]),
+         "run_s": rng([r["run_s"] for r in timed]),
          "load": rng([r["load"] for r in rows]),
          "stops": [r["exit_code"] for r in rows if "exit_code" in r]}
     for w in ("planning", "running"):
