@@ -34,6 +34,7 @@ from orthocal_ros.paths import default_params_file
 NODES = ("encoder_sim", "camera_sim", "planner", "calibrator")
 DEFAULT_PARAMS = default_params_file()
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+STOP_NUDGE_S = 5.0          # a child still running this long after SIGTERM gets another
 STOP_GRACE_S = 10.0         # a child still running this long after SIGTERM is killed
 PR_SET_PDEATHSIG = 1
 
@@ -133,24 +134,27 @@ def run_processes(nodes, args):
         for n in died:
             _say(f"node {n} exited with {_exit_text(children[n].returncode)}; stopping the others")
     finally:
+        t0 = time.monotonic()
         for c in children.values():
             if c.poll() is None:
                 c.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + STOP_GRACE_S
-        for n, c in children.items():
+        # rclpy once left a planner (no timers) blocked in its executor's wait after SIGTERM,
+        # its context shut down; a second signal may wake it (rclpy keeps its handler)
+        for n in _running(children, t0 + STOP_NUDGE_S):
+            _say(f"node {n} still running {STOP_NUDGE_S:g} s after SIGTERM; sending another")
+            children[n].send_signal(signal.SIGTERM)
+        for n in _running(children, t0 + STOP_GRACE_S):
+            c = children[n]
+            _say(f"node {n} still running {STOP_GRACE_S:g} s after SIGTERM; its threads, "
+                 "then SIGKILL:")
+            c.send_signal(signal.SIGUSR1)
             try:
-                c.wait(max(0.1, deadline - time.monotonic()))
+                c.wait(1.0)
             except subprocess.TimeoutExpired:
-                _say(f"node {n} still running {STOP_GRACE_S:g} s after SIGTERM; its threads, "
-                     "then SIGKILL:")
-                c.send_signal(signal.SIGUSR1)
-                try:
-                    c.wait(1.0)
-                except subprocess.TimeoutExpired:
-                    pass
-                c.kill()
-                c.wait()
-                unclean.append(n)
+                pass
+            c.kill()
+            c.wait()
+            unclean.append(n)
         for s, h in old.items():
             signal.signal(s, h)
     if died:
@@ -162,6 +166,16 @@ def run_processes(nodes, args):
             _say(f"node {n} stopped with {_exit_text(c.returncode)}")
             unclean.append(n)
     return 1 if unclean else 0
+
+
+def _running(children, deadline):
+    """Names of the children still running at `deadline` (waiting for them until then)."""
+    for c in children.values():
+        try:
+            c.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+    return [n for n, c in children.items() if c.poll() is None]
 
 
 def run_child(module, args):
