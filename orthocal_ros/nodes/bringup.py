@@ -59,9 +59,9 @@ def parse(argv):
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--single-process", action="store_true",
                       help="all nodes in this process on one MultiThreadedExecutor. They share "
-                           "one interpreter lock: measured on 2 cores, joint_states fell to about "
-                           "2/3 of its rate while planning (45-93 Hz of 100) and to 73-85 Hz "
-                           "during runs, and a long plan took up to 2x longer (README, Speed)")
+                           "one interpreter lock: measured on 2 cores, joint_states fell to "
+                           "45-95 Hz of 100 while planning (median 83) and to 73-85 Hz during "
+                           "runs, and a long plan took up to 2x longer (README, Speed)")
     mode.add_argument("--processes", action="store_true",
                       help="one process per node (the default; kept for older scripts)")
     ap.add_argument("--nodes", default=",".join(NODES), help="comma-separated subset of " + ", ".join(NODES))
