@@ -1,5 +1,5 @@
 # Default parameters of the orthocal nodes (standard ros__parameters layout, namespace /orthocal).
-#   orthocal bringup --params config/orthocal.yaml          (all nodes, one process)
+#   orthocal bringup --params config/orthocal.yaml          (all nodes, one process each)
 #   orthocal run calibrator --ros-args --params-file config/orthocal.yaml
 # Units SI (m, rad, s). Keep `configuration` and `chains` equal across nodes.
 /orthocal/encoder_sim:
