@@ -10,7 +10,11 @@ def default_params_file():
     if here.is_file():
         return here
     try:
-        from ament_index_python.packages import get_package_share_directory
+        from ament_index_python.packages import (PackageNotFoundError,
+                                                 get_package_share_directory)
+    except ImportError:               # no ament index (plain pip install outside the tree)
+        return here
+    try:
         return Path(get_package_share_directory("orthocal_ros")) / "config" / "orthocal.yaml"
-    except Exception:  # no ament index (plain pip install outside the tree)
+    except PackageNotFoundError:      # installed without the share/ files (pip, not colcon)
         return here
