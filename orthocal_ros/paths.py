@@ -16,5 +16,5 @@ def default_params_file():
         return here
     try:
         return Path(get_package_share_directory("orthocal_ros")) / "config" / "orthocal.yaml"
-    except PackageNotFoundError:      # installed without the share/ files (pip, not colcon)
+    except (PackageNotFoundError, OSError):   # no share/ files (pip), or no AMENT_PREFIX_PATH
         return here
