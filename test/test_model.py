@@ -134,3 +134,30 @@ def test_cube_velocity_transmission_between_half_and_two(nominal):
     assert sv.min() >= 0.5 - 1e-2 and sv.max() <= 2.0 + 1e-2
     assert sv.min() == pytest.approx(0.5, abs=1e-2)
     assert sv.max() == pytest.approx(2.0, abs=1e-2)
+
+
+def test_base_frame_is_nominal_for_nominal_and_follows_a_rigid_motion():
+    """The identified base frame (what /tf_static carries after a run): the nominal transform
+    for the nominal model, and exactly the motion of a robot moved rigidly in front of the
+    camera (a rotation about its encoder-zero point and a shift)."""
+    from orthocal_ros.model.kinematics import actuator_direction, angles_from_direction
+    from orthocal_ros.vision.geometry import axis_angle
+    nom = Orthoglide.nominal()
+    c, R = nom.base_frame(nom)
+    np.testing.assert_allclose(c, nom.camera_centre, atol=1e-12)
+    np.testing.assert_allclose(R, nom.R_bc, atol=1e-12)
+    Q = axis_angle([0.3, -0.5, 0.8], np.radians(1.5))      # camera frame
+    shift = np.array([2e-3, -1e-3, 3e-3])
+    z = nom.direct(np.zeros(3))
+    moved = nom.params.copy()
+    for j in range(3):
+        moved[j, 1:4] = Q @ (nom.params[j, 1:4] - z) + z + shift
+        u = actuator_direction(nom.params[j, 4], nom.params[j, 5])[0]
+        moved[j, 4:6] = angles_from_direction(Q @ u)
+    robot = nom.with_params(moved)
+    c2, R2 = robot.base_frame(nom)
+    np.testing.assert_allclose(R2, nom.R_bc @ Q.T, atol=1e-12)
+    X_base = np.array([[0.05, -0.02, 0.01], [-0.08, 0.04, -0.06]])
+    X_cam_robot = robot.direct(nom.inverse(nom.base_to_camera(X_base)))   # same joints
+    np.testing.assert_allclose(X_cam_robot @ R2.T + c2, X_base, atol=1e-9)
+    np.testing.assert_allclose(R2.T @ R2, np.eye(3), atol=1e-12)

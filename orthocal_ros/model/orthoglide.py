@@ -22,8 +22,8 @@ import numpy as np
 
 from ..errors import (DegenerateParameterizationError, InfeasiblePoseError, InvalidInputError,
                       require_finite)
-from .kinematics import (CHAIN_PARAMS, N_CHAIN_PARAMS, angles_from_direction,
-                         chain_inverse_unchecked, chain_jacobians)
+from .kinematics import (CHAIN_PARAMS, N_CHAIN_PARAMS, actuator_direction,
+                         angles_from_direction, chain_inverse_unchecked, chain_jacobians)
 from .mechanism import newton_direct
 
 CHAINS = ("x_axis", "y_axis", "z_axis")
@@ -189,6 +189,25 @@ class Orthoglide:
         X0_cam is given. Raises InfeasiblePoseError if it does not converge.
         """
         return newton_direct(self, q, X0_cam, tol, max_iter)
+
+
+    # the robot's base frame as the identified geometry places it ------------------------
+    def base_frame(self, nominal):
+        """(camera_centre (3,), R_bc (3, 3)) of the base frame where this model's actuators
+        put it: the rigid motion (camera frame) that best carries `nominal`'s carriage travel
+        directions onto this model's (Kabsch), about the encoder-zero point, which it carries
+        onto this model's. X_base = camera_centre + R_bc X_cam, as `camera_to_base`. For the
+        nominal model itself it is the nominal transform; for a robot moved rigidly relative to
+        the camera it is that motion. What goes on /tf_static after a calibration."""
+        d_nom = -actuator_direction(nominal.params[:, 4], nominal.params[:, 5])[0]   # (3, 3)
+        d_id = -actuator_direction(self.params[:, 4], self.params[:, 5])[0]
+        U, _, Vt = np.linalg.svd(d_nom.T @ d_id)             # H = sum_j d_nom_j d_id_j^T
+        D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+        Q = Vt.T @ D @ U.T                                   # Q d_nom_j ~ d_id_j
+        z_nom, z_id = nominal.direct(np.zeros(3)), self.direct(np.zeros(3))
+        origin = Q @ (nominal.base_to_camera(np.zeros(3)) - z_nom) + z_id   # base origin, camera
+        R_bc = nominal.R_bc @ Q.T
+        return -R_bc @ origin, R_bc
 
 
 def cube_grid(n_per_axis, low=CUBE_LOW, high=CUBE_HIGH):
