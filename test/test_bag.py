@@ -452,35 +452,54 @@ def test_sigkill_midway_leaves_a_readable_bag(tmp_path):
 
 
 # ------------------------------------------------------- damage the readers must report
-def test_damaged_chunk_is_reported_not_hidden(tmp_path, recorded_big):
-    """A chunk whose CRC fails ends the readable prefix, and the problem names the error."""
+def chunk_indexes(data):
+    with open(data, "rb") as f:
+        return sorted(make_reader(f).get_summary().chunk_indexes,
+                      key=lambda ci: ci.chunk_start_offset)
+
+
+def flip(data, offset, n=1):
+    with open(data, "r+b") as f:
+        f.seek(offset)
+        raw = f.read(n)
+        f.seek(offset)
+        f.write(bytes(b ^ 0xFF for b in raw))
+
+
+@pytest.mark.parametrize("footer", [True, False], ids=["indexed", "stream"])
+def test_damaged_chunk_is_skipped_counted_and_the_rest_read(tmp_path, recorded_big, footer):
+    """16 flipped bytes in one chunk: that chunk is skipped with a count, the others read."""
     src, msgs = recorded_big
     path = tmp_path / "run_a"
     shutil.copytree(src, path)
     data = path / "run_a_0.mcap"
-    with open(data, "rb") as f:
-        chunks = sorted(make_reader(f).get_summary().chunk_indexes,
-                        key=lambda ci: ci.chunk_start_offset)
+    chunks = chunk_indexes(data)
     assert len(chunks) >= 3
     second = chunks[1]
-    with open(data, "r+b") as f:
-        f.seek(second.chunk_start_offset + second.chunk_length // 2)
-        byte = f.read(1)
-        f.seek(-1, 1)
-        f.write(bytes([byte[0] ^ 0xFF]))
-        f.truncate(chunks[-1].chunk_start_offset)            # and no footer: read record by record
-    with pytest.raises(BagError, match="CRCValidationError"):
+    flip(data, second.chunk_start_offset + second.chunk_length // 2, 16)
+    if not footer:
+        with open(data, "r+b") as f:
+            f.truncate(chunks[-1].chunk_start_offset)     # no footer: read record by record
+    with pytest.raises(BagError, match="damaged: .*CRCValidationError"):
         BagReader(path, strict=True)
     with BagReader(path) as r:
-        assert r.truncated and "CRCValidationError" in r.problem
-        assert f"from offset {second.chunk_start_offset} " in r.problem
+        assert r.truncated and r.skipped_chunks == 1 and r.skipped_messages > 0
+        assert f"chunk at offset {second.chunk_start_offset} " in r.problem
+        (warning,) = r.warnings
+        assert warning.startswith(f"1 damaged chunk(s) skipped ({r.skipped_messages} messages "
+                                  "lost)") and "CRCValidationError" in warning
         partial = list(r.messages(decode=False))
-    assert 0 < len(partial) < len(msgs)
+    lost_end = chunks[-1].message_start_time if not footer else msgs[-1][1] + 1
+    expected = [m for m in msgs if not second.message_start_time <= m[1] <= second.message_end_time
+                and m[1] < lost_end]
+    assert len(partial) == len(expected) and len(partial) + r.skipped_messages <= len(msgs)
+    assert any(m.log_time_ns > second.message_end_time for m in partial)   # read past it
     whole = {(topic, t): d for topic, t, d in msgs}
     assert all(m.data == whole[m.topic, m.log_time_ns] for m in partial)
+    assert bag_info(path)["skipped_chunks"] == 1
     recover_bag(path)
-    with RosbagsReader(path) as rr:
-        assert rr.message_count == len(partial)
+    with BagReader(path, strict=True) as r:
+        assert r.message_count == len(partial) and r.crc_checked
 
 
 def test_undecodable_message_raises_bag_error(tmp_path):

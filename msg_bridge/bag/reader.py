@@ -1,4 +1,8 @@
-"""Reading bags: rosbags' Reader for complete bags, mcap's stream reader for cut ones."""
+"""Reading bags with integrity: CRCs checked, damaged chunks and undecodable messages counted.
+
+Every data file is read with mcap's records (stream.read_mcap), not rosbags' Reader, which
+checks no CRC: a chunk whose CRC fails is skipped with a warning that counts what it held.
+"""
 from __future__ import annotations
 
 import heapq
@@ -7,15 +11,13 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from rosbags.rosbag2 import Reader as RosbagsReader
-from rosbags.rosbag2 import ReaderError
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
 from rosbags.serde import SerdeError
 
 from orthocal_ros.errors import BagError
 
 from .metadata import STATE_KEY, TopicInfo, load_metadata, metadata_topics
-from .stream import StreamResult, has_footer, read_mcap_stream
+from .stream import StreamResult, read_mcap
 from .typesys import BagTypes
 
 
@@ -31,12 +33,15 @@ class BagMessage(NamedTuple):
 class BagReader:
     """Read a rosbag2 MCAP bag (a bag folder or one .mcap file) in log-time order.
 
-    A complete bag is read with rosbags' Reader. A bag whose data file has no footer (killed
-    recorder, cut file) is read with mcap's stream reader up to the last whole record:
-    `truncated` is then True and `problem` says what was lost, unless strict=True, which
-    raises BagError instead. A type definition stored in the bag that does not parse is
-    listed in `warnings` (and `problem`): that topic's messages are then read undecoded
-    only. Anything that is not a readable bag raises BagError.
+    A complete bag is read through its chunk index with every chunk CRC checked: a damaged
+    chunk is skipped (`skipped_chunks`, `skipped_messages`) and the rest is read. A bag whose
+    data file has no footer (killed recorder, cut file) is read front to back up to the last
+    whole record. Either way `truncated` is then True and `problem` and `warnings` say what
+    was lost, unless strict=True, which raises BagError instead. messages(skip_undecodable=
+    True) skips a message that does not decode and counts it in `undecodable` (and
+    `warnings`). A type definition stored in the bag that does not parse is listed in
+    `warnings`: that topic's messages are then read undecoded only. Anything that is not a
+    readable bag raises BagError.
     """
 
     def __init__(self, path: str | os.PathLike[str], *, strict: bool = False) -> None:
@@ -48,7 +53,10 @@ class BagReader:
         self.warnings: list[str] = []
         self.message_count = 0
         self.start_ns = self.end_ns = 0
-        self._reader: RosbagsReader | None = None
+        self.skipped_chunks = self.skipped_messages = 0
+        self.crc_checked = False
+        self.undecodable: dict[str, int] = {}
+        self._damage: list[str] = []
         self._stream: list[StreamResult] = []
         self._topics: dict[str, TopicInfo] = {}
         if not self.path.exists():
@@ -56,9 +64,9 @@ class BagReader:
         self.files = self._resolve()
         self._types = BagTypes()
         self._open()
-        self.warnings = list(self._types.problems)
-        if self.warnings:
-            self.problem = "; ".join(filter(None, [self.problem, *self.warnings]))
+        self.warnings = self._damage + list(self._types.problems)
+        if self._types.problems:
+            self.problem = "; ".join(filter(None, [self.problem, *self._types.problems]))
 
     # -- discovery
     def _resolve(self) -> list[Path]:
@@ -90,43 +98,21 @@ class BagReader:
         return files
 
     def _open(self) -> None:
-        if (self.metadata is not None or len(self.files) == 1) and all(map(has_footer,
-                                                                              self.files)):
-            target = self.path if self.metadata is not None else self.files[0]
-            try:
-                self._reader = RosbagsReader(target)
-                self._reader.open()
-                self._topics = self._topics_from_rosbags(self._reader)
-                self.message_count = self._reader.message_count
-                self.start_ns = self._reader.start_time if self.message_count else 0
-                self.end_ns = self._reader.end_time - 1 if self.message_count else 0
-                return
-            except (ReaderError, KeyError, ValueError, OSError) as err:
-                self.problem = f"indexed read failed ({err}); read record by record"
-                self._reader = None
-        self._open_stream()
-
-    def _topics_from_rosbags(self, reader: RosbagsReader) -> dict[str, TopicInfo]:
-        topics: dict[str, TopicInfo] = {}
-        for conn in reader.connections:
-            self._types.learn(conn.msgtype, conn.msgdef.data)
-            prev = topics.get(conn.topic)
-            count = conn.msgcount + (prev.count if prev else 0)
-            topics[conn.topic] = TopicInfo(conn.topic, conn.msgtype, count,
-                                           list(conn.ext.offered_qos_profiles),
-                                           conn.digest or self._types.hash(conn.msgtype))
-        return topics
-
-    def _open_stream(self) -> None:
-        results = [read_mcap_stream(p) for p in self.files]
+        results = [read_mcap(p) for p in self.files]
         problems = [r.problem for r in results if r.problem]
-        if self.problem:
-            problems.insert(0, self.problem)
         self.truncated = any(not r.complete or r.problem for r in results)
         self.problem = "; ".join(problems) or None
+        self.skipped_chunks = sum(r.skipped_chunks for r in results)
+        self.skipped_messages = sum(r.skipped_messages for r in results)
+        self.crc_checked = any(r.crc_checked for r in results)
+        if self.skipped_chunks:
+            self._damage.append(f"{self.skipped_chunks} damaged chunk(s) skipped "
+                                f"({self.skipped_messages} messages lost): {self.problem}")
         if self.truncated and self.strict:
-            raise BagError(f"bag {self.path} is truncated: {self.problem}. "
-                           "Run msg_bridge.bag.recover_bag() to rewrite a complete bag")
+            what = "damaged" if self.skipped_chunks else "truncated"
+            raise BagError(f"bag {self.path} is {what}: {self.problem}. "
+                           "Run `orthocal recover BAG` to rewrite what is readable as a "
+                           "complete bag")
         self._stream = results
         topics = {}
         stored = metadata_topics(self.metadata) if self.metadata is not None else {}
@@ -176,9 +162,13 @@ class BagReader:
             raise BagError(f"a {msgtype} message in {self.path} cannot be decoded: no "
                            f"definition of {err} (read it with decode=False)") from err
 
-    def messages(self, topics: str | Iterable[str] | None = None, *,
-                 decode: bool = True) -> Iterator[BagMessage]:
-        """(topic, msgtype, log_time_ns, raw bytes, decoded msg or None) in log-time order."""
+    def messages(self, topics: str | Iterable[str] | None = None, *, decode: bool = True,
+                 skip_undecodable: bool = False) -> Iterator[BagMessage]:
+        """(topic, msgtype, log_time_ns, raw bytes, decoded msg or None) in log-time order.
+
+        A message that does not decode raises BagError, or with skip_undecodable is left out,
+        counted in `undecodable` and described in `warnings` once the iteration ends.
+        """
         wanted = None
         if topics is not None:
             wanted = {t if t.startswith("/") else "/" + t for t in
@@ -189,22 +179,6 @@ class BagReader:
                                f"it has {sorted(self._topics)}")
         types = {k: v.msgtype for k, v in self._topics.items()}
 
-        def make(topic: str, log_time: int, data: bytes | memoryview) -> BagMessage:
-            data = bytes(data)
-            msg = self.decode(types[topic], data) if decode else None
-            return BagMessage(topic, types[topic], log_time, data, msg)
-
-        if self._reader is not None:
-            conns = [c for c in self._reader.connections if wanted is None or c.topic in wanted]
-            if not conns:
-                return
-            try:
-                for conn, log_time, data in self._reader.messages(connections=conns):
-                    yield make(conn.topic, log_time, data)
-            except ReaderError as err:
-                raise BagError(f"bag {self.path} is damaged: {err}; "
-                               "run msg_bridge.bag.recover_bag()") from err
-            return
         per_file = []
         for r in self._stream:
             items = [(m.log_time, i, r.channel_topics[m.channel_id], m.data)
@@ -213,16 +187,30 @@ class BagReader:
                      and (wanted is None or r.channel_topics[m.channel_id] in wanted)]
             items.sort(key=lambda x: (x[0], x[1]))
             per_file.append(items)
-        for log_time, _, topic, data in heapq.merge(*per_file, key=lambda x: (x[0], x[1])):
-            yield make(topic, log_time, data)
+        first_error: dict[str, str] = {}
+        try:
+            for log_time, _, topic, data in heapq.merge(*per_file, key=lambda x: (x[0], x[1])):
+                data = bytes(data)
+                msg = None
+                if decode:
+                    try:
+                        msg = self.decode(types[topic], data)
+                    except BagError as err:
+                        if not skip_undecodable:
+                            raise
+                        self.undecodable[topic] = self.undecodable.get(topic, 0) + 1
+                        first_error.setdefault(topic, str(err))
+                        continue
+                yield BagMessage(topic, types[topic], log_time, data, msg)
+        finally:
+            for topic, err in first_error.items():
+                self.warnings.append(f"{self.undecodable[topic]} {topic} message(s) skipped: "
+                                     f"they do not decode (first: {err})")
 
     __iter__ = messages
 
     def close(self) -> None:
         """Release the open files."""
-        if self._reader is not None:
-            self._reader.close()
-            self._reader = None
         self._stream = []
 
     def __enter__(self) -> BagReader:
@@ -252,7 +240,8 @@ def bag_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         return {"path": str(r.path), "files": [str(p) for p in r.files],
                 "message_count": r.message_count, "start_ns": r.start_ns, "end_ns": r.end_ns,
                 "duration_ns": r.duration_ns, "truncated": r.truncated, "problem": r.problem,
-                "warnings": list(r.warnings),
+                "warnings": list(r.warnings), "skipped_chunks": r.skipped_chunks,
+                "skipped_messages": r.skipped_messages, "crc_checked": r.crc_checked,
                 "topics": {k: {"type": v.msgtype, "count": v.count, "type_hash": v.type_hash,
                                "qos": dump_qos_v9(list(v.qos))} for k, v in r.topics.items()},
                 "state": ((r.metadata or {}).get("custom_data") or {}).get(STATE_KEY)}

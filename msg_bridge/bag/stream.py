@@ -1,19 +1,28 @@
-"""Record-by-record reading of MCAP files that may lack their summary and footer.
+"""Reading MCAP files with integrity: CRCs checked, damaged chunks skipped and counted.
 
-A recorder killed before close() leaves an unchunked journal without footer; a file cut
-short may end inside a chunk. mcap's StreamReader reads front to back; everything up to
-the first record that is not whole is kept and the rest is described in `problem`.
+A complete file (footer and a summary whose CRC holds) is read chunk by chunk through its
+chunk index: a chunk whose CRC fails, or that does not parse, is skipped and counted (its
+message index says how many messages and which times were lost) and the chunks after it are
+read. The data section CRC is checked too: a mismatch with every chunk intact means damage
+outside the chunks (schemas, message indexes, the metadata record). A file without a usable
+footer (a recorder killed before close(), a file cut short) is read front to back with
+mcap's StreamReader: every whole record, and every chunk whose CRC holds, before the first
+record that is not whole is kept, and the rest is described in `problem`.
 """
 from __future__ import annotations
 
 import os
 import struct
+import zlib
+from io import BytesIO
 from pathlib import Path
-from typing import NamedTuple
+from collections.abc import Iterator
+from typing import BinaryIO, NamedTuple
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, Footer, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, McapRecord, Message,
+                          MessageIndex, Schema, Statistics)
+from mcap.stream_reader import StreamReader, breakup_chunk
 from zstandard import ZstdError
 
 from orthocal_ros.errors import BagError
@@ -22,6 +31,8 @@ from .metadata import MCAP_MAGIC
 
 FOOTER_LENGTH = 29 + 8              # footer record (opcode, length, 2 offsets, crc) + magic
 FOOTER_OPCODE = b"\x02"
+DATA_END_LENGTH = 1 + 8 + 4         # data end record: opcode, length, data section crc
+CRC_BLOCK = 1 << 20                 # bytes read at a time while checking the data CRC
 
 # What mcap's StreamReader raises on a record that is cut or damaged: EndOfFile,
 # RecordLengthLimitExceeded, UnsupportedCompressionError (McapError); CRCValidationError and
@@ -31,21 +42,20 @@ DAMAGED_RECORD_ERRORS = (McapError, ValueError, struct.error, RuntimeError, Zstd
 
 
 class StreamResult(NamedTuple):
-    """What one MCAP file holds up to its first damaged record."""
+    """What one MCAP file holds, what was lost and why."""
     schemas: dict[int, Schema]
     channels: dict[int, Channel]
     channel_topics: dict[int, str]
     messages: list[Message]         # in file order
-    complete: bool                  # reached the footer
-    problem: str | None
+    complete: bool                  # the footer was reached / read
+    problem: str | None             # everything lost, in one sentence per cause
+    skipped_chunks: int = 0         # chunks whose CRC failed or that did not parse
+    skipped_messages: int = 0       # messages in them (as their message index counts)
+    crc_checked: bool = False       # at least one chunk carried a CRC and it was checked
 
 
-def read_mcap_stream(path: Path) -> StreamResult:
-    """Read an MCAP front to back, keeping every whole record before the first damaged one."""
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    messages: list[Message] = []
-    complete, problem = False, None
+def read_mcap(path: Path) -> StreamResult:
+    """Read an MCAP file, through its index when it has a sound one, else front to back."""
     try:
         f = open(path, "rb")
     except OSError as err:
@@ -54,39 +64,232 @@ def read_mcap_stream(path: Path) -> StreamResult:
         size = os.fstat(f.fileno()).st_size
         if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise BagError(f"{path} is not an MCAP file (bad magic); is it a bag's data file?")
+        indexed = _read_indexed(f, path, size)
+        if indexed is not None:
+            return indexed
         f.seek(0)
-        good_end = len(MCAP_MAGIC)
+        return _read_stream(f, path, size)
+
+
+read_mcap_stream = read_mcap        # the recorder reads its journal with it
+
+
+# ------------------------------------------------------------------ through the index
+def _footer(f: BinaryIO, size: int) -> Footer | None:
+    """The footer when the file ends with one whose summary CRC holds, else None."""
+    if size < len(MCAP_MAGIC) + FOOTER_LENGTH:
+        return None
+    f.seek(size - FOOTER_LENGTH)
+    tail = f.read(FOOTER_LENGTH)
+    if tail[:1] != FOOTER_OPCODE or tail[-len(MCAP_MAGIC):] != MCAP_MAGIC:
+        return None
+    try:
+        footer = next(iter(StreamReader(BytesIO(tail), skip_magic=True).records))
+    except DAMAGED_RECORD_ERRORS:
+        return None
+    if not isinstance(footer, Footer) or footer.summary_start >= size:
+        return None
+    if footer.summary_crc != 0:
+        start = footer.summary_start or size - FOOTER_LENGTH
+        f.seek(start)
+        summary = f.read(size - len(MCAP_MAGIC) - 4 - start)
+        if zlib.crc32(summary) != footer.summary_crc:
+            return None     # the index itself is damaged: read record by record
+    return footer
+
+
+def _read_indexed(f: BinaryIO, path: Path, size: int) -> StreamResult | None:
+    """Read chunk by chunk through a sound summary; None when there is none to use."""
+    footer = _footer(f, size)
+    if footer is None or footer.summary_start == 0:
+        return None
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    chunk_indexes: list[ChunkIndex] = []
+    stats = None
+    f.seek(footer.summary_start)
+    try:
+        for record in StreamReader(f, skip_magic=True).records:
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, ChunkIndex):
+                chunk_indexes.append(record)
+            elif isinstance(record, Statistics):
+                stats = record
+            elif isinstance(record, Footer):
+                break
+    except DAMAGED_RECORD_ERRORS:
+        return None
+    if stats is None or (stats.message_count and not chunk_indexes):
+        return None         # unchunked (a closed journal): its messages are not indexed
+    messages: list[Message] = []
+    lost: list[str] = []
+    skipped = skipped_msgs = 0
+    crc_checked = False
+    for ci in sorted(chunk_indexes, key=lambda c: c.chunk_start_offset):
         try:
-            for record in StreamReader(f, validate_crcs=True).records:
-                good_end = f.tell()
-                if isinstance(record, Message):
-                    messages.append(record)
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Footer):
-                    complete = True
+            chunk = _chunk_at(f, ci)
+            crc_checked |= chunk.uncompressed_crc != 0
+            records = breakup_chunk(chunk, validate_crc=True)
         except DAMAGED_RECORD_ERRORS as err:
-            problem = _damage(path, err, complete, good_end, size, len(messages))
-    if not complete and problem is None:
-        problem = f"{path.name} has no footer after {len(messages)} messages"
+            skipped += 1
+            n = _indexed_count(f, ci)
+            skipped_msgs += n or 0
+            lost.append(f"chunk at offset {ci.chunk_start_offset} "
+                        f"({'?' if n is None else n} messages, log time "
+                        f"{ci.message_start_time}..{ci.message_end_time} ns, "
+                        f"{(ci.message_end_time - ci.message_start_time) * 1e-9:.2f} s) "
+                        f"skipped: {_err_text(err)}")
+            continue
+        for r in records:
+            if isinstance(r, Message):
+                messages.append(r)
+            elif isinstance(r, Channel):
+                channels.setdefault(r.id, r)
+            elif isinstance(r, Schema):
+                schemas.setdefault(r.id, r)
+    if not skipped and stats.message_count != len(messages):
+        lost.append(f"the index promises {stats.message_count} messages, "
+                    f"the chunks hold {len(messages)}")
+    data_crc = _data_crc_problem(f, footer, size)
+    if data_crc and not skipped:
+        lost.append(f"{data_crc} although every chunk's CRC holds: damage outside the "
+                    "messages (schemas, message indexes or the metadata record)")
+    problem = None
+    if lost:
+        problem = (f"{path.name}: {skipped} damaged chunk(s) skipped, {skipped_msgs} messages "
+                   f"lost; read {len(messages)}. " + "; ".join(lost))
     topics = {cid: ch.topic for cid, ch in channels.items()}
-    return StreamResult(schemas, channels, topics, messages, complete, problem)
+    return StreamResult(schemas, channels, topics, messages, True, problem, skipped,
+                        skipped_msgs, crc_checked)
 
 
-def _damage(path: Path, err: Exception, complete: bool, good_end: int, size: int,
-            n_messages: int) -> str | None:
+def _chunk_at(f: BinaryIO, ci: ChunkIndex) -> Chunk:
+    f.seek(ci.chunk_start_offset)
+    raw = f.read(ci.chunk_length)
+    record = next(iter(StreamReader(BytesIO(raw), skip_magic=True, emit_chunks=True).records))
+    if not isinstance(record, Chunk):
+        raise McapError(f"the index points at a {type(record).__name__}, not a chunk")
+    return record
+
+
+def _indexed_count(f: BinaryIO, ci: ChunkIndex) -> int | None:
+    """Messages in a chunk as its message index records say (None if they are damaged)."""
+    f.seek(ci.chunk_start_offset + ci.chunk_length)
+    raw = f.read(ci.message_index_length)
+    try:
+        return sum(len(r.records) for r in _records(raw) if isinstance(r, MessageIndex))
+    except DAMAGED_RECORD_ERRORS:
+        return None
+
+
+def _records(raw: bytes) -> Iterator[McapRecord]:
+    """The records of a byte range holding whole records only (no magic, no footer)."""
+    stream = BytesIO(raw)
+    records = StreamReader(stream, skip_magic=True).records
+    while stream.tell() < len(raw):
+        yield next(records)
+
+
+def _data_crc_problem(f: BinaryIO, footer: Footer, size: int) -> str | None:
+    """Say how the data section CRC fails (None: it holds or the file has none)."""
+    end = (footer.summary_start or size - FOOTER_LENGTH) - DATA_END_LENGTH
+    if end < len(MCAP_MAGIC):
+        return "no data end record"
+    f.seek(end)
+    try:
+        record = next(iter(StreamReader(BytesIO(f.read(DATA_END_LENGTH)),
+                                        skip_magic=True).records))
+    except DAMAGED_RECORD_ERRORS:
+        return "the data end record is damaged"
+    if not isinstance(record, DataEnd):
+        return "no data end record before the summary"
+    if record.data_section_crc == 0:
+        return None
+    f.seek(0)
+    crc, left = 0, end
+    while left:
+        block = f.read(min(CRC_BLOCK, left))
+        if not block:
+            break
+        crc, left = zlib.crc32(block, crc), left - len(block)
+    return None if crc == record.data_section_crc else "the data section CRC fails"
+
+
+# ------------------------------------------------------------------ front to back
+def _read_stream(f: BinaryIO, path: Path, size: int) -> StreamResult:
+    """Every whole record (and sound chunk) before the first record that is not whole."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[Message] = []
+    complete, problem = False, None
+    skipped = skipped_msgs = 0
+    bad_chunks: list[str] = []
+    crc_checked = chunked = in_bad_chunk = False
+    good_end = len(MCAP_MAGIC)
+    try:
+        for record in StreamReader(f, emit_chunks=True).records:
+            start, good_end = good_end, f.tell()
+            if isinstance(record, MessageIndex):
+                if in_bad_chunk:        # the index after a skipped chunk counts its messages
+                    skipped_msgs += len(record.records)
+                continue
+            if isinstance(record, Chunk):
+                chunked, in_bad_chunk = True, False
+                crc_checked |= record.uncompressed_crc != 0
+                try:
+                    inner = breakup_chunk(record, validate_crc=True)
+                except DAMAGED_RECORD_ERRORS as err:
+                    skipped, in_bad_chunk = skipped + 1, True
+                    bad_chunks.append(f"chunk at offset {start} (log time "
+                                      f"{record.message_start_time}.."
+                                      f"{record.message_end_time} ns) skipped: "
+                                      f"{_err_text(err)}")
+                    continue
+            else:
+                inner = [record]
+            for r in inner:
+                if isinstance(r, Message):
+                    messages.append(r)
+                elif isinstance(r, Channel):
+                    channels.setdefault(r.id, r)
+                elif isinstance(r, Schema):
+                    schemas.setdefault(r.id, r)
+                elif isinstance(r, Footer):
+                    complete = True
+    except DAMAGED_RECORD_ERRORS as err:
+        problem = _damage(path, err, complete, good_end, size, len(messages), chunked)
+    if not complete and problem is None:
+        problem = _damage(path, None, complete, size, size, len(messages), chunked)
+    if bad_chunks:
+        problem = "; ".join(filter(None, [f"{path.name}: {skipped} damaged chunk(s) skipped, "
+                                          f"{skipped_msgs} messages lost",
+                                          *bad_chunks, problem]))
+    topics = {cid: ch.topic for cid, ch in channels.items()}
+    return StreamResult(schemas, channels, topics, messages, complete, problem, skipped,
+                        skipped_msgs, crc_checked)
+
+
+def _err_text(err: Exception) -> str:
+    return f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
+
+
+def _damage(path: Path, err: Exception | None, complete: bool, good_end: int, size: int,
+            n_messages: int, chunked: bool) -> str | None:
     """Say what a read that stopped at `err` lost (None: nothing of the bag was lost)."""
     if complete:
         return None     # bytes after the footer: ignored, as every MCAP reader does
-    if good_end >= size:
+    if good_end >= size or err is None:
+        if chunked:     # a finished (chunked) file cut at a record boundary
+            return (f"{path.name} ends after {n_messages} messages at a record boundary, "
+                    "without index or footer: the file was cut short; what followed is lost")
         return (f"{path.name} stops after {n_messages} messages without an index or footer: "
                 "the recorder was killed before close()")
-    detail = f": {err}" if str(err) else ""
     return (f"{path.name}: {n_messages} whole messages, then {size - good_end} bytes from "
-            f"offset {good_end} that are not a whole record ({type(err).__name__}{detail}): "
-            "killed mid-write or cut short")
+            f"offset {good_end} that are not a whole record ({_err_text(err)}): "
+            "killed mid-write or cut short; what was after the cut is lost")
 
 
 def has_footer(path: Path) -> bool:

@@ -3,8 +3,11 @@
 The data file has rosbag2 Jazzy's layout: profile ros2, one ros2msg schema per type, one cdr
 channel per topic whose metadata holds offered_qos_profiles and topic_type_hash (where
 Jazzy's mcap plugin reads a topic's QoS and type_description_hash from the data file),
-uncompressed 1 MiB chunks with message indexes, a rosbag2 metadata record holding the bag's
-metadata (ros_distro jazzy), then summary and footer. rosbags' Writer cannot store the type
+uncompressed 32 KiB chunks with message indexes, a rosbag2 metadata record holding the bag's
+metadata (ros_distro jazzy), then summary and footer. Every chunk carries its CRC, and the
+data section and the summary theirs, so a reader finds a flipped byte or an edited value
+and skips just that chunk; a bag cut short loses the chunk it was cut in: about one second
+of a run (measured ~26-37 kB/s: 100 Hz joint_states, 30-60 Hz board_pose, statuses). rosbags' Writer cannot store the type
 hash in the channel or write any ros_distro but 'rosbags', so mcap's public Writer writes it.
 """
 from __future__ import annotations
@@ -22,7 +25,7 @@ from orthocal_ros.errors import BagError
 from .metadata import TopicInfo, bag_information, dump_yaml, qos_text, write_metadata
 from .typesys import message_definition
 
-CHUNK_SIZE = 1024 * 1024            # rosbag2's mcap default, and rosbags'
+CHUNK_SIZE = 32 * 1024     # ~1 s of a run; Jazzy's mcap plugin reads any size (default 768 KiB)
 LIBRARY = "orthocal msg_bridge"
 
 # (topic, log time ns, raw CDR bytes)
@@ -49,7 +52,8 @@ def write_mcap(stream: BinaryIO, name: str, topics: Mapping[str, TopicInfo],
 
     The returned mapping is what metadata.yaml holds (the file embeds the same).
     """
-    writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.NONE)
+    writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.NONE,
+                    enable_crcs=True, enable_data_crcs=True)
     writer.start(profile="ros2", library=LIBRARY)
     channels = register_topics(writer, topics)
     counts = {t: 0 for t in topics}
