@@ -21,6 +21,7 @@ COMMANDS = {
     "bringup": ("orthocal_ros.nodes.bringup", "main", "start all nodes"),
     "replay": ("orthocal_ros.nodes.bag_replay", "main", "republish a bag on its topics"),
     "identify": ("orthocal_ros.offline", "main", "re-identify from a bag, offline"),
+    "recover": ("msg_bridge.bag.recovery", "main", "rewrite a killed, cut or damaged bag"),
 }
 
 

@@ -26,15 +26,31 @@ def _suffix(topic):
     return topic.rsplit("/orthocal/", 1)[-1].lstrip("/")
 
 
-def read_run(bag_path):
+def read_run(bag_path, warnings=None, lost_ranges=None):
     """(settings, planned (N, 3), targets [(t, k, P)], joints Stream, boards Stream, skipped,
-    last status values, run name) from a run's bag."""
+    last status values, run name) from a run's bag.
+
+    A damaged chunk or a message that does not decode is skipped, not fatal: what was lost
+    is appended to `warnings` (a list) so that the caller says the result is from the rest,
+    and the log times it covered to `lost_ranges`. Targets are then numbered by the planned
+    pose they name, since a lost target would shift a count.
+    """
     from msg_bridge import convert
-    from msg_bridge.bag import read_bag
+    from msg_bridge.bag import BagReader
 
     joints, boards = Stream(3), Stream(3)
     targets, planned, statuses = [], None, []
-    for m in read_bag(bag_path):
+    with BagReader(bag_path) as reader:
+        messages = list(reader.messages(skip_undecodable=True))
+        lost = list(reader.warnings)
+        if reader.truncated and not reader.skipped_chunks:
+            lost.append(f"bag cut short: {reader.problem}")
+        ranges = list(reader.lost_ranges)
+    if warnings is not None:
+        warnings.extend(lost)
+    if lost_ranges is not None:
+        lost_ranges.extend(ranges)
+    for m in messages:
         name = _suffix(m.topic)
         if name == "joint_states":
             s = convert.joint_state_from_msg(m.msg)
@@ -50,6 +66,9 @@ def read_run(bag_path):
         elif name == STATUS:
             statuses.append(convert.diagnostic_status_from_msg(m.msg).values)
     runs = [v for v in statuses if "setting.configuration" in v]
+    if not runs and lost:
+        raise BagError(f"{bag_path}: no calibration_status message with the run settings "
+                       f"survived ({'; '.join(lost)}); nothing left to identify")
     if not runs:
         raise BagError(f"{bag_path} has no calibration_status message with the run settings; "
                        "is it a bag recorded by the calibrator?")
@@ -58,27 +77,74 @@ def read_run(bag_path):
     skipped = [int(i) for i in last.get("skipped", "").split(",") if i]
     if planned is None:
         planned = np.array([P for _, _, P in targets]).reshape(-1, 3)
+    elif ranges and len(planned):
+        targets = [(t, _planned_index(planned, P, k), P) for t, k, P in targets]
     return settings, planned, targets, joints, boards, skipped, last, last.get("run", "")
 
 
-def samples_from_bag(bag_path):
-    """(SampleStore, settings, planned, skipped, last status, run name) rebuilt from the bag."""
-    settings, planned, targets, joints, boards, skipped, last, name = read_run(bag_path)
+def _planned_index(planned, P, fallback):
+    """Index of the planned pose that target P names (its count when none matches)."""
+    d = np.linalg.norm(np.asarray(planned, float) - P, axis=1)
+    return int(np.argmin(d)) if d.min() < 1e-9 else fallback
+
+
+def samples_from_bag(bag_path, warnings=None):
+    """(SampleStore, settings, planned, skipped, last status, run name) rebuilt from the bag.
+
+    From a bag with a hole (a skipped chunk or message) each pose is extracted on its own,
+    and a pose whose data (target to the joint sample after its last board pose) overlaps
+    the hole is dropped (counted in `warnings`): its settle test, board window or joint
+    interpolation could otherwise reach across the missing data.
+    """
+    ranges = []
+    settings, planned, targets, joints, boards, skipped, last, name = read_run(
+        bag_path, warnings, ranges)
     store = SampleStore()
-    for s in extract_samples(targets, joints, boards, settings,
-                             lambda P: commanded_joints(settings.configuration, P), skipped):
-        store.add(s)
+    q_cmd = lambda P: commanded_joints(settings.configuration, P)   # noqa: E731
+    if not ranges:
+        for s in extract_samples(targets, joints, boards, settings, q_cmd, skipped):
+            store.add(s)
+        return store, settings, planned, skipped, last, name
+    jt = np.asarray(joints.t)
+    dropped = []
+    for t, k, P in sorted(targets, key=lambda x: x[0]):
+        for s in extract_samples([(t, k, P)], joints, boards, settings, q_cmd, skipped):
+            end = jt[min(np.searchsorted(jt, s.t_last), len(jt) - 1)]
+            if any(a <= end and b >= t for a, b in ranges):
+                dropped.append(k)
+            else:
+                store.add(s)
+    if dropped and warnings is not None:
+        warnings.append(f"{len(dropped)} pose(s) dropped, their data was lost: {dropped}")
     return store, settings, planned, skipped, last, name
 
 
 def identify_bag(bag_path):
-    """The result dict (results.py schema) of a recorded run, identified offline."""
-    store, settings, planned, skipped, last, name = samples_from_bag(bag_path)
-    ident = identify_samples(store, settings)
+    """The result dict (results.py schema) of a recorded run, identified offline.
+
+    From a damaged bag it is identified from what is readable: `warnings` lists what was
+    lost and run.reason says so.
+    """
+    lost = []
+    store, settings, planned, skipped, last, name = samples_from_bag(bag_path, lost)
+    try:
+        ident = identify_samples(store, settings)
+    except OrthocalError as err:
+        if not lost:
+            raise
+        raise BagError(f"{bag_path}: too little survived to identify ({err}); lost: "
+                       + "; ".join(lost)) from err
     state = last.get("state", "")
-    return build_result(ident, store, settings, planned, name=name,
-                        state=state if state in ("done", "error") else "partial",
-                        reason=last.get("reason", ""), bag=str(bag_path), skipped=skipped)
+    reason = last.get("reason", "")
+    if lost:
+        reason = "; ".join(filter(None, [reason, "identified from a damaged bag: "
+                                         + "; ".join(lost)]))
+    res = build_result(ident, store, settings, planned, name=name,
+                       state=state if state in ("done", "error") else "partial",
+                       reason=reason, bag=str(bag_path), skipped=skipped)
+    if lost:
+        res["warnings"] = lost
+    return res
 
 
 def main(argv=None):
@@ -93,6 +159,8 @@ def main(argv=None):
         print(f"orthocal identify: {err}", file=sys.stderr)
         return 1
     P = parameters_array(res)
+    for w in res.get("warnings", []):
+        print(f"orthocal identify: warning: {w}", file=sys.stderr)
     print(f"{a.bag}: {len(res['pose_set']['samples'])} samples, residual RMS "
           f"{res['residual_rms_m'] * 1e3:.4f} mm")
     for c, vals in res["parameters"].items():

@@ -56,6 +56,7 @@ class BagReader:
         self.skipped_chunks = self.skipped_messages = 0
         self.crc_checked = False
         self.undecodable: dict[str, int] = {}
+        self.lost_ranges: list[tuple[int, int]] = []     # log times (ns) of what was skipped
         self._damage: list[str] = []
         self._stream: list[StreamResult] = []
         self._topics: dict[str, TopicInfo] = {}
@@ -105,6 +106,7 @@ class BagReader:
         self.skipped_chunks = sum(r.skipped_chunks for r in results)
         self.skipped_messages = sum(r.skipped_messages for r in results)
         self.crc_checked = any(r.crc_checked for r in results)
+        self.lost_ranges = sorted(x for r in results for x in r.lost_ranges)
         if self.skipped_chunks:
             self._damage.append(f"{self.skipped_chunks} damaged chunk(s) skipped "
                                 f"({self.skipped_messages} messages lost): {self.problem}")
@@ -167,7 +169,8 @@ class BagReader:
         """(topic, msgtype, log_time_ns, raw bytes, decoded msg or None) in log-time order.
 
         A message that does not decode raises BagError, or with skip_undecodable is left out,
-        counted in `undecodable` and described in `warnings` once the iteration ends.
+        counted in `undecodable` and `lost_ranges` and described in `warnings` once the
+        iteration ends.
         """
         wanted = None
         if topics is not None:
@@ -199,6 +202,7 @@ class BagReader:
                         if not skip_undecodable:
                             raise
                         self.undecodable[topic] = self.undecodable.get(topic, 0) + 1
+                        self.lost_ranges.append((log_time, log_time))
                         first_error.setdefault(topic, str(err))
                         continue
                 yield BagMessage(topic, types[topic], log_time, data, msg)

@@ -20,14 +20,15 @@ from collections.abc import Iterator
 from typing import BinaryIO, NamedTuple
 
 from mcap.exceptions import McapError
-from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, McapRecord, Message,
-                          MessageIndex, Schema, Statistics)
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, McapRecord,
+                          Message, MessageIndex, Schema, Statistics)
 from mcap.stream_reader import StreamReader, breakup_chunk
 from zstandard import ZstdError
 
 from orthocal_ros.errors import BagError
 
 from .metadata import MCAP_MAGIC
+from .writer import LIBRARY as FINAL_LIBRARY
 
 FOOTER_LENGTH = 29 + 8              # footer record (opcode, length, 2 offsets, crc) + magic
 FOOTER_OPCODE = b"\x02"
@@ -52,6 +53,7 @@ class StreamResult(NamedTuple):
     skipped_chunks: int = 0         # chunks whose CRC failed or that did not parse
     skipped_messages: int = 0       # messages in them (as their message index counts)
     crc_checked: bool = False       # at least one chunk carried a CRC and it was checked
+    lost_ranges: tuple[tuple[int, int], ...] = ()   # log times (ns) of the skipped chunks
 
 
 def read_mcap(path: Path) -> StreamResult:
@@ -128,6 +130,7 @@ def _read_indexed(f: BinaryIO, path: Path, size: int) -> StreamResult | None:
     lost: list[str] = []
     skipped = skipped_msgs = 0
     crc_checked = False
+    ranges: list[tuple[int, int]] = []
     for ci in sorted(chunk_indexes, key=lambda c: c.chunk_start_offset):
         try:
             chunk = _chunk_at(f, ci)
@@ -135,6 +138,7 @@ def _read_indexed(f: BinaryIO, path: Path, size: int) -> StreamResult | None:
             records = breakup_chunk(chunk, validate_crc=True)
         except DAMAGED_RECORD_ERRORS as err:
             skipped += 1
+            ranges.append((ci.message_start_time, ci.message_end_time))
             n = _indexed_count(f, ci)
             skipped_msgs += n or 0
             lost.append(f"chunk at offset {ci.chunk_start_offset} "
@@ -163,7 +167,7 @@ def _read_indexed(f: BinaryIO, path: Path, size: int) -> StreamResult | None:
                    f"lost; read {len(messages)}. " + "; ".join(lost))
     topics = {cid: ch.topic for cid, ch in channels.items()}
     return StreamResult(schemas, channels, topics, messages, True, problem, skipped,
-                        skipped_msgs, crc_checked)
+                        skipped_msgs, crc_checked, tuple(ranges))
 
 
 def _chunk_at(f: BinaryIO, ci: ChunkIndex) -> Chunk:
@@ -227,11 +231,15 @@ def _read_stream(f: BinaryIO, path: Path, size: int) -> StreamResult:
     complete, problem = False, None
     skipped = skipped_msgs = 0
     bad_chunks: list[str] = []
+    ranges: list[tuple[int, int]] = []
     crc_checked = chunked = in_bad_chunk = False
     good_end = len(MCAP_MAGIC)
     try:
         for record in StreamReader(f, emit_chunks=True).records:
             start, good_end = good_end, f.tell()
+            if isinstance(record, Header):     # our final writer's file: chunked
+                chunked |= record.library == FINAL_LIBRARY
+                continue
             if isinstance(record, MessageIndex):
                 if in_bad_chunk:        # the index after a skipped chunk counts its messages
                     skipped_msgs += len(record.records)
@@ -243,6 +251,7 @@ def _read_stream(f: BinaryIO, path: Path, size: int) -> StreamResult:
                     inner = breakup_chunk(record, validate_crc=True)
                 except DAMAGED_RECORD_ERRORS as err:
                     skipped, in_bad_chunk = skipped + 1, True
+                    ranges.append((record.message_start_time, record.message_end_time))
                     bad_chunks.append(f"chunk at offset {start} (log time "
                                       f"{record.message_start_time}.."
                                       f"{record.message_end_time} ns) skipped: "
@@ -269,7 +278,7 @@ def _read_stream(f: BinaryIO, path: Path, size: int) -> StreamResult:
                                           *bad_chunks, problem]))
     topics = {cid: ch.topic for cid, ch in channels.items()}
     return StreamResult(schemas, channels, topics, messages, complete, problem, skipped,
-                        skipped_msgs, crc_checked)
+                        skipped_msgs, crc_checked, tuple(ranges))
 
 
 def _err_text(err: Exception) -> str:
@@ -287,9 +296,14 @@ def _damage(path: Path, err: Exception | None, complete: bool, good_end: int, si
                     "without index or footer: the file was cut short; what followed is lost")
         return (f"{path.name} stops after {n_messages} messages without an index or footer: "
                 "the recorder was killed before close()")
+    if chunked:
+        return (f"{path.name} was cut short at byte {size}: {n_messages} messages in whole "
+                f"chunks before the cut are kept; the {size - good_end} bytes from offset "
+                f"{good_end} are not a whole record ({_err_text(err)}) and are lost, with "
+                "everything the file held after them")
     return (f"{path.name}: {n_messages} whole messages, then {size - good_end} bytes from "
             f"offset {good_end} that are not a whole record ({_err_text(err)}): "
-            "killed mid-write or cut short; what was after the cut is lost")
+            "killed mid-write or cut short")
 
 
 def has_footer(path: Path) -> bool:

@@ -9,7 +9,8 @@ the latched value), reliable where it was reliable, with a deep queue for the st
 gaps between log times are kept, divided by --rate. With --wait-for-subscribers N the replay
 starts once every replayed topic has N subscriptions, or after --wait-timeout s (a warning).
 At the end it waits (bounded) until reliable subscribers acknowledged everything, then exits.
-A truncated bag (killed recorder) is replayed up to where it ends, with a warning.
+A truncated or damaged bag is replayed as far as it reads, with a warning; a replay that
+publishes nothing exits 1 with the reason.
 """
 from __future__ import annotations
 
@@ -52,7 +53,7 @@ class BagReplayNode(Node):
         self._stop = threading.Event()
         self.reader = BagReader(bag)
         if self.reader.truncated:
-            self.get_logger().warn(f"bag is truncated, replaying what is there: "
+            self.get_logger().warn(f"bag is truncated or damaged, replaying what is readable: "
                                    f"{self.reader.problem}")
         available = self.reader.topics
         if topics:
@@ -174,7 +175,13 @@ def run(args, ros_args=None) -> int:
         node = BagReplayNode(args.bag, rate=args.rate, topics=args.topics,
                              wait_for_subscribers=args.wait_for_subscribers,
                              wait_timeout=args.wait_timeout, ack_timeout=args.ack_timeout)
-        node.play()
+        stats = node.play()
+        if stats["messages"] == 0 and not stats["stopped"]:
+            why = node.reader.problem or "it holds no messages"
+            if args.topics:
+                why = f"no messages on {args.topics}; {why}"
+            print(f"bag_replay: replayed nothing from {args.bag}: {why}", file=sys.stderr)
+            return 1
         return 0
     except OrthocalError as err:
         print(f"bag_replay: {err}", file=sys.stderr)
