@@ -211,3 +211,26 @@ def test_replay_cli_errors(live_bag, args, message):
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 1, proc.stderr
     assert message in proc.stderr
+
+
+def test_replay_of_an_empty_or_unreadable_bag_fails_with_the_reason(live_bag, tmp_path):
+    BagRecorder(tmp_path / "empty", TOPICS).close()         # a real bag with no message
+    unreadable = tmp_path / "unreadable"
+    shutil.copytree(live_bag[0], unreadable)
+    data = unreadable / "live_run_0.mcap"
+    with BagReader(unreadable) as r:
+        assert r.message_count > 0
+    from mcap.reader import make_reader
+    with open(data, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    with open(data, "r+b") as f:                           # every chunk's CRC fails
+        for ci in chunks:
+            f.seek(ci.chunk_start_offset + ci.chunk_length - 8)
+            f.write(b"\xff" * 8)
+    for bag, reason in ((tmp_path / "empty", "it holds no messages"),
+                        (unreadable, "damaged chunk(s) skipped")):
+        proc = subprocess.run([sys.executable, "-m", "orthocal_ros.nodes.bag_replay", str(bag),
+                               "--ack-timeout", "0.5"], capture_output=True, text=True,
+                              timeout=60)
+        assert proc.returncode == 1, proc.stderr
+        assert "replayed nothing" in proc.stderr and reason in proc.stderr, proc.stderr
