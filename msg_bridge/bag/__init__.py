@@ -10,15 +10,18 @@ Modules, split as rosbags splits its own rosbag2 package:
   typesys   the Jazzy typestore, RIHS01 hashes, types a bag defines itself;
   recorder  BagRecorder: crash-safe journal while recording, complete bag on close();
   writer    the complete, indexed bag (mcap's Writer) swapped in atomically;
-  stream    record-by-record reading of MCAP files without footer;
+  stream    reading MCAP files with integrity: through the index, CRCs checked, or front
+            to back when there is no footer;
   reader    BagReader, read_bag, bag_info;
-  recovery  recover_bag.
+  recovery  recover_bag, recover, `orthocal recover`.
 
-A bag killed before close() has a journal without summary/footer. BagReader reads it anyway
-(mcap's stream reader, up to the last whole record), flags `truncated` and says so in
-`problem`; `strict=True` turns that into BagError. `recover_bag()` rewrites such a bag (or a
-chunked one cut short) into a complete one (the equivalent of `ros2 bag reindex`, plus the
-missing index and footer); the damaged file is kept next to it as *.mcap.truncated.
+Final bags carry chunk, data-section and summary CRCs in ~1 s (32 KiB) chunks. A chunk whose
+CRC fails is skipped and counted (`skipped_chunks`, `skipped_messages`, `warnings`); a bag
+killed before close() (a journal without summary/footer) or cut short is read up to its last
+whole record (or chunk). Either way BagReader flags `truncated` and says what was lost in
+`problem`; `strict=True` turns that into BagError. `recover_bag()` rewrites such a bag into a
+complete one (the equivalent of `ros2 bag reindex`, plus the missing index and footer); the
+damaged file is kept next to it as *.mcap.truncated (cut) or *.mcap.damaged (chunks lost).
 Missing, empty, non-MCAP or unreadable bags raise BagError saying what is wrong.
 """
 from .metadata import MCAP_MAGIC, METADATA_VERSION, ROS_DISTRO, STATE_KEY, TopicInfo
