@@ -44,7 +44,7 @@ def read_run(bag_path, warnings=None, lost_ranges=None):
         messages = list(reader.messages(skip_undecodable=True))
         lost = list(reader.warnings)
         if reader.truncated and not reader.skipped_chunks:
-            lost.append(f"bag cut short: {reader.problem}")
+            lost.append(f"bag cut short or damaged: {reader.problem}")
         ranges = list(reader.lost_ranges)
     if warnings is not None:
         warnings.extend(lost)

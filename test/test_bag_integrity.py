@@ -48,6 +48,14 @@ def copy(run_bag, tmp_path):
     return dest, dest / "run_0.mcap"
 
 
+def flip(data, offset, n=1):
+    with open(data, "r+b") as f:
+        f.seek(offset)
+        raw = f.read(n)
+        f.seek(offset)
+        f.write(bytes(b ^ 0xFF for b in raw))
+
+
 def messages_in(path):
     with BagReader(path) as r:
         return [(m.topic, m.log_time_ns) for m in r.messages(decode=False)]
@@ -215,3 +223,33 @@ def test_recover_on_a_full_disk_raises_bag_error_and_leaves_no_file(run_bag, tmp
         assert "File too large" in proc.stderr
         assert sorted(p.name for p in path.iterdir()) == before
         assert not (tmp_path / "out").exists()
+
+
+def test_damaged_index_or_first_chunk_is_said_not_hidden(run_bag, tmp_path):
+    path, data = copy(run_bag, tmp_path)
+    all_msgs = messages_in(run_bag[0])
+    with open(data, "rb") as f:
+        footer_start = data.stat().st_size - 37
+        f.seek(footer_start + 9)
+        summary_start = int.from_bytes(f.read(8), "little")
+    with open(data, "r+b") as f:                        # one bit of a schema text in the
+        f.seek(summary_start + 300)                     # summary: it parses, its CRC fails
+        bit = f.read(1)[0] ^ 1
+        f.seek(summary_start + 300)
+        f.write(bytes([bit]))
+    with BagReader(path) as r:
+        assert r.truncated and "index (summary section) fails its CRC" in r.problem
+        assert [(m.topic, m.log_time_ns) for m in r.messages(decode=False)] == all_msgs
+    flip(data, summary_start + 20)                      # a record that no longer parses
+    with BagReader(path) as r:
+        assert r.truncated and "index (summary section) is damaged" in r.problem
+        assert [(m.topic, m.log_time_ns) for m in r.messages(decode=False)] == all_msgs
+    path2, data2 = copy(run_bag, tmp_path / "b")
+    chunks = run_bag[1]
+    flip(data2, chunks[0].chunk_start_offset + 100, 16)  # the chunk holding the channels,
+    with open(data2, "r+b") as f:                        # and no footer
+        f.truncate(chunks[-1].chunk_start_offset)
+    with BagReader(path2) as r:
+        assert r.skipped_chunks == 1 and r.message_count == 0
+        assert "their channel was defined in a damaged or missing chunk" in r.problem
+        assert r.skipped_messages > 0

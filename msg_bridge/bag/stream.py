@@ -68,16 +68,38 @@ def read_mcap(path: Path) -> StreamResult:
             raise BagError(f"{path} is not an MCAP file (bad magic); is it a bag's data file?")
         indexed = _read_indexed(f, path, size)
         if indexed is not None:
-            return indexed
+            return _orphans(indexed, path)
         f.seek(0)
-        return _read_stream(f, path, size)
+        result = _read_stream(f, path, size)
+        if result.complete and result.problem is None and _summary_damaged(f, size):
+            result = result._replace(problem=f"{path.name}: its index (summary section) fails "
+                                             "its CRC; read record by record instead")
+        return _orphans(result, path)
+
+
+def _orphans(result: StreamResult, path: Path) -> StreamResult:
+    """Count the messages whose channel was defined only in a chunk that was lost."""
+    orphans = sum(m.channel_id not in result.channels for m in result.messages)
+    if not orphans:
+        return result
+    note = (f"{path.name}: {orphans} messages skipped: their channel was defined in a "
+            "damaged or missing chunk")
+    return result._replace(
+        messages=[m for m in result.messages if m.channel_id in result.channels],
+        problem="; ".join(filter(None, [result.problem, note])),
+        skipped_messages=result.skipped_messages + orphans)
 
 
 read_mcap_stream = read_mcap        # the recorder reads its journal with it
 
 
 # ------------------------------------------------------------------ through the index
-def _footer(f: BinaryIO, size: int) -> Footer | None:
+def _summary_damaged(f: BinaryIO, size: int) -> bool:
+    """True when the file ends with a footer whose summary CRC fails."""
+    return _footer(f, size, check_crc=False) is not None and _footer(f, size) is None
+
+
+def _footer(f: BinaryIO, size: int, check_crc: bool = True) -> Footer | None:
     """The footer when the file ends with one whose summary CRC holds, else None."""
     if size < len(MCAP_MAGIC) + FOOTER_LENGTH:
         return None
@@ -91,7 +113,7 @@ def _footer(f: BinaryIO, size: int) -> Footer | None:
         return None
     if not isinstance(footer, Footer) or footer.summary_start >= size:
         return None
-    if footer.summary_crc != 0:
+    if check_crc and footer.summary_crc != 0:
         start = footer.summary_start or size - FOOTER_LENGTH
         f.seek(start)
         summary = f.read(size - len(MCAP_MAGIC) - 4 - start)
@@ -232,11 +254,14 @@ def _read_stream(f: BinaryIO, path: Path, size: int) -> StreamResult:
     skipped = skipped_msgs = 0
     bad_chunks: list[str] = []
     ranges: list[tuple[int, int]] = []
-    crc_checked = chunked = in_bad_chunk = False
+    crc_checked = chunked = in_bad_chunk = data_end = False
     good_end = len(MCAP_MAGIC)
     try:
         for record in StreamReader(f, emit_chunks=True).records:
             start, good_end = good_end, f.tell()
+            if isinstance(record, DataEnd):    # every message is before it
+                data_end = True
+                continue
             if isinstance(record, Header):     # our final writer's file: chunked
                 chunked |= record.library == FINAL_LIBRARY
                 continue
@@ -269,7 +294,11 @@ def _read_stream(f: BinaryIO, path: Path, size: int) -> StreamResult:
                 elif isinstance(r, Footer):
                     complete = True
     except DAMAGED_RECORD_ERRORS as err:
-        problem = _damage(path, err, complete, good_end, size, len(messages), chunked)
+        if data_end:
+            complete, problem = True, (f"{path.name}: its index (summary section) is damaged "
+                                       f"({_err_text(err)}); read record by record instead")
+        else:
+            problem = _damage(path, err, complete, good_end, size, len(messages), chunked)
     if not complete and problem is None:
         problem = _damage(path, None, complete, size, size, len(messages), chunked)
     if bad_chunks:
