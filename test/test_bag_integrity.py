@@ -253,3 +253,13 @@ def test_damaged_index_or_first_chunk_is_said_not_hidden(run_bag, tmp_path):
         assert r.skipped_chunks == 1 and r.message_count == 0
         assert "their channel was defined in a damaged or missing chunk" in r.problem
         assert r.skipped_messages > 0
+
+
+def test_damage_outside_the_chunks_fails_the_data_crc(run_bag, tmp_path):
+    """A flipped byte in a message index: every message reads, the data CRC says so."""
+    path, data = copy(run_bag, tmp_path)
+    first = run_bag[1][0]
+    flip(data, first.chunk_start_offset + first.chunk_length + 20)
+    with BagReader(path) as r:
+        assert r.skipped_chunks == 0 and r.message_count == len(messages_in(run_bag[0]))
+        assert "the data section CRC fails although every chunk's CRC holds" in r.problem

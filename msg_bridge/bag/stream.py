@@ -14,9 +14,9 @@ from __future__ import annotations
 import os
 import struct
 import zlib
+from collections.abc import Iterator
 from io import BytesIO
 from pathlib import Path
-from collections.abc import Iterator
 from typing import BinaryIO, NamedTuple
 
 from mcap.exceptions import McapError
@@ -333,17 +333,3 @@ def _damage(path: Path, err: Exception | None, complete: bool, good_end: int, si
     return (f"{path.name}: {n_messages} whole messages, then {size - good_end} bytes from "
             f"offset {good_end} that are not a whole record ({_err_text(err)}): "
             "killed mid-write or cut short")
-
-
-def has_footer(path: Path) -> bool:
-    """True when the file ends with a footer record and the closing MCAP magic."""
-    try:
-        size = path.stat().st_size
-        if size < len(MCAP_MAGIC) + FOOTER_LENGTH:
-            return False
-        with open(path, "rb") as f:
-            f.seek(size - FOOTER_LENGTH)
-            tail = f.read(FOOTER_LENGTH)
-    except OSError:
-        return False        # unreadable: the caller's stream read reports why
-    return tail[:1] == FOOTER_OPCODE and tail[-len(MCAP_MAGIC):] == MCAP_MAGIC
