@@ -114,8 +114,11 @@ def samples_from_bag(bag_path, warnings=None):
                 dropped.append(k)
             else:
                 store.add(s)
-    if dropped and warnings is not None:
-        warnings.append(f"{len(dropped)} pose(s) dropped, their data was lost: {dropped}")
+    sampled = {smp.index for smp in store.samples}
+    missing = [k for k in range(len(planned)) if k not in sampled and k not in set(skipped)]
+    if (dropped or missing) and warnings is not None:
+        warnings.append(f"poses without a sample: {missing} of {len(planned)} planned "
+                        f"({len(dropped)} dropped as their data spans the lost part)")
     return store, settings, planned, skipped, last, name
 
 

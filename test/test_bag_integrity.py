@@ -150,7 +150,10 @@ def test_board_x_edited_in_place_is_caught_by_the_crc(run_bag, tmp_path):
         assert r.skipped_chunks == 1 and f"({r.skipped_messages} messages lost)" in warning
         assert "CRCValidationError" in warning and str(chunk.chunk_start_offset) in warning
     res = identify_bag(path)
-    assert res["warnings"] and "damaged chunk" in res["run"]["reason"]
+    assert "damaged chunk" in res["run"]["reason"]
+    assert res["warnings"][-1].startswith("poses without a sample: [")
+    assert len(res["pose_set"]["samples"]) < len(load_result(SAMPLE / "result.yaml")
+                                                 ["pose_set"]["samples"])
     from_rest = parameters_array(res)
     tampered = parameters_array(identify_bag(tampered_copy(run_bag[0], tmp_path / "t", chunk,
                                                            0.002)))
