@@ -217,7 +217,9 @@ def test_no_plan_and_topic_timeout_give_clear_refusal_and_error(tmp_path):
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     client = Client("lonely_client", namespace="/lonely")
     try:
-        r = client.call("calibrate", timeout=30)
+        # the first call also waits for two node processes to start (imports: tens of s on a
+        # loaded 2-core machine)
+        r = client.call("calibrate", timeout=90)
         assert not r.success and "plan_poses first" in r.message
         r = client.call("identify", timeout=30)
         assert not r.success
