@@ -17,12 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import configurations, results
+from . import configurations, results, validation
 from .errors import OrthocalError
 from .session import (SampleStore, Stream, identifiability, spread_poses, try_extract,
                       try_static_window)
 
 OK, WARN, ERROR = 0, 1, 2          # diagnostic_msgs/DiagnosticStatus levels
+CANCELLED = "cancelled"
 PREBUFFER_NS = 3_000_000_000
 STREAM_SOURCES = {"joint_states": "encoder_sim", "board_pose": "camera_sim"}
 
@@ -30,9 +31,11 @@ STREAM_SOURCES = {"joint_states": "encoder_sim", "board_pose": "camera_sim"}
 # ------------------------------------------------------------------------------- actions
 @dataclass(frozen=True)
 class Target:
-    """Publish `target` (base frame)."""
+    """Publish `target` (base frame) and, when the model in use inverts it, the joint
+    trajectory to `joints` (the robot command a joint trajectory controller takes)."""
     stamp_ns: int
     point: np.ndarray
+    joints: np.ndarray = None
 
 
 @dataclass(frozen=True)
@@ -101,8 +104,12 @@ class CalibrationRun:
     """
 
     def __init__(self, name, settings, planned, now, follow=False, move_timeout=15.0,
-                 topic_timeout=3.0, bag="", result_path="", topics=None):
+                 topic_timeout=3.0, bag="", result_path="", topics=None, q_cmd_of=None):
         self.name, self.settings, self.follow = name, settings, bool(follow)
+        # the model in use's inverse (the joints each pose is commanded and judged settled at)
+        self.q_cmd_of = q_cmd_of or (lambda P: configurations.commanded_joints(
+            settings.configuration, P))
+        self.refused = {}                # topic -> why its latest message was refused
         self.planned = None if planned is None else np.array(planned, float).reshape(-1, 3)
         self.move_timeout, self.topic_timeout = float(move_timeout), float(topic_timeout)
         self.bag, self.result_path = str(bag), result_path
@@ -120,6 +127,7 @@ class CalibrationRun:
         self.active = True
         self.last_sample = None
         self.pending = []                # follow mode: received targets not begun yet (t_ns, P)
+        self.wrote_result = False
 
     @property
     def n_planned(self):
@@ -160,9 +168,11 @@ class CalibrationRun:
                 decided = len(self.store) + len(self.skipped)
                 if self.follow and self.k >= 0 and decided >= self.n_planned:
                     break                # a replay that has ended: nothing more to wait for
+                why = (f"; its last message was refused: {self.refused[topic]}"
+                       if topic in self.refused else
+                       f"; is the {STREAM_SOURCES[topic]} running?")
                 return self.fail(f"no {self.topics[topic]} message for {quiet:.1f} s "
-                                 f"(topic_timeout {self.topic_timeout:g} s); is the "
-                                 f"{STREAM_SOURCES[topic]} running?")
+                                 f"(topic_timeout {self.topic_timeout:g} s){why}")
         out = []
         if self.follow:
             out += self._follow(now)
@@ -205,6 +215,20 @@ class CalibrationRun:
                       f"{est.values['residual_rms_m'] * 1e3:.4f} mm, converged "
                       f"{ident.converged}"), [est]
 
+    def refuse(self, topic, why):
+        """A `topic` message the node refused (another frame, other joints): said in the
+        reason if the topic then times out."""
+        self.refused[topic] = why
+        return [Log("error", f"refusing a {topic} message: {why}", throttle_s=2.0)]
+
+    def cancel(self):
+        """The `cancel` service: end now, state cancelled; the samples stay (identify works on
+        them) and the bag is closed with what was collected."""
+        if not self.active:
+            return []
+        self.state, self.level, self.reason = CANCELLED, WARN, "cancelled on request"
+        return [Log("warn", f"run {self.name} cancelled")] + self._close(CANCELLED)
+
     def fail(self, reason):
         """End the run with ERROR and `reason`; the bag keeps what was collected."""
         self.state, self.level, self.reason = "error", ERROR, reason
@@ -215,7 +239,7 @@ class CalibrationRun:
         (action None: recording a received message). A result that cannot be written turns
         the run into an error; a failed bag write is logged and the run goes on."""
         if isinstance(action, WriteFile):
-            self.state, self.level = "error", ERROR
+            self.state, self.level, self.wrote_result = "error", ERROR, False
             self.reason = f"cannot write the result {action.path}: {err}"
             return _retarget(rest, self._finish_actions())
         return [Log("error", f"bag write failed: {err}", throttle_s=1.0)] + list(rest)
@@ -223,7 +247,7 @@ class CalibrationRun:
     # -- outputs --------------------------------------------------------------------------
     def status(self):
         vals = {"state": self.state, "run": self.name, "bag": self.bag,
-                "result": str(self.result_path) if self.state == "done" else "",
+                "result": str(self.result_path) if self.wrote_result else "",
                 "samples_collected": len(self.store), "samples_planned": self.n_planned,
                 "pose_index": self.k, "skipped": ",".join(map(str, self.skipped)),
                 "reason": self.reason}
@@ -252,6 +276,7 @@ class CalibrationRun:
                                  "values)", throttle_s=1.0)]
         stream.append(int(stamp_ns), v)
         self.last_rx[topic] = now
+        self.refused.pop(topic, None)
         return []
 
     def _timed_out(self, now):
@@ -266,10 +291,10 @@ class CalibrationRun:
         self.targets.append((int(t_ns), k, np.asarray(P, float)))
         self.t_pose = now
         try:
-            self.q_cmd = configurations.commanded_joints(self.settings.configuration, P)
+            self.q_cmd = np.asarray(self.q_cmd_of(P), float)
         except OrthocalError as err:
             self.q_cmd = None
-            return self._skip(f"pose {k} has no a-priori inverse model: {err}")
+            return self._skip(f"pose {k} has no inverse in the model in use: {err}")
         self.state = "moving"
         return [self.status()]
 
@@ -278,7 +303,9 @@ class CalibrationRun:
         if k >= self.n_planned:
             return self._finish()
         P = self.planned[k]
-        return [Target(int(stamp_ns), P.copy())] + self._begin_pose(k, P, stamp_ns, now)
+        begun = self._begin_pose(k, P, stamp_ns, now)
+        q = None if self.q_cmd is None else self.q_cmd.copy()
+        return [Target(int(stamp_ns), P.copy(), q)] + begun
 
     def _skip(self, why):
         self.skipped.append(self.k)
@@ -296,12 +323,14 @@ class CalibrationRun:
         self.store.add(s)
         self.last_sample = s
         self.q_cmd = None
-        out = [self.status()]
+        return [self.status()] + self._on_sample()
+
+    def _on_sample(self):
         ident, _ = self.identify()
-        if ident is not None:
-            self.ident = ident
-            out.append(self.estimate(ident, final=False))      # online estimate
-        return out
+        if ident is None:
+            return []
+        self.ident = ident
+        return [self.estimate(ident, final=False)]             # online estimate
 
     def _follow(self, now):
         """follow mode: decide the poses in target order from the stamps alone, as offline does.
@@ -346,6 +375,7 @@ class CalibrationRun:
         ident = self.ident if state == "done" else self.identify()[0]
         out = []
         if ident is not None:
+            self.ident, self.wrote_result = ident, state in ("done", CANCELLED)
             planned = self.planned if self.planned is not None else [P for _, _, P in self.targets]
             res = results.build_result(ident, self.store, self.settings, planned, name=self.name,
                                        state=state, reason=self.reason, bag=self.bag,
@@ -359,6 +389,53 @@ class CalibrationRun:
                 Log("info", f"run {self.name} {self.state}: {len(self.store)} samples, bag "
                             f"{self.bag}" + (f", result {self.result_path}"
                                              if self.state == "done" else ""))]
+
+
+# ------------------------------------------------------------------------- validation run
+class ValidationRun(CalibrationRun):
+    """The `validate` service: held-out poses commanded with the model in use (`q_cmd_of`),
+    each measured as a calibration sample is (settle, window, average), then the positioning
+    error of the model in use (validation.positioning_report) written to `result_path`
+    (validation.build_validation_result) and put on calibration_status. No identification."""
+
+    def __init__(self, name, settings, poses, now, model, model_label, **kw):
+        super().__init__(name, settings, poses, now, **kw)
+        self.model, self.model_label = model, str(model_label)
+        self.report = None
+
+    def identify_request(self):
+        return False, "refused: a validation identifies nothing; identify the calibration run", []
+
+    def _on_sample(self):
+        return []
+
+    def _finish(self):
+        if len(self.store) == 0:
+            return self.fail("no held-out pose was measured")
+        self.state = "validated"
+        return self._close("validated")
+
+    def _close(self, state):
+        self.active, self.q_cmd = False, None
+        out = []
+        if len(self.store):
+            self.report = validation.report_from_samples(self.store.samples, self.model)
+            res = validation.build_validation_result(
+                self.report, self.store, self.settings, self.planned, self.model,
+                self.model_label, name=self.name, state=state, reason=self.reason,
+                bag=self.bag, skipped=self.skipped)
+            self.wrote_result = True
+            out.append(WriteFile(Path(self.result_path), res, results.write_result))
+        return out + self._finish_actions()
+
+    def status(self):
+        st = super().status()
+        vals = dict(st.values, kind="validation", **{"validate.model": self.model_label})
+        text = st.text
+        if self.report is not None:
+            vals.update(validation.report_strings(self.report))
+            text += "; " + validation.report_text(self.report)
+        return Status(st.level, text, vals, st.hardware_id)
 
 
 # ------------------------------------------------------------------------ follow prebuffer
@@ -393,9 +470,11 @@ class QualificationRun:
     full window within move_timeout is skipped; fewer than 3 measured poses is an error."""
 
     def __init__(self, poses, samples, path, configuration, settle_time, settle_tolerance,
-                 move_timeout):
+                 move_timeout, q_cmd_of=None):
         self.poses, self.samples, self.path = np.asarray(poses, float), int(samples), Path(path)
         self.configuration = int(configuration)
+        self.q_cmd_of = q_cmd_of or (lambda P: configurations.commanded_joints(
+            self.configuration, P))
         self.settle_time, self.settle_tolerance = float(settle_time), float(settle_tolerance)
         self.move_timeout = float(move_timeout)
         self.joints, self.boards = Stream(3), Stream(3)
@@ -475,12 +554,20 @@ class QualificationRun:
             P = self.poses[self.k]
             self.t_target, self.t_pose = int(stamp_ns), now
             try:
-                self.q_cmd = configurations.commanded_joints(self.configuration, P)
+                self.q_cmd = np.asarray(self.q_cmd_of(P), float)
             except OrthocalError as err:
                 self.skipped.append(self.k)
                 self.reason = f"pose {self.k} skipped: {err}"
                 continue
-            return [Target(self.t_target, P.copy()), self.status()]
+            return [Target(self.t_target, P.copy(), self.q_cmd.copy()), self.status()]
+
+    def cancel(self):
+        """The `cancel` service: stop, state cancelled, no model written."""
+        if not self.active:
+            return []
+        self.active, self.q_cmd = False, None
+        self.state, self.level, self.reason = CANCELLED, WARN, "cancelled on request"
+        return [Log("warn", "noise qualification cancelled"), self.status()]
 
     def _failed(self, reason):
         self.state, self.level, self.reason = "error", ERROR, reason

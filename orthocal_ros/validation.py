@@ -78,3 +78,64 @@ def window_variance(samples):
         n = max(int(s.n), 1)
         out.append(np.asarray(s.X_std, float) ** 2 * (n / max(n - 1, 1)) / n)
     return np.array(out).reshape(-1, 3)
+
+
+# ------------------------------------------------------------- the validate service's result
+SCHEMA = "orthocal.validation/1"
+
+
+def report_from_samples(samples, model):
+    """positioning_report of averaged samples (session.Sample): target_base vs X_cam, with each
+    sample's window variance as the camera's share."""
+    samples = list(samples)
+    return positioning_report([s.target_base for s in samples], [s.X_cam for s in samples],
+                              model, window_variance(samples))
+
+
+def build_validation_result(report, store, settings, poses_base, model, model_label, name="",
+                            state="validated", reason="", bag="", skipped=()):
+    """Schema orthocal.validation/1 (SI): run, configuration, settings, model_in_use {file
+    ("" = nominal), parameters (n_chains, p)}, poses_base (the held-out poses), samples,
+    skipped, report (positioning_report)."""
+    return {
+        "schema": SCHEMA,
+        "run": {"name": str(name), "state": str(state), "reason": str(reason), "bag": str(bag)},
+        "configuration": int(settings.configuration),
+        "settings": settings.as_dict(),
+        "units": {"length": "m"},
+        "model_in_use": {"file": str(model_label),
+                         "parameters": np.asarray(model.params, float).tolist()},
+        "poses_base": np.asarray(poses_base, float).reshape(-1, 3).tolist(),
+        "samples": store.as_list(),
+        "skipped": [int(i) for i in skipped],
+        "report": report,
+    }
+
+
+def report_strings(report):
+    """The report as calibration_status values (SI, floats via repr)."""
+    v = {"validate.n_poses": str(report["n_poses"]), "validate.rms_m": repr(report["rms_m"]),
+         "validate.max_m": repr(report["max_m"])}
+    for ax, r, b in zip("xyz", report["rms_axis_m"], report["mean_m"]):
+        v[f"validate.rms_{ax}_m"], v[f"validate.bias_{ax}_m"] = repr(r), repr(b)
+    if "camera_rms_m" in report:
+        lo, hi = report["rms_corrected_95_m"]
+        v.update({"validate.camera_rms_m": repr(report["camera_rms_m"]),
+                  "validate.rms_corrected_m": repr(report["rms_corrected_m"]),
+                  "validate.rms_corrected_95_low_m": repr(lo),
+                  "validate.rms_corrected_95_high_m": repr(hi)})
+    return v
+
+
+def report_text(report):
+    """One line in mm: RMS, max, per axis, the camera's share and the corrected interval."""
+    mm = 1e3
+    ax = ", ".join(f"{a} {r * mm:.3f}" for a, r in zip("xyz", report["rms_axis_m"]))
+    text = (f"positioning error over {report['n_poses']} held-out poses: RMS "
+            f"{report['rms_m'] * mm:.3f} mm, max {report['max_m'] * mm:.3f} mm (RMS per axis "
+            f"{ax} mm)")
+    if "camera_rms_m" in report:
+        lo, hi = report["rms_corrected_95_m"]
+        text += (f"; camera share {report['camera_rms_m'] * mm:.3f} mm, without it "
+                 f"{report['rms_corrected_m'] * mm:.3f} mm (95 % {lo * mm:.3f}-{hi * mm:.3f})")
+    return text

@@ -11,8 +11,8 @@ import pytest
 from orthocal_ros import configurations, results
 from orthocal_ros.nodes.simcore import CameraSim, RobotSim
 from orthocal_ros.runs import (ERROR, OK, WARN, CalibrationRun, Estimate, Finish, Log, Prebuffer,
-                               QualificationRun, Status, Target, WriteFile, qualification_poses,
-                               unique_run_name)
+                               QualificationRun, Status, Target, ValidationRun, WriteFile,
+                               qualification_poses, unique_run_name)
 from orthocal_ros.session import NS, RunSettings, Stream, extract_samples
 from orthocal_ros.vision import qualify  # noqa: F401  (imported by runs at the first fit)
 
@@ -44,8 +44,11 @@ class Cell:
             if isinstance(a, Target):
                 k, self.n_targets = self.n_targets, self.n_targets + 1
                 if k not in self.ignore_targets:
-                    try:
-                        self.robot.command(a.point, self.now)
+                    try:                       # the joint command when there is one
+                        if a.joints is None:
+                            self.robot.command(a.point, self.now)
+                        else:
+                            self.robot.command_joints(a.joints[None], self.now)
                     except Exception:          # the robot refuses, as encoder_sim does
                         pass
 
@@ -165,7 +168,7 @@ def test_unreachable_pose_and_bad_reading_in_the_middle_of_a_run():
     cell.advance()
     run = cell.run
     assert run.state == "done" and run.skipped == [3] and len(run.store) == 8
-    assert "pose 3 skipped" in run.reason and "no a-priori inverse model" in run.reason
+    assert "pose 3 skipped" in run.reason and "no inverse in the model in use" in run.reason
     assert [s.index for s in run.store.samples] == [0, 1, 2, 4, 5, 6, 7, 8]
     assert len(cell.of(Target)) == 9         # the target was sent; the robot refused it
     res = cell.of(WriteFile)[0].content
@@ -361,3 +364,98 @@ def test_qualification_model_file_that_cannot_be_written_is_an_error():
     assert instead[1].level == ERROR and instead[1].values["state"] == "error"
     assert "qualification failed: read-only" in instead[1].values["reason"]
     assert "qualify.file" not in instead[1].values
+
+
+# ------------------------------------------------------------------- cancel and validation
+def test_cancelled_run_keeps_its_samples_and_identify_works_on_them():
+    cell = Cell(live_run(CORNERS)).start()
+    cell.advance(until=lambda c: len(c.run.store) == 7)
+    run = cell.run
+    acts = run.cancel()
+    assert not run.active and run.state == "cancelled" and run.level == WARN
+    fin = [a for a in acts if isinstance(a, Finish)]
+    assert len(fin) == 1 and fin[0].state == "cancelled"
+    (w,) = [a for a in acts if isinstance(a, WriteFile)]
+    assert w.content["run"]["state"] == "cancelled" and len(w.content["pose_set"]["samples"]) == 7
+    assert fin[0].status.values["result"] == "results/t.yaml"
+    ok, msg, est = run.identify_request()
+    assert ok and "from 7 samples" in msg and not est[0].final
+    assert run.cancel() == [] and run.tick(cell.now + 1, cell.t) == []   # over: nothing more
+
+
+def test_cancelled_qualification_writes_no_model():
+    cell = Cell(qual_run(CORNERS[:4]), camera_every=2).start()
+    cell.advance(seconds=0.5)
+    acts = cell.run.cancel()
+    assert cell.run.state == "cancelled" and acts[-1].values["state"] == "cancelled"
+    assert not cell.of(WriteFile) and not cell.run.active
+
+
+def test_a_refused_stream_is_named_when_it_times_out():
+    run = live_run(CORNERS)
+    run.start(10.0, 10 * NS)
+    run.refuse("board_pose", "frame 'cam' but camera_frame is 'camera'; set camera_frame:=cam")
+    run.joint_reading(int(10.9 * NS), [0.0, 0.0, 0.0], 10.9)
+    acts = run.tick(11.0, 11 * NS)
+    assert run.state == "error" and "set camera_frame:=cam" in run.reason
+    assert any(isinstance(a, Finish) for a in acts)
+
+
+def test_joint_commands_come_from_the_model_in_use():
+    """q_cmd_of is the model in use's inverse: the Target carries it, the settle test uses it."""
+    from orthocal_ros.nodes.simcore import true_model
+    truth = true_model(3)
+    q_of = lambda P: truth.inverse(truth.base_to_camera(P))                     # noqa: E731
+    cell = Cell(live_run(CORNERS, q_cmd_of=q_of)).start().advance()
+    run = cell.run
+    assert run.state == "done" and run.skipped == []
+    for a in cell.of(Target):
+        assert np.array_equal(a.joints, q_of(a.point))
+    # commanded with the true model, the board is where it was asked to be (camera noise only)
+    X = truth.camera_to_base(run.store.X_cam)
+    assert np.abs(X - CORNERS).max() < 1e-3
+
+
+def validation_run(poses, model, **kw):
+    opts = dict(move_timeout=2.0, topic_timeout=0.5, bag="bags/v", result_path="results/v.yaml")
+    opts.update(kw)
+    return ValidationRun("v", SETTINGS, poses, 10.0, model, "", **opts)
+
+
+def test_validation_reports_the_positioning_error_of_the_model_in_use():
+    from orthocal_ros.nodes.simcore import true_model
+    from orthocal_ros.validation import SCHEMA, held_out_poses
+    cfg, _ = configurations.context(1, (0, 1, 2))
+    poses = held_out_poses(cfg.candidates_base, 12, seed=1, exclude_base=CORNERS)
+    cell = Cell(validation_run(poses, cfg.model), seed=3).start().advance()
+    v = cell.run
+    assert v.state == "validated" and len(v.store) == 12 and not cell.of(Estimate)
+    (w,) = cell.of(WriteFile)
+    res = w.content
+    assert res["schema"] == SCHEMA and res["report"] is v.report and res["model_in_use"]["file"] == ""
+    fin = cell.of(Finish)[0].status
+    assert fin.values["state"] == "validated" and fin.values["kind"] == "validation"
+    assert float(fin.values["validate.rms_m"]) == v.report["rms_m"]
+    assert "positioning error over 12 held-out poses" in fin.text
+    # the truth: where the true robot puts the board at the commanded joints
+    truth = true_model(3)
+    q = cfg.model.inverse(cfg.model.base_to_camera(poses))
+    e = cfg.model.camera_to_base(truth.direct(q, X0_cam=cfg.model.base_to_camera(poses))) - poses
+    true_rms = float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+    assert 1e-3 < true_rms < 2e-2                       # nominal model: mm
+    lo, hi = v.report["rms_corrected_95_m"]
+    assert lo <= true_rms <= hi and abs(v.report["rms_m"] - true_rms) < 2e-4
+    # with the true model in use the error falls to the camera's share (micrometres)
+    cell = Cell(validation_run(poses, truth, q_cmd_of=lambda P: truth.inverse(
+        truth.base_to_camera(P))), seed=3).start().advance()
+    assert cell.run.report["rms_m"] < 2e-4 and cell.run.report["rms_corrected_95_m"][0] < 5e-5
+
+
+def test_cancelled_validation_reports_what_it_measured():
+    cfg, _ = configurations.context(1, (0, 1, 2))
+    cell = Cell(validation_run(CORNERS, cfg.model)).start()
+    cell.advance(until=lambda c: len(c.run.store) == 3)
+    acts = cell.run.cancel()
+    (w,) = [a for a in acts if isinstance(a, WriteFile)]
+    assert w.content["run"]["state"] == "cancelled" and w.content["report"]["n_poses"] == 3
+    assert cell.run.identify_request()[0] is False
