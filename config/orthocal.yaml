@@ -9,6 +9,9 @@
     rate_hz: 100.0          # joint_states and sim/true_pose
     max_speed: 0.1          # m/s, peak Cartesian speed of a move
     encoder_sigma: 1.0e-5   # m
+    trajectory_topic: joint_trajectory_controller/joint_trajectory   # joint command (read only)
+    joint_names: [x_axis, y_axis, z_axis]
+    model_file: ""          # the controller's model for Cartesian targets: a result YAML; "" = a-priori
 /orthocal/camera_sim:
   ros__parameters:
     configuration: 1        # 1: cube, sigma_xy 0.13-0.23 mm; 2: singularity-bounded, 5x slope
@@ -61,3 +64,11 @@
     qualify_samples: 20     # qualify_noise: board_pose measurements per pose
     noise_model_file: ""    # qualify_noise output; "" = <output_dir>/noise_model.yaml
     record_images: true     # record image_raw/camera_info/camera_status when published
+    base_frame: base        # frame of target / planned_poses
+    camera_frame: camera    # board_pose in another frame is refused (set this to its frame)
+    joint_names: [x_axis, y_axis, z_axis]   # the controller's joints, chain order
+    trajectory_topic: joint_trajectory_controller/joint_trajectory   # JointTrajectory command (read only)
+    move_duration: 1.0      # s, time_from_start of each commanded pose
+    model_file: ""          # the model in use: a calibration result YAML; "" = a-priori model
+    validate_count: 10      # validate: held-out poses
+    validate_seed: 0        # validate: seed of their draw

@@ -139,3 +139,17 @@ def to_rclpy_qos(qos_list, min_depth=1):
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
+
+
+def matching_reliability(offers) -> str:
+    """The reliability a subscriber asks for to match every publisher offering `offers` (QoS
+    descriptions, one per publisher, as get_publishers_info_by_topic lists them), the way
+    `ros2 bag record` adapts: "best_effort" if any publisher offers best effort (a reliable
+    subscription would not match it), else "reliable" (also with no publisher yet), so that a
+    reliable stream stays reliable and a calibration never silently loses its samples."""
+    offers = list(offers or [])
+    if not offers:
+        return "reliable"
+    qos = to_rosbags_qos(offers)
+    return ("best_effort" if any(q.reliability == QosReliability.BEST_EFFORT for q in qos)
+            else "reliable")

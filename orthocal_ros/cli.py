@@ -6,6 +6,7 @@
     orthocal bringup [--params FILE]           every node in one process (or --processes)
     orthocal replay BAG [--rate R]             what `ros2 bag play BAG` does
     orthocal identify --bag BAG                re-identify a recorded run offline, no ROS graph
+    orthocal validate --bag BAG                a validation run's positioning error, offline
 
 Each subcommand's module is imported only when used, so `orthocal study` never loads rclpy.
 """
@@ -21,6 +22,7 @@ COMMANDS = {
     "bringup": ("orthocal_ros.nodes.bringup", "main", "start all nodes"),
     "replay": ("orthocal_ros.nodes.bag_replay", "main", "republish a bag on its topics"),
     "identify": ("orthocal_ros.offline", "main", "re-identify from a bag, offline"),
+    "validate": ("orthocal_ros.offline", "validate_main", "positioning error from a bag, offline"),
 }
 
 

@@ -60,7 +60,8 @@ def suite_params(base=None, configuration=1, criterion="C3", poses=18, chains=(0
     if fast:
         enc.update(max_speed=1.0, rate_hz=100.0)
         cam.update(rate_hz=60.0)
-        cal.update(settle_time=0.05, samples_per_pose=6, move_timeout=3.0, topic_timeout=3.0)
+        cal.update(settle_time=0.05, samples_per_pose=6, move_timeout=3.0, topic_timeout=3.0,
+                   move_duration=0.05)
     if speed is not None:
         enc["max_speed"] = float(speed)
     return p

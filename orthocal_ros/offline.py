@@ -8,14 +8,18 @@ and written with results.build_result. Same messages, same code: the parameters 
 run's to the last bit (the tests check 1e-9).
 
     orthocal identify --bag BAG [--out FILE.yaml] [--compare LIVE.yaml]
+    orthocal validate --bag BAG [--out FILE.yaml] [--compare LIVE.yaml]
+
+`validate` recomputes a validation run's positioning error (the `validate` service's bag) from
+its samples, rebuilt the same way.
 """
 import argparse
 import sys
 
 import numpy as np
 
-from .errors import BagError, OrthocalError
-from .configurations import commanded_joints
+from .errors import BagError, InvalidInputError, OrthocalError
+from .configurations import commanded_joints, context
 from .results import build_result, identify_samples, load_result, parameters_array, write_result
 from .session import RunSettings, SampleStore, Stream, extract_samples
 
@@ -26,47 +30,69 @@ def _suffix(topic):
     return topic.rsplit("/orthocal/", 1)[-1].lstrip("/")
 
 
+TRAJECTORY_TYPE = "trajectory_msgs/msg/JointTrajectory"
+
+
 def read_run(bag_path):
     """(settings, planned (N, 3), targets [(t, k, P)], joints Stream, boards Stream, skipped,
-    last status values, run name) from a run's bag."""
+    last status values, run name, q_cmd_of) from a run's bag.
+
+    q_cmd_of(P) gives the joints the run commanded for target P: read from the recorded joint
+    trajectory of the same stamp (the model in use inverted it live), or, in a bag with no
+    trajectory topic, the a-priori inverse. Frames are not checked again: the calibrator
+    recorded only the messages it accepted (in its base_frame / camera_frame)."""
     from msg_bridge import convert
     from msg_bridge.bag import read_bag
 
-    joints, boards = Stream(3), Stream(3)
-    targets, planned, statuses = [], None, []
-    for m in read_bag(bag_path):
-        name = _suffix(m.topic)
-        if name == "joint_states":
-            s = convert.joint_state_from_msg(m.msg)
-            joints.append(s.stamp_ns, s.positions)
-        elif name == "board_pose":
-            s = convert.pose_with_covariance_from_msg(m.msg)
-            boards.append(s.stamp_ns, s.position)
-        elif name == "target":
-            t = convert.point_stamped_from_msg(m.msg, frame_id=convert.FRAME_BASE)
-            targets.append((t.stamp_ns, len(targets), np.asarray(t.point)))
-        elif name == "planned_poses":
-            planned = convert.pose_array_from_msg(m.msg)
-        elif name == STATUS:
-            statuses.append(convert.diagnostic_status_from_msg(m.msg).values)
+    msgs = list(read_bag(bag_path))
+    statuses = [convert.diagnostic_status_from_msg(m.msg).values for m in msgs
+                if _suffix(m.topic) == STATUS]
     runs = [v for v in statuses if "setting.configuration" in v]
     if not runs:
         raise BagError(f"{bag_path} has no calibration_status message with the run settings; "
                        "is it a bag recorded by the calibrator?")
     last = runs[-1]
+    names = tuple(n for n in last.get("joint_names", "").split(",") if n) or convert.JOINT_NAMES
+    joints, boards = Stream(3), Stream(3)
+    targets, planned, commanded, any_trajectory = [], None, {}, False
+    for m in msgs:
+        name = _suffix(m.topic)
+        if name == "joint_states":
+            s = convert.joint_state_from_msg(m.msg, names)
+            joints.append(s.stamp_ns, s.positions)
+        elif name == "board_pose":
+            s = convert.pose_with_covariance_from_msg(m.msg, frame_id=None)
+            boards.append(s.stamp_ns, s.position)
+        elif name == "target":
+            t = convert.point_stamped_from_msg(m.msg)
+            targets.append((t.stamp_ns, len(targets), np.asarray(t.point)))
+        elif name == "planned_poses":
+            planned = convert.pose_array_from_msg(m.msg, frame_id=None)
+        elif m.msgtype == TRAJECTORY_TYPE:
+            g = convert.joint_trajectory_from_msg(m.msg, names)
+            commanded[g.stamp_ns] = g.positions[-1]
+            any_trajectory = True
     settings = RunSettings.from_strings(last)
     skipped = [int(i) for i in last.get("skipped", "").split(",") if i]
     if planned is None:
         planned = np.array([P for _, _, P in targets]).reshape(-1, 3)
-    return settings, planned, targets, joints, boards, skipped, last, last.get("run", "")
+    by_point = {P.tobytes(): commanded.get(t) for t, _, P in targets}
+
+    def q_cmd_of(P):
+        if not any_trajectory:
+            return commanded_joints(settings.configuration, P)
+        q = by_point.get(np.asarray(P, float).tobytes())
+        if q is None:                    # the model in use had no inverse: nothing was sent
+            raise InvalidInputError(f"no joint trajectory was recorded for target {P.tolist()}")
+        return q
+    return settings, planned, targets, joints, boards, skipped, last, last.get("run", ""), q_cmd_of
 
 
 def samples_from_bag(bag_path):
     """(SampleStore, settings, planned, skipped, last status, run name) rebuilt from the bag."""
-    settings, planned, targets, joints, boards, skipped, last, name = read_run(bag_path)
+    settings, planned, targets, joints, boards, skipped, last, name, q_cmd_of = read_run(bag_path)
     store = SampleStore()
-    for s in extract_samples(targets, joints, boards, settings,
-                             lambda P: commanded_joints(settings.configuration, P), skipped):
+    for s in extract_samples(targets, joints, boards, settings, q_cmd_of, skipped):
         store.add(s)
     return store, settings, planned, skipped, last, name
 
@@ -77,8 +103,32 @@ def identify_bag(bag_path):
     ident = identify_samples(store, settings)
     state = last.get("state", "")
     return build_result(ident, store, settings, planned, name=name,
-                        state=state if state in ("done", "error") else "partial",
+                        state=state if state in ("done", "error", "cancelled") else "partial",
                         reason=last.get("reason", ""), bag=str(bag_path), skipped=skipped)
+
+
+def validate_bag(bag_path):
+    """The validation result (validation.py schema orthocal.validation/1) of a recorded
+    validation run, recomputed offline: the same samples, the same report."""
+    from .validation import build_validation_result, report_from_samples
+    store, settings, planned, skipped, last, name = samples_from_bag(bag_path)
+    if last.get("kind") != "validation":
+        raise BagError(f"{bag_path} is not a validation run's bag (calibration_status kind "
+                       f"{last.get('kind', 'calibration')!r}); use orthocal identify --bag")
+    if len(store) == 0:
+        raise BagError(f"{bag_path} holds no measured held-out pose")
+    label = last.get("validate.model", "")
+    cfg, _ = context(settings.configuration, settings.chains)
+    model = cfg.model
+    if last.get("validate.model_params"):
+        p = np.array([float(v) for v in last["validate.model_params"].split(",")])
+        model = model.with_params(p.reshape(np.shape(model.params)))
+    state = last.get("state", "")
+    rep = report_from_samples(store.samples, model)
+    return build_validation_result(rep, store, settings, planned, model, label, name=name,
+                                   state=state if state in ("validated", "error", "cancelled")
+                                   else "partial", reason=last.get("reason", ""),
+                                   bag=str(bag_path), skipped=skipped)
 
 
 def main(argv=None):
@@ -113,3 +163,31 @@ def main(argv=None):
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def validate_main(argv=None):
+    ap = argparse.ArgumentParser(prog="orthocal validate",
+                                 description="recompute a validation run's positioning error "
+                                             "from its bag, offline")
+    ap.add_argument("--bag", required=True, help="validation run bag folder (rosbag2 MCAP)")
+    ap.add_argument("--out", help="write the validation YAML here")
+    ap.add_argument("--compare", help="the live validation YAML to compare the report with")
+    a = ap.parse_args(argv)
+    from .validation import report_text
+    try:
+        res = validate_bag(a.bag)
+    except OrthocalError as err:
+        print(f"orthocal validate: {err}", file=sys.stderr)
+        return 1
+    model = res["model_in_use"]["file"] or "nominal model"
+    print(f"{a.bag} ({model}): {report_text(res['report'])}")
+    if a.out:
+        write_result(a.out, res)
+        print(f"result: {a.out}")
+    if a.compare:
+        live = load_result(a.compare)["report"]
+        keys = ("rms_m", "max_m", "rms_corrected_m")
+        d = max(abs(res["report"][k] - live[k]) for k in keys if k in live)
+        print(f"max |offline - live| = {d:.3g} m")
+        return 0 if d <= 1e-12 else 3
+    return 0

@@ -104,12 +104,14 @@ class CalibrationRun:
     """
 
     def __init__(self, name, settings, planned, now, follow=False, move_timeout=15.0,
-                 topic_timeout=3.0, bag="", result_path="", topics=None, q_cmd_of=None):
+                 topic_timeout=3.0, bag="", result_path="", topics=None, q_cmd_of=None,
+                 info=None):
         self.name, self.settings, self.follow = name, settings, bool(follow)
         # the model in use's inverse (the joints each pose is commanded and judged settled at)
         self.q_cmd_of = q_cmd_of or (lambda P: configurations.commanded_joints(
             settings.configuration, P))
         self.refused = {}                # topic -> why its latest message was refused
+        self.info = dict(info or {})     # str values the status carries (frames, joint names)
         self.planned = None if planned is None else np.array(planned, float).reshape(-1, 3)
         self.move_timeout, self.topic_timeout = float(move_timeout), float(topic_timeout)
         self.bag, self.result_path = str(bag), result_path
@@ -252,6 +254,7 @@ class CalibrationRun:
                 "pose_index": self.k, "skipped": ",".join(map(str, self.skipped)),
                 "reason": self.reason}
         vals.update(self.settings.to_strings())
+        vals.update(self.info)
         if self.last_sample is not None:
             vals.update(self.last_sample.window_strings())
         text = (f"{self.state}: {len(self.store)}/{self.n_planned} samples"
@@ -430,7 +433,10 @@ class ValidationRun(CalibrationRun):
 
     def status(self):
         st = super().status()
-        vals = dict(st.values, kind="validation", **{"validate.model": self.model_label})
+        vals = dict(st.values, kind="validation", **{
+            "validate.model": self.model_label,
+            "validate.model_params": ",".join(
+                repr(float(v)) for v in np.ravel(self.model.params))})
         text = st.text
         if self.report is not None:
             vals.update(validation.report_strings(self.report))

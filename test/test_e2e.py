@@ -121,6 +121,8 @@ def test_bag_holds_every_topic_with_expected_counts(live):
     ns = "/orthocal/"
     assert counts[ns + "planned_poses"] == 1
     assert counts[ns + "target"] == 18
+    # each pose also commanded in joints (the a-priori model's inverse: the model in use)
+    assert counts[ns + "joint_trajectory_controller/joint_trajectory"] == 18
     # 18 online estimates from sample 7 on (12) + the final one
     assert counts[ns + "calibration"] == 12 + 1
     assert counts[ns + "calibration_status"] >= 2 * 18 + 1

@@ -204,3 +204,16 @@ def test_qos_descriptions():
     assert mixed.reliability == ReliabilityPolicy.BEST_EFFORT
     with pytest.raises(BagError, match="reliability"):
         to_rosbags_qos({"reliability": "sometimes"})
+
+
+def test_subscription_reliability_matches_the_publishers_offers():
+    """As `ros2 bag record`: best effort as soon as one publisher offers it, else reliable."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from msg_bridge.qos import matching_reliability
+    reliable = QoSProfile(depth=10)
+    assert matching_reliability([]) == "reliable"                 # nobody yet: stay reliable
+    assert matching_reliability([reliable, reliable]) == "reliable"
+    assert matching_reliability([reliable, qos_profile_sensor_data]) == "best_effort"
+    assert matching_reliability([{"reliability": "best_effort"}]) == "best_effort"
+    other = QoSProfile(depth=5, reliability=ReliabilityPolicy.SYSTEM_DEFAULT)
+    assert matching_reliability([other]) == "reliable"

@@ -31,7 +31,7 @@ def test_config_file_holds_every_nodes_declared_defaults():
 
 
 def test_calibrator_settings_come_from_run_settings():
-    cal = _node_modules()["calibrator"]
+    from orthocal_ros import calibrator_services as cal
     assert cal.SETTING_NAMES == tuple(f.name for f in fields(RunSettings))
     p = P.defaults(cal.PARAMS)
     assert cal.settings_from(p) == RunSettings()

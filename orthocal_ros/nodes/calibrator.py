@@ -1,129 +1,79 @@
-"""calibrator: calibration runs and noise qualification; a thin rclpy shell over runs.py.
+"""calibrator: calibration, validation and noise qualification runs; a thin rclpy shell.
 
-Services (std_srvs/Trigger), all returning at once:
-  calibrate      start a run (refused while a run or a qualification is going, or with no plan)
-  identify       identify from the samples collected so far (publishes `calibration`)
-  qualify_noise  qualify the camera noise (runs.QualificationRun) and write the model YAML to
-                 `noise_model_file` (default output_dir/noise_model.yaml); not recorded in a bag
-Topics: subscribes `planned_poses` (latched), `joint_states`, `board_pose` (raw CDR, recorded
-as received); publishes `target` (PointStamped, base), `calibration_status` and `calibration`
-(DiagnosticStatus, transient local). Every run records a rosbag2 MCAP folder bag_dir/RUN with
-planned_poses, target, joint_states, board_pose, calibration_status and calibration (and the
-vision-mode camera's topics when published), and writes output_dir/RUN.yaml (results.py).
-The run logic (runs.CalibrationRun: poses, samples, skips, timeouts, online estimates) has no
-ROS in it: this node declares the parameters, decodes each message once, feeds the run and
-carries out the actions it returns (publishing, bag writes, file writes).
+Services (std_srvs/Trigger), all returning at once: calibrate (start a run over the plan),
+identify (from the samples so far), validate (held-out poses commanded with the model in use;
+positioning error), cancel (end the run, validation or qualification: bag closed, samples
+kept, state cancelled), qualify_noise (camera noise model to `noise_model_file`).
+Topics: subscribes `planned_poses`, `joint_states`, `board_pose` (raw CDR, recorded as
+received; reliability matched to the publishers', see _match_qos), publishes `target`
+(PointStamped, base_frame), the joint command (trajectory_msgs/JointTrajectory on
+`trajectory_topic`, joints `joint_names`, the model in use's inverse of the target, reached in
+`move_duration`), `calibration_status` and `calibration` (DiagnosticStatus, transient local).
+Every run records a rosbag2 MCAP folder bag_dir/RUN and writes output_dir/RUN.yaml.
 
-`calibration_status` values (cumulative, so the latest message alone describes the run):
-state (idle, moving, done, error), run, bag, result, samples_collected, samples_planned,
-pose_index, skipped ("i,j,..."), reason, setting.* (session.RunSettings), and the last
-sample's window (sample.K.t_settle_ns, .t_first_ns, .t_last_ns, .n). During a qualification:
-state qualifying -> qualified (or error), qualify.pose_index / poses / measured / skipped,
-then qualify.file, qualify.{x,y,z}.intercept / slope / r2 / chi2_dof, qualify.z_over_xy_mean
-/ _std / _min / _max, qualify.x_over_y_mean, qualify.power.{x,y,z}.
+The decisions (calibrator_services: which run, refusals, the model in use; runs: poses,
+samples, timeouts, reports) have no ROS in them: this node declares the parameters, checks
+the frames, decodes each message once, feeds the run and carries out the actions it returns.
 
-follow_targets:=true (replaying a bag into a fresh calibrator) makes the run follow the
-`target` messages it receives instead of publishing its own; everything else is the same.
-tick_hz takes effect when set; the run settings and follow_targets are refused during a run.
+`calibration_status` values (cumulative): state (idle, moving, done, validated, cancelled,
+error), kind (validation), run, bag, result, samples_collected, samples_planned, pose_index,
+skipped, reason, base_frame, camera_frame, joint_names, model_file, setting.*, the last
+sample's window (sample.K.*), validate.* (validation.report_strings), qualify.* (runs.py).
+follow_targets:=true makes a run follow received `target` messages (a bag replay).
 """
-import os
 import time
-from dataclasses import fields
 from datetime import datetime
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped, PoseArray, PoseWithCovarianceStamped
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
 
 from msg_bridge import convert
 from msg_bridge.bag import BagRecorder
+from msg_bridge.qos import matching_reliability
+from orthocal_ros.calibrator_services import (PARAMS, TRAJECTORY_TOPIC, CalibratorServices,
+                                              check_params, unique_name)
 from orthocal_ros.errors import OrthocalError
-from orthocal_ros.parameters import (chain_list, check_values, choice, flag, integer,
-                                     non_empty, real, text)
-from orthocal_ros.runs import (CalibrationRun, Estimate, Finish, Log, Prebuffer,
-                               QualificationRun, Status, Target, WriteFile,
-                               qualification_poses, unique_run_name)
-from orthocal_ros.session import RunSettings, check_settings
+from orthocal_ros.runs import Estimate, Finish, Log, Prebuffer, Status, Target, WriteFile
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
 
-
-def _plain_name(name, v):
-    if v and (os.sep in v or v in (".", "..")):
-        return f"{name} must be a plain name, not {v!r}"
-    return None
-
-
-S = RunSettings                   # the run settings' defaults are RunSettings' own
-PARAMS = {
-    "configuration": choice(S.configuration, "measurement configuration (1 or 2): a-priori "
-                                             "model and scaling", (1, 2)),
-    "chains": chain_list(S.chains, "chains to identify (0 x_axis, 1 y_axis, 2 z_axis)"),
-    "samples_per_pose": integer(S.samples_per_pose, "board_pose samples averaged per pose",
-                                low=1),
-    "settle_time": real(S.settle_time, "joints within settle_tolerance of the command for "
-                                       "this long [s]", low=0),
-    "settle_tolerance": real(S.settle_tolerance, "settle tolerance per joint [m]", low=0,
-                             open_low=True),
-    "move_timeout": real(15.0, "a pose not settled after this long is skipped [s]", low=0,
-                         open_low=True),
-    "topic_timeout": real(3.0, "no joint_states/board_pose for this long ends the run [s]",
-                          low=0, open_low=True),
-    "bag_dir": text("bags", "folder of the run bags", non_empty),
-    "output_dir": text("results", "folder of the result YAML files", non_empty),
-    "run_name": text("", "name of the next run (bag folder and result file); empty: a "
-                         "timestamp", _plain_name),
-    "follow_targets": flag(False, "follow received `target` messages instead of publishing "
-                                  "them"),
-    "tick_hz": real(50.0, "rate at which the run checks its streams [Hz]", low=0,
-                    open_low=True),
-    "qualify_count": integer(8, "qualify_noise: static poses spread over the workspace (>= 3)",
-                             low=3),
-    "qualify_samples": integer(20, "qualify_noise: board_pose measurements per static pose "
-                                   "(>= 5)", low=5),
-    "noise_model_file": text("", "qualify_noise output YAML; empty: "
-                                 "output_dir/noise_model.yaml"),
-    "record_images": flag(True, "record image_raw, camera_info, camera_status (vision-mode "
-                                "camera) in the run bag when they are published"),
-}
-SETTING_NAMES = tuple(f.name for f in fields(RunSettings))
-RUN_FIXED = set(SETTING_NAMES) | {"follow_targets"}
-QUALIFY_FIXED = {"configuration", "qualify_count", "qualify_samples", "noise_model_file"}
-RECORDED = ("planned_poses", "target", "joint_states", "board_pose", "calibration_status",
-            "calibration")
-# camera_sim vision mode's topics: recorded when someone publishes them at run start
-CAMERA_RECORDED = ("image_raw", "camera_info", "camera_status")
+RECORDED = ("planned_poses", "target", "trajectory", "joint_states", "board_pose",
+            "calibration_status", "calibration")
+CAMERA_RECORDED = ("image_raw", "camera_info", "camera_status")   # vision mode, when published
 CAMERA_LATCHED = ("camera_info", "camera_status")
-STATUS_NAME = "orthocal/calibrator"
-CALIBRATION_NAME = "orthocal/calibration"
-# topic -> (message class, decoder, field of the decoded tuple)
-STREAMS = {
-    "joint_states": (JointState, convert.joint_state_from_msg, "positions"),
-    "board_pose": (PoseWithCovarianceStamped, convert.pose_with_covariance_from_msg, "position"),
-}
+ADAPTIVE = ("joint_states", "board_pose", "image_raw")   # reliability matched to the publishers
+STATUS_NAME, CALIBRATION_NAME = "orthocal/calibrator", "orthocal/calibration"
+STREAMS = {"joint_states": JointState, "board_pose": PoseWithCovarianceStamped}
+CLASSES = {"image_raw": Image, "camera_info": CameraInfo, "camera_status": DiagnosticStatus,
+           "planned_poses": PoseArray, "target": PointStamped, **STREAMS}
 
 
-def settings_from(p):
-    return RunSettings(**{k: p[k] for k in SETTING_NAMES})
+def _trajectory_cdr(msg):
+    """CDR bytes of a JointTrajectory (rclpy message) serialized by rosbags' typestore."""
+    import numpy as np
+    from msg_bridge.bag.typesys import typestore
+    ts = typestore()
+    T = ts.types
 
-
-def check_params(p):
-    why = check_values(PARAMS, p)
-    if why:
-        return why
-    try:
-        check_settings(settings_from(p))
-    except (OrthocalError, TypeError, ValueError) as err:
-        return str(err)
-    return None
-
-
-def _active(r):
-    return r is not None and r.active
+    def arr(v):
+        return np.asarray(list(v), float)
+    pts = [T["trajectory_msgs/msg/JointTrajectoryPoint"](
+        positions=arr(p.positions), velocities=arr(p.velocities),
+        accelerations=arr(p.accelerations), effort=arr(p.effort),
+        time_from_start=T["builtin_interfaces/msg/Duration"](
+            sec=p.time_from_start.sec, nanosec=p.time_from_start.nanosec)) for p in msg.points]
+    header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](
+        sec=msg.header.stamp.sec, nanosec=msg.header.stamp.nanosec), frame_id=msg.header.frame_id)
+    out = T["trajectory_msgs/msg/JointTrajectory"](header=header, joint_names=list(msg.joint_names),
+                                                   points=pts)
+    return bytes(ts.serialize_cdr(out, "trajectory_msgs/msg/JointTrajectory"))
 
 
 class Calibrator(Node):
@@ -133,57 +83,79 @@ class Calibrator(Node):
         why = check_params(p)
         if why:
             raise ValueError(why)
-        validating_callback(self, self._validate)
+        self.sv = CalibratorServices(p)
+        self.p = p
+        validating_callback(self, lambda new: self.sv.parameter_refusal(
+            new, merged(self, PARAMS, new)))
         self.add_post_set_parameters_callback(self._apply)
-        self.plan = self.plan_raw = None     # (N, 3) base; (bytes, t_ns) of its message
-        self.run = self.qual = None          # the current (or last) run and qualification
-        self.bag, self.camera_topics = None, ()   # the run's open BagRecorder, camera topics
+        self.plan_raw = None                 # (bytes, t_ns) of the plan's message
+        self.bag, self.camera_topics = None, ()
         self.prebuffer = Prebuffer()         # follow mode: recent streams before a run
         self.latched_raw = {}                # camera_info / camera_status: latest (raw, t_ns)
         self.pubs = {n: self.create_publisher(c, n, TOPICS[n][1]) for n, c in (
             ("target", PointStamped), ("calibration_status", DiagnosticStatus),
             ("calibration", DiagnosticStatus))}
-        cbs = {n: (lambda raw, n=n: self._on_camera(n, raw)) for n in CAMERA_RECORDED}
-        cbs.update({n: (lambda raw, n=n: self._on_stream(n, raw)) for n in STREAMS})
-        cbs.update(planned_poses=self._on_plan, target=self._on_target)
-        classes = {"image_raw": Image, "camera_info": CameraInfo,
-                   "camera_status": DiagnosticStatus, "planned_poses": PoseArray,
-                   "target": PointStamped, **{n: s[0] for n, s in STREAMS.items()}}
-        self.subs = {n: self.create_subscription(classes[n], n, cb, TOPICS[n][1], raw=True)
-                     for n, cb in cbs.items()}
-        self.create_service(Trigger, "calibrate", self._on_calibrate)
-        self.create_service(Trigger, "identify", self._on_identify)
-        self.create_service(Trigger, "qualify_noise", self._on_qualify)
+        self.pubs["trajectory"] = self.create_publisher(
+            JointTrajectory, p["trajectory_topic"], TOPICS[TRAJECTORY_TOPIC][1])
+        self.subs, self.reliability = {}, {}
+        for n in CLASSES:
+            self._subscribe(n, "reliable")
+        for name, cb in (("calibrate", self._on_calibrate), ("identify", self._on_identify),
+                         ("validate", self._on_validate), ("cancel", self._on_cancel),
+                         ("qualify_noise", self._on_qualify)):
+            self.create_service(Trigger, name, cb)
         self.timer = self.create_timer(1.0 / p["tick_hz"], self._tick)
+        self.qos_timer = self.create_timer(1.0, self._match_qos)
         self.pubs["calibration_status"].publish(convert.diagnostic_status_to_msg(
             convert.OK, STATUS_NAME, "idle", {"state": "idle"}))
 
-    # -- parameters -------------------------------------------------------------------
-    def _validate(self, new):
-        if _active(self.qual) and set(new) & QUALIFY_FIXED:
-            return "a noise qualification is in progress; change its settings after it ends"
-        if _active(self.run) and set(new) & RUN_FIXED:
-            return "a run is in progress; change the run settings after it ends"
-        return check_params(merged(self, PARAMS, new))
-
+    # -- parameters, QoS ------------------------------------------------------------------
     def _apply(self, params):
-        """What acts at run time: the running timeouts and settle test, the tick rate."""
-        p = self._params()
-        if self.run is not None:
-            self.run.move_timeout, self.run.topic_timeout = p["move_timeout"], p["topic_timeout"]
-        if self.qual is not None:
-            self.qual.move_timeout = p["move_timeout"]
-            self.qual.settle_time, self.qual.settle_tolerance = (p["settle_time"],
-                                                                 p["settle_tolerance"])
-        if "tick_hz" in {x.name for x in params}:
+        """What acts at once: the running timeouts and settle test, the tick rate, the model."""
+        p = self.p = merged(self, PARAMS, {})
+        names = {x.name for x in params}
+        for r in (self.sv.run, self.sv.val):
+            if r is not None:
+                r.move_timeout, r.topic_timeout = p["move_timeout"], p["topic_timeout"]
+        if self.sv.qual is not None:
+            q = self.sv.qual
+            q.move_timeout, q.settle_time, q.settle_tolerance = (
+                p["move_timeout"], p["settle_time"], p["settle_tolerance"])
+        if names & {"model_file", "configuration"}:
+            self.sv.load_model(p)
+            self.get_logger().info(f"model in use: {p['model_file'] or 'a-priori (nominal)'}")
+        if "tick_hz" in names:
             self.destroy_timer(self.timer)
             self.timer = self.create_timer(1.0 / p["tick_hz"], self._tick)
 
-    def _params(self):
-        return merged(self, PARAMS, {})
+    def _subscribe(self, name, reliability):
+        """(Re)create a raw subscription with the table's QoS and `reliability`."""
+        if name in self.subs:
+            self.destroy_subscription(self.subs[name])
+        base = TOPICS[name][1]
+        qos = QoSProfile(history=base.history, depth=base.depth, durability=base.durability,
+                         reliability=ReliabilityPolicy.BEST_EFFORT
+                         if reliability == "best_effort" else ReliabilityPolicy.RELIABLE)
+        cb = {"planned_poses": self._on_plan, "target": self._on_target}.get(name) or (
+            (lambda raw, n=name: self._on_stream(n, raw)) if name in STREAMS else
+            (lambda raw, n=name: self._on_camera(n, raw)))
+        self.subs[name] = self.create_subscription(CLASSES[name], name, cb, qos, raw=True)
+        self.reliability[name] = reliability
+
+    def _match_qos(self):
+        """Streams take the reliability their publishers offer, as `ros2 bag record` does
+        (msg_bridge.qos.matching_reliability): reliable unless a publisher is best effort,
+        re-evaluated every second and at each run start as publishers come and go."""
+        for name in ADAPTIVE:
+            offers = [i.qos_profile for i in self.get_publishers_info_by_topic(self._topic(name))]
+            want = matching_reliability(offers)
+            if want != self.reliability[name]:
+                self.get_logger().info(f"{self._topic(name)}: subscribing {want} to match its "
+                                       f"{len(offers)} publisher(s)")
+                self._subscribe(name, want)
 
     def _follow(self):
-        return self.get_parameter("follow_targets").value
+        return self.p["follow_targets"]
 
     def _topic(self, name):
         return (self.pubs.get(name) or self.subs[name]).topic_name
@@ -191,75 +163,100 @@ class Calibrator(Node):
     def _stamp(self):
         return self.get_clock().now().nanoseconds
 
+    def _frame_refusal(self, topic, frame_id, param):
+        if frame_id == self.p[param]:
+            return None
+        return (f"{topic} is in frame {frame_id!r} but the calibrator's {param} is "
+                f"{self.p[param]!r}; set {param}:={frame_id} if that frame is meant")
+
     # -- receiving ----------------------------------------------------------------------
     def _record(self, name, raw, t_ns=None):
-        """Write a received message to the open run bag (raises OSError)."""
+        """Write a message to the open run bag (raises OSError)."""
         if self.bag is not None:
             self.bag.write(self._topic(name), raw, time.time_ns() if t_ns is None else t_ns)
 
-    def _record_input(self, name, raw, t_ns=None):
+    def _record_input(self, r, name, raw, t_ns=None):
         try:
             self._record(name, raw, t_ns)
         except OSError as err:
-            self._carry_out(self.run, self.run.io_error(None, err, []))
+            self._carry_out(r, r.io_error(None, err, []))
 
     def _on_camera(self, name, raw):
         """Vision-mode camera topics: only recorded (nothing is computed from them)."""
         if name in CAMERA_LATCHED:
             self.latched_raw[name] = (raw, time.time_ns())
         if name in self.camera_topics:
-            self._record_input(name, raw)
+            self._record_input(self.sv.active(), name, raw)
 
     def _on_plan(self, raw):
+        msg = deserialize_message(raw, PoseArray)
         try:
-            self.plan = convert.pose_array_from_msg(deserialize_message(raw, PoseArray))
+            why = self._frame_refusal("planned_poses", msg.header.frame_id, "base_frame")
+            if why:
+                raise OrthocalError(why)
+            self.sv.plan = convert.pose_array_from_msg(msg, frame_id=None)
         except OrthocalError as err:
-            self.get_logger().error(f"ignoring a bad planned_poses message: {err}")
+            self.get_logger().error(f"ignoring a planned_poses message: {err}")
             return
         self.plan_raw = (raw, time.time_ns())
-        if self.run is not None:
-            self.run.set_plan(self.plan)
-        self._record_input("planned_poses", raw)
+        r = self.sv.run
+        if r is not None and r.active:
+            r.set_plan(self.sv.plan)
+            self._record_input(r, "planned_poses", raw)
 
     def _on_stream(self, name, raw):
-        """joint_states / board_pose, decoded once: to the qualification, the run (and its
-        bag) or, in follow mode before a run, the prebuffer."""
-        r = self.qual if _active(self.qual) else self.run if _active(self.run) else None
+        """joint_states / board_pose, decoded once: to the active run (and its bag) or, in
+        follow mode before a run, the prebuffer. A message in another frame is refused."""
+        r = self.sv.active()
         if r is None and not self._follow():
             return
-        cls, decode, field = STREAMS[name]
+        msg = deserialize_message(raw, STREAMS[name])
         try:
-            s = decode(deserialize_message(raw, cls))
+            if name == "board_pose":
+                why = self._frame_refusal(name, msg.header.frame_id, "camera_frame")
+                if why:
+                    raise OrthocalError(why)
+                s = convert.pose_with_covariance_from_msg(msg, frame_id=None)
+                stamp, value = s.stamp_ns, s.position
+            else:
+                s = convert.joint_state_from_msg(msg, tuple(self.p["joint_names"]))
+                stamp, value = s.stamp_ns, s.positions
         except OrthocalError as err:
-            self.get_logger().error(f"ignoring a bad {name} message: {err}",
-                                    throttle_duration_sec=1.0)
+            if r is not None and hasattr(r, "refuse"):
+                self._carry_out(r, r.refuse(name, str(err)))
+            else:
+                self.get_logger().error(f"ignoring a {name} message: {err}",
+                                        throttle_duration_sec=2.0)
             return
-        value = getattr(s, field)
         if r is None:
-            self.prebuffer.add(name, s.stamp_ns, value, (raw, time.time_ns()))
+            self.prebuffer.add(name, stamp, value, (raw, time.time_ns()))
             return
-        if r is self.run:
-            self._record_input(name, raw)
+        if r is not self.sv.qual:
+            self._record_input(r, name, raw)
         feed = r.joint_reading if name == "joint_states" else r.board_pose
-        self._carry_out(r, feed(s.stamp_ns, value, time.monotonic()))
+        self._carry_out(r, feed(stamp, value, time.monotonic()))
 
     def _on_target(self, raw):
         """Only in follow_targets mode: someone else (a bag replay) drives the poses."""
         if not self._follow():
             return
-        if not _active(self.run) and not self._start_run()[0]:     # a replay starts a run
+        r = self.sv.run
+        if not (r is not None and r.active):
+            ok, _ = self._start(False)                      # a replay starts a run
+            if not ok:
+                return
+            r = self.sv.run
+        msg = deserialize_message(raw, PointStamped)
+        why = self._frame_refusal("target", msg.header.frame_id, "base_frame")
+        if why:
+            self.get_logger().error(f"ignoring a target message: {why}")
             return
-        try:
-            t = convert.point_stamped_from_msg(deserialize_message(raw, PointStamped),
-                                               frame_id=convert.FRAME_BASE)
-        except OrthocalError as err:
-            self.get_logger().error(f"ignoring a bad target message: {err}")
-            return
-        self._record_input("target", raw)
-        self._carry_out(self.run, self.run.target(t.stamp_ns, t.point, time.monotonic()))
+        t = convert.point_stamped_from_msg(msg)
+        self._record_input(r, "target", raw)
+        self._carry_out(r, r.target(t.stamp_ns, t.point, time.monotonic()))
 
     def _tick(self):
-        r = self.qual if _active(self.qual) else self.run if _active(self.run) else None
+        r = self.sv.active()
         if r is not None:
             self._carry_out(r, r.tick(time.monotonic(), self._stamp()))
 
@@ -278,7 +275,10 @@ class Calibrator(Node):
     def _do(self, a):
         if isinstance(a, Target):
             self._send("target", convert.point_stamped_to_msg(a.stamp_ns, a.point,
-                                                              convert.FRAME_BASE))
+                                                              self.p["base_frame"]))
+            if a.joints is not None:     # stamped as its target: the same pose, in joints
+                self._send("trajectory", convert.joint_trajectory_to_msg(
+                    a.stamp_ns, a.joints, self.p["move_duration"], self.p["joint_names"]))
         elif isinstance(a, Status):
             self._send("calibration_status", self._status_msg(a))
         elif isinstance(a, Estimate):
@@ -307,9 +307,11 @@ class Calibrator(Node):
             raise TypeError(f"unknown run action {a!r}")
 
     def _send(self, name, msg):
-        """Publish; own messages go into the bag as rclpy serializes them."""
+        """Publish; own messages go into the bag as rclpy serializes them (a trajectory as
+        rosbags does: rclpy leaves its padding bytes uninitialised and appends some)."""
         try:
-            self._record(name, serialize_message(msg))
+            self._record(name, _trajectory_cdr(msg) if name == "trajectory" else
+                         serialize_message(msg))
         finally:
             self.pubs[name].publish(msg)
 
@@ -325,88 +327,73 @@ class Calibrator(Node):
         return response
 
     def _on_calibrate(self, request, response):
-        r = self.run
-        if _active(self.qual):
-            return self._answer(response, False, "refused: a noise qualification is in "
-                                                 "progress; wait for it to end")
-        if _active(r):
-            return self._answer(response, False, f"refused: run {r.name} is in progress (pose "
-                                                 f"{r.k + 1}/{r.n_planned}, {len(r.store)} "
-                                                 "samples); wait for it to end")
-        if (self.plan is None or len(self.plan) == 0) and not self._follow():
-            return self._answer(response, False, f"refused: no planned poses received on "
-                                                 f"{self._topic('planned_poses')}; call "
-                                                 "plan_poses first")
-        return self._answer(response, *self._start_run())
+        why = self.sv.calibrate_refusal(self._follow(), self._topic("planned_poses"))
+        return self._answer(response, False, why) if why else self._answer(
+            response, *self._start(False))
 
-    def _start_run(self):
-        """Open the bag and begin; (ok, message)."""
-        p = self._params()
+    def _on_validate(self, request, response):
+        why = self.sv.busy()
+        return self._answer(response, False, f"refused: {why}") if why else self._answer(
+            response, *self._start(True))
+
+    def _start(self, validation):
+        """Open the bag and begin a calibration run or a validation; (ok, message)."""
+        p, now = self.p, time.monotonic()
+        self._match_qos()
         try:
-            settings = settings_from(p)
-            name = unique_run_name(p["bag_dir"], p["output_dir"], p["run_name"] or
-                                   datetime.now().strftime("orthocal_%Y%m%d_%H%M%S"))
+            poses = self.sv.validate_poses(p) if validation else None
+            name = unique_name(p, datetime.now().strftime("orthocal_%Y%m%d_%H%M%S"),
+                               "_validation" if validation else "")
             bag_path = Path(p["bag_dir"]) / name
             camera = tuple(t for t in CAMERA_RECORDED if p["record_images"]
                            and self.count_publishers(self._topic(t)) > 0)
-            topics = {self._topic(t): (TOPICS[t][0], TOPICS[t][1]) for t in RECORDED + camera}
+            types = {n: TOPICS[TRAJECTORY_TOPIC if n == "trajectory" else n]
+                     for n in RECORDED + camera}
+            topics = {self._topic(n): (typ, qos) for n, (typ, qos) in types.items()}
             bag_path.parent.mkdir(parents=True, exist_ok=True)
-            bag = BagRecorder(bag_path, topics, custom_data={"orthocal.run": name})
             Path(p["output_dir"]).mkdir(parents=True, exist_ok=True)
+            bag = BagRecorder(bag_path, topics, custom_data={"orthocal.run": name})
         except (OrthocalError, OSError, ValueError) as err:
-            msg = f"refused: cannot start a run: {err}"
+            msg = f"refused: cannot start a {'validation' if validation else 'run'}: {err}"
             self.get_logger().error(msg)
             return False, msg
-        now = time.monotonic()
-        r = self.run = CalibrationRun(
-            name, settings, self.plan, now, follow=p["follow_targets"],
-            move_timeout=p["move_timeout"], topic_timeout=p["topic_timeout"], bag=bag_path,
-            result_path=Path(p["output_dir"]) / f"{name}.yaml",
-            topics={t: self._topic(t) for t in STREAMS})
+        streams = {t: self._topic(t) for t in STREAMS}
+        r = (self.sv.new_validation(p, poses, name, bag_path, now, streams) if validation else
+             self.sv.new_run(p, name, bag_path, now, streams))
         self.bag, self.camera_topics = bag, camera
         if self.plan_raw is not None:
-            self._record_input("planned_poses", *self.plan_raw)
+            self._record_input(r, "planned_poses", *self.plan_raw)
         for t in camera:                 # the intrinsics are latched: record the latest
             if t in self.latched_raw:
-                self._record_input(t, *self.latched_raw[t])
+                self._record_input(r, t, *self.latched_raw[t])
         for topic, stamp, value, (raw, t_ns) in self.prebuffer.drain():   # follow mode
-            self._record_input(topic, raw, t_ns)
+            self._record_input(r, topic, raw, t_ns)
             feed = r.joint_reading if topic == "joint_states" else r.board_pose
             self._carry_out(r, feed(stamp, value, now))
         self._carry_out(r, r.start(now, self._stamp()))
-        msg = (f"started run {name}: {r.n_planned} poses, bag {bag_path}; "
-               f"progress on {self._topic('calibration_status')}")
+        msg = (f"started {'validation' if validation else 'run'} {name}: {r.n_planned} poses, "
+               f"model in use {self.sv.model_label or 'a-priori'}, bag {bag_path}; progress on "
+               f"{self._topic('calibration_status')}")
         self.get_logger().info(msg)
         return True, msg
 
     def _on_identify(self, request, response):
-        if self.run is None:
-            return self._answer(response, False, "refused: no samples yet; call calibrate")
-        ok, message, actions = self.run.identify_request()
-        self._carry_out(self.run, actions)
+        ok, message, r, actions = self.sv.identify()
+        self._carry_out(r, actions)
+        return self._answer(response, ok, message)
+
+    def _on_cancel(self, request, response):
+        ok, message, r, actions = self.sv.cancel()
+        self._carry_out(r, actions)
         return self._answer(response, ok, message)
 
     def _on_qualify(self, request, response):
-        if _active(self.run):
-            return self._answer(response, False, f"refused: calibration run {self.run.name} "
-                                                 "is in progress")
-        if _active(self.qual):
-            return self._answer(response, False, "refused: a noise qualification is in progress"
-                                                 f" (pose {self.qual.k + 1}/"
-                                                 f"{len(self.qual.poses)})")
-        p = self._params()
-        try:
-            poses = qualification_poses(p["configuration"], p["qualify_count"])
-            path = Path(p["noise_model_file"] or Path(p["output_dir"]) / "noise_model.yaml")
-            path.parent.mkdir(parents=True, exist_ok=True)
-        except (OrthocalError, OSError) as err:
-            return self._answer(response, False, f"refused: {err}")
-        qu = self.qual = QualificationRun(poses, p["qualify_samples"], path, p["configuration"],
-                                          p["settle_time"], p["settle_tolerance"],
-                                          p["move_timeout"])
+        qu, why = self.sv.new_qualification(self.p)
+        if qu is None:
+            return self._answer(response, False, why)
         self._carry_out(qu, qu.start(time.monotonic(), self._stamp()))
-        msg = (f"started noise qualification: {len(poses)} static poses x {qu.samples} "
-               f"board_pose samples, model file {path}; progress on "
+        msg = (f"started noise qualification: {len(qu.poses)} static poses x {qu.samples} "
+               f"board_pose samples, model file {qu.path}; progress on "
                f"{self._topic('calibration_status')}")
         self.get_logger().info(msg)
         return self._answer(response, True, msg)

@@ -12,7 +12,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 NAMESPACE = "orthocal"
 
-# Streams: reliable (a calibration must not silently lose samples; the bag holds what arrived),
+# Streams: reliable (a calibration must not silently lose samples; the bag holds what arrived;
+# the calibrator subscribes best effort only to match a best-effort publisher, see its _match_qos),
 # volatile, a deep queue so a busy subscriber does not drop readings: 2000 is 20 s of 100 Hz
 # joint states (a starved CPU stalled a replayed calibrator for more than 200 readings).
 QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
@@ -46,12 +47,18 @@ TOPICS = {
     "image_raw": ("sensor_msgs/msg/Image", QOS_IMAGE),
     "camera_info": ("sensor_msgs/msg/CameraInfo", QOS_LATCHED),
     "camera_status": ("diagnostic_msgs/msg/DiagnosticStatus", QOS_LATCHED),
+    # the robot command (calibrator -> the controller, encoder_sim in simulation): the default
+    # of the `trajectory_topic` parameters, joint_trajectory_controller's own topic
+    "joint_trajectory_controller/joint_trajectory": ("trajectory_msgs/msg/JointTrajectory",
+                                                     QOS_COMMAND),
 }
 SERVICES = {
     "plan_poses": "std_srvs/srv/Trigger",
     "calibrate": "std_srvs/srv/Trigger",
     "identify": "std_srvs/srv/Trigger",
     "qualify_noise": "std_srvs/srv/Trigger",
+    "validate": "std_srvs/srv/Trigger",
+    "cancel": "std_srvs/srv/Trigger",
 }
 
 

@@ -4,22 +4,36 @@ Subscribes `target` (PointStamped, base); publishes `joint_states` (x_axis, y_ax
 with encoder noise) and `sim/true_pose` (PoseStamped, base; ground truth, same stamp) at
 `rate_hz`. The motion, truth and refusal rules are in simcore.RobotSim.
 
+Subscribes `trajectory_topic` (trajectory_msgs/JointTrajectory, default
+joint_trajectory_controller/joint_trajectory) and follows it as joint_trajectory_controller
+does (convert.joint_trajectory_from_msg: the same refusals; simcore.RobotSim.command_joints). A
+`target` stamped like a received trajectory is that trajectory's Cartesian twin (the
+calibrator sends both for each pose): the joint command wins, whichever arrives first.
+
 Parameters: seed (int, truth + encoder noise), perturbation (scale of the truth's error:
 1.0 = 2 mm on L and MB', 1 deg on psi/theta per parameter, 1 sigma), rate_hz (100),
-max_speed (m/s, 0.1), encoder_sigma (m, 1e-5). Changing seed/perturbation re-draws the truth
-in place and homes the robot (benchmarks run many robots on one graph).
+max_speed (m/s, 0.1), encoder_sigma (m, 1e-5), joint_names, trajectory_topic (read only),
+model_file (the controller's model for Cartesian targets and paths: a calibration result YAML,
+checked when set; empty: the a-priori model; the truth stays). Changing seed/perturbation
+re-draws the truth in place and homes the robot (benchmarks run many robots on one graph).
 """
 import time
 
 import numpy as np
+from collections import deque
+
 from geometry_msgs.msg import PointStamped, PoseStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
 
 from msg_bridge import convert
 from orthocal_ros.errors import OrthocalError
 from orthocal_ros.measurement import ENCODER_SIGMA
+from orthocal_ros.calibrator_services import JOINT_NAMES, PARAMS as CALIBRATOR_PARAMS
+from orthocal_ros.calibrator_services import TRAJECTORY_TOPIC
 from orthocal_ros.parameters import check_values, integer, real
+from orthocal_ros.results import model_from_result
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
 from .simcore import RobotSim
@@ -31,6 +45,9 @@ PARAMS = {
     "rate_hz": real(100.0, "joint_states / sim/true_pose rate [Hz]", low=0, open_low=True),
     "max_speed": real(0.1, "peak Cartesian speed of a move [m/s]", low=0, open_low=True),
     "encoder_sigma": real(ENCODER_SIGMA, "encoder noise, 1 sigma [m]", low=0),
+    "trajectory_topic": CALIBRATOR_PARAMS["trajectory_topic"],
+    "joint_names": CALIBRATOR_PARAMS["joint_names"],
+    "model_file": CALIBRATOR_PARAMS["model_file"],
 }
 
 
@@ -42,9 +59,13 @@ class EncoderSim(Node):
         if why:
             raise ValueError(why)
         self.robot = RobotSim(p["seed"], p["perturbation"], p["max_speed"], p["encoder_sigma"])
+        self._set_model(p["model_file"])
+        self.joint_stamps = deque(maxlen=16)     # stamps of the latest joint trajectories
         self.pub_joints = self.create_publisher(JointState, "joint_states", TOPICS["joint_states"][1])
         self.pub_true = self.create_publisher(PoseStamped, "sim/true_pose", TOPICS["sim/true_pose"][1])
         self.create_subscription(PointStamped, "target", self._on_target, TOPICS["target"][1])
+        self.create_subscription(JointTrajectory, p["trajectory_topic"], self._on_trajectory,
+                                 TOPICS[TRAJECTORY_TOPIC][1])
         self.timer = self.create_timer(1.0 / p["rate_hz"], self._tick)
         validating_callback(self, self._validate)
         self.add_post_set_parameters_callback(self._apply)
@@ -67,6 +88,8 @@ class EncoderSim(Node):
                 self.robot.reseed(p["seed"], p["perturbation"], p["encoder_sigma"])
             except OrthocalError as err:
                 self.get_logger().error(f"new truth cannot stand at the current joints: {err}")
+        if "model_file" in names:
+            self._set_model(p["model_file"])
         if "max_speed" in names:
             self.robot.max_speed = float(p["max_speed"])
         if "rate_hz" in names:
@@ -74,7 +97,27 @@ class EncoderSim(Node):
             self.destroy_timer(self.timer)
             self.timer = self.create_timer(1.0 / p["rate_hz"], self._tick)
 
+    def _set_model(self, path):
+        self.robot.set_controller_model(model_from_result(path, self.robot.a_priori) if path
+                                        else self.robot.a_priori)
+        if path:
+            self.get_logger().info(f"controller model: {path}")
+
+    def _on_trajectory(self, msg):
+        try:
+            g = convert.joint_trajectory_from_msg(msg, tuple(self.get_parameter(
+                "joint_names").value))
+            self.robot.command_joints(g.positions, time.monotonic(), g.times)
+        except OrthocalError as err:
+            self.get_logger().error(f"joint trajectory refused, the robot stays where it is: "
+                                    f"{err}")
+            return
+        self.joint_stamps.append(g.stamp_ns)
+
     def _on_target(self, msg):
+        t = convert.stamp_ns(msg)
+        if t and t in self.joint_stamps:
+            return                       # the Cartesian twin of a joint command already taken
         try:
             P = convert.point_stamped_from_msg(msg, frame_id=convert.FRAME_BASE).point
             self.robot.command(P, time.monotonic())

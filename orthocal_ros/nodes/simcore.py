@@ -44,6 +44,7 @@ class RobotSim:
 
     def __init__(self, seed=0, perturbation=1.0, max_speed=0.1, encoder_sigma=None, nominal=None):
         self.nominal = Orthoglide.nominal() if nominal is None else nominal
+        self.a_priori = self.nominal               # the truth is drawn around it
         self.max_speed = float(max_speed)
         self.reseed(seed, perturbation, encoder_sigma)
 
@@ -51,7 +52,7 @@ class RobotSim:
         """New ground truth and encoder noise stream; the robot is homed (q = 0, the isotropic
         point), where every plausible truth can stand."""
         self.seed, self.perturbation = int(seed), float(perturbation)
-        self.truth = true_model(self.seed, self.perturbation, self.nominal)
+        self.truth = true_model(self.seed, self.perturbation, self.a_priori)
         self.encoder = EncoderNoiseModel() if encoder_sigma is None else EncoderNoiseModel(encoder_sigma)
         self.rng = np.random.default_rng([self.seed, 1])
         self._X_true = None
@@ -60,6 +61,15 @@ class RobotSim:
         self._X_nom = self.nominal.direct(self.q)  # nominal Cartesian point of the joints (camera)
         self.P_cmd = self.nominal.camera_to_base(self._X_nom)
         self.true_position_cam()                   # raises if the new truth cannot be here
+
+    def set_controller_model(self, model):
+        """The model the controller commands with (the model in use, e.g. an identified one):
+        Cartesian targets and paths go through it; the truth stays. A move in progress stops
+        where it is."""
+        self.nominal = model
+        self._move, self._X_true = None, None
+        self._X_nom = model.direct(self.q)
+        self.P_cmd = model.camera_to_base(self._X_nom)
 
     def command(self, P_base, t):
         """Start moving to P_base at time t [s]; InfeasiblePoseError/InvalidInputError if refused."""

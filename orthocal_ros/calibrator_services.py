@@ -1,0 +1,259 @@
+"""The calibrator's parameters and service decisions without ROS (nodes/calibrator wires them).
+
+Which run is active (a calibration, a validation or a noise qualification: one at a time),
+what each service refuses and why, the model in use (`model_file`: a result YAML, or the
+a-priori model when empty) and the runs it starts. The node keeps the ROS side: bags, topics,
+QoS and frames of the received messages.
+"""
+import os
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+
+from . import configurations, results
+from .errors import OrthocalError
+from .parameters import (Spec, chain_list, check_values, choice, flag, integer, non_empty, real,
+                         text)
+from .runs import (CalibrationRun, QualificationRun, ValidationRun, qualification_poses,
+                   unique_run_name)
+from .session import RunSettings, check_settings
+from .validation import held_out_poses
+
+TRAJECTORY_TOPIC = "joint_trajectory_controller/joint_trajectory"
+JOINT_NAMES = ("x_axis", "y_axis", "z_axis")
+
+
+def _plain_name(name, v):
+    if v and (os.sep in v or v in (".", "..")):
+        return f"{name} must be a plain name, not {v!r}"
+    return None
+
+
+def _frame(name, v):
+    return None if v and "/" not in v.strip("/") and not v.startswith("/") else (
+        f"{name} must be a tf frame name (no leading '/'), not {v!r}")
+
+
+def _names(default, description, count):
+    def check(name, v):
+        x = None if isinstance(v, str) else list(v) if hasattr(v, "__iter__") else None
+        ok = (x is not None and len(x) == count and all(isinstance(e, str) and e for e in x)
+              and len(set(x)) == count)
+        return None if ok else f"{name} must be {count} distinct joint names, not {v!r}"
+    return Spec([str(n) for n in default], description, check)
+
+
+def _model_file(name, v):
+    """A result YAML the model in use can be built from (checked when set), or ""."""
+    if not isinstance(v, str):
+        return f"{name} must be a path, not {v!r}"
+    if v:
+        try:
+            results.model_from_result(v, configurations.MECHANISM.nominal())
+        except OrthocalError as err:
+            return f"{name}: {err}"
+    return None
+
+
+S = RunSettings                   # the run settings' defaults are RunSettings' own
+PARAMS = {
+    "configuration": choice(S.configuration, "measurement configuration (1 or 2): a-priori "
+                                             "model and scaling", (1, 2)),
+    "chains": chain_list(S.chains, "chains to identify (0 x_axis, 1 y_axis, 2 z_axis)"),
+    "samples_per_pose": integer(S.samples_per_pose, "board_pose samples averaged per pose",
+                                low=1),
+    "settle_time": real(S.settle_time, "joints within settle_tolerance of the command for "
+                                       "this long [s]", low=0),
+    "settle_tolerance": real(S.settle_tolerance, "settle tolerance per joint [m]", low=0,
+                             open_low=True),
+    "move_timeout": real(15.0, "a pose not settled after this long is skipped [s]", low=0,
+                         open_low=True),
+    "topic_timeout": real(3.0, "no joint_states/board_pose for this long ends the run [s]",
+                          low=0, open_low=True),
+    "bag_dir": text("bags", "folder of the run bags", non_empty),
+    "output_dir": text("results", "folder of the result YAML files", non_empty),
+    "run_name": text("", "name of the next run (bag folder and result file); empty: a "
+                         "timestamp", _plain_name),
+    "follow_targets": flag(False, "follow received `target` messages instead of publishing "
+                                  "them"),
+    "tick_hz": real(50.0, "rate at which the run checks its streams [Hz]", low=0,
+                    open_low=True),
+    "qualify_count": integer(8, "qualify_noise: static poses spread over the workspace (>= 3)",
+                             low=3),
+    "qualify_samples": integer(20, "qualify_noise: board_pose measurements per static pose "
+                                   "(>= 5)", low=5),
+    "noise_model_file": text("", "qualify_noise output YAML; empty: "
+                                 "output_dir/noise_model.yaml"),
+    "record_images": flag(True, "record image_raw, camera_info, camera_status (vision-mode "
+                                "camera) in the run bag when they are published"),
+    "base_frame": text("base", "frame of target, planned_poses and the trajectory's poses",
+                       _frame),
+    "camera_frame": text("camera", "frame board_pose must be in (others are refused)", _frame),
+    "joint_names": _names(JOINT_NAMES, "the controller's joints, in chain order (x, y, z)", 3),
+    "trajectory_topic": text(TRAJECTORY_TOPIC, "JointTrajectory command topic (relative to the "
+                                               "namespace), as joint_trajectory_controller "
+                                               "takes it", non_empty, read_only=True),
+    "move_duration": real(1.0, "time_from_start of each commanded pose [s] (the controller's "
+                               "minimum move time)", low=0, open_low=True),
+    "model_file": text("", "the model in use: a calibration result YAML (orthocal.calibration"
+                           "/1); empty: the a-priori model", _model_file),
+    "validate_count": integer(10, "validate: held-out poses visited", low=2),
+    "validate_seed": integer(0, "validate: seed of the held-out pose draw", low=0),
+}
+SETTING_NAMES = tuple(f.name for f in fields(RunSettings))
+RUN_FIXED = set(SETTING_NAMES) | {"follow_targets", "model_file", "base_frame", "camera_frame",
+                                  "joint_names"}
+QUALIFY_FIXED = {"configuration", "qualify_count", "qualify_samples", "noise_model_file",
+                 "model_file"}
+VALIDATE_MIN_DISTANCE = 0.02      # m: a held-out pose is at least this far from every planned one
+
+
+def settings_from(p):
+    return RunSettings(**{k: p[k] for k in SETTING_NAMES})
+
+
+def check_params(p):
+    why = check_values(PARAMS, p)
+    if why:
+        return why
+    try:
+        check_settings(settings_from(p))
+    except (OrthocalError, TypeError, ValueError) as err:
+        return str(err)
+    return None
+
+
+def _active(r):
+    return r is not None and r.active
+
+
+class CalibratorServices:
+    """The plan, the runs and the model in use; each service answers (ok, message, ...)."""
+
+    def __init__(self, p):
+        self.plan = None                     # (N, 3) base
+        self.run = self.val = self.qual = None    # the current (or last) of each kind
+        self.model = self.model_label = None
+        self.load_model(p)
+
+    # -- the model in use --------------------------------------------------------------
+    def load_model(self, p):
+        """The model in use from the parameters (already checked)."""
+        base = configurations.context(p["configuration"], (0, 1, 2))[0].model
+        f = p["model_file"]
+        self.model = results.model_from_result(f, base) if f else base
+        self.model_label = f
+
+    def q_cmd_of(self, P):
+        """The joints the model in use commands for P (base): its inverse model."""
+        return self.model.inverse(self.model.base_to_camera(np.asarray(P, float)))
+
+    # -- which run -----------------------------------------------------------------------
+    def active(self):
+        """The run the streams go to, or None."""
+        for r in (self.qual, self.val, self.run):
+            if _active(r):
+                return r
+        return None
+
+    def busy(self):
+        """Why no other run may start now, or None."""
+        if _active(self.qual):
+            return (f"a noise qualification is in progress (pose {self.qual.k + 1}/"
+                    f"{len(self.qual.poses)}); wait for it to end or call cancel")
+        for r, kind in ((self.val, "validation"), (self.run, "run")):
+            if _active(r):
+                return (f"{kind} {r.name} is in progress (pose {r.k + 1}/{r.n_planned}, "
+                        f"{len(r.store)} samples); wait for it to end or call cancel")
+        return None
+
+    def parameter_refusal(self, new, merged):
+        """None, or why the parameter change `new` (merged: every value after it) is refused."""
+        if _active(self.qual) and set(new) & QUALIFY_FIXED:
+            return "a noise qualification is in progress; change its settings after it ends"
+        if (_active(self.run) or _active(self.val)) and set(new) & RUN_FIXED:
+            return "a run is in progress; change the run settings after it ends"
+        return check_params(merged)
+
+    # -- services ------------------------------------------------------------------------
+    def calibrate_refusal(self, follow, plan_topic):
+        why = self.busy()
+        if why:
+            return f"refused: {why}"
+        if (self.plan is None or len(self.plan) == 0) and not follow:
+            return f"refused: no planned poses received on {plan_topic}; call plan_poses first"
+        return None
+
+    def validate_poses(self, p):
+        """validate_count held-out poses of the configuration's reachable candidates, drawn
+        with validate_seed, none within VALIDATE_MIN_DISTANCE of a planned pose."""
+        cfg, _ = configurations.context(p["configuration"], (0, 1, 2))
+        cand = cfg.candidates_base[configurations.reachable_candidates(cfg)]
+        plan = () if self.plan is None else self.plan
+        return held_out_poses(cand, p["validate_count"], p["validate_seed"], plan,
+                              VALIDATE_MIN_DISTANCE)
+
+    def run_info(self, p):
+        """What the run's status records besides the settings (offline reads it back)."""
+        return {"base_frame": p["base_frame"], "camera_frame": p["camera_frame"],
+                "joint_names": ",".join(p["joint_names"]), "model_file": self.model_label}
+
+    def new_run(self, p, name, bag, now, topics):
+        self.run = CalibrationRun(
+            name, settings_from(p), self.plan, now, follow=p["follow_targets"],
+            move_timeout=p["move_timeout"], topic_timeout=p["topic_timeout"], bag=bag,
+            result_path=Path(p["output_dir"]) / f"{name}.yaml", topics=topics,
+            q_cmd_of=self.q_cmd_of, info=self.run_info(p))
+        return self.run
+
+    def new_validation(self, p, poses, name, bag, now, topics):
+        self.val = ValidationRun(
+            name, settings_from(p), poses, now, self.model, self.model_label,
+            move_timeout=p["move_timeout"], topic_timeout=p["topic_timeout"], bag=bag,
+            result_path=Path(p["output_dir"]) / f"{name}.yaml", topics=topics,
+            q_cmd_of=self.q_cmd_of, info=self.run_info(p))
+        return self.val
+
+    def new_qualification(self, p):
+        """(QualificationRun, None) or (None, why refused)."""
+        why = self.busy()
+        if why:
+            return None, f"refused: {why}"
+        try:
+            poses = qualification_poses(p["configuration"], p["qualify_count"])
+            path = Path(p["noise_model_file"] or Path(p["output_dir"]) / "noise_model.yaml")
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except (OrthocalError, OSError) as err:
+            return None, f"refused: {err}"
+        self.qual = QualificationRun(poses, p["qualify_samples"], path, p["configuration"],
+                                     p["settle_time"], p["settle_tolerance"], p["move_timeout"],
+                                     q_cmd_of=self.q_cmd_of)
+        return self.qual, None
+
+    def identify(self):
+        """(ok, message, run, actions) of the `identify` service: the calibration run's."""
+        if self.run is None:
+            return False, "refused: no samples yet; call calibrate", None, []
+        ok, message, actions = self.run.identify_request()
+        return ok, message, self.run, actions
+
+    def cancel(self):
+        """(ok, message, run, actions) of the `cancel` service: the active run ends cancelled,
+        its samples kept."""
+        r = self.active()
+        if r is None:
+            return False, "refused: nothing to cancel (no run, validation or qualification " \
+                          "in progress)", None, []
+        actions = r.cancel()
+        what = ("noise qualification" if r is self.qual else
+                f"validation {r.name}" if r is self.val else f"run {r.name}")
+        n = len(r.measured) if r is self.qual else len(r.store)
+        tail = "" if r is self.qual else f"; bag {r.bag}" + (
+            "; identify works on them" if r is self.run else "")
+        return True, f"cancelled {what}: {n} samples kept{tail}", r, actions
+
+
+def unique_name(p, default, suffix=""):
+    """The next run's name: run_name (or `default`) + suffix, made unique in the folders."""
+    return unique_run_name(p["bag_dir"], p["output_dir"], (p["run_name"] or default) + suffix)
