@@ -69,7 +69,7 @@ class WriteFile:
 class Log:
     severity: str                  # "info", "warn", "error"
     text: str
-    throttle_s: float = 0.0
+    throttle_s: float = 0.0        # > 0: throttled (the node logs those at most once a second)
 
 
 @dataclass(frozen=True)
@@ -221,7 +221,7 @@ class CalibrationRun:
         """A `topic` message the node refused (another frame, other joints): said in the
         reason if the topic then times out."""
         self.refused[topic] = why
-        return [Log("error", f"refusing a {topic} message: {why}", throttle_s=2.0)]
+        return [Log("error", f"refusing a {topic} message: {why}", throttle_s=1.0)]
 
     def cancel(self):
         """The `cancel` service: end now, state cancelled; the samples stay (identify works on

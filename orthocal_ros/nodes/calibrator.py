@@ -55,6 +55,15 @@ CLASSES = {"image_raw": Image, "camera_info": CameraInfo, "camera_status": Diagn
            "planned_poses": PoseArray, "target": PointStamped, **STREAMS}
 
 
+# rclpy fixes a call site's severity and throttle at its first call: one site each
+_LOGS = {("info", False): lambda log, t: log.info(t),
+         ("warn", False): lambda log, t: log.warning(t),
+         ("error", False): lambda log, t: log.error(t),
+         ("info", True): lambda log, t: log.info(t, throttle_duration_sec=1.0),
+         ("warn", True): lambda log, t: log.warning(t, throttle_duration_sec=1.0),
+         ("error", True): lambda log, t: log.error(t, throttle_duration_sec=1.0)}
+
+
 def _trajectory_cdr(msg):
     """CDR bytes of a JointTrajectory (rclpy message) serialized by rosbags' typestore."""
     import numpy as np
@@ -287,9 +296,7 @@ class Calibrator(Node):
         elif isinstance(a, WriteFile):
             a.writer(a.path, a.content)
         elif isinstance(a, Log):
-            log = self.get_logger()
-            log = {"info": log.info, "warn": log.warning, "error": log.error}[a.severity]
-            log(a.text, **({"throttle_duration_sec": a.throttle_s} if a.throttle_s else {}))
+            _LOGS[a.severity, bool(a.throttle_s)](self.get_logger(), a.text)
         elif isinstance(a, Finish):
             # The final status goes into the bag, the bag is closed, and only then the world
             # hears the end: whoever reacts to it (stopping the suite) finds a complete bag.
