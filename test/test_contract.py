@@ -18,10 +18,14 @@ PUBLISHED = {
     "planned_poses": ("geometry_msgs/msg/PoseArray", "planner", True),
     "calibration_status": ("diagnostic_msgs/msg/DiagnosticStatus", "calibrator", True),
     "calibration": ("diagnostic_msgs/msg/DiagnosticStatus", "calibrator", True),
+    "joint_trajectory_controller/joint_trajectory": ("trajectory_msgs/msg/JointTrajectory",
+                                                     "calibrator", False),
 }
-SERVED = {"plan_poses": "planner", "calibrate": "calibrator", "identify": "calibrator"}
+SERVED = {"plan_poses": "planner", "calibrate": "calibrator", "identify": "calibrator",
+          "validate": "calibrator", "cancel": "calibrator", "qualify_noise": "calibrator"}
 # who may read what: sim/true_pose is read by camera_sim only (no calibration code)
-SUBSCRIBED = {"camera_sim": {"sim/true_pose"}, "encoder_sim": {"target"},
+SUBSCRIBED = {"camera_sim": {"sim/true_pose"},
+              "encoder_sim": {"target", "joint_trajectory_controller/joint_trajectory"},
               "calibrator": {"planned_poses", "joint_states", "board_pose", "target"}}
 
 
