@@ -4,8 +4,10 @@ Brings the suite up in its own processes on loopback DDS (bringup --processes), 
 plan_poses (C3, 18 poses, 3 chains), calls calibrate, shows progress from calibration_status,
 and prints the identified parameters against the simulator's truth (read here from
 encoder_sim's seeded perturbation, for the report only: the calibrator never sees it), the
-residual RMS, the flatness (sec. 5.3) before and after calibration, and the bag path. Stops
-every process it started, whatever happens.
+residual RMS, the flatness (sec. 5.3) before and after calibration, and the bag path. Then
+`validate` with the a-priori model and with the identified one (model_file on the calibrator
+and encoder_sim): the positioning error on held-out poses side by side, with the simulator's
+true error for comparison. Stops every process it started, whatever happens.
 """
 import argparse
 import os
@@ -183,14 +185,19 @@ class Client:
     def calibrate_until_done(self, timeout=600.0, progress=None, retry_plan=15.0):
         """Call calibrate (retrying while the plan has not reached the calibrator) and wait for
         the run's end; returns the final status."""
+        return self.run_until_end("calibrate", timeout, progress, retry_plan)
+
+    def run_until_end(self, service, timeout=600.0, progress=None, retry_plan=15.0):
+        """Call `service` (calibrate or validate) and wait for its run's end (done, validated,
+        cancelled or error); returns the final status."""
         end = time.monotonic() + retry_plan
         while True:
-            res = self.call("calibrate")
+            res = self.call(service)
             if res.success or "no planned poses" not in res.message or time.monotonic() > end:
                 break
             self.spin_for(0.2)
         if not res.success:
-            raise RuntimeError(f"calibrate refused: {res.message}")
+            raise RuntimeError(f"{service} refused: {res.message}")
         run = res.message.split()[2].rstrip(":")
         last = None
 
@@ -202,7 +209,7 @@ class Client:
             if progress is not None and s.message != last:
                 last = s.message
                 progress(s)
-            return s.values.get("state") in ("done", "error")
+            return s.values.get("state") in ("done", "validated", "cancelled", "error")
 
         self.wait_for(done, timeout, f"run {run} to end")
         return self.status
@@ -228,6 +235,38 @@ def flatness_report(identified, seed, perturbation):
     q = joint_readings(truth, plane_points(), EncoderNoiseModel(), np.random.default_rng([seed, 5]))
     return {"a_priori": flatness(nominal, q), "identified": flatness(nominal.with_params(identified), q),
             "true_model": flatness(truth, q)}
+
+
+def true_positioning_rms(seed, perturbation, samples, model):
+    """RMS [m] of the simulator's true positioning error at the validation's poses when they
+    are commanded with `model` (the report's check, never seen by the calibrator)."""
+    from .model.orthoglide import Orthoglide
+    from .nodes.simcore import true_model
+    nominal = Orthoglide.nominal()
+    truth = true_model(seed, perturbation, nominal)
+    P = np.array([s["target_base"] for s in samples]).reshape(-1, 3)
+    q = model.inverse(model.base_to_camera(P))
+    e = nominal.camera_to_base(truth.direct(q, X0_cam=nominal.base_to_camera(P))) - P
+    return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+
+
+def print_validation(columns, out=sys.stdout):
+    """Positioning error side by side: columns [(title, validation result, true RMS [m])]."""
+    w, mm = out.write, 1e3
+    rows = [("RMS", lambda r: f"{r['rms_m'] * mm:.4f}"),
+            ("max", lambda r: f"{r['max_m'] * mm:.4f}")]
+    rows += [(f"RMS {a}", lambda r, i=i: f"{r['rms_axis_m'][i] * mm:.4f}")
+             for i, a in enumerate("xyz")]
+    rows += [("camera share", lambda r: f"{r['camera_rms_m'] * mm:.4f}"),
+             ("RMS w/o camera", lambda r: f"{r['rms_corrected_m'] * mm:.4f}"),
+             ("  95 % interval", lambda r: "{:.4f}-{:.4f}".format(
+                 *(v * mm for v in r["rms_corrected_95_m"])))]
+    w(f"\npositioning error on {columns[0][1]['report']['n_poses']} held-out poses "
+      "(measured by the camera, mm)\n")
+    w(f"{'':<16}" + "".join(f"{t:>22}" for t, _, _ in columns) + "\n")
+    for name, f in rows:
+        w(f"{name:<16}" + "".join(f"{f(res['report']):>22}" for _, res, _ in columns) + "\n")
+    w(f"{'truth (sim) RMS':<16}" + "".join(f"{t * mm:>22.4f}" for _, _, t in columns) + "\n")
 
 
 def print_report(result, truth, flat, out=sys.stdout):
@@ -256,6 +295,13 @@ def print_report(result, truth, flat, out=sys.stdout):
         w("criteria of the measured pose set: " + ", ".join(
             f"{k}={c[k] * 1e3:.4g} mm" if TABLE[k].unit == "m" else f"{k}={c[k]:.4g}"
             for k in PLANNER_CRITERIA if k in c) + "\n")
+
+
+def _model_in_use(model_file):
+    from .model.orthoglide import Orthoglide
+    from .results import model_from_result
+    nominal = Orthoglide.nominal()
+    return model_from_result(model_file, nominal) if model_file else nominal
 
 
 def main(argv=None):
@@ -304,9 +350,28 @@ def main(argv=None):
         truth = truth_params(a.seed, a.perturbation)
         flat = flatness_report(parameters_array(result), a.seed, a.perturbation)
         print_report(result, truth, flat)
-        print(f"result: {status.values['result']}\nbag:    {status.values['bag']}\n"
+        cal = status.values["result"]
+        columns = []
+        for title, model_file in (("a-priori model", ""), ("calibrated model", cal)):
+            print(f"validating with the {title} ...", flush=True)
+            for node in ("calibrator", "encoder_sim"):
+                bad = [r.reason for r in client.set_params(node, {"model_file": model_file})
+                       if not r.successful]
+                if bad:
+                    raise RuntimeError(f"{node} refused model_file {model_file!r}: {bad[0]}")
+            st = client.run_until_end("validate", timeout=a.timeout, progress=progress)
+            if st.values.get("state") != "validated":
+                print(f"validation ended in {st.values.get('state')}: {st.values.get('reason')}")
+                return 1
+            val = load_result(st.values["result"])
+            model = _model_in_use(model_file)
+            columns.append((title, val, true_positioning_rms(a.seed, a.perturbation,
+                                                             val["samples"], model)))
+        print_validation(columns)
+        print(f"result: {cal}\nbag:    {status.values['bag']}\n"
               f"replay: orthocal replay {status.values['bag']}\n"
               f"offline: orthocal identify --bag {status.values['bag']}\n"
+              f"validation: orthocal validate --bag {st.values['bag']}\n"
               f"({time.monotonic() - t0:.1f} s)")
         return 0
     except (TimeoutError, RuntimeError) as err:
