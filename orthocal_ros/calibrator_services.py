@@ -149,6 +149,18 @@ class CalibratorServices:
         """The joints the model in use commands for P (base): its inverse model."""
         return self.model.inverse(self.model.base_to_camera(np.asarray(P, float)))
 
+    def apply(self, p, names):
+        """Parameters that act at once: the running timeouts and settle test, the model."""
+        for r in (self.run, self.val):
+            if r is not None:
+                r.move_timeout, r.topic_timeout = p["move_timeout"], p["topic_timeout"]
+        if self.qual is not None:
+            q = self.qual
+            q.move_timeout, q.settle_time, q.settle_tolerance = (
+                p["move_timeout"], p["settle_time"], p["settle_tolerance"])
+        if set(names) & {"model_file", "configuration"}:
+            self.load_model(p)
+
     # -- which run -----------------------------------------------------------------------
     def active(self):
         """The run the streams go to, or None."""
@@ -194,6 +206,16 @@ class CalibratorServices:
         return held_out_poses(cand, p["validate_count"], p["validate_seed"], plan,
                               VALIDATE_MIN_DISTANCE)
 
+    def prepare(self, p, validation, default_name):
+        """(name, bag path, poses) of the next run or validation (raises OrthocalError,
+        OSError); the folders exist afterwards."""
+        poses = self.validate_poses(p) if validation else None
+        name = unique_name(p, default_name, "_validation" if validation else "")
+        bag_path = Path(p["bag_dir"]) / name
+        bag_path.parent.mkdir(parents=True, exist_ok=True)
+        Path(p["output_dir"]).mkdir(parents=True, exist_ok=True)
+        return name, bag_path, poses
+
     def run_info(self, p):
         """What the run's status records besides the settings (offline reads it back)."""
         return {"base_frame": p["base_frame"], "camera_frame": p["camera_frame"],
@@ -231,6 +253,15 @@ class CalibratorServices:
                                      q_cmd_of=self.q_cmd_of)
         return self.qual, None
 
+    def started(self, r, status_topic):
+        """The answer of a service that started run `r`."""
+        if r is self.qual:
+            return (f"started noise qualification: {len(r.poses)} static poses x {r.samples} "
+                    f"board_pose samples, model file {r.path}; progress on {status_topic}")
+        kind = "validation" if r is self.val else "run"
+        return (f"started {kind} {r.name}: {r.n_planned} poses, model in use "
+                f"{self.model_label or 'a-priori'}, bag {r.bag}; progress on {status_topic}")
+
     def identify(self):
         """(ok, message, run, actions) of the `identify` service: the calibration run's."""
         if self.run is None:
@@ -252,6 +283,14 @@ class CalibratorServices:
         tail = "" if r is self.qual else f"; bag {r.bag}" + (
             "; identify works on them" if r is self.run else "")
         return True, f"cancelled {what}: {n} samples kept{tail}", r, actions
+
+
+def frame_refusal(topic, frame_id, param, p):
+    """None if `frame_id` is the frame parameter `param` names, else what to set."""
+    if frame_id == p[param]:
+        return None
+    return (f"{topic} is in frame {frame_id!r} but the calibrator's {param} is {p[param]!r}; "
+            f"set {param}:={frame_id} if that frame is meant")
 
 
 def unique_name(p, default, suffix=""):

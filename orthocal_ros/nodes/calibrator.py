@@ -1,34 +1,21 @@
 """calibrator: calibration, validation and noise qualification runs; a thin rclpy shell.
 
-Services (std_srvs/Trigger), all returning at once: calibrate (start a run over the plan),
-identify (from the samples so far), validate (held-out poses commanded with the model in use;
-positioning error), cancel (end the run, validation or qualification: bag closed, samples
-kept, state cancelled), qualify_noise (camera noise model to `noise_model_file`).
-Topics: subscribes `planned_poses`, `joint_states`, `board_pose` (raw CDR, recorded as
-received; reliability matched to the publishers', see _match_qos), publishes `target`
-(PointStamped, base_frame), the joint command (trajectory_msgs/JointTrajectory on
-`trajectory_topic`, joints `joint_names`, the model in use's inverse of the target, reached in
-`move_duration`), `calibration_status` and `calibration` (DiagnosticStatus, transient local).
-Every run records a rosbag2 MCAP folder bag_dir/RUN and writes output_dir/RUN.yaml.
-
-The decisions (calibrator_services: which run, refusals, the model in use; runs: poses,
-samples, timeouts, reports) have no ROS in them: this node declares the parameters, checks
-the frames, decodes each message once, feeds the run and carries out the actions it returns.
-
-`calibration_status` values (cumulative): state (idle, moving, done, validated, cancelled,
-error), kind (validation), run, bag, result, samples_collected, samples_planned, pose_index,
-skipped, reason, base_frame, camera_frame, joint_names, model_file, setting.*, the last
-sample's window (sample.K.*), validate.* (validation.report_strings), qualify.* (runs.py).
-follow_targets:=true makes a run follow received `target` messages (a bag replay).
+Services (std_srvs/Trigger, returning at once): calibrate, identify, validate, cancel,
+qualify_noise. Subscribes planned_poses, joint_states, board_pose (raw, recorded as received;
+reliability matched to the publishers': common.MatchedSubscriptions; a board_pose outside
+camera_frame, a plan or target outside base_frame is refused); publishes target, the joint
+command (JointTrajectory on trajectory_topic: the model in use's inverse of the target),
+calibration_status and calibration. Each run records bag_dir/RUN (MCAP) and output_dir/RUN.yaml.
+The decisions are ROS-free (calibrator_services: which run, refusals, the model in use; runs:
+poses, samples, reports): this node declares the parameters, decodes each message once, feeds
+the active run and carries out the actions it returns. Status values: README "Interfaces".
 """
 import time
 from datetime import datetime
-from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped, PoseArray, PoseWithCovarianceStamped
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_srvs.srv import Trigger
@@ -36,13 +23,14 @@ from trajectory_msgs.msg import JointTrajectory
 
 from msg_bridge import convert
 from msg_bridge.bag import BagRecorder
-from msg_bridge.qos import matching_reliability
+from msg_bridge.cdr import joint_trajectory_cdr
 from orthocal_ros.calibrator_services import (PARAMS, TRAJECTORY_TOPIC, CalibratorServices,
-                                              check_params, unique_name)
+                                              check_params, frame_refusal)
 from orthocal_ros.errors import OrthocalError
 from orthocal_ros.runs import Estimate, Finish, Log, Prebuffer, Status, Target, WriteFile
 
-from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
+from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, declare, log, merged, run,
+                     validating_callback)
 
 RECORDED = ("planned_poses", "target", "trajectory", "joint_states", "board_pose",
             "calibration_status", "calibration")
@@ -53,36 +41,6 @@ STATUS_NAME, CALIBRATION_NAME = "orthocal/calibrator", "orthocal/calibration"
 STREAMS = {"joint_states": JointState, "board_pose": PoseWithCovarianceStamped}
 CLASSES = {"image_raw": Image, "camera_info": CameraInfo, "camera_status": DiagnosticStatus,
            "planned_poses": PoseArray, "target": PointStamped, **STREAMS}
-
-
-# rclpy fixes a call site's severity and throttle at its first call: one site each
-_LOGS = {("info", False): lambda log, t: log.info(t),
-         ("warn", False): lambda log, t: log.warning(t),
-         ("error", False): lambda log, t: log.error(t),
-         ("info", True): lambda log, t: log.info(t, throttle_duration_sec=1.0),
-         ("warn", True): lambda log, t: log.warning(t, throttle_duration_sec=1.0),
-         ("error", True): lambda log, t: log.error(t, throttle_duration_sec=1.0)}
-
-
-def _trajectory_cdr(msg):
-    """CDR bytes of a JointTrajectory (rclpy message) serialized by rosbags' typestore."""
-    import numpy as np
-    from msg_bridge.bag.typesys import typestore
-    ts = typestore()
-    T = ts.types
-
-    def arr(v):
-        return np.asarray(list(v), float)
-    pts = [T["trajectory_msgs/msg/JointTrajectoryPoint"](
-        positions=arr(p.positions), velocities=arr(p.velocities),
-        accelerations=arr(p.accelerations), effort=arr(p.effort),
-        time_from_start=T["builtin_interfaces/msg/Duration"](
-            sec=p.time_from_start.sec, nanosec=p.time_from_start.nanosec)) for p in msg.points]
-    header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](
-        sec=msg.header.stamp.sec, nanosec=msg.header.stamp.nanosec), frame_id=msg.header.frame_id)
-    out = T["trajectory_msgs/msg/JointTrajectory"](header=header, joint_names=list(msg.joint_names),
-                                                   points=pts)
-    return bytes(ts.serialize_cdr(out, "trajectory_msgs/msg/JointTrajectory"))
 
 
 class Calibrator(Node):
@@ -106,9 +64,13 @@ class Calibrator(Node):
             ("calibration", DiagnosticStatus))}
         self.pubs["trajectory"] = self.create_publisher(
             JointTrajectory, p["trajectory_topic"], TOPICS[TRAJECTORY_TOPIC][1])
-        self.subs, self.reliability = {}, {}
-        for n in CLASSES:
-            self._subscribe(n, "reliable")
+        cbs = {n: (lambda raw, n=n: self._on_camera(n, raw)) for n in CAMERA_RECORDED}
+        cbs.update({n: (lambda raw, n=n: self._on_stream(n, raw)) for n in STREAMS})
+        cbs.update(planned_poses=self._on_plan, target=self._on_target)
+        self.subs = {n: self.create_subscription(CLASSES[n], n, cbs[n], TOPICS[n][1], raw=True)
+                     for n in cbs if n not in ADAPTIVE}
+        self.matched = MatchedSubscriptions(self, {n: (CLASSES[n], cbs[n]) for n in ADAPTIVE})
+        self.subs.update(self.matched.subs)
         for name, cb in (("calibrate", self._on_calibrate), ("identify", self._on_identify),
                          ("validate", self._on_validate), ("cancel", self._on_cancel),
                          ("qualify_noise", self._on_qualify)):
@@ -119,49 +81,19 @@ class Calibrator(Node):
             convert.OK, STATUS_NAME, "idle", {"state": "idle"}))
 
     # -- parameters, QoS ------------------------------------------------------------------
+    def _match_qos(self):
+        self.matched.match()
+        self.subs.update(self.matched.subs)
+
     def _apply(self, params):
-        """What acts at once: the running timeouts and settle test, the tick rate, the model."""
-        p = self.p = merged(self, PARAMS, {})
         names = {x.name for x in params}
-        for r in (self.sv.run, self.sv.val):
-            if r is not None:
-                r.move_timeout, r.topic_timeout = p["move_timeout"], p["topic_timeout"]
-        if self.sv.qual is not None:
-            q = self.sv.qual
-            q.move_timeout, q.settle_time, q.settle_tolerance = (
-                p["move_timeout"], p["settle_time"], p["settle_tolerance"])
+        self.p = merged(self, PARAMS, {})
+        self.sv.apply(self.p, names)
         if names & {"model_file", "configuration"}:
-            self.sv.load_model(p)
-            self.get_logger().info(f"model in use: {p['model_file'] or 'a-priori (nominal)'}")
+            self.get_logger().info(f"model in use: {self.p['model_file'] or 'a-priori'}")
         if "tick_hz" in names:
             self.destroy_timer(self.timer)
-            self.timer = self.create_timer(1.0 / p["tick_hz"], self._tick)
-
-    def _subscribe(self, name, reliability):
-        """(Re)create a raw subscription with the table's QoS and `reliability`."""
-        if name in self.subs:
-            self.destroy_subscription(self.subs[name])
-        base = TOPICS[name][1]
-        qos = QoSProfile(history=base.history, depth=base.depth, durability=base.durability,
-                         reliability=ReliabilityPolicy.BEST_EFFORT
-                         if reliability == "best_effort" else ReliabilityPolicy.RELIABLE)
-        cb = {"planned_poses": self._on_plan, "target": self._on_target}.get(name) or (
-            (lambda raw, n=name: self._on_stream(n, raw)) if name in STREAMS else
-            (lambda raw, n=name: self._on_camera(n, raw)))
-        self.subs[name] = self.create_subscription(CLASSES[name], name, cb, qos, raw=True)
-        self.reliability[name] = reliability
-
-    def _match_qos(self):
-        """Streams take the reliability their publishers offer, as `ros2 bag record` does
-        (msg_bridge.qos.matching_reliability): reliable unless a publisher is best effort,
-        re-evaluated every second and at each run start as publishers come and go."""
-        for name in ADAPTIVE:
-            offers = [i.qos_profile for i in self.get_publishers_info_by_topic(self._topic(name))]
-            want = matching_reliability(offers)
-            if want != self.reliability[name]:
-                self.get_logger().info(f"{self._topic(name)}: subscribing {want} to match its "
-                                       f"{len(offers)} publisher(s)")
-                self._subscribe(name, want)
+            self.timer = self.create_timer(1.0 / self.p["tick_hz"], self._tick)
 
     def _follow(self):
         return self.p["follow_targets"]
@@ -172,11 +104,15 @@ class Calibrator(Node):
     def _stamp(self):
         return self.get_clock().now().nanoseconds
 
-    def _frame_refusal(self, topic, frame_id, param):
-        if frame_id == self.p[param]:
-            return None
-        return (f"{topic} is in frame {frame_id!r} but the calibrator's {param} is "
-                f"{self.p[param]!r}; set {param}:={frame_id} if that frame is meant")
+    def _in_frame(self, r, topic, msg, param):
+        """Whether msg is in the frame `param` names; if not, the refusal goes to the run (its
+        timeout reason names it) or the log."""
+        why = frame_refusal(topic, msg.header.frame_id, param, self.p)
+        if why and r is not None and hasattr(r, "refuse"):
+            self._carry_out(r, r.refuse(topic, why))
+        elif why:
+            log(self, "error", f"ignoring a {topic} message: {why}", throttled=True)
+        return why is None
 
     # -- receiving ----------------------------------------------------------------------
     def _record(self, name, raw, t_ns=None):
@@ -199,10 +135,9 @@ class Calibrator(Node):
 
     def _on_plan(self, raw):
         msg = deserialize_message(raw, PoseArray)
+        if not self._in_frame(None, "planned_poses", msg, "base_frame"):
+            return
         try:
-            why = self._frame_refusal("planned_poses", msg.header.frame_id, "base_frame")
-            if why:
-                raise OrthocalError(why)
             self.sv.plan = convert.pose_array_from_msg(msg, frame_id=None)
         except OrthocalError as err:
             self.get_logger().error(f"ignoring a planned_poses message: {err}")
@@ -220,22 +155,17 @@ class Calibrator(Node):
         if r is None and not self._follow():
             return
         msg = deserialize_message(raw, STREAMS[name])
+        if name == "board_pose" and not self._in_frame(r, name, msg, "camera_frame"):
+            return
         try:
             if name == "board_pose":
-                why = self._frame_refusal(name, msg.header.frame_id, "camera_frame")
-                if why:
-                    raise OrthocalError(why)
                 s = convert.pose_with_covariance_from_msg(msg, frame_id=None)
                 stamp, value = s.stamp_ns, s.position
             else:
                 s = convert.joint_state_from_msg(msg, tuple(self.p["joint_names"]))
                 stamp, value = s.stamp_ns, s.positions
         except OrthocalError as err:
-            if r is not None and hasattr(r, "refuse"):
-                self._carry_out(r, r.refuse(name, str(err)))
-            else:
-                self.get_logger().error(f"ignoring a {name} message: {err}",
-                                        throttle_duration_sec=2.0)
+            log(self, "error", f"ignoring a bad {name} message: {err}", throttled=True)
             return
         if r is None:
             self.prebuffer.add(name, stamp, value, (raw, time.time_ns()))
@@ -256,9 +186,7 @@ class Calibrator(Node):
                 return
             r = self.sv.run
         msg = deserialize_message(raw, PointStamped)
-        why = self._frame_refusal("target", msg.header.frame_id, "base_frame")
-        if why:
-            self.get_logger().error(f"ignoring a target message: {why}")
+        if not self._in_frame(None, "target", msg, "base_frame"):
             return
         t = convert.point_stamped_from_msg(msg)
         self._record_input(r, "target", raw)
@@ -296,7 +224,7 @@ class Calibrator(Node):
         elif isinstance(a, WriteFile):
             a.writer(a.path, a.content)
         elif isinstance(a, Log):
-            _LOGS[a.severity, bool(a.throttle_s)](self.get_logger(), a.text)
+            log(self, a.severity, a.text, a.throttle_s > 0)
         elif isinstance(a, Finish):
             # The final status goes into the bag, the bag is closed, and only then the world
             # hears the end: whoever reacts to it (stopping the suite) finds a complete bag.
@@ -317,7 +245,7 @@ class Calibrator(Node):
         """Publish; own messages go into the bag as rclpy serializes them (a trajectory as
         rosbags does: rclpy leaves its padding bytes uninitialised and appends some)."""
         try:
-            self._record(name, _trajectory_cdr(msg) if name == "trajectory" else
+            self._record(name, joint_trajectory_cdr(msg) if name == "trajectory" else
                          serialize_message(msg))
         finally:
             self.pubs[name].publish(msg)
@@ -348,17 +276,12 @@ class Calibrator(Node):
         p, now = self.p, time.monotonic()
         self._match_qos()
         try:
-            poses = self.sv.validate_poses(p) if validation else None
-            name = unique_name(p, datetime.now().strftime("orthocal_%Y%m%d_%H%M%S"),
-                               "_validation" if validation else "")
-            bag_path = Path(p["bag_dir"]) / name
+            name, bag_path, poses = self.sv.prepare(
+                p, validation, datetime.now().strftime("orthocal_%Y%m%d_%H%M%S"))
             camera = tuple(t for t in CAMERA_RECORDED if p["record_images"]
                            and self.count_publishers(self._topic(t)) > 0)
-            types = {n: TOPICS[TRAJECTORY_TOPIC if n == "trajectory" else n]
-                     for n in RECORDED + camera}
-            topics = {self._topic(n): (typ, qos) for n, (typ, qos) in types.items()}
-            bag_path.parent.mkdir(parents=True, exist_ok=True)
-            Path(p["output_dir"]).mkdir(parents=True, exist_ok=True)
+            topics = {self._topic(n): TOPICS[TRAJECTORY_TOPIC if n == "trajectory" else n]
+                      for n in RECORDED + camera}
             bag = BagRecorder(bag_path, topics, custom_data={"orthocal.run": name})
         except (OrthocalError, OSError, ValueError) as err:
             msg = f"refused: cannot start a {'validation' if validation else 'run'}: {err}"
@@ -378,9 +301,7 @@ class Calibrator(Node):
             feed = r.joint_reading if topic == "joint_states" else r.board_pose
             self._carry_out(r, feed(stamp, value, now))
         self._carry_out(r, r.start(now, self._stamp()))
-        msg = (f"started {'validation' if validation else 'run'} {name}: {r.n_planned} poses, "
-               f"model in use {self.sv.model_label or 'a-priori'}, bag {bag_path}; progress on "
-               f"{self._topic('calibration_status')}")
+        msg = self.sv.started(r, self._topic("calibration_status"))
         self.get_logger().info(msg)
         return True, msg
 
@@ -399,9 +320,7 @@ class Calibrator(Node):
         if qu is None:
             return self._answer(response, False, why)
         self._carry_out(qu, qu.start(time.monotonic(), self._stamp()))
-        msg = (f"started noise qualification: {len(qu.poses)} static poses x {qu.samples} "
-               f"board_pose samples, model file {qu.path}; progress on "
-               f"{self._topic('calibration_status')}")
+        msg = self.sv.started(qu, self._topic("calibration_status"))
         self.get_logger().info(msg)
         return self._answer(response, True, msg)
 

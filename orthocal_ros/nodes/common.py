@@ -107,6 +107,55 @@ def merged(node, names, new):
     return cur
 
 
+# rclpy fixes a call site's severity and throttle at its first call: one site each
+_LOGS = {("info", False): lambda log, t: log.info(t),
+         ("warn", False): lambda log, t: log.warning(t),
+         ("error", False): lambda log, t: log.error(t),
+         ("info", True): lambda log, t: log.info(t, throttle_duration_sec=1.0),
+         ("warn", True): lambda log, t: log.warning(t, throttle_duration_sec=1.0),
+         ("error", True): lambda log, t: log.error(t, throttle_duration_sec=1.0)}
+
+
+def log(node, severity, text, throttled=False):
+    """Log at "info", "warn" or "error", throttled to once a second when asked."""
+    _LOGS[severity, bool(throttled)](node.get_logger(), text)
+
+
+class MatchedSubscriptions:
+    """Raw subscriptions whose reliability follows the publishers' offers, as `ros2 bag
+    record` does (msg_bridge.qos.matching_reliability: best effort as soon as one publisher
+    offers it, else reliable, so a reliable stream stays reliable). `match()` re-evaluates;
+    call it on a timer and whenever the publisher set matters (a run's start)."""
+
+    def __init__(self, node, specs):
+        self.node, self.specs = node, dict(specs)     # name -> (message class, callback)
+        self.subs, self.reliability = {}, {}
+        for name in self.specs:
+            self._create(name, "reliable")
+
+    def _create(self, name, reliability):
+        if name in self.subs:
+            self.node.destroy_subscription(self.subs[name])
+        base = TOPICS[name][1]
+        qos = QoSProfile(history=base.history, depth=base.depth, durability=base.durability,
+                         reliability=ReliabilityPolicy.BEST_EFFORT
+                         if reliability == "best_effort" else ReliabilityPolicy.RELIABLE)
+        cls, cb = self.specs[name]
+        self.subs[name] = self.node.create_subscription(cls, name, cb, qos, raw=True)
+        self.reliability[name] = reliability
+
+    def match(self):
+        from msg_bridge.qos import matching_reliability
+        for name, sub in list(self.subs.items()):
+            offers = [i.qos_profile for i in self.node.get_publishers_info_by_topic(
+                sub.topic_name)]
+            want = matching_reliability(offers)
+            if want != self.reliability[name]:
+                log(self.node, "info", f"{sub.topic_name}: subscribing {want} to match its "
+                                       f"{len(offers)} publisher(s)")
+                self._create(name, want)
+
+
 def init_args(argv):
     """rclpy.init args for an entry point called with what follows the program name."""
     argv = list(sys.argv[1:] if argv is None else argv)
