@@ -183,21 +183,23 @@ def test_validate_with_the_nominal_then_the_identified_model(cell, calibrated):
     # offline from the bag: the same report
     off = offline.validate_bag(st.values["bag"])
     assert off["report"] == res["report"] and off["samples"] == res["samples"]
-    # the identified model in use, on the calibrator and the simulated controller alike
+    # the identified model in use. Only the calibrator's: encoder_sim's controller keeps the
+    # a-priori model for Cartesian targets, so the poses settle only if it follows the joint
+    # trajectory (the identified inverse) rather than the target sent with it
     cal = calibrated["status"].values["result"]
+    setp(client, "calibrator", model_file=cal)
     for node in ("calibrator", "encoder_sim"):
-        setp(client, node, model_file=cal)
-    (r,) = client.set_params("calibrator", {"model_file": str(cell["dir"] / "nope.yaml")})
-    assert not r.successful and "nope.yaml" in r.reason
+        (r,) = client.set_params(node, {"model_file": str(cell["dir"] / "nope.yaml")})
+        assert not r.successful and "nope.yaml" in r.reason, node
     setp(client, "calibrator", run_name="calibrated")
     st = run_to_end(client, "validate")
     res2 = load_result(st.values["result"])
     assert st.values["validate.model"] == cal and res2["model_in_use"]["file"] == cal
+    assert res2["skipped"] == [] and len(res2["samples"]) == 8
     model = model_from_result(cal, nominal)
     after = _check_against_truth(res2, lambda P: model.inverse(model.base_to_camera(P)))
     assert after < before / 10 and res2["report"]["rms_m"] < before / 5
-    for node in ("calibrator", "encoder_sim"):
-        setp(client, node, model_file="")
+    setp(client, "calibrator", model_file="")
 
 
 def test_cancelled_run_keeps_its_samples_and_its_bag_identifies(cell, calibrated):

@@ -87,3 +87,31 @@ def test_joint_command_refusals_keep_the_robot_still():
             robot.command_joints(bad, 0.0)
     robot.advance(10.0)
     np.testing.assert_array_equal(robot.q, q0)
+
+
+def test_controller_model_in_use_moves_cartesian_targets_and_keeps_the_truth():
+    """set_controller_model: Cartesian targets go through the model in use; with the true
+    geometry as that model the board ends where it was asked to be. The truth stays."""
+    robot = RobotSim(seed=4, max_speed=1.0)
+    truth = robot.truth
+    P = np.array([0.03, -0.02, 0.05])
+    robot.command(P, 0.0)
+    robot.advance(10.0)
+    before = np.linalg.norm(robot.true_position_base() - P)
+    robot.set_controller_model(truth.with_params(truth.params))
+    assert robot.truth is truth and robot.a_priori is not robot.nominal
+    robot.command(P, 10.0)
+    robot.advance(20.0)
+    assert before > 1e-3 and np.linalg.norm(robot.true_position_base() - P) < 1e-9
+    robot.reseed(4)                                  # a re-drawn truth comes from the a-priori
+    np.testing.assert_array_equal(robot.truth.params, truth.params)
+
+
+def test_trajectory_cdr_is_what_rosbags_reads_back():
+    from msg_bridge.bag.typesys import typestore
+    from msg_bridge.cdr import TRAJECTORY, joint_trajectory_cdr
+    msg = c.joint_trajectory_to_msg(5_000_000_123, [0.01, -0.02, 0.03], 0.05)
+    back = typestore().deserialize_cdr(joint_trajectory_cdr(msg), TRAJECTORY)   # strict
+    g = c.joint_trajectory_from_msg(back)
+    assert g.stamp_ns == 5_000_000_123 and g.times.tolist() == [0.05]
+    np.testing.assert_array_equal(g.positions, [[0.01, -0.02, 0.03]])
