@@ -137,6 +137,12 @@ def test_best_effort_publishers_with_a_foreign_frame_drive_a_calibration(cell, c
         infos = [i for i in node.get_subscriptions_info_by_topic(f"{NS}/{topic}")
                  if i.node_name == "calibrator"]
         assert [int(i.qos_profile.reliability) for i in infos] == [2], topic   # best effort
+    # the bag records the offers it received (best effort), as `ros2 bag record` does
+    from msg_bridge.bag import BagReader
+    with BagReader(st.values["bag"]) as r:
+        qos = {t: [q.reliability.name for q in v.qos] for t, v in r.topics.items()}
+    assert qos[f"{NS}/joint_states"] == ["BEST_EFFORT"], qos
+    assert qos[f"{NS}/target"] == ["RELIABLE"], qos
     # the bag re-identifies offline to the live result (q_cmd from the recorded trajectory)
     off = offline.identify_bag(st.values["bag"])
     assert np.max(np.abs(parameters_array(off) - parameters_array(calibrated["result"]))) <= 1e-9

@@ -114,6 +114,14 @@ class Calibrator(Node):
             log(self, "error", f"ignoring a {topic} message: {why}", throttled=True)
         return why is None
 
+    def _offered(self, name):
+        """(type, QoS) a bag records for a topic: a matched stream's publishers' offers (as
+        `ros2 bag record` stores them), else the table's profile."""
+        typ, qos = TOPICS[TRAJECTORY_TOPIC if name == "trajectory" else name]
+        offers = [i.qos_profile for i in self.get_publishers_info_by_topic(self._topic(name))
+                  ] if name in ADAPTIVE else []
+        return typ, offers or qos
+
     # -- receiving ----------------------------------------------------------------------
     def _record(self, name, raw, t_ns=None):
         """Write a message to the open run bag (raises OSError)."""
@@ -280,8 +288,7 @@ class Calibrator(Node):
                 p, validation, datetime.now().strftime("orthocal_%Y%m%d_%H%M%S"))
             camera = tuple(t for t in CAMERA_RECORDED if p["record_images"]
                            and self.count_publishers(self._topic(t)) > 0)
-            topics = {self._topic(n): TOPICS[TRAJECTORY_TOPIC if n == "trajectory" else n]
-                      for n in RECORDED + camera}
+            topics = {self._topic(n): self._offered(n) for n in RECORDED + camera}
             bag = BagRecorder(bag_path, topics, custom_data={"orthocal.run": name})
         except (OrthocalError, OSError, ValueError) as err:
             msg = f"refused: cannot start a {'validation' if validation else 'run'}: {err}"
