@@ -188,9 +188,8 @@ class Calibrator(Node):
         if not self._follow():
             return
         r = self.sv.run
-        if not (r is not None and r.active):
-            ok, _ = self._start(False)                      # a replay starts a run
-            if not ok:
+        if not (r is not None and r.active):                # a replay starts a run
+            if self.sv.busy() or not self._start(False)[0]:
                 return
             r = self.sv.run
         msg = deserialize_message(raw, PointStamped)
