@@ -6,6 +6,8 @@
     orthocal bringup [--params FILE]           every node, one process each (or --single-process)
     orthocal replay BAG [--rate R]             what `ros2 bag play BAG` does
     orthocal identify --bag BAG                re-identify a recorded run offline, no ROS graph
+    orthocal validate --bag BAG                a validation run's positioning error, offline
+    orthocal recover BAG [--out DIR]           rewrite a killed, cut or damaged bag
 
 Each subcommand's module is imported only when used, so `orthocal study` never loads rclpy.
 """
@@ -21,6 +23,7 @@ COMMANDS = {
     "bringup": ("orthocal_ros.nodes.bringup", "main", "start all nodes, one process each"),
     "replay": ("orthocal_ros.nodes.bag_replay", "main", "republish a bag on its topics"),
     "identify": ("orthocal_ros.offline", "main", "re-identify from a bag, offline"),
+    "validate": ("orthocal_ros.offline", "validate_main", "positioning error from a bag, offline"),
     "recover": ("msg_bridge.bag.recovery", "main", "rewrite a killed, cut or damaged bag"),
 }
 

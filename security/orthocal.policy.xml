@@ -17,6 +17,7 @@
           </topics>
           <topics subscribe="ALLOW">
             <topic>/orthocal/target</topic>
+            <topic>/orthocal/joint_trajectory_controller/joint_trajectory</topic>
           </topics>
           <!-- common to every node: logging, time, parameters -->
           <topics publish="ALLOW">
@@ -147,6 +148,7 @@
         <profile ns="/orthocal" node="calibrator">
           <topics publish="ALLOW">
             <topic>/orthocal/target</topic>
+            <topic>/orthocal/joint_trajectory_controller/joint_trajectory</topic>
             <topic>/orthocal/calibration_status</topic>
             <topic>/orthocal/calibration</topic>
           </topics>
@@ -164,6 +166,8 @@
             <service>/orthocal/calibrate</service>
             <service>/orthocal/identify</service>
             <service>/orthocal/qualify_noise</service>
+            <service>/orthocal/validate</service>
+            <service>/orthocal/cancel</service>
           </services>
           <!-- common to every node: logging, time, parameters -->
           <topics publish="ALLOW">
@@ -194,6 +198,7 @@
           <topics publish="ALLOW">
             <topic>/orthocal/planned_poses</topic>
             <topic>/orthocal/target</topic>
+            <topic>/orthocal/joint_trajectory_controller/joint_trajectory</topic>
             <topic>/orthocal/joint_states</topic>
             <topic>/orthocal/board_pose</topic>
             <topic>/orthocal/calibration_status</topic>

@@ -12,7 +12,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 NAMESPACE = "orthocal"
 
-# Streams: reliable (a calibration must not silently lose samples; the bag holds what arrived),
+# Streams: reliable (a calibration must not silently lose samples; the bag holds what arrived;
+# the calibrator subscribes best effort only to match a best-effort publisher, see its _match_qos),
 # volatile, a deep queue so a busy subscriber does not drop readings: 2000 is 20 s of 100 Hz
 # joint states (a starved CPU stalled a replayed calibrator for more than 200 readings).
 QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
@@ -49,12 +50,18 @@ TOPICS = {
     "image_recorded": ("sensor_msgs/msg/Image", QOS_IMAGE),
     "camera_info": ("sensor_msgs/msg/CameraInfo", QOS_LATCHED),
     "camera_status": ("diagnostic_msgs/msg/DiagnosticStatus", QOS_LATCHED),
+    # the robot command (calibrator -> the controller, encoder_sim in simulation): the default
+    # of the `trajectory_topic` parameters, joint_trajectory_controller's own topic
+    "joint_trajectory_controller/joint_trajectory": ("trajectory_msgs/msg/JointTrajectory",
+                                                     QOS_COMMAND),
 }
 SERVICES = {
     "plan_poses": "std_srvs/srv/Trigger",
     "calibrate": "std_srvs/srv/Trigger",
     "identify": "std_srvs/srv/Trigger",
     "qualify_noise": "std_srvs/srv/Trigger",
+    "validate": "std_srvs/srv/Trigger",
+    "cancel": "std_srvs/srv/Trigger",
 }
 
 
@@ -101,6 +108,55 @@ def merged(node, names, new):
     cur = {n: node.get_parameter(n).value for n in names}
     cur.update({k: v for k, v in new.items() if k in cur})
     return cur
+
+
+# rclpy fixes a call site's severity and throttle at its first call: one site each
+_LOGS = {("info", False): lambda log, t: log.info(t),
+         ("warn", False): lambda log, t: log.warning(t),
+         ("error", False): lambda log, t: log.error(t),
+         ("info", True): lambda log, t: log.info(t, throttle_duration_sec=1.0),
+         ("warn", True): lambda log, t: log.warning(t, throttle_duration_sec=1.0),
+         ("error", True): lambda log, t: log.error(t, throttle_duration_sec=1.0)}
+
+
+def log(node, severity, text, throttled=False):
+    """Log at "info", "warn" or "error", throttled to once a second when asked."""
+    _LOGS[severity, bool(throttled)](node.get_logger(), text)
+
+
+class MatchedSubscriptions:
+    """Raw subscriptions whose reliability follows the publishers' offers, as `ros2 bag
+    record` does (msg_bridge.qos.matching_reliability: best effort as soon as one publisher
+    offers it, else reliable, so a reliable stream stays reliable). `match()` re-evaluates;
+    call it on a timer and whenever the publisher set matters (a run's start)."""
+
+    def __init__(self, node, specs):
+        self.node, self.specs = node, dict(specs)     # name -> (message class, callback)
+        self.subs, self.reliability = {}, {}
+        for name in self.specs:
+            self._create(name, "reliable")
+
+    def _create(self, name, reliability):
+        if name in self.subs:
+            self.node.destroy_subscription(self.subs[name])
+        base = TOPICS[name][1]
+        qos = QoSProfile(history=base.history, depth=base.depth, durability=base.durability,
+                         reliability=ReliabilityPolicy.BEST_EFFORT
+                         if reliability == "best_effort" else ReliabilityPolicy.RELIABLE)
+        cls, cb = self.specs[name]
+        self.subs[name] = self.node.create_subscription(cls, name, cb, qos, raw=True)
+        self.reliability[name] = reliability
+
+    def match(self):
+        from msg_bridge.qos import matching_reliability
+        for name, sub in list(self.subs.items()):
+            offers = [i.qos_profile for i in self.node.get_publishers_info_by_topic(
+                sub.topic_name)]
+            want = matching_reliability(offers)
+            if want != self.reliability[name]:
+                log(self.node, "info", f"{sub.topic_name}: subscribing {want} to match its "
+                                       f"{len(offers)} publisher(s)")
+                self._create(name, want)
 
 
 def init_args(argv):
