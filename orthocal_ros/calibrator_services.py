@@ -140,10 +140,22 @@ class CalibratorServices:
     # -- the model in use --------------------------------------------------------------
     def load_model(self, p):
         """The model in use from the parameters (already checked)."""
+        self.configuration = p["configuration"]
         base = configurations.context(p["configuration"], (0, 1, 2))[0].model
         f = p["model_file"]
         self.model = results.model_from_result(f, base) if f else base
         self.model_label = f
+
+    def camera_frame(self, params=None):
+        """(camera_centre (3,), R_bc (3, 3)) of the base -> camera transform /tf_static carries:
+        where the actuators of the model in use (or of `params`, an identification) put the
+        base frame (Orthoglide.base_frame); the model's fixed transform for a mechanism that
+        does not say."""
+        model = self.model if params is None else self.model.with_params(params)
+        base = configurations.context(self.configuration, (0, 1, 2))[0].model
+        if hasattr(model, "base_frame"):
+            return model.base_frame(base)
+        return model.camera_centre, model.R_bc
 
     def q_cmd_of(self, P):
         """The joints the model in use commands for P (base): its inverse model."""

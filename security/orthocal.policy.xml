@@ -151,6 +151,7 @@
             <topic>/orthocal/joint_trajectory_controller/joint_trajectory</topic>
             <topic>/orthocal/calibration_status</topic>
             <topic>/orthocal/calibration</topic>
+            <topic>/tf_static</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/orthocal/planned_poses</topic>
@@ -197,6 +198,7 @@
         <profile ns="/" node="bag_replay">
           <topics publish="ALLOW">
             <topic>/orthocal/planned_poses</topic>
+            <topic>/tf_static</topic>
             <topic>/orthocal/target</topic>
             <topic>/orthocal/joint_trajectory_controller/joint_trajectory</topic>
             <topic>/orthocal/joint_states</topic>

@@ -135,6 +135,40 @@ def test_bag_holds_every_topic_with_expected_counts(live):
     assert n == counts
 
 
+def test_tf_static_carries_the_nominal_then_the_identified_frame(live, suite):
+    """/tf_static: the bag holds base -> camera as the model in use had it at the start and,
+    once the run is done, where the identified actuators put the base (Orthoglide.base_frame);
+    a late joiner receives the identified one live (transient local)."""
+    from tf2_msgs.msg import TFMessage
+    from msg_bridge import convert
+    from msg_bridge.bag import read_bag
+    from msg_bridge.qos import tf_static_qos, to_rclpy_qos
+    from orthocal_ros.configurations import context
+    from orthocal_ros.results import parameters_array
+    nominal = context(1, (0, 1, 2))[0].model
+    frames = [convert.camera_transform_from_tf_message(m.msg)
+              for m in read_bag(live["bag"], ["/tf_static"])]
+    assert len(frames) == 2
+    np.testing.assert_allclose(frames[0][0], nominal.camera_centre, atol=1e-12)
+    np.testing.assert_allclose(frames[0][1], nominal.R_bc, atol=1e-9)
+    c_id, R_id = nominal.with_params(parameters_array(live["result"])).base_frame(nominal)
+    np.testing.assert_allclose(frames[1][0], c_id, atol=1e-12)
+    np.testing.assert_allclose(frames[1][1], R_id, atol=1e-9)
+    moved = np.linalg.norm(c_id - nominal.camera_centre)
+    assert 1e-4 < moved < 0.05          # the perturbed robot's base: mm from nominal
+    _, client, _ = suite
+    got = []
+    sub = client.node.create_subscription(TFMessage, "/tf_static", got.append,
+                                          to_rclpy_qos([tf_static_qos()]))
+    try:
+        client.wait_for(lambda: got, 20, "the latched /tf_static message")
+    finally:
+        client.node.destroy_subscription(sub)
+    c, R = convert.camera_transform_from_tf_message(got[-1])
+    np.testing.assert_allclose(c, c_id, atol=1e-12)
+    np.testing.assert_allclose(R, R_id, atol=1e-9)
+
+
 def test_online_estimates_and_final_calibration_message(live):
     from msg_bridge.bag import read_bag
     from msg_bridge.convert import diagnostic_status_from_msg

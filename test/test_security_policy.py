@@ -175,7 +175,7 @@ def test_every_topic_and_service_the_real_nodes_use_is_allowed(tmp_path):
             from orthocal_ros.nodes.calibrator import (CAMERA_RECORDED, RECORDED,
                                                        TRAJECTORY_TOPIC)
             named = {"trajectory": TRAJECTORY_TOPIC}              # a parameter's default
-            assert rules["publish"] - COMMON_PUB == {
+            assert rules["publish"] - COMMON_PUB == {"/tf_static"} | {
                 f"{NS}/{named.get(t, t)}"
                 for t in RECORDED + CAMERA_RECORDED + ("image_recorded",)}
         else:

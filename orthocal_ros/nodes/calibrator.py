@@ -19,11 +19,13 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_srvs.srv import Trigger
+from tf2_msgs.msg import TFMessage
 from trajectory_msgs.msg import JointTrajectory
 
 from msg_bridge import convert
 from msg_bridge.bag import BagRecorder
 from msg_bridge.cdr import joint_trajectory_cdr
+from msg_bridge.qos import tf_static_qos, to_rclpy_qos
 from orthocal_ros.calibrator_services import (PARAMS, TRAJECTORY_TOPIC, CalibratorServices,
                                               check_params, frame_refusal)
 from orthocal_ros.errors import OrthocalError
@@ -64,6 +66,9 @@ class Calibrator(Node):
             ("calibration", DiagnosticStatus))}
         self.pubs["trajectory"] = self.create_publisher(
             JointTrajectory, p["trajectory_topic"], TOPICS[TRAJECTORY_TOPIC][1])
+        self.pubs["tf_static"] = self.create_publisher(
+            TFMessage, convert.TF_STATIC_TOPIC, to_rclpy_qos([tf_static_qos()]))
+        self.tf_raw = None                   # (bytes, t_ns) of the latest /tf_static message
         cbs = {n: (lambda raw, n=n: self._on_camera(n, raw)) for n in CAMERA_RECORDED}
         cbs.update({n: (lambda raw, n=n: self._on_stream(n, raw)) for n in STREAMS})
         cbs.update(planned_poses=self._on_plan, target=self._on_target)
@@ -79,6 +84,19 @@ class Calibrator(Node):
         self.qos_timer = self.create_timer(1.0, self._match_qos)
         self.pubs["calibration_status"].publish(convert.diagnostic_status_to_msg(
             convert.OK, STATUS_NAME, "idle", {"state": "idle"}))
+        self._publish_frame()
+
+    def _publish_frame(self, params=None):
+        """base_frame -> camera_frame on /tf_static (latched; recorded in the open bag): the
+        model in use's, or an identification's (`params`) once a run is done."""
+        c, R = self.sv.camera_frame(params)
+        msg = convert.tf_message_to_msg([convert.camera_transform_to_msg(
+            c, R, self._stamp(), self.p["base_frame"], self.p["camera_frame"])])
+        self.tf_raw = (convert.to_cdr(msg, convert.TF_MESSAGE_TYPE), time.time_ns())
+        try:
+            self._record("tf_static", *self.tf_raw)
+        finally:
+            self.pubs["tf_static"].publish(msg)
 
     # -- parameters, QoS ------------------------------------------------------------------
     def _match_qos(self):
@@ -89,8 +107,9 @@ class Calibrator(Node):
         names = {x.name for x in params}
         self.p = merged(self, PARAMS, {})
         self.sv.apply(self.p, names)
-        if names & {"model_file", "configuration"}:
+        if names & {"model_file", "configuration", "base_frame", "camera_frame"}:
             self.get_logger().info(f"model in use: {self.p['model_file'] or 'a-priori'}")
+            self._publish_frame()
         if "tick_hz" in names:
             self.destroy_timer(self.timer)
             self.timer = self.create_timer(1.0 / self.p["tick_hz"], self._tick)
@@ -207,11 +226,15 @@ class Calibrator(Node):
     # -- carrying out the runs' actions ---------------------------------------------------
     def _carry_out(self, r, actions):
         """Do the actions in order; when one raises OSError, the run says what to do instead
-        of the rest."""
+        of the rest. A calibration that ends `done` first puts its identified frame on
+        /tf_static (and in its bag)."""
         todo = list(actions)
         while todo:
             a = todo.pop(0)
             try:
+                if (isinstance(a, Finish) and a.state == "done"
+                        and getattr(r, "ident", None) is not None):
+                    self._publish_frame(r.ident.params)
                 self._do(a)
             except OSError as err:
                 todo = r.io_error(a, err, todo)
@@ -288,6 +311,7 @@ class Calibrator(Node):
             camera = tuple(t for t in CAMERA_RECORDED if p["record_images"]
                            and self.count_publishers(self._topic(t)) > 0)
             topics = {self._topic(n): self._offered(n) for n in RECORDED + camera}
+            topics[convert.TF_STATIC_TOPIC] = (convert.TF_MESSAGE_TYPE, tf_static_qos())
             bag = BagRecorder(bag_path, topics, custom_data={"orthocal.run": name})
         except (OrthocalError, OSError, ValueError) as err:
             msg = f"refused: cannot start a {'validation' if validation else 'run'}: {err}"
@@ -299,6 +323,8 @@ class Calibrator(Node):
         self.bag, self.camera_topics = bag, camera
         if self.plan_raw is not None:
             self._record_input(r, "planned_poses", *self.plan_raw)
+        if self.tf_raw is not None:      # latched: the run's bag holds the frame it ran in
+            self._record_input(r, "tf_static", *self.tf_raw)
         for t in camera:                 # the intrinsics are latched: record the latest
             if t in self.latched_raw:
                 self._record_input(r, t, *self.latched_raw[t])
