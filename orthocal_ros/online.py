@@ -1,0 +1,223 @@
+"""Adaptive calibration: a small identifiable start, next-best pose, a stopping rule in metres.
+
+The run mode of issue 11, ROS-free:
+
+1. `initial_set`: the fewest poses that give every chain a covariance (p + 1 per chain,
+   session.min_samples_online), chosen by the criterion with DETMAX on the a-priori model.
+2. After each sample, `next_best`: the candidate m minimizing the criterion of
+   (collected + {m}) (eq. 9, 10, 13-14), with the rows (eq. 6) and the noise bounds (eq. 14)
+   evaluated at the current estimate. All candidates are scored at once by design.py's rank-one
+   secular-equation update (`_Evaluator.addition_costs`); excluded or failed candidates cost +inf.
+3. `predicted_accuracy` / `StoppingRule`: stop when the predicted positioning error over the
+   workspace reaches the user's target in metres, or at a pose limit.
+
+Predicted accuracy (defined here). The robot is commanded with the identified model: for a
+target X it drives q = q_c(X, xi_hat), and reaches X' with q_c(X', xi) = q (xi the truth). To
+first order (separable chains, mechanism.py) A dX + B dxi = 0 with A = dq/dX (c x 3) and
+B = dq/dxi (c x cp, block diagonal), so the positioning error is
+    dX = -A^-1 B (xi - xi_hat)          (the direct model's parameter Jacobian)
+For a workspace sample X_1..X_W the realized RMS positioning error is e^2 = d^T M d with
+d = xi - xi_hat and M = mean_w G_w^T G_w, G_w = -A_w^-1 B_w. With d ~ N(0, C) (C the parameter
+covariance), e^2 is a generalized chi-square with weights eig(C^1/2 M C^1/2):
+  * `rms`   = sqrt(E e^2) = sqrt(tr(M C)), the expected workspace RMS error;
+  * `bound` = its `level` quantile (default 95 %): with that probability the workspace RMS
+    error is below `bound`. The stopping rule compares `bound` with the target.
+C is the covariance of the unweighted least squares of eq. 2 (what identify.py solves) under the
+noise model in use (`parameter_covariance`): the sandwich (J^T J)^-1 J^T R J (J^T J)^-1 with
+R the covariance of the residuals eps of eq. 1, eps = q - q_c(X, xi): sigma_q^2 I + a_j^T
+Sigma_X a_k between chains j, k of one pose (a = dq/dX; the camera noise is shared by the
+chains, so C is full (cp x cp), not block diagonal). It does not use the residual variance of
+the fit, which has one degree of freedom at the initial set.
+"""
+from dataclasses import dataclass, field
+import time
+
+import numpy as np
+
+from . import criteria
+from .design import _Evaluator, detmax
+from .errors import DegeneratePoseSetError, InvalidInputError, require_finite
+from .measurement import CONFIDENCE
+from .rank import scaled_rows
+from .session import min_samples_online
+
+DEFAULT_LEVEL = 0.95
+_QUANTILE_DRAWS = 20000        # standard-normal draws for the generalized chi-square quantile
+
+
+# ------------------------------------------------------------------------------ initial set
+def initial_set(data, criterion="C3", restarts=20, seed=0, cpu_limit=None):
+    """The fewest poses giving every chain a covariance (p + 1), chosen by `criterion` with
+    DETMAX on `data` (criteria.PoseData of the a-priori model): sorted candidate indices."""
+    n = min_samples_online(data.n_params)
+    if data.size < n:
+        raise DegeneratePoseSetError(
+            f"{data.size} candidates cannot give {n} poses; widen the candidate workspace")
+    res = detmax(data, n, criterion, restarts=restarts, seed=seed, polish=True,
+                 cpu_limit=cpu_limit)
+    if not np.isfinite(res.cost):
+        raise DegeneratePoseSetError(
+            f"no {n}-pose set of the candidates identifies every chain; widen the workspace")
+    return res.indices
+
+
+# ------------------------------------------------------------------------------ next best
+def _rows_noise(model, X_cam, chains, scaling, camera_noise, encoder_noise, confidence):
+    """criteria.pose_data's rows (eq. 6, scaled) and noise bounds (eq. 14) at `model`, with
+    NaN rows where a pose is unreachable for it (instead of raising)."""
+    with np.errstate(invalid="ignore"):
+        _, dq_dxi, dq_dX = model.jacobians(X_cam, chains)
+    rows = scaled_rows(dq_dxi, scaling)
+    noise = encoder_noise.bound(confidence) + np.einsum(
+        "mck,mk->mc", np.abs(dq_dX), camera_noise.bound(X_cam, confidence))
+    return rows, noise
+
+
+@dataclass
+class NextBest:
+    """The chosen candidate (None if every candidate is excluded or useless), its cost (the
+    criterion of collected + it, criteria.TABLE's sign), all candidates' costs and the time."""
+
+    index: object
+    cost: float
+    costs: np.ndarray
+    wall: float = 0.0
+    cpu: float = 0.0
+
+
+def next_best(model, candidates_base, collected_cam, camera_noise, encoder_noise, scaling,
+              chains=(0, 1, 2), criterion="C3", exclude=(), confidence=CONFIDENCE):
+    """The candidate that most improves the criterion of (collected + candidate).
+
+    model          the current estimate (rows and noise bounds are evaluated at it)
+    candidates_base (M, 3) candidate poses, base frame
+    collected_cam  (n, 3) measured poses so far, camera frame
+    scaling        (c, p) extremal scaling of the a-priori model (the same s for the planner
+                   and the identifier, scaling.py)
+    exclude        candidate indices never to choose (already measured, unreachable, failed)
+    A candidate unreachable for the estimate costs +inf. Returns NextBest.
+    """
+    t0, c0 = time.perf_counter(), time.process_time()
+    chains = tuple(int(c) for c in chains)
+    criteria.check_criterion(criterion)
+    cand = np.atleast_2d(require_finite("candidate poses", candidates_base))
+    Xc = np.asarray(collected_cam, float).reshape(-1, 3)
+    s = np.asarray(scaling, float).reshape(len(chains), -1)
+    rows, noise = _rows_noise(model, model.base_to_camera(cand), chains, s, camera_noise,
+                              encoder_noise, confidence)
+    r0, n0 = _rows_noise(model, Xc, chains, s, camera_noise, encoder_noise, confidence)
+    if not np.all(np.isfinite(r0)):
+        raise InvalidInputError("a collected pose is unreachable for the current estimate; "
+                                "identify again from the samples before asking for a pose")
+    bad = ~np.all(np.isfinite(rows), axis=(1, 2)) | ~np.all(np.isfinite(noise), axis=1)
+    rows[bad] = 0.0
+    noise[bad] = 0.0
+    data = criteria.PoseData(rows, noise, None, cand, chains, s)
+    G = criteria.gram(r0)                                           # (c, p, p)
+    costs = _Evaluator(data, criterion).addition_costs(G, float(np.sum(n0 ** 2)), len(Xc))
+    costs[bad] = np.inf
+    ex = np.asarray(list(exclude), int)
+    if ex.size:
+        costs[ex] = np.inf
+    j = int(np.argmin(costs))
+    index = j if np.isfinite(costs[j]) else None
+    return NextBest(index, float(costs[j]), costs, time.perf_counter() - t0,
+                    time.process_time() - c0)
+
+
+# ------------------------------------------------------------------------------ accuracy
+def positioning_jacobian(model, X_cam):
+    """dX/dxi = -(dq/dX)^-1 dq/dxi at the poses X_cam (W, 3): (W, 3, c p), columns in the order
+    of model.params.ravel(); the first-order positioning error of a parameter error."""
+    X = np.atleast_2d(np.asarray(X_cam, float))
+    _, B, A = model.jacobians(X)                                    # (W, c, p), (W, c, 3)
+    W, c, p = B.shape
+    Bfull = np.zeros((W, c, c * p))
+    for j in range(c):
+        Bfull[:, j, j * p:(j + 1) * p] = B[:, j]
+    return -np.linalg.solve(A, Bfull)
+
+
+def parameter_covariance(model, X_cam, camera_noise, encoder_noise):
+    """Covariance (c p, c p) of the least-squares parameters of eq. 2 (all chains, unweighted as
+    identify.py solves it) from the poses X_cam (n, 3) under the noise model, at `model`."""
+    X = np.atleast_2d(np.asarray(X_cam, float))
+    _, B, A = model.jacobians(X)                                    # (n, c, p), (n, c, 3)
+    n, c, p = B.shape
+    if n <= p:
+        raise DegeneratePoseSetError(f"{n} poses: the covariance needs at least {p + 1}")
+    SX = camera_noise.covariance(X)                                 # (n, 3, 3)
+    R = np.einsum("njk,nkl,nml->njm", A, SX, A) + encoder_noise.sigma ** 2 * np.eye(c)
+    H = np.linalg.inv(np.einsum("nji,njk->jik", B, B))              # (c, p, p)
+    K = np.einsum("jik,njk->jni", H, B)                             # (c, n, p): H_j B_nj^T
+    C = np.einsum("jni,njm,mnk->jimk", K, R, K)                     # (c, p, c, p)
+    return C.reshape(c * p, c * p)
+
+
+def _psd_sqrt(C):
+    w, V = np.linalg.eigh(0.5 * (C + C.T))
+    return V * np.sqrt(np.clip(w, 0.0, None))
+
+
+@dataclass
+class Accuracy:
+    """Predicted positioning accuracy over a workspace sample (m): expected RMS, its `level`
+    quantile `bound`, and the 95th percentile over the points of the per-point RMS error."""
+
+    rms: float
+    bound: float
+    level: float
+    point_p95: float
+    weights: np.ndarray = field(repr=False, default=None)   # generalized chi-square weights
+
+
+def workspace_metric(model, workspace_cam):
+    """M = mean_w G_w^T G_w (c p, c p): e_RMS^2 = d^T M d for a parameter error d."""
+    G = positioning_jacobian(model, workspace_cam)
+    if not np.all(np.isfinite(G)):
+        raise InvalidInputError("a workspace point is singular or unreachable for the model; "
+                                "sample the workspace inside the reachable region")
+    return np.einsum("wki,wkj->ij", G, G) / G.shape[0], G
+
+
+def predicted_accuracy(model, covariance, workspace_cam, level=DEFAULT_LEVEL, seed=0):
+    """Accuracy from the parameter covariance (c p, c p) through the direct model (module doc).
+
+    The quantile of the generalized chi-square uses a fixed set of seeded normal draws, so the
+    bound is a deterministic function of (model, covariance, workspace)."""
+    if not 0.0 < level < 1.0:
+        raise InvalidInputError(f"level {level!r}: give a probability in (0, 1), e.g. 0.95")
+    C = require_finite("parameter covariance", covariance)
+    M, G = workspace_metric(model, workspace_cam)
+    L = _psd_sqrt(C)
+    w = np.clip(np.linalg.eigvalsh(L.T @ M @ L), 0.0, None)
+    z = np.random.default_rng(seed).standard_normal((_QUANTILE_DRAWS, w.size))
+    e2 = (z ** 2) @ w
+    point = np.sqrt(np.einsum("wki,ij,wkj->w", G, C, G))
+    return Accuracy(float(np.sqrt(w.sum())), float(np.sqrt(np.quantile(e2, level))),
+                    float(level), float(np.percentile(point, 95)), w)
+
+
+@dataclass
+class StoppingRule:
+    """Stop when the predicted `bound` (level quantile of the workspace RMS error) is at or
+    below `target` metres, or when `max_poses` are measured."""
+
+    target: float
+    max_poses: int = 60
+    level: float = DEFAULT_LEVEL
+
+    def __post_init__(self):
+        if not self.target > 0:
+            raise InvalidInputError(f"target {self.target!r}: give a positive accuracy in m")
+        if int(self.max_poses) < 1:
+            raise InvalidInputError("max_poses must be at least 1")
+
+    def check(self, accuracy, n_poses):
+        """(stop, reason) for the accuracy predicted after n_poses."""
+        if accuracy is not None and accuracy.bound <= self.target:
+            return True, (f"predicted {100 * self.level:g} % workspace RMS error "
+                          f"{accuracy.bound * 1e3:.4g} mm <= target {self.target * 1e3:.4g} mm")
+        if n_poses >= self.max_poses:
+            return True, f"pose limit {self.max_poses} reached"
+        return False, ""
