@@ -85,37 +85,52 @@ class NextBest:
     cpu: float = 0.0
 
 
+ACCURACY = "accuracy"      # next_best's task criterion: the predicted workspace RMS error
+
+
 def next_best(model, candidates_base, collected_cam, camera_noise, encoder_noise, scaling,
-              chains=(0, 1, 2), criterion="C3", exclude=(), confidence=CONFIDENCE):
+              chains=(0, 1, 2), criterion="C3", exclude=(), confidence=CONFIDENCE,
+              workspace_cam=None):
     """The candidate that most improves the criterion of (collected + candidate).
 
-    model          the current estimate (rows and noise bounds are evaluated at it)
+    model          the current estimate (rows, noise bounds and covariances are evaluated at it)
     candidates_base (M, 3) candidate poses, base frame
     collected_cam  (n, 3) measured poses so far, camera frame
     scaling        (c, p) extremal scaling of the a-priori model (the same s for the planner
                    and the identifier, scaling.py)
+    criterion      a criteria.TABLE name (C1/C2/C3 eq. 9, 10, 13-14, D, ...), scored by
+                   design.py's rank-one update; or ACCURACY: the predicted workspace RMS
+                   positioning error sqrt(tr(M C)) of the grown set (`accuracy_additions`,
+                   all chains, needs workspace_cam and n > p collected poses)
     exclude        candidate indices never to choose (already measured, unreachable, failed)
     A candidate unreachable for the estimate costs +inf. Returns NextBest.
     """
     t0, c0 = time.perf_counter(), time.process_time()
     chains = tuple(int(c) for c in chains)
-    criteria.check_criterion(criterion)
     cand = np.atleast_2d(require_finite("candidate poses", candidates_base))
     Xc = np.asarray(collected_cam, float).reshape(-1, 3)
-    s = np.asarray(scaling, float).reshape(len(chains), -1)
-    rows, noise = _rows_noise(model, model.base_to_camera(cand), chains, s, camera_noise,
-                              encoder_noise, confidence)
-    r0, n0 = _rows_noise(model, Xc, chains, s, camera_noise, encoder_noise, confidence)
-    if not np.all(np.isfinite(r0)):
-        raise InvalidInputError("a collected pose is unreachable for the current estimate; "
-                                "identify again from the samples before asking for a pose")
-    bad = ~np.all(np.isfinite(rows), axis=(1, 2)) | ~np.all(np.isfinite(noise), axis=1)
-    rows[bad] = 0.0
-    noise[bad] = 0.0
-    data = criteria.PoseData(rows, noise, None, cand, chains, s)
-    G = criteria.gram(r0)                                           # (c, p, p)
-    costs = _Evaluator(data, criterion).addition_costs(G, float(np.sum(n0 ** 2)), len(Xc))
-    costs[bad] = np.inf
+    if criterion == ACCURACY:
+        if workspace_cam is None:
+            raise InvalidInputError("the accuracy criterion needs workspace_cam, the workspace "
+                                    "sample the accuracy is predicted over")
+        costs = accuracy_additions(model, model.base_to_camera(cand), Xc, camera_noise,
+                                   encoder_noise, workspace_cam)
+    else:
+        criteria.check_criterion(criterion)
+        s = np.asarray(scaling, float).reshape(len(chains), -1)
+        rows, noise = _rows_noise(model, model.base_to_camera(cand), chains, s, camera_noise,
+                                  encoder_noise, confidence)
+        r0, n0 = _rows_noise(model, Xc, chains, s, camera_noise, encoder_noise, confidence)
+        if not np.all(np.isfinite(r0)):
+            raise InvalidInputError("a collected pose is unreachable for the current estimate; "
+                                    "identify again from the samples before asking for a pose")
+        bad = ~np.all(np.isfinite(rows), axis=(1, 2)) | ~np.all(np.isfinite(noise), axis=1)
+        rows[bad] = 0.0
+        noise[bad] = 0.0
+        data = criteria.PoseData(rows, noise, None, cand, chains, s)
+        G = criteria.gram(r0)                                       # (c, p, p)
+        costs = _Evaluator(data, criterion).addition_costs(G, float(np.sum(n0 ** 2)), len(Xc))
+        costs[bad] = np.inf
     ex = np.asarray(list(exclude), int)
     if ex.size:
         costs[ex] = np.inf
@@ -138,20 +153,79 @@ def positioning_jacobian(model, X_cam):
     return -np.linalg.solve(A, Bfull)
 
 
-def parameter_covariance(model, X_cam, camera_noise, encoder_noise):
-    """Covariance (c p, c p) of the least-squares parameters of eq. 2 (all chains, unweighted as
-    identify.py solves it) from the poses X_cam (n, 3) under the noise model, at `model`."""
+def _covariance_parts(model, X_cam, camera_noise, encoder_noise):
+    """H (c, p, p) = (B_j^T B_j)^-1 per chain and S (c p, c p) = B^T R B over the poses, so the
+    sandwich covariance of eq. 2's unweighted least squares is C = H S H (H block diagonal)."""
     X = np.atleast_2d(np.asarray(X_cam, float))
     _, B, A = model.jacobians(X)                                    # (n, c, p), (n, c, 3)
     n, c, p = B.shape
     if n <= p:
         raise DegeneratePoseSetError(f"{n} poses: the covariance needs at least {p + 1}")
-    SX = camera_noise.covariance(X)                                 # (n, 3, 3)
-    R = np.einsum("njk,nkl,nml->njm", A, SX, A) + encoder_noise.sigma ** 2 * np.eye(c)
-    H = np.linalg.inv(np.einsum("nji,njk->jik", B, B))              # (c, p, p)
-    K = np.einsum("jik,njk->jni", H, B)                             # (c, n, p): H_j B_nj^T
-    C = np.einsum("jni,njm,mnk->jimk", K, R, K)                     # (c, p, c, p)
-    return C.reshape(c * p, c * p)
+    R = _residual_covariance(X, A, camera_noise, encoder_noise)     # (n, c, c)
+    H = np.linalg.inv(np.einsum("nji,njk->jik", B, B))
+    S = np.einsum("nji,njk,nkl->jikl", B, R, B).reshape(c * p, c * p)
+    return H, S
+
+
+def _residual_covariance(X, A, camera_noise, encoder_noise):
+    """Cov of eps (eq. 1) between the chains of each pose: sigma_q^2 I + a_j^T Sigma_X a_k."""
+    SX = camera_noise.covariance(X)
+    return (np.einsum("njk,nkl,nml->njm", A, SX, A)
+            + encoder_noise.sigma ** 2 * np.eye(A.shape[1]))
+
+
+def _block_diag(H):
+    c, p, _ = H.shape
+    out = np.zeros((c * p, c * p))
+    for j in range(c):
+        out[j * p:(j + 1) * p, j * p:(j + 1) * p] = H[j]
+    return out
+
+
+def parameter_covariance(model, X_cam, camera_noise, encoder_noise):
+    """Covariance (c p, c p) of the least-squares parameters of eq. 2 (all chains, unweighted as
+    identify.py solves it) from the poses X_cam (n, 3) under the noise model, at `model`."""
+    H, S = _covariance_parts(model, X_cam, camera_noise, encoder_noise)
+    Hb = _block_diag(H)
+    return Hb @ S @ Hb
+
+
+def accuracy_additions(model, candidates_cam, collected_cam, camera_noise, encoder_noise,
+                       workspace_cam):
+    """Predicted workspace RMS error sqrt(tr(M C')) (m) of collected + each candidate: (M,).
+
+    C' = H' S' H' is the exact sandwich covariance of the grown set, by a rank-one update per
+    chain: with u_j = H_j b_j (b_j = dq_j/dxi_j at the candidate), d_j = 1 / (1 + b_j^T u_j),
+    U = [u_j] (block columns), D = diag(d), P = U^T S U, Q = U^T M U, R_m the candidate's
+    residual covariance (c x c) and K = S H M:
+        tr(M C') = tr(M C) - 2 sum_j d_j (U^T K U)_jj + tr(D P D Q) + tr(D Q D R_m).
+    NaN-free candidates only; an unreachable one gets +inf."""
+    H, S = _covariance_parts(model, collected_cam, camera_noise, encoder_noise)
+    Mw, _ = workspace_metric(model, workspace_cam)
+    Xm = np.atleast_2d(np.asarray(candidates_cam, float))
+    with np.errstate(invalid="ignore"):
+        _, B, A = model.jacobians(Xm)                               # (m, c, p), (m, c, 3)
+    m, c, p = B.shape
+    bad = ~(np.all(np.isfinite(B), axis=(1, 2)) & np.all(np.isfinite(A), axis=(1, 2)))
+    B = np.where(bad[:, None, None], 0.0, B)
+    A = np.where(bad[:, None, None], 0.0, A)
+    Rm = _residual_covariance(Xm, A, camera_noise, encoder_noise)   # (m, c, c)
+    Hb = _block_diag(H)
+    tr0 = np.trace(Mw @ Hb @ S @ Hb)
+    K = (S @ Hb @ Mw).reshape(c, p, c, p)
+    S4, M4 = S.reshape(c, p, c, p), Mw.reshape(c, p, c, p)
+    U = np.einsum("jpq,mjq->mjp", H, B)                             # (m, c, p)
+    d = 1.0 / (1.0 + np.einsum("mjp,mjp->mj", B, U))
+    Kjj = np.einsum("mjp,jpjq,mjq->mj", U, K, U)
+    P = np.einsum("mjp,jpkq,mkq->mjk", U, S4, U)
+    Q = np.einsum("mjp,jpkq,mkq->mjk", U, M4, U)
+    DPD = d[:, :, None] * P * d[:, None, :]
+    DQD = d[:, :, None] * Q * d[:, None, :]
+    tr = (tr0 - 2.0 * np.sum(d * Kjj, 1) + np.einsum("mjk,mkj->m", DPD, Q)
+          + np.einsum("mjk,mkj->m", DQD, Rm))
+    out = np.sqrt(np.clip(tr, 0.0, None))
+    out[bad] = np.inf
+    return out
 
 
 def _psd_sqrt(C):

@@ -2,7 +2,7 @@
 
 Budget: < 100 ms wall per choice on 2 cores, so the robot does not wait for the planner.
 Reports wall and CPU time (median, max over repeats) with the machine load, for the C3, C1 and
-D criteria, after the initial set and after 30 poses.
+D criteria and the accuracy criterion (300 workspace points), after the initial set and after 30 poses.
 
     python scripts/bench_next_best.py [--repeats 20]
 """
@@ -29,16 +29,17 @@ def main(argv=None):
         data = criteria.pose_data(cfg.model, cand, cfg.camera_noise, cfg.encoder_noise,
                                   (0, 1, 2), s)
         init = online.initial_set(data, restarts=3, seed=0)
+        W = cfg.candidates_cam[np.random.default_rng(1).choice(len(cand), 300, replace=False)]
         rng = np.random.default_rng(0)
         for n_extra in (0, 23):
             coll = np.r_[init, rng.choice(len(cand), n_extra, replace=False)]
             Xc = est.base_to_camera(cand[coll])
-            for crit in ("C3", "C1", "D"):
+            for crit in ("C3", "C1", "D", online.ACCURACY):
                 wall, cpu = [], []
                 for _ in range(a.repeats):
                     t0, c0 = time.perf_counter(), time.process_time()
                     online.next_best(est, cand, Xc, cfg.camera_noise, cfg.encoder_noise, s,
-                                     criterion=crit, exclude=coll)
+                                     criterion=crit, exclude=coll, workspace_cam=W)
                     wall.append(time.perf_counter() - t0)
                     cpu.append(time.process_time() - c0)
                 print(f"config {config}: {len(cand)} candidates, {len(coll)} collected, {crit}: "

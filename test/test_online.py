@@ -119,3 +119,26 @@ def test_stopping_rule(setup):
         online.StoppingRule(target=0.0)
     with pytest.raises(InvalidInputError):
         online.predicted_accuracy(true_model(0), np.eye(18), setup[0].candidates_cam[:3], 1.5)
+
+
+def test_next_best_accuracy_equals_brute_force(setup):
+    """The rank-one sandwich update equals the predicted RMS of collected + each candidate."""
+    cfg, s, _ = setup
+    est = true_model(5)
+    cand = cfg.candidates_base[::7]
+    rng = np.random.default_rng(1)
+    collected = rng.choice(len(cand), 9, replace=False)
+    Xc = est.base_to_camera(cand[collected])
+    W = cfg.candidates_cam[::11]
+    nb = online.next_best(est, cand, Xc, cfg.camera_noise, cfg.encoder_noise, s,
+                          criterion=online.ACCURACY, exclude=collected, workspace_cam=W)
+    bf = np.array([online.predicted_accuracy(est, online.parameter_covariance(
+        est, np.vstack([Xc, est.base_to_camera(cand[m:m + 1])]), cfg.camera_noise,
+        cfg.encoder_noise), W).rms for m in range(len(cand))])
+    bf[collected] = np.inf
+    assert nb.index == int(np.argmin(bf))
+    fin = np.isfinite(bf)
+    np.testing.assert_allclose(nb.costs[fin], bf[fin], rtol=1e-9)
+    with pytest.raises(InvalidInputError):
+        online.next_best(est, cand, Xc, cfg.camera_noise, cfg.encoder_noise, s,
+                         criterion=online.ACCURACY)
