@@ -61,6 +61,23 @@ class RobotSim:
         self.P_cmd = self.nominal.camera_to_base(self._X_nom)
         self.true_position_cam()                   # raises if the new truth cannot be here
 
+    def drift(self, delta_params):
+        """Change the true geometry now by delta_params (n_chains, p), SI (e.g. a leg-length
+        change, or one step of a thermal ramp): a calibrated model goes stale, for drift
+        monitoring (drift.py) to detect. The joints stay; the board moves with the truth.
+        InfeasiblePoseError (truth unchanged) if the new truth cannot stand at the joints."""
+        d = np.asarray(delta_params, float)
+        if d.shape != np.shape(self.truth.params) or not np.all(np.isfinite(d)):
+            raise InvalidInputError(f"delta_params must be finite, shape "
+                                    f"{np.shape(self.truth.params)} (chains x parameters)")
+        old, old_X = self.truth, self._X_true
+        self.truth, self._X_true = old.with_params(old.params + d), None
+        try:
+            self.true_position_cam()
+        except InfeasiblePoseError:
+            self.truth, self._X_true = old, old_X
+            raise
+
     def command(self, P_base, t):
         """Start moving to P_base at time t [s]; InfeasiblePoseError/InvalidInputError if refused."""
         P = np.asarray(P_base, float).reshape(-1)
