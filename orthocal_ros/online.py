@@ -295,3 +295,62 @@ class StoppingRule:
         if n_poses >= self.max_poses:
             return True, f"pose limit {self.max_poses} reached"
         return False, ""
+
+
+class AdaptiveRun:
+    """The run mode's state and steps, for the calibrator and the planner's query.
+
+    initial() -> the first poses (candidate indices); record(index, X_cam, q) after each
+    sample, fail(index) for a pose that could not be reached or measured; update() identifies
+    (identify.py, all chains, from the last estimate) and returns (stop, reason, Accuracy);
+    next() -> the next candidate index (None when none is left). `criterion` is a criteria.TABLE
+    name or ACCURACY; the initial set is always chosen with `initial_criterion` (DETMAX needs a
+    criteria.TABLE criterion).
+    """
+
+    def __init__(self, model, candidates_base, camera_noise, encoder_noise, scaling, rule,
+                 workspace_cam, criterion=ACCURACY, initial_criterion="C3", seed=0,
+                 initial_restarts=20):
+        from .identify import identify
+        self._identify = identify
+        self.apriori, self.rule = model, rule
+        self.candidates = np.atleast_2d(require_finite("candidate poses", candidates_base))
+        self.camera_noise, self.encoder_noise = camera_noise, encoder_noise
+        self.scaling = np.asarray(scaling, float)
+        self.workspace = np.atleast_2d(np.asarray(workspace_cam, float))
+        self.criterion, self.initial_criterion = criterion, initial_criterion
+        self.seed, self.initial_restarts = int(seed), int(initial_restarts)
+        self.estimate, self.accuracy, self.result = model, None, None
+        self.used, self.failed, self.X, self.q = [], [], [], []
+
+    def initial(self):
+        data = criteria.pose_data(self.apriori, self.candidates, self.camera_noise,
+                                  self.encoder_noise, tuple(range(len(self.apriori.chain_names))),
+                                  self.scaling)
+        return initial_set(data, self.initial_criterion, self.initial_restarts, self.seed)
+
+    def record(self, index, X_cam, q):
+        self.used.append(int(index))
+        self.X.append(require_finite("measured pose", X_cam).reshape(3))
+        self.q.append(require_finite("measured joints", q).reshape(-1))
+
+    def fail(self, index):
+        self.failed.append(int(index))
+
+    def update(self):
+        """Identify from every sample so far and predict the accuracy; (stop, reason, Accuracy).
+        Raises what identify raises (e.g. DegeneratePoseSetError before the set is complete)."""
+        X, q = np.array(self.X), np.array(self.q)
+        self.result = self._identify(self.apriori, X, q, scaling=self.scaling,
+                                     x0=self.estimate.params)
+        self.estimate = self.apriori.with_params(self.result.params)
+        C = parameter_covariance(self.estimate, X, self.camera_noise, self.encoder_noise)
+        self.accuracy = predicted_accuracy(self.estimate, C, self.workspace, self.rule.level)
+        stop, why = self.rule.check(self.accuracy, len(X))
+        return stop, why, self.accuracy
+
+    def next(self):
+        """The next best candidate index at the current estimate, or None."""
+        return next_best(self.estimate, self.candidates, np.array(self.X), self.camera_noise,
+                         self.encoder_noise, self.scaling, criterion=self.criterion,
+                         exclude=self.used + self.failed, workspace_cam=self.workspace).index

@@ -142,3 +142,36 @@ def test_next_best_accuracy_equals_brute_force(setup):
     with pytest.raises(InvalidInputError):
         online.next_best(est, cand, Xc, cfg.camera_noise, cfg.encoder_noise, s,
                          criterion=online.ACCURACY)
+
+
+def test_adaptive_run_skips_failed_poses_and_stops(setup):
+    cfg, s, _ = setup
+    truth = true_model(8)
+    rng = np.random.default_rng(2)
+    W = cfg.candidates_cam[::13]
+    ar = online.AdaptiveRun(cfg.model, cfg.candidates_base, cfg.camera_noise, cfg.encoder_noise,
+                            s, online.StoppingRule(target=0.5e-3, max_poses=12), W,
+                            initial_restarts=3)
+
+    def measure(m):
+        Xt = truth.base_to_camera(cfg.candidates_base[m])
+        ar.record(m, cfg.camera_noise.sample(Xt, rng), cfg.encoder_noise.sample(
+            truth.inverse(Xt[None])[0], rng))
+
+    init = ar.initial()
+    for m in init[:-1]:
+        measure(m)
+    with pytest.raises(DegeneratePoseSetError):
+        ar.update()
+    measure(init[-1])
+    stop, why, acc = ar.update()
+    assert not stop and acc.bound > 0.5e-3
+    first = ar.next()
+    ar.fail(first)                          # the robot could not reach it
+    second = ar.next()
+    assert second != first and second not in init
+    while not stop:
+        measure(ar.next())
+        stop, why, acc = ar.update()
+    assert len(ar.X) <= 12 and len(set(ar.used)) == len(ar.used) and first not in ar.used
+    assert ("target" in why) == (acc.bound <= 0.5e-3)

@@ -142,35 +142,40 @@ def detmax_plans(settings, data):
 
 
 def _adaptive(settings, cfg, s, truth, W, Wp, init, criterion, rng):
-    """One adaptive run: (Trace, stop record or None)."""
+    """One adaptive run through online.AdaptiveRun: (Trace, stop record or None)."""
     rule = online.StoppingRule(settings.target, settings.max_poses, settings.level)
-    run, tr = _Run(cfg, s, truth, W, Wp, rng, settings.level), Trace()
-    used, failed, stop = list(init), [], None
+    ar = online.AdaptiveRun(cfg.model, cfg.candidates_base, cfg.camera_noise, cfg.encoder_noise,
+                            s, rule, Wp, criterion=criterion)
+    meas, tr, stop = _Run(cfg, s, truth, W, Wp, rng, settings.level), Trace(), None
+
+    def take(m):
+        if meas.measure(cfg.candidates_base[m]):
+            ar.record(m, meas.X[-1], meas.q[-1])
+            return True
+        ar.fail(m)                                  # unreachable: skip, take the next best
+        tr.skipped += 1
+        return False
+
     for m in init:
-        run.measure(cfg.candidates_base[m])
+        take(m)
     while True:
-        got = run.identify()
-        if got is None:
+        try:
+            done, why, acc = ar.update()
+        except OrthocalError:
             break
-        est, acc, err = got
-        tr.add(len(run.X), err, acc)
-        done, why = rule.check(acc, len(run.X))
+        err = true_rms_error(ar.estimate, truth, W)
+        tr.add(len(ar.X), err, acc)
         if done and stop is None:
-            stop = {"n": len(run.X), "true_rms": err, "bound": acc.bound, "rms": acc.rms,
+            stop = {"n": len(ar.X), "true_rms": err, "bound": acc.bound, "rms": acc.rms,
                     "reason": why}
-        if len(run.X) >= settings.max_poses:
+        if len(ar.X) >= settings.max_poses:
             break
         while True:
-            nb = online.next_best(est, cfg.candidates_base, np.array(run.X), cfg.camera_noise,
-                                  cfg.encoder_noise, s, criterion=criterion,
-                                  exclude=used + failed, workspace_cam=Wp)
-            if nb.index is None or run.measure(cfg.candidates_base[nb.index]):
+            nxt = ar.next()
+            if nxt is None or take(nxt):
                 break
-            failed.append(nb.index)                    # unreachable: skip, take the next best
-            tr.skipped += 1
-        if nb.index is None:
+        if nxt is None:
             break
-        used.append(nb.index)
     return tr, stop
 
 
