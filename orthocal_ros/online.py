@@ -8,6 +8,11 @@ The run mode of issue 11, ROS-free:
    (collected + {m}) (eq. 9, 10, 13-14), with the rows (eq. 6) and the noise bounds (eq. 14)
    evaluated at the current estimate. All candidates are scored at once by design.py's rank-one
    secular-equation update (`_Evaluator.addition_costs`); excluded or failed candidates cost +inf.
+   Or the task criterion ACCURACY: the predicted workspace RMS error of (collected + {m}) itself
+   (an I-optimal choice), scored exactly for all candidates by a rank-one update of the
+   covariance (`accuracy_additions`). In the study (study/adaptive.py) greedy C3 stalls (it adds
+   poses that lift the smallest eigenvalue of the worst block, not the positioning accuracy)
+   while greedy ACCURACY needs the fewest poses: it is `AdaptiveRun`'s default.
 3. `predicted_accuracy` / `StoppingRule`: stop when the predicted positioning error over the
    workspace reaches the user's target in metres, or at a pose limit.
 
