@@ -132,9 +132,17 @@ def test_next_best_accuracy_equals_brute_force(setup):
     W = cfg.candidates_cam[::11]
     nb = online.next_best(est, cand, Xc, cfg.camera_noise, cfg.encoder_noise, s,
                           criterion=online.ACCURACY, exclude=collected, workspace_cam=W)
-    bf = np.array([online.predicted_accuracy(est, online.parameter_covariance(
-        est, np.vstack([Xc, est.base_to_camera(cand[m:m + 1])]), cfg.camera_noise,
-        cfg.encoder_noise), W).rms for m in range(len(cand))])
+    M, _ = online.workspace_metric(est, W)
+
+    def rms(m):              # predicted_accuracy's rms, sqrt(tr(M C)), of collected + m
+        C = online.parameter_covariance(est, np.vstack([Xc, est.base_to_camera(cand[m:m + 1])]),
+                                        cfg.camera_noise, cfg.encoder_noise)
+        return np.sqrt(np.trace(M @ C))
+
+    bf = np.array([rms(m) for m in range(len(cand))])
+    C0 = online.parameter_covariance(est, np.vstack([Xc, est.base_to_camera(cand[:1])]),
+                                     cfg.camera_noise, cfg.encoder_noise)
+    assert np.isclose(online.predicted_accuracy(est, C0, W).rms, bf[0], rtol=1e-12)
     bf[collected] = np.inf
     assert nb.index == int(np.argmin(bf))
     fin = np.isfinite(bf)
