@@ -115,7 +115,8 @@ def main(argv=None):
     r = np.array(ramp)
     print(f"\nramp of all leg lengths, 0.5 mm per {a.ramp_obs} obs: detected in "
           f"{np.isfinite(r).sum()}/{r.size} at a leg change of p10/median/p90 "
-          f"{np.nanpercentile(r, 10):.3f} / {np.nanmedian(r):.3f} / {np.nanpercentile(r, 90):.3f} mm")
+          f"{np.nanpercentile(r, 10):.3f} / {np.nanmedian(r):.3f} / "
+          f"{np.nanpercentile(r, 90):.3f} mm")
     # false alarms, no drift
     for alpha in (a.alpha, 1e-2):
         alarms = windows = base = 0

@@ -2,7 +2,8 @@
 
 Budget: < 100 ms wall per choice on 2 cores, so the robot does not wait for the planner.
 Reports wall and CPU time (median, max over repeats) with the machine load, for the C3, C1 and
-D criteria and the accuracy criterion (300 workspace points), after the initial set and after 30 poses.
+D criteria and the accuracy criterion (300 workspace points), after the initial set and
+after 30 poses.
 
     python scripts/bench_next_best.py [--repeats 20]
 """

@@ -97,7 +97,8 @@ class _Run:
     """Measure-identify-predict on one true robot (measurements at the candidate poses)."""
 
     def __init__(self, cfg, s, truth, W_cam, Wp_cam, rng, level):
-        self.cfg, self.s, self.truth, self.W, self.rng, self.level = cfg, s, truth, W_cam, rng, level
+        self.cfg, self.s, self.truth, self.W = cfg, s, truth, W_cam
+        self.rng, self.level = rng, level
         self.Wp = Wp_cam            # the planner's workspace sample: the prediction's
         self.X, self.q = [], []
         self.params = cfg.model.params
