@@ -90,6 +90,17 @@ def _retarget(rest, finish):
 
 
 # ------------------------------------------------------------------------- calibration run
+def _append_reading(topic, stream, stamp_ns, value):
+    """Append a reading (3 finite values) to its stream: [] when taken, else the Log saying
+    why it was ignored (a bad reading never ends a run)."""
+    v = np.asarray(value, float).reshape(-1)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        return [Log("error", f"ignoring a bad {topic} reading {v.tolist()} (not 3 finite "
+                             "values)", throttle_s=1.0)]
+    stream.append(int(stamp_ns), v)
+    return []
+
+
 class CalibrationRun:
     """One calibration run over planned poses (live) or over received targets (follow).
 
@@ -273,11 +284,9 @@ class CalibrationRun:
     def _receive(self, topic, stream, stamp_ns, value, now):
         if not self.active:
             return []
-        v = np.asarray(value, float).reshape(-1)
-        if v.shape != (3,) or not np.all(np.isfinite(v)):
-            return [Log("error", f"ignoring a bad {topic} reading {v.tolist()} (not 3 finite "
-                                 "values)", throttle_s=1.0)]
-        stream.append(int(stamp_ns), v)
+        bad = _append_reading(topic, stream, stamp_ns, value)
+        if bad:
+            return bad
         self.last_rx[topic] = now
         self.refused.pop(topic, None)
         return []
@@ -543,14 +552,7 @@ class QualificationRun:
         return Status(self.level, text, vals, "qualify_noise")
 
     def _receive(self, topic, stream, stamp_ns, value):
-        if not self.active:
-            return []
-        v = np.asarray(value, float).reshape(-1)
-        if v.shape != (3,) or not np.all(np.isfinite(v)):
-            return [Log("error", f"ignoring a bad {topic} reading {v.tolist()} (not 3 finite "
-                                 "values)", throttle_s=1.0)]
-        stream.append(int(stamp_ns), v)
-        return []
+        return _append_reading(topic, stream, stamp_ns, value) if self.active else []
 
     def _next(self, now, stamp_ns):
         while True:
