@@ -169,13 +169,7 @@ def _read_indexed(f: BinaryIO, path: Path, size: int) -> StreamResult | None:
                         f"{(ci.message_end_time - ci.message_start_time) * 1e-9:.2f} s) "
                         f"skipped: {_err_text(err)}")
             continue
-        for r in records:
-            if isinstance(r, Message):
-                messages.append(r)
-            elif isinstance(r, Channel):
-                channels.setdefault(r.id, r)
-            elif isinstance(r, Schema):
-                schemas.setdefault(r.id, r)
+        _sort_records(records, messages, channels, schemas)
     if not skipped and stats.message_count != len(messages):
         lost.append(f"the index promises {stats.message_count} messages, "
                     f"the chunks hold {len(messages)}")
@@ -190,6 +184,22 @@ def _read_indexed(f: BinaryIO, path: Path, size: int) -> StreamResult | None:
     topics = {cid: ch.topic for cid, ch in channels.items()}
     return StreamResult(schemas, channels, topics, messages, True, problem, skipped,
                         skipped_msgs, crc_checked, tuple(ranges))
+
+
+def _sort_records(records, messages: list, channels: dict, schemas: dict) -> bool:
+    """Messages, channels and schemas of `records` into their containers (the first record of
+    an id wins); True when a Footer was among them."""
+    footer = False
+    for r in records:
+        if isinstance(r, Message):
+            messages.append(r)
+        elif isinstance(r, Channel):
+            channels.setdefault(r.id, r)
+        elif isinstance(r, Schema):
+            schemas.setdefault(r.id, r)
+        elif isinstance(r, Footer):
+            footer = True
+    return footer
 
 
 def _chunk_at(f: BinaryIO, ci: ChunkIndex) -> Chunk:
@@ -284,15 +294,7 @@ def _read_stream(f: BinaryIO, path: Path, size: int) -> StreamResult:
                     continue
             else:
                 inner = [record]
-            for r in inner:
-                if isinstance(r, Message):
-                    messages.append(r)
-                elif isinstance(r, Channel):
-                    channels.setdefault(r.id, r)
-                elif isinstance(r, Schema):
-                    schemas.setdefault(r.id, r)
-                elif isinstance(r, Footer):
-                    complete = True
+            complete |= _sort_records(inner, messages, channels, schemas)
     except DAMAGED_RECORD_ERRORS as err:
         if data_end:
             complete, problem = True, (f"{path.name}: its index (summary section) is damaged "
