@@ -105,6 +105,32 @@ def test_identified_parameters_within_covariance_bounds(live):
     assert res["residual_rms_m"] < 2e-4
 
 
+def _online_counts(bag):
+    """Sample counts after which the live run must have published an online estimate: those
+    whose first n samples (rebuilt from the bag: the same samples, bit for bit) pass the
+    identifiability gate and converge (a first 7-pose set can be too ill-conditioned for LM
+    to converge within its iteration budget, and then no estimate is published)."""
+    from orthocal_ros import configurations, offline, results
+    from orthocal_ros.errors import OrthocalError
+    from orthocal_ros.session import SampleStore, identifiability
+    store, settings, *_ = offline.samples_from_bag(bag)
+    cfg, s = configurations.context(settings.configuration, settings.chains)
+    out = []
+    for n in range(1, len(store) + 1):
+        sub = SampleStore()
+        for smp in store.samples[:n]:
+            sub.add(smp)
+        if identifiability(cfg.model, sub.X_cam, settings.chains, s) is not None:
+            continue
+        try:
+            results.identify_samples(sub, settings)
+        except OrthocalError:
+            continue
+        out.append(n)
+    assert out and out[0] >= 7 and out[-1] == len(store) == 18
+    return out
+
+
 def test_bag_holds_every_topic_with_expected_counts(live):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -123,8 +149,8 @@ def test_bag_holds_every_topic_with_expected_counts(live):
     assert counts[ns + "target"] == 18
     # each pose also commanded in joints (the a-priori model's inverse: the model in use)
     assert counts[ns + "joint_trajectory_controller/joint_trajectory"] == 18
-    # 18 online estimates from sample 7 on (12) + the final one
-    assert counts[ns + "calibration"] == 12 + 1
+    # an online estimate after every sample that identifies (from 7 on) + the final one
+    assert counts[ns + "calibration"] == len(_online_counts(bag)) + 1
     assert counts[ns + "calibration_status"] >= 2 * 18 + 1
     assert counts[ns + "joint_states"] == pytest.approx(100 * dur, rel=0.15)
     assert counts[ns + "board_pose"] == pytest.approx(60 * dur, rel=0.2)
@@ -174,7 +200,7 @@ def test_online_estimates_and_final_calibration_message(live):
     from msg_bridge.convert import diagnostic_status_from_msg
     from orthocal_ros.results import parameters_array
     cals = [diagnostic_status_from_msg(m.msg) for m in read_bag(live["bag"], ["/orthocal/calibration"])]
-    assert [int(c.values["n_poses"]) for c in cals] == list(range(7, 19)) + [18]
+    assert [int(c.values["n_poses"]) for c in cals] == _online_counts(live["bag"]) + [18]
     assert cals[-1].values["final"] == "true"
     P = parameters_array(live["result"])
     assert float(cals[-1].values["y_axis.L"]) == P[1, 0]
