@@ -29,6 +29,16 @@ sigma^2 = eps^T eps / (m - p), m = N residuals, J_xi = dq_c/dxi at the solution 
 A set is refused before LM starts when its scaled Jacobian is rank deficient by rank.py's rule,
 the one the planner and the online gate use.
 With m == p the fit is exact, sigma^2 cannot be estimated, and it is reported as NaN.
+
+Weighted option (eq. 3-4, generalized least squares): given each sample's camera-frame
+covariance Sigma_X,i and the encoder sigma_q, eq. 12 to first order gives the variance of eps_ij
+    var_ij = sigma_q^2 + g_ij^T Sigma_X,i g_ij,   g_ij = dq_c,j/dX (X_i, xi_j)
+and the LM runs on the whitened residuals eps_w = D eps, D = diag(var^-1/2) (eq. 4), i.e. on
+eq. 3 with W = diag(1/var). W is evaluated once at the start parameters and held fixed, so the
+cost is one fixed quadratic form (dq_c/dX moves with xi only by the geometry error, a second
+order change of W). Covariance: with known variances cov(xi) = (J_xi^T W J_xi)^-1, reported
+as `covariance`; `covariance_scaled` multiplies it by the reduced chi-square
+eps_w^T eps_w / (m - p) (expected 1 when the variances are right).
 """
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -78,6 +88,30 @@ class _Chain:
 
     def jacobians(self, xi, X):
         return self.mech.chain_jacobians(self.j, xi, X)
+
+    def rounding(self, xi0, X, q):
+        """Per problem, the length the rounding of chi^2 scales with (see _lm_loop)."""
+        return np.sqrt(q.shape[1]) * (self.mech.rounding_scale(self.j, xi0)
+                                      + np.max(np.linalg.norm(X, axis=-1), axis=-1)
+                                      + np.max(np.abs(q), axis=-1))
+
+
+class _WeightedChain(_Chain):
+    """The chain with whitened residuals D eps (eq. 4).
+
+    The square-root weights travel as a 4th column of X (B, N, 4) and q is passed as D q, so
+    the LM's working-set compression keeps weights, poses and joints aligned without a change
+    of the core: D q - D q_c = D eps, d(D eps)/d eta = D J.
+    """
+
+    def jacobians(self, xi, X):
+        w = X[..., 3]
+        qc, dq_dxi, dq_dX = self.mech.chain_jacobians(self.j, xi, X[..., :3])
+        return w * qc, w[..., None] * dq_dxi, dq_dX
+
+    def rounding(self, xi0, X, q):
+        w = X[..., 3]
+        return np.max(w, axis=-1) * super().rounding(xi0, X[..., :3], q / w)
 
 
 def _evaluate(chain, eta, s, X, q):
@@ -147,10 +181,8 @@ def _lm_loop(chain, eta0, s, X, q, max_iter, tol, gtol, start):
     # |rounding of chi^2| <~ 2 sum_i |eps_i| |delta q_c,i| <= 2 sqrt(N chi^2) max|delta q_c|, and
     # q_c is rounded to a few ulps of the mechanism's rounding scale + |X| + |q| (for eq. 17:
     # |MB' - X| + L + |q|)
-    xi0 = eta0 / s
-    wscale = np.sqrt(q.shape[1]) * (chain.mech.rounding_scale(chain.j, xi0)
-                                    + np.max(np.linalg.norm(X, axis=-1), axis=-1)
-                                    + np.max(np.abs(q), axis=-1))
+    # (whitened problems: the same times the largest weight D_i)
+    wscale = chain.rounding(eta0 / s, X, q)
 
     for k in range(max_iter + 1):
         done = reason != _RUNNING
@@ -353,7 +385,10 @@ class IdentificationResult:
     values. covariance (c, p, p) and std (c, p) are SI (m, rad); sigma2 (c,) is the residual
     variance estimate [m^2] (NaN when N == p); residuals (N, c)
     are eps of eq. 1 at the solution [m]; rms (c,) their RMS [m]; cond (c,) the condition
-    number of the scaled Jacobian (eq. 6, 9) at the solution.
+    number of the scaled Jacobian (eq. 6, 9) at the solution. Weighted (X_cov given):
+    covariance is (J_xi^T W J_xi)^-1 from the given variances, covariance_scaled that times
+    reduced_chi2, cond that of the whitened Jacobian D J; unweighted, covariance_scaled is
+    covariance (the only one there is) and reduced_chi2 is None.
     """
 
     params: np.ndarray
@@ -372,6 +407,9 @@ class IdentificationResult:
     n_poses: int = 0
     chain_names: tuple = ()         # the mechanism's, all chains
     param_names: tuple = ()         # the mechanism's, one chain
+    weighted: bool = False          # generalized least squares (X_cov given)
+    covariance_scaled: np.ndarray = None   # (c, p, p): covariance x reduced_chi2 when weighted
+    reduced_chi2: np.ndarray = None        # (c,) eps_w^T eps_w / (N - p) when weighted
 
     @property
     def converged(self):
@@ -429,6 +467,11 @@ class IdentificationResult:
                 "converged": bool(self.chain_converged[k]),
                 "message": str(self.messages[k]),
             }
+            if self.weighted:
+                out["chains"][names[j]].update(
+                    weighted=True, reduced_chi2=float(self.reduced_chi2[k]),
+                    covariance_scaled=[[float(v) for v in row]
+                                       for row in self.covariance_scaled[k]])
         return out
 
 
@@ -481,9 +524,61 @@ def _check_scaling(s):
         raise InvalidInputError("scaling factors must be positive (extremal scaling, scaling.py)")
 
 
+# --------------------------------------------------------------------------- weights
+def residual_variance(model, chain, X_cam, X_cov, encoder_sigma, xi=None):
+    """var_i = sigma_q^2 + g_i^T Sigma_X,i g_i of eps_i (eq. 1), first order in eq. 12.
+
+    X_cam (..., N, 3) and X_cov (..., N, 3, 3) camera frame (m, m^2), encoder_sigma (m);
+    g_i = dq_c,j/dX at (X_i, xi), xi (..., p) defaulting to model.params[chain].
+    Returns (..., N) in m^2.
+    """
+    X = require_finite("measured poses X_cam", X_cam)
+    C = require_finite("X_cov", X_cov)
+    if X.shape[-1:] != (3,) or C.shape != X.shape + (3,):
+        raise InvalidInputError(f"X_cov has shape {C.shape}; give one 3 x 3 camera-frame "
+                                f"covariance per pose of X_cam {X.shape}, i.e. {X.shape + (3,)}")
+    if not np.all(np.linalg.eigvalsh(0.5 * (C + np.swapaxes(C, -1, -2))) >= 0):
+        raise InvalidInputError("X_cov must be symmetric positive semi-definite")
+    sq = float(require_finite("encoder_sigma", encoder_sigma))
+    if sq < 0:
+        raise InvalidInputError("encoder_sigma must be >= 0")
+    xi = np.asarray(model.params[chain] if xi is None else xi, float)
+    _, _, g = model.chain_jacobians(chain, xi[..., None, :], X)
+    var = sq * sq + np.einsum("...i,...ij,...j->...", g, C, g)
+    if not np.all(np.isfinite(var) & (var > 0)):
+        raise InvalidInputError(
+            "a residual variance is zero or not finite (pose on a serial singularity, or zero "
+            "covariance with encoder_sigma 0); give encoder_sigma > 0 or drop that pose")
+    return var
+
+
+def window_covariance(covariances):
+    """Covariance (N, 3, 3) of each averaged sample from its window's per-frame covariances.
+
+    covariances: one (n_i, 3, 3) array per sample (the board_pose position covariances of the
+    n_i frames averaged into it). The mean of n_i independent frames has covariance
+    mean(Sigma_k) / n_i; frames of a static pose share their bias, which no averaging removes
+    (so this is the random part only).
+    """
+    out = []
+    for i, c in enumerate(covariances):
+        c = require_finite(f"window covariances of sample {i}", c)
+        if c.ndim != 3 or c.shape[1:] != (3, 3) or c.shape[0] < 1:
+            raise InvalidInputError(f"sample {i}: give (n, 3, 3) per-frame position "
+                                    f"covariances, got shape {c.shape}")
+        out.append(c.mean(axis=0) / c.shape[0])
+    return np.array(out).reshape(-1, 3, 3)
+
+
+def _whitened(X, q, var):
+    """(X with the square-root weights as a 4th column, D q) for _WeightedChain."""
+    w = 1.0 / np.sqrt(var)
+    return np.concatenate([X, w[..., None]], axis=-1), q * w
+
+
 # --------------------------------------------------------------------------- public API
 def identify(model, X_cam, q, chains=None, scaling=None, x0=None, max_iter=200, tol=TOL,
-             gtol=GTOL, raise_on_failure=True):
+             gtol=GTOL, raise_on_failure=True, X_cov=None, encoder_sigma=None):
     """Identify the parameters of `chains` from poses X_cam (N, 3) and joint values q.
 
     model    a-priori mechanism (model/mechanism.py; its params are the default start point,
@@ -500,6 +595,9 @@ def identify(model, X_cam, q, chains=None, scaling=None, x0=None, max_iter=200, 
     tol      stop when the step satisfies ||h|| <= tol (||eta|| + tol), eta = s xi
     raise_on_failure  raise IdentificationError if a chain does not converge (else report it
              in chain_converged / messages)
+    X_cov    None (eq. 2, unweighted), or per-sample camera-frame covariances (N, 3, 3), m^2,
+             for generalized least squares (eq. 3-4, weights from `residual_variance` at x0)
+    encoder_sigma  sigma_q (m) of the joint readings; required with X_cov
 
     The inputs are not modified. Raises InvalidInputError (NaN/inf, shapes),
     DegeneratePoseSetError (N < p or rank-deficient scaled Jacobian at the start point,
@@ -521,6 +619,12 @@ def identify(model, X_cam, q, chains=None, scaling=None, x0=None, max_iter=200, 
     xi0 = _per_chain("x0", model.params if x0 is None else require_finite("x0", x0), chains,
                      True, (n_ch, p))
 
+    weighted = X_cov is not None
+    if weighted:
+        if encoder_sigma is None:
+            raise InvalidInputError("weighted identification needs encoder_sigma (m) with X_cov")
+        var = np.stack([residual_variance(model, j, X, X_cov, encoder_sigma, xi0[k])
+                        for k, j in enumerate(chains)], axis=-1)          # (N, c)
     c = len(chains)
     params = np.array(model.params, float, copy=True)
     initial = params.copy()
@@ -533,18 +637,25 @@ def identify(model, X_cam, q, chains=None, scaling=None, x0=None, max_iter=200, 
     iters = np.zeros(c, dtype=int)
     conv = np.zeros(c, dtype=bool)
     cond = np.zeros(c)
+    cov_scaled = np.full((c, p, p), np.nan)
+    red_chi2 = np.full(c, np.nan)
     msgs = []
     problems = []
     for k, j in enumerate(chains):
-        ch = _Chain(model, j)
+        ch = (_WeightedChain if weighted else _Chain)(model, j)
         eta0 = (xi0[k] * s[k])[None, :]
         sk, Xk, qk = s[k][None, :], X[None], qc[None, :, k]
+        if weighted:
+            Xk, qk = _whitened(Xk, qk, var[None, :, k])
         start = _check_start(ch, eta0, sk, Xk, qk, lambda b, ch=ch: f"chain {ch.name}")
         problems.append((ch, eta0, sk, Xk, qk, start))
     _check_joint_rank(model, chains, xi0, s, X)
     for k, (j, (ch, eta0, sk, Xk, qk, start)) in enumerate(zip(chains, problems)):
         eta, reason, it = _lm_core(ch, eta0, sk, Xk, qk, max_iter, tol, gtol, start)
         r, J, chi2 = _evaluate(ch, eta, sk, Xk, qk)           # eq. 1-2 at the solution
+        if weighted:                                # whitened eps_w, chi2_w; back to eps (m)
+            chi2_w, r = chi2, r * np.sqrt(var[None, :, k])
+            chi2 = np.einsum("bn,bn->b", r, r)
         xi = eta[0] / s[k]
         params[j] = xi
         res[:, k] = r[0]
@@ -555,11 +666,21 @@ def identify(model, X_cam, q, chains=None, scaling=None, x0=None, max_iter=200, 
         cond[k] = sv[0] / sv[-1]
         dof = N - p
         msg = _REASONS[int(reason[0])]
+        if weighted:                                # (J^T W J)^-1: known variances
+            cov[k] = ((Vt.T / sv ** 2) @ Vt) / np.outer(s[k], s[k])
+            std[k] = np.sqrt(np.diag(cov[k]))
         if dof > 0:
             sigma2[k] = chi2[0] / dof                           # sigma^2 = eps^T eps / (m - p)
-            cov_eta = sigma2[k] * (Vt.T / sv ** 2) @ Vt          # sigma^2 (J^T J)^-1, scaled
-            cov[k] = cov_eta / np.outer(s[k], s[k])              # back to SI: J_xi = J diag(s)
-            std[k] = np.sqrt(np.diag(cov[k]))
+            if weighted:
+                red_chi2[k] = chi2_w[0] / dof
+                cov_scaled[k] = red_chi2[k] * cov[k]
+            else:
+                cov_eta = sigma2[k] * (Vt.T / sv ** 2) @ Vt      # sigma^2 (J^T J)^-1, scaled
+                cov[k] = cov_eta / np.outer(s[k], s[k])          # back to SI: J_xi = J diag(s)
+                std[k] = np.sqrt(np.diag(cov[k]))
+                cov_scaled[k] = cov[k]
+        elif weighted:
+            msg += f"; N == {p} poses fit exactly: the reduced chi-square is undefined (NaN)"
         else:
             msg += (f"; N == {p} poses fit exactly, so sigma^2 and the covariance are undefined "
                     f"(NaN): measure at least {p + 1} poses")
@@ -569,11 +690,13 @@ def identify(model, X_cam, q, chains=None, scaling=None, x0=None, max_iter=200, 
     return IdentificationResult(params, chains, initial, s, cov, std, sigma2, res, rms, iters,
                                 conv, tuple(msgs), cond, n_poses=N,
                                 chain_names=tuple(model.chain_names),
-                                param_names=tuple(model.param_names))
+                                param_names=tuple(model.param_names), weighted=weighted,
+                                covariance_scaled=cov_scaled,
+                                reduced_chi2=red_chi2 if weighted else None)
 
 
 def identify_batch(model, X_cam, q, scaling, chain=0, xi0=None, max_iter=200, tol=TOL,
-                   gtol=GTOL, raise_on_failure=False):
+                   gtol=GTOL, raise_on_failure=False, X_cov=None, encoder_sigma=None):
     """B independent identifications of one chain at once (Monte Carlo of paper sec. 4).
 
     model    the mechanism (its chain `chain`'s inverse model; model.params[chain] is the
@@ -583,6 +706,7 @@ def identify_batch(model, X_cam, q, scaling, chain=0, xi0=None, max_iter=200, to
     scaling  extremal scaling (p,) of this chain (or (B, p))
     chain    chain index
     xi0      start parameters (p,) shared or (B, p), SI; None -> model.params[chain]
+    X_cov, encoder_sigma  as in `identify`: X_cov (B, N, 3, 3) or (N, 3, 3) -> weighted
     Returns BatchIdentificationResult(params (B, p), converged (B,), iterations (B,)).
     Same algorithm and stopping rule as `identify`, so both give the same parameters.
     """
@@ -609,6 +733,17 @@ def identify_batch(model, X_cam, q, scaling, chain=0, xi0=None, max_iter=200, to
     _check_scaling(s)
     ch = _Chain(model, chain)
     eta0 = xi * s
+    if X_cov is not None:
+        if encoder_sigma is None:
+            raise InvalidInputError("weighted identification needs encoder_sigma (m) with X_cov")
+        C = require_finite("X_cov", X_cov)
+        try:
+            C = np.broadcast_to(C, (B, N, 3, 3))
+        except ValueError as exc:
+            raise InvalidInputError(f"X_cov has shape {C.shape}; give (B, N, 3, 3) or "
+                                    f"(N, 3, 3) for q {q.shape}") from exc
+        ch = _WeightedChain(model, chain)
+        X, q = _whitened(X, q, residual_variance(model, chain, X, C, encoder_sigma, xi))
     start = _check_start(ch, eta0, s, X, q, lambda b: f"chain {ch.name}, sample {b}")
     eta, reason, iters = _lm_core(ch, eta0, s, X, q, max_iter, tol, gtol, start)
     conv = reason > 0

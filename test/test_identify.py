@@ -305,3 +305,111 @@ def test_non_convergence(nominal, truth, s, grid_cam):
     with pytest.raises(IdentificationError, match="did not converge"):
         identify_batch(nominal, X[None], q[None, :, 0], s[0], 0, max_iter=1,
                        raise_on_failure=True)
+
+
+# --------------------------------------------------------------------------- weighted (eq. 3-4)
+from orthocal_ros.identify import residual_variance, window_covariance  # noqa: E402
+
+
+def heteroscedastic_covariances(X, rng, lo=2e-5, hi=4e-4, depth_ratio=5.0):
+    """Per-pose camera-frame covariances whose scale varies 20x between poses, with the depth
+    axis depth_ratio x worse (a PnP-like camera), rotated randomly about the optical axis."""
+    n = len(X)
+    sxy = np.exp(rng.uniform(np.log(lo), np.log(hi), n))
+    a = rng.uniform(0, np.pi, n)
+    R = np.zeros((n, 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1] = np.cos(a), -np.sin(a), np.sin(a), np.cos(a)
+    R[:, 2, 2] = 1.0
+    D = np.einsum("ni,ij->nij", np.stack([sxy, 0.5 * sxy, depth_ratio * sxy], -1) ** 2, np.eye(3))
+    return R @ D @ R.transpose(0, 2, 1)
+
+
+def test_weighted_with_equal_variances_is_the_unweighted_fit(nominal, truth, s, grid_cam):
+    X = pose_subset(grid_cam, 12, seed=31)
+    rng = np.random.default_rng(31)
+    q = truth.inverse(X) + 3e-5 * rng.standard_normal((12, 3))
+    a = identify(nominal, X, q)
+    b = identify(nominal, X, q, X_cov=np.zeros((12, 3, 3)), encoder_sigma=3e-5)
+    assert b.weighted and not a.weighted and a.reduced_chi2 is None
+    np.testing.assert_allclose(b.params * s, a.params * s, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.residuals, a.residuals, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.reduced_chi2, a.sigma2 / 3e-5 ** 2, rtol=1e-9)
+    np.testing.assert_allclose(b.covariance_scaled, a.covariance, rtol=1e-8)
+    np.testing.assert_allclose(b.covariance, a.covariance / b.reduced_chi2[:, None, None],
+                               rtol=1e-8)
+    d = b.to_dict()["chains"][nominal.chain_names[0]]
+    assert d["weighted"] and d["reduced_chi2"] == pytest.approx(b.reduced_chi2[0])
+
+
+def test_residual_variance_is_first_order_propagation(nominal, grid_cam):
+    """var = sigma_q^2 + g^T Sigma g against a direct sample variance of q_c(X + dX)."""
+    X = pose_subset(grid_cam, 4, seed=3)
+    C = heteroscedastic_covariances(X, np.random.default_rng(3))
+    var = residual_variance(nominal, 1, X, C, 1e-5)
+    rng = np.random.default_rng(4)
+    dX = np.einsum("nij,knj->kni", np.linalg.cholesky(C), rng.standard_normal((20000, 4, 3)))
+    q = nominal.inverse(X[None] + dX, (1,))[..., 0] + 1e-5 * rng.standard_normal((20000, 4))
+    np.testing.assert_allclose(q.var(axis=0), var, rtol=0.05)   # 20000 draws: ~1 % s.e.
+    with pytest.raises(InvalidInputError):
+        residual_variance(nominal, 1, X, C[:3], 1e-5)
+    with pytest.raises(InvalidInputError):
+        residual_variance(nominal, 1, X, -C, 1e-5)
+    X7 = pose_subset(grid_cam, 7, seed=3)
+    with pytest.raises(InvalidInputError):                          # encoder_sigma missing
+        identify(nominal, X7, nominal.inverse(X7), X_cov=np.zeros((7, 3, 3)))
+
+
+def test_window_covariance_is_the_mean_over_n():
+    rng = np.random.default_rng(0)
+    a = heteroscedastic_covariances(np.zeros((6, 3)), rng)
+    out = window_covariance([a, a[:2]])
+    np.testing.assert_allclose(out[0], a.mean(0) / 6)
+    np.testing.assert_allclose(out[1], a[:2].mean(0) / 2)
+    with pytest.raises(InvalidInputError):
+        window_covariance([a[0]])
+
+
+def weighted_monte_carlo(nominal, truth, s, grid_cam, chain, n_poses, B, seed):
+    """B heteroscedastic noisy data sets; scaled errors unweighted and weighted, and the
+    weighted batch's data."""
+    rng = np.random.default_rng(seed)
+    X_true = pose_subset(grid_cam, n_poses, seed=seed)
+    C = heteroscedastic_covariances(X_true, rng)
+    dX = np.einsum("nij,bnj->bni", np.linalg.cholesky(C), rng.standard_normal((B, n_poses, 3)))
+    X = X_true + dX
+    q = truth.inverse(X_true, (chain,))[..., 0] + 1e-5 * rng.standard_normal((B, n_poses))
+    u = identify_batch(nominal, X, q, s[chain], chain)
+    w = identify_batch(nominal, X, q, s[chain], chain, X_cov=C, encoder_sigma=1e-5)
+    assert u.converged.mean() > 0.99 and w.converged.mean() > 0.99
+    ok = u.converged & w.converged
+    X, q = X[ok], q[ok]
+    u, w = u.params[ok], w.params[ok]
+    e_u = np.linalg.norm((u - truth.params[chain]) * s[chain], axis=-1)
+    e_w = np.linalg.norm((w - truth.params[chain]) * s[chain], axis=-1)
+    return e_u, e_w, X, q, C
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_weighting_lowers_the_parameter_error_on_heteroscedastic_data(nominal, truth, s,
+                                                                       grid_cam, seed):
+    """Gauss-Markov: with the right weights the estimate is the more efficient one. Paired over
+    300 data sets per seed; the paired t statistic must exceed 4 (a false failure needs the
+    weighted fit to be no better on a 4-sigma fluke)."""
+    e_u, e_w, *_ = weighted_monte_carlo(nominal, truth, s, grid_cam, seed % 3, 18, 300, seed)
+    d = e_u - e_w
+    assert d.mean() / (d.std(ddof=1) / np.sqrt(d.size)) > 4, (e_u.mean(), e_w.mean())
+
+
+def test_weighted_covariance_covers_the_errors(nominal, truth, s, grid_cam):
+    """T^2 = d^T (J^T W J)^-1 d ~ chi^2(p) with the known variances (first order), and the
+    reduced chi-square ~ chi^2(m - p) / (m - p). 150 runs; KS at 1e-3."""
+    m, p = 18, 6
+    _, _, X, q, C = weighted_monte_carlo(nominal, truth, s, grid_cam, 0, m, 150, 7)
+    t2, red = [], []
+    for b in range(len(q)):
+        r = identify(nominal, X[b], q[b][:, None], chains=(0,), X_cov=C, encoder_sigma=1e-5)
+        d = r.params[0] - truth.params[0]
+        t2.append(d @ np.linalg.solve(r.covariance[0], d))
+        red.append(r.reduced_chi2[0])
+    assert stats.kstest(t2, stats.chi2(p).cdf).pvalue > 1e-3
+    assert stats.kstest(np.array(red) * (m - p), stats.chi2(m - p).cdf).pvalue > 1e-3
