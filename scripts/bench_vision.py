@@ -12,7 +12,12 @@ configuration-2 poses, where the PnP error ellipsoid, long along the line of sig
 into x_C / y_C); per-axis sigma with the
 fitted lines sigma_axis(d) = a + b d (orthocal_ros.vision.qualify), a PNG and the YAML model.
 
+Bias (--bias N): the systematic PnP error (mean over N noisy frames minus the truth, with its
+standard error) at 12 poses (distance x tilt x off-axis), varying one factor of the pipeline
+at a time (orthocal_ros.vision.bias.FACTORS); a markdown table of median and max |bias| per axis.
+
     .venv/bin/python scripts/bench_vision.py [--frames 100] [--plot DIR] [--seed 0] [--json]
+    .venv/bin/python scripts/bench_vision.py --bias 40 [--factors NAME,NAME]
 """
 import argparse
 import json
@@ -226,6 +231,25 @@ def report(res):
     return "\n".join(out)
 
 
+def bias_report(frames, seed=0, names=None):
+    """Markdown table of the bias study (micrometres) and the CPU time it took."""
+    from orthocal_ros.vision.bias import FACTORS, bias_poses, bias_table
+    names = list(FACTORS) if names is None else names
+    t0 = time.process_time()
+    out = bias_table(PinholeCamera(), Chessboard(), {k: FACTORS[k] for k in names},
+                     bias_poses(), frames, seed)
+    lines = [f"{len(bias_poses())} poses, {frames} frames each; |bias| in um, max with the "
+             "standard error of that pose",
+             "| pipeline | median x | max x | median y | max y | median z | max z |",
+             "|---|---|---|---|---|---|---|"]
+    for k, r in out.items():
+        m, x, se = r["median_abs_m"] * 1e6, r["max_abs_m"] * 1e6, r["max_se_m"] * 1e6
+        lines.append(f"| {k} | " + " | ".join(f"{m[i]:.1f} | {x[i]:.1f} ± {se[i]:.1f}"
+                                               for i in range(3)) + " |")
+    lines.append(f"CPU {time.process_time() - t0:.0f} s")
+    return "\n".join(lines)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=100)
@@ -235,7 +259,12 @@ def main(argv=None):
     p.add_argument("--mc-distances", type=int, default=10)
     p.add_argument("--quick", action="store_true", help="20 frames, timing only")
     p.add_argument("--json", action="store_true", help="print the whole result as JSON")
+    p.add_argument("--bias", type=int, metavar="FRAMES", help="bias study, FRAMES per pose")
+    p.add_argument("--factors", help="comma-separated FACTORS names (default: all)")
     a = p.parse_args(argv)
+    if a.bias:
+        print(bias_report(a.bias, a.seed, a.factors.split(",") if a.factors else None))
+        return 0
     res = run(a.frames, a.seed, a.plot, None, a.mc_distances, a.mc_frames, quick=a.quick,
               verbose=not a.json)
     if a.json:

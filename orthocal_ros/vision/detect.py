@@ -112,16 +112,24 @@ def _min_spacing(corners, board):
                      np.linalg.norm(np.diff(g, axis=1), axis=-1).min()))
 
 
-def refine_corners(image, board, corners, upsample=UPSAMPLE):
+def refine_corners(image, board, corners, upsample=UPSAMPLE, camera=None):
     """cornerSubPix on the corners' bounding box upsampled `upsample` x (bicubic).
 
     cornerSubPix samples its window by bilinear interpolation, which biases it by ~0.016 px
     on a blurred X junction (subpixel-phase dependent); on a bicubic 2x upsampling the bias
     is ~0.003 px. The window half-size is 0.4 x the shortest corner spacing (so the window
     stays inside the four squares around a corner), at most 15 px.
+
+    With a distorting `camera`, the upsampled patch is resampled on a grid of undistorted
+    (pinhole) pixel coordinates instead (one bicubic cv2.remap, the same cost): there the
+    board's edges are straight lines, which is what cornerSubPix's model (every gradient
+    normal passes through the corner) assumes; on the lens-curved edges it shifts each corner
+    along the radius, a scale error of the whole board that PnP turns into depth bias.
     """
     half = int(np.clip(np.floor(0.4 * _min_spacing(corners, board)), 2, 15))
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4 / max(upsample, 1))
+    if camera is not None and np.any(camera.dist != 0):
+        return _refine_undistorted(image, corners, camera, half, max(int(upsample), 1), crit)
     if upsample <= 1:
         return cv2.cornerSubPix(image, corners.astype(np.float32).reshape(-1, 1, 2),
                                 (half, half), (-1, -1), crit).reshape(-1, 2).astype(float)
@@ -134,6 +142,29 @@ def refine_corners(image, board, corners, upsample=UPSAMPLE):
     r = cv2.cornerSubPix(big, c_big.astype(np.float32).reshape(-1, 1, 2),
                          (half * upsample, half * upsample), (-1, -1), crit).reshape(-1, 2)
     return (r.astype(float) + 0.5) / upsample - 0.5 + lo
+
+
+def _refine_undistorted(image, corners, camera, half, up, crit):
+    """cornerSubPix on a patch resampled at undistorted pixel coordinates (see refine_corners).
+
+    Grid node (i, j) of the patch is the undistorted pixel lo + (j, i) / up; its intensity is
+    the image's at the distorted pixel camera.normalized_to_pixel maps it to (bicubic remap).
+    """
+    K = camera.K
+    f, c = np.array([K[0, 0], K[1, 1]]), np.array([K[0, 2], K[1, 2]])
+    und = camera.pixel_to_normalized(corners) * f + c            # undistorted pixels
+    lo = np.floor(und.min(0)) - half - 4
+    hi = np.ceil(und.max(0)) + half + 4
+    n = ((hi - lo) * up).astype(int) + 1
+    gx = lo[0] + np.arange(n[0]) / up
+    gy = lo[1] + np.arange(n[1]) / up
+    grid = np.stack(np.meshgrid(gx, gy), -1)                      # (rows, cols, 2)
+    src = camera.normalized_to_pixel((grid - c) / f).astype(np.float32)
+    big = cv2.remap(image.astype(np.float32), src[..., 0], src[..., 1], cv2.INTER_CUBIC,
+                    borderMode=cv2.BORDER_REPLICATE)
+    r = cv2.cornerSubPix(big, ((und - lo) * up).astype(np.float32).reshape(-1, 1, 2),
+                         (half * up, half * up), (-1, -1), crit).reshape(-1, 2)
+    return camera.normalized_to_pixel(((r.astype(float) / up + lo) - c) / f)
 
 
 def order_corners(image, board, corners):
