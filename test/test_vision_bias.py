@@ -40,22 +40,23 @@ def test_noisy_bias_has_its_standard_error(cam, board):
 
 def test_render_supersampling_carries_the_depth_bias(cam, board):
     """Deterministic (noise-free, unquantized, so no dithering question): at the worst pose
-    the 2x render grid gives ~70 um of depth bias, the 8x grid with the undistorted patch
-    a few um; the float images isolate the renderer from the 8-bit rounding."""
+    the 2x render grid gives ~70 um of depth bias, the default 4x grid less than half; the
+    float images isolate the renderer from the 8-bit rounding."""
     R, t = WORST
     f, c = cv2.findChessboardCorners(render(cam, board, R, t, None,
                                             RenderSettings(noise_sigma=0.0)),
                                      board.pattern_size, flags=0)
     assert f
     z = {}
-    for k in (2, 8):
+    for k in (2, 4):
         img = render_clean(cam, board, R, t, RenderSettings(noise_sigma=0.0, oversample=k))
         u8 = np.clip(np.rint(img), 0, 255).astype(np.uint8)
-        corners = order_corners(u8, board, refine_corners(img, board, c.reshape(-1, 2), 2, cam))
+        corners = order_corners(u8, board, refine_corners(img, board, c.reshape(-1, 2), 2))
         z[k] = abs(estimate_pose(corners, cam, board).t[2] - t[2])
-    assert z[2] > 30e-6 and z[8] < 10e-6, z
+    assert z[2] > 30e-6 and z[4] < 0.5 * z[2], z
 
 
 def test_factor_table_names_real_variants():
     assert all(isinstance(v, Variant) for v in FACTORS.values())
-    assert FACTORS["default (classic + 2x cornerSubPix)"] == Variant()
+    assert FACTORS["default (classic + 2x cornerSubPix, 4x render grid)"] == Variant()
+    assert Variant().oversample == RenderSettings().oversample

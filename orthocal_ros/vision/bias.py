@@ -31,11 +31,11 @@ class Variant:
     distortion: bool = True
     blur_sigma_px: float = 0.8
     noise_sigma: float = 2.0
-    oversample: int = 2
+    oversample: int = 4
 
 
 FACTORS = {
-    "default (classic + 2x cornerSubPix)": Variant(),
+    "default (classic + 2x cornerSubPix, 4x render grid)": Variant(),
     "no upsampling": Variant(upsample=1),
     "4x upsampling": Variant(upsample=4),
     "findChessboardCornersSB": Variant(method="sb"),
@@ -44,7 +44,7 @@ FACTORS = {
     "pixel noise 0": Variant(noise_sigma=0.0),
     "lens distortion 0": Variant(distortion=False),
     "undistorted 2x patch": Variant(undistort=True),
-    "render supersampling 4": Variant(oversample=4),
+    "render supersampling 2 (the former default)": Variant(oversample=2),
     "render supersampling 8": Variant(oversample=8),
     "supersampling 8 + undistorted patch": Variant(oversample=8, undistort=True),
     "supersampling 8 + 4x upsampling": Variant(oversample=8, upsample=4),

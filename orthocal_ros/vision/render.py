@@ -10,7 +10,7 @@ use); rays are cut with the board plane through the inverse of the plane homogra
 H = [r1 r2 t] (X_cam = R [u v 0]^T + t) and the board colour at (u, v) is read.
 1. One ray per pixel centre gives every pixel whose footprint holds no colour edge (found,
    conservatively, from the local scale d(u,v)/d(pixel)).
-2. Edge pixels are split into k x k sub-pixels (settings.oversample, 2). A sub-pixel crossed
+2. Edge pixels are split into k x k sub-pixels (settings.oversample, 4). A sub-pixel crossed
    by one edge gets its exact box coverage: the edge is a straight line in the plane of rays
    (a homography maps lines to lines; the ray map is linearized over the pixel, < 1e-4 px).
    Sub-pixels at junctions of two edges (the corners) take CORNER_SAMPLES Hammersley rays.
@@ -19,7 +19,10 @@ H = [r1 r2 t] (X_cam = R [u v 0]^T + t) and the board colour at (u, v) is read.
 3. The PSF (Gaussian) is applied on the k x finer grid, then each pixel averages its
    sub-pixels. Blurring at pixel resolution instead (a sampled Gaussian on an area-sampled
    image) gives a staircase PSF whose aliasing biases cornerSubPix by ~0.025 px at sigma
-   0.8 px; on the 2x grid the remaining corner bias is ~0.005 px.
+   0.8 px; on the 2x grid the remaining corner bias is ~0.005 px, phase dependent. Lens
+   distortion makes the phase a smooth function of the radius, so these errors add up to a
+   scale error of the board image, i.e. PnP depth bias (vision/bias.py: the largest single
+   factor); the 4x grid is the default for that reason (~1.6x the render time of 2x).
 Only the board's bounding box (plus the PSF's reach) is traced; the rest is background.
 """
 from dataclasses import dataclass
@@ -48,7 +51,7 @@ class RenderSettings:
     black: float = 40.0
     white: float = 210.0
     background: float = 90.0
-    oversample: int = 2
+    oversample: int = 4
 
     def __post_init__(self):
         if self.blur_sigma_px < 0 or self.noise_sigma < 0 or self.oversample < 1:
