@@ -58,5 +58,5 @@ def test_render_supersampling_carries_the_depth_bias(cam, board):
 
 def test_factor_table_names_real_variants():
     assert all(isinstance(v, Variant) for v in FACTORS.values())
-    assert FACTORS["default (classic + 2x cornerSubPix, 4x render grid)"] == Variant()
+    assert FACTORS["default (classic + 2x cornerSubPix; 4x render grid)"] == Variant()
     assert Variant().oversample == RenderSettings().oversample

@@ -35,7 +35,7 @@ class Variant:
 
 
 FACTORS = {
-    "default (classic + 2x cornerSubPix, 4x render grid)": Variant(),
+    "default (classic + 2x cornerSubPix; 4x render grid)": Variant(),
     "no upsampling": Variant(upsample=1),
     "4x upsampling": Variant(upsample=4),
     "findChessboardCornersSB": Variant(method="sb"),
