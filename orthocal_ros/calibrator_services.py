@@ -5,7 +5,7 @@ what each service refuses and why, the model in use (`model_file`: a result YAML
 a-priori model when empty) and the runs it starts. The node keeps the ROS side: bags, topics,
 QoS and frames of the received messages.
 """
-import os
+import re
 from dataclasses import fields
 from pathlib import Path
 
@@ -24,9 +24,15 @@ TRAJECTORY_TOPIC = "joint_trajectory_controller/joint_trajectory"
 JOINT_NAMES = ("x_axis", "y_axis", "z_axis")
 
 
+RUN_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}")
+
+
 def _plain_name(name, v):
-    if v and (os.sep in v or v in (".", "..")):
-        return f"{name} must be a plain name, not {v!r}"
+    """A run name becomes a folder and a file name: letters, digits, '.', '_', '-' only, not
+    starting with '.' or '-' (no hidden files, no option-like names), at most 100 characters."""
+    if v and not RUN_NAME.fullmatch(v):
+        return (f"{name} must be letters, digits, '.', '_' or '-' (not first: '.', '-'), at most "
+                f"100 characters, not {v!r}")
     return None
 
 

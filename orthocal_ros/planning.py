@@ -5,10 +5,12 @@ planner node serves: the same for one of the measurement configurations (configu
 with its reachable candidates, its scaling and its noise model, or a qualified camera noise
 model from a file (`load_camera_noise`) for C3's eq. 14 term.
 """
+from functools import lru_cache
+
 import numpy as np
 
 from .criteria import pose_data, report
-from .errors import InvalidInputError
+from .errors import InvalidInputError, OrthocalError
 
 
 def load_camera_noise(path):
@@ -40,16 +42,52 @@ def plan_poses(model, candidates_base, camera_noise, encoder_noise, chains, n_po
     return cand[idx], idx, report(data, idx)
 
 
+@lru_cache(maxsize=None)
+def _reachable(configuration):
+    """Indices of a configuration's candidates the robot reaches from home (cached: pure)."""
+    from .configurations import context, reachable_candidates
+    return reachable_candidates(context(configuration, (0, 1, 2))[0])
+
+
+def plan_refusal(p):
+    """None, or why planner parameters p cannot give a plan, decided before planning (so a
+    parameter is refused when it is set): more poses than reachable candidates, or a camera
+    noise model whose sigma is not a positive finite length over the candidate workspace."""
+    from .configurations import context
+
+    cfg, _ = context(p["configuration"], (0, 1, 2))
+    keep = _reachable(int(p["configuration"]))
+    if p["num_poses"] > len(keep):
+        return (f"num_poses {p['num_poses']} exceeds the {len(keep)} candidates of "
+                f"configuration {p['configuration']} the robot reaches")
+    path = p.get("noise_model_file", "")
+    if path:
+        try:
+            model = load_camera_noise(path)
+        except OrthocalError as err:
+            return f"noise_model_file does not load: {err}"
+        try:
+            sigma = model.sigma(cfg.candidates_cam[keep])
+            ok = bool(np.all(np.isfinite(sigma) & (sigma > 0)))
+        except OrthocalError:                 # the model refuses its own non-positive sigma
+            ok = False
+        if not ok:
+            return (f"noise_model_file {path} gives a sigma that is not a positive length "
+                    f"somewhere in configuration {p['configuration']}'s workspace; re-run "
+                    "qualify_noise or fix the model")
+    return None
+
+
 def plan(p):
     """(positions (N, 3) base, criteria report dict) for planner parameters p (node PARAMS)."""
-    from .configurations import context, reachable_candidates
+    from .configurations import context
 
+    why = plan_refusal(p)
+    if why:
+        raise InvalidInputError(why)
     chains = tuple(int(c) for c in p["chains"])
     cfg, s = context(p["configuration"], chains)
-    if p["num_poses"] > len(cfg.candidates_base):
-        raise InvalidInputError(
-            f"num_poses {p['num_poses']} exceeds the {len(cfg.candidates_base)} candidates")
-    keep = reachable_candidates(cfg)
+    keep = _reachable(int(p["configuration"]))
     path = p.get("noise_model_file", "")
     noise = load_camera_noise(path) if path else cfg.camera_noise   # eq. 14's b_X_sup
     X, _, rep = plan_poses(cfg.model, cfg.candidates_base[keep], noise, cfg.encoder_noise,

@@ -1,6 +1,7 @@
 """The calibrator's service decisions without ROS (calibrator_services): one run at a time,
 refusals that say what to do, the model in use, validate poses held out of the plan, cancel."""
 import numpy as np
+import pytest
 
 from orthocal_ros import calibrator_services as cs
 from orthocal_ros import configurations, results
@@ -91,3 +92,31 @@ def test_joint_names_and_frames_are_checked():
     assert cs.check_params({**p, "base_frame": ""}).startswith("base_frame")
     assert cs.check_params({**p, "camera_frame": "camera_optical_frame"}) is None
     assert cs.PARAMS["trajectory_topic"].read_only
+
+
+@pytest.mark.parametrize("name", ["run 1", "-rf", ".hidden", "a/b", "..", "x\ny", "é", "a" * 101])
+def test_run_name_outside_the_safe_set_is_refused(name):
+    from orthocal_ros.calibrator_services import PARAMS, check_params
+    from orthocal_ros.parameters import defaults
+    why = check_params({**defaults(PARAMS), "run_name": name})
+    assert why and why.startswith("run_name must be letters, digits")
+
+
+def test_safe_run_names_are_accepted():
+    from orthocal_ros.calibrator_services import PARAMS, check_params
+    from orthocal_ros.parameters import defaults
+    for name in ("", "live", "cell_3.run-2", "2026-12-15_run"):
+        assert check_params({**defaults(PARAMS), "run_name": name}) is None
+
+
+def test_a_refused_start_leaves_no_journal(tmp_path):
+    """An output_dir that cannot be made (here: a file) refuses the run before its bag is
+    opened, so no orphan journal is left in bag_dir."""
+    from orthocal_ros.calibrator_services import PARAMS, CalibratorServices
+    blocker = tmp_path / "results"
+    blocker.write_text("not a folder")
+    p = {**defaults(PARAMS), "bag_dir": str(tmp_path / "bags"), "output_dir": str(blocker)}
+    sv = CalibratorServices(p)
+    with pytest.raises(OSError):
+        sv.prepare(p, False, "run")
+    assert not any((tmp_path / "bags").glob("*"))

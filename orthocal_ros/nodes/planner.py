@@ -25,7 +25,7 @@ from msg_bridge import convert
 from orthocal_ros.criteria import PLANNER_CRITERIA as CRITERIA
 from orthocal_ros.errors import OrthocalError
 from orthocal_ros.parameters import chain_list, check_values, choice, flag, integer, text
-from orthocal_ros.planning import load_camera_noise, plan  # ROS-free planning
+from orthocal_ros.planning import plan, plan_refusal  # ROS-free planning
 from orthocal_ros.session import MIN_SAMPLES_ONLINE
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
@@ -54,13 +54,7 @@ def check_plan_params(p):
     why = check_values(PARAMS, p)
     if why:
         return why
-    path = p.get("noise_model_file", "")
-    if path:
-        try:
-            load_camera_noise(path)
-        except OrthocalError as err:
-            return f"noise_model_file does not load: {err}"
-    return None
+    return plan_refusal(p)
 
 
 class Planner(Node):
