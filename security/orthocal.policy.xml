@@ -117,6 +117,9 @@
           <topics publish="ALLOW">
             <topic>/orthocal/planned_poses</topic>
           </topics>
+          <topics subscribe="ALLOW">
+            <topic>/orthocal/calibration_status</topic>
+          </topics>
           <services reply="ALLOW">
             <service>/orthocal/plan_poses</service>
           </services>

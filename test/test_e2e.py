@@ -66,17 +66,27 @@ def live(suite):
     def progress(st):
         if "second" not in refused and st.values.get("state") == "moving":
             refused["second"] = client.call("calibrate")
+            refused["plan"] = client.call("plan_poses")
 
     st = client.calibrate_until_done(timeout=180, progress=progress)
     assert st.values["state"] == "done", st
     result = load_result(st.values["result"])
     return {"status": st, "result": result, "bag": Path(st.values["bag"]),
-            "result_path": Path(st.values["result"]), "refused": refused.get("second"), "dir": d}
+            "result_path": Path(st.values["result"]), "refused": refused.get("second"), "dir": d,
+            "plan_refused": refused.get("plan")}
 
 
 def test_second_calibrate_is_refused(live):
     r = live["refused"]
     assert r is not None and not r.success and "in progress" in r.message
+
+
+def test_plan_poses_during_a_run_is_refused_and_the_bag_holds_one_plan(live):
+    from msg_bridge.bag import BagReader
+    r = live["plan_refused"]
+    assert r is not None and not r.success and "calibrator is moving (live)" in r.message
+    with BagReader(live["bag"]) as b:
+        assert b.topics["/orthocal/planned_poses"].count == 1
 
 
 def test_identified_parameters_within_covariance_bounds(live):

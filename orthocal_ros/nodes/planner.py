@@ -17,6 +17,7 @@ is rejected at set time; empty: the configuration's model).
 """
 import time
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from std_srvs.srv import Trigger
@@ -30,6 +31,8 @@ from orthocal_ros.session import MIN_SAMPLES_ONLINE
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
 
+# calibration_status states in which a run, validation or qualification is going on
+CALIBRATOR_BUSY = ("starting", "moving", "qualifying")
 PARAMS = {
     "criterion": choice("C3", "pose-selection criterion: C1, C2, C3 (eq. 9, 10, 13-14) or D",
                         CRITERIA),
@@ -65,10 +68,25 @@ class Planner(Node):
         if why:
             raise ValueError(why)
         self.pub = self.create_publisher(PoseArray, "planned_poses", TOPICS["planned_poses"][1])
+        self.calibrator_state = {}        # the calibrator's latest status values (latched topic)
+        self.create_subscription(DiagnosticStatus, "calibration_status", self._on_status,
+                                 TOPICS["calibration_status"][1])
         self.create_service(Trigger, "plan_poses", self._on_plan)
         validating_callback(self, lambda new: check_plan_params(merged(self, PARAMS, new)))
 
+    def _on_status(self, msg):
+        self.calibrator_state = convert.diagnostic_status_from_msg(msg).values
+
     def _on_plan(self, request, response):
+        state = self.calibrator_state.get("state", "")
+        if state in CALIBRATOR_BUSY:
+            response.success = False
+            response.message = (f"refused: the calibrator is {state} "
+                                f"({self.calibrator_state.get('run', '')}); a new plan would "
+                                "change a running calibration's poses: plan after it ends or "
+                                "call cancel")
+            self.get_logger().warning(response.message)
+            return response
         p = merged(self, PARAMS, {})
         t0 = time.perf_counter()
         try:
