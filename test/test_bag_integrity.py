@@ -24,6 +24,8 @@ from orthocal_ros.errors import BagError
 from orthocal_ros.offline import identify_bag
 from orthocal_ros.results import load_result, parameters_array
 
+from test_bag import flip
+
 SAMPLE = Path(__file__).resolve().parent.parent / "bags" / "sample"
 BOARD = "/orthocal/board_pose"
 POSE_TYPE = "geometry_msgs/msg/PoseWithCovarianceStamped"
@@ -46,14 +48,6 @@ def copy(run_bag, tmp_path):
     dest = tmp_path / "run"
     shutil.copytree(run_bag[0], dest)
     return dest, dest / "run_0.mcap"
-
-
-def flip(data, offset, n=1):
-    with open(data, "r+b") as f:
-        f.seek(offset)
-        raw = f.read(n)
-        f.seek(offset)
-        f.write(bytes(b ^ 0xFF for b in raw))
 
 
 def messages_in(path):
