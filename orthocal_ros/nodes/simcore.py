@@ -23,6 +23,7 @@ from ..errors import InfeasiblePoseError, InvalidInputError
 from ..measurement import EncoderNoiseModel
 from ..model.orthoglide import Orthoglide
 from ..model.perturbation import perturbed_model
+from ..rotation import rotation_to_quaternion
 
 # Board orientation noise, per rotation axis (small-angle, camera frame). A typical pose-from-
 # target error for a board at 0.5 m; it is published in the covariance but not used in the
@@ -224,20 +225,6 @@ class CameraSim:
         cov[:3, :3] = self.noise.covariance(X_cam)    # at the true position, the sensor's model
         cov[3:, 3:] = np.eye(3) * self.orientation_sigma ** 2
         return p, q, cov
-
-
-def rotation_to_quaternion(R):
-    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method)."""
-    R = np.asarray(R, float)
-    w = np.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
-    x = np.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2
-    y = np.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2
-    z = np.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2
-    x = np.copysign(x, R[2, 1] - R[1, 2])
-    y = np.copysign(y, R[0, 2] - R[2, 0])
-    z = np.copysign(z, R[1, 0] - R[0, 1])
-    q = np.array([x, y, z, w])
-    return q / np.linalg.norm(q)
 
 
 def small_rotation(v):
