@@ -49,47 +49,51 @@ def _reachable(configuration):
     return reachable_candidates(context(configuration, (0, 1, 2))[0])
 
 
-def plan_refusal(p):
-    """None, or why planner parameters p cannot give a plan, decided before planning (so a
-    parameter is refused when it is set): more poses than reachable candidates, or a camera
-    noise model whose sigma is not a positive finite length over the candidate workspace."""
+def _checked_inputs(p):
+    """(why or None, reachable candidate indices, camera noise model of eq. 14) for planner
+    parameters p: more poses than reachable candidates, or a camera noise model whose sigma is
+    not a positive finite length over the candidate workspace, cannot give a plan."""
     from .configurations import context
 
     cfg, _ = context(p["configuration"], (0, 1, 2))
     keep = _reachable(int(p["configuration"]))
     if p["num_poses"] > len(keep):
         return (f"num_poses {p['num_poses']} exceeds the {len(keep)} candidates of "
-                f"configuration {p['configuration']} the robot reaches")
+                f"configuration {p['configuration']} the robot reaches"), keep, None
     path = p.get("noise_model_file", "")
-    if path:
-        try:
-            model = load_camera_noise(path)
-        except OrthocalError as err:
-            return f"noise_model_file does not load: {err}"
-        try:
-            sigma = model.sigma(cfg.candidates_cam[keep])
-            ok = bool(np.all(np.isfinite(sigma) & (sigma > 0)))
-        except OrthocalError:                 # the model refuses its own non-positive sigma
-            ok = False
-        if not ok:
-            return (f"noise_model_file {path} gives a sigma that is not a positive length "
-                    f"somewhere in configuration {p['configuration']}'s workspace; re-run "
-                    "qualify_noise or fix the model")
-    return None
+    if not path:
+        return None, keep, cfg.camera_noise
+    try:
+        model = load_camera_noise(path)
+    except OrthocalError as err:
+        return f"noise_model_file does not load: {err}", keep, None
+    try:
+        sigma = model.sigma(cfg.candidates_cam[keep])
+        ok = bool(np.all(np.isfinite(sigma) & (sigma > 0)))
+    except OrthocalError:                     # the model refuses its own non-positive sigma
+        ok = False
+    if not ok:
+        return (f"noise_model_file {path} gives a sigma that is not a positive length "
+                f"somewhere in configuration {p['configuration']}'s workspace; re-run "
+                "qualify_noise or fix the model"), keep, None
+    return None, keep, model
+
+
+def plan_refusal(p):
+    """None, or why planner parameters p cannot give a plan, decided before planning (so a
+    parameter is refused when it is set)."""
+    return _checked_inputs(p)[0]
 
 
 def plan(p):
     """(positions (N, 3) base, criteria report dict) for planner parameters p (node PARAMS)."""
     from .configurations import context
 
-    why = plan_refusal(p)
+    why, keep, noise = _checked_inputs(p)        # noise: eq. 14's b_X_sup
     if why:
         raise InvalidInputError(why)
     chains = tuple(int(c) for c in p["chains"])
     cfg, s = context(p["configuration"], chains)
-    keep = _reachable(int(p["configuration"]))
-    path = p.get("noise_model_file", "")
-    noise = load_camera_noise(path) if path else cfg.camera_noise   # eq. 14's b_X_sup
     X, _, rep = plan_poses(cfg.model, cfg.candidates_base[keep], noise, cfg.encoder_noise,
                            chains, int(p["num_poses"]), p["criterion"], scaling=s,
                            restarts=int(p["restarts"]), seed=int(p["seed"]),
