@@ -63,8 +63,9 @@ def test_rewritten_sample_is_verified_and_identifies_like_live(run_bag):
     assert np.max(np.abs(params - parameters_array(load_result(SAMPLE / "result.yaml")))) < 1e-9
 
 
+@pytest.mark.fault
 @pytest.mark.parametrize("fraction", [0.1, 0.5, 0.9])
-def test_cut_finished_bag_keeps_every_whole_chunk(run_bag, tmp_path, fraction):
+def test_cut_finished_bag_keeps_every_whole_chunk(run_bag, tmp_path, fraction, fault):
     path, data = copy(run_bag, tmp_path)
     chunks, all_msgs = run_bag[1], messages_in(run_bag[0])
     cut = int(data.stat().st_size * fraction)
@@ -74,6 +75,11 @@ def test_cut_finished_bag_keeps_every_whole_chunk(run_bag, tmp_path, fraction):
     kept = messages_in(path)
     in_whole = [m for m in all_msgs
                 if any(c.message_start_time <= m[1] <= c.message_end_time for c in whole)]
+    fault(f"finished bag cut at {fraction:.0%}", "file truncated",
+          f"{len(kept)} of {len(all_msgs)} messages read (every whole chunk); "
+          + ("identified with a damaged-bag warning" if fraction >= 0.9 else
+             "identify refuses: cut short, no final status"),
+          lost=len(set(in_whole) - set(kept)))
     assert kept == in_whole and (len(whole) >= 2 or fraction < 0.5)
     with BagReader(path) as r:
         assert r.truncated and "cut short" in r.problem and "killed" not in r.problem
@@ -130,7 +136,8 @@ def tampered_copy(path, dest, chunk, delta):
     return dest
 
 
-def test_board_x_edited_in_place_is_caught_by_the_crc(run_bag, tmp_path):
+@pytest.mark.fault
+def test_board_x_edited_in_place_is_caught_by_the_crc(run_bag, tmp_path, fault):
     path, data = copy(run_bag, tmp_path)
     chunks, params = run_bag[1], run_bag[2]
     with BagReader(path) as r:
@@ -151,11 +158,16 @@ def test_board_x_edited_in_place_is_caught_by_the_crc(run_bag, tmp_path):
     from_rest = parameters_array(res)
     tampered = parameters_array(identify_bag(tampered_copy(run_bag[0], tmp_path / "t", chunk,
                                                            0.002)))
+    fault("board x edited by 2 mm in place", f"{n} board poses of one chunk rewritten",
+          "chunk CRC fails: chunk skipped, identified from the rest with 'damaged chunk'",
+          wrong_as_good=bool(np.max(np.abs(from_rest - tampered)) <= 1e-5
+                             or "damaged chunk" not in res["run"]["reason"]))
     assert np.max(np.abs(tampered - params)) > 1e-5           # the edit would have shifted it
     assert np.max(np.abs(from_rest - tampered)) > 1e-5        # and the CRC kept it out
 
 
-def test_undecodable_message_is_skipped_and_identification_proceeds(run_bag, tmp_path):
+@pytest.mark.fault
+def test_undecodable_message_is_skipped_and_identification_proceeds(run_bag, tmp_path, fault):
     with BagReader(run_bag[0]) as r:
         topics = {k: (v.msgtype, v.qos[0] if v.qos else None) for k, v in r.topics.items()}
         msgs = list(r.messages(decode=False))
@@ -165,6 +177,9 @@ def test_undecodable_message_is_skipped_and_identification_proceeds(run_bag, tmp
             rec.write(m.topic, m.data, m.log_time_ns)
         rec.write("/orthocal/joint_states", b"\x00\x01\x00\x00\x07", msgs[1].log_time_ns)
     res = identify_bag(bag)
+    fault("undecodable message in a bag", "5 junk bytes as a joint_states message",
+          "skipped and counted; identified from the rest with a warning",
+          wrong_as_good=not res["warnings"])
     (warning,) = res["warnings"]
     assert warning.startswith("1 /orthocal/joint_states message(s) skipped: they do not decode")
     assert "identified from a damaged bag" in res["run"]["reason"]
@@ -174,7 +189,8 @@ def test_undecodable_message_is_skipped_and_identification_proceeds(run_bag, tmp
     assert out.returncode == 0 and "warning: 1 /orthocal/joint_states" in out.stderr
 
 
-def test_recover_cli_in_place_and_out(run_bag, tmp_path, capsys):
+@pytest.mark.fault
+def test_recover_cli_in_place_and_out(run_bag, tmp_path, capsys, fault):
     path, data = copy(run_bag, tmp_path)
     chunks = run_bag[1]
     with open(data, "r+b") as f:                        # 16 flipped bytes in chunk 2,
@@ -186,6 +202,10 @@ def test_recover_cli_in_place_and_out(run_bag, tmp_path, capsys):
     readable = messages_in(path)
     assert cli.main(["recover", str(path), "--out", str(tmp_path / "out")]) == 0
     text = capsys.readouterr().out
+    fault("16 flipped bytes and a cut, then `orthocal recover`",
+          "bytes flipped in chunk 2, file cut in its last chunk",
+          f"recovered {len(messages_in(tmp_path / 'out'))} messages, the damage named",
+          lost=len(set(readable) - set(messages_in(tmp_path / "out"))))
     assert f"recovered {len(readable)} messages" in text and "lost: 1 damaged chunk(s)" in text
     assert "cut short" in text and messages_in(tmp_path / "out") == readable
     assert cli.main(["recover", str(path)]) == 0
@@ -199,7 +219,8 @@ def test_recover_cli_in_place_and_out(run_bag, tmp_path, capsys):
     assert "no bag" in capsys.readouterr().err
 
 
-def test_recover_on_a_full_disk_raises_bag_error_and_leaves_no_file(run_bag, tmp_path):
+@pytest.mark.fault
+def test_recover_on_a_full_disk_raises_bag_error_and_leaves_no_file(run_bag, tmp_path, fault):
     """RLIMIT_FSIZE stands in for a full disk: the write fails with EFBIG."""
     path, data = copy(run_bag, tmp_path)
     with open(data, "r+b") as f:
@@ -215,6 +236,11 @@ def test_recover_on_a_full_disk_raises_bag_error_and_leaves_no_file(run_bag, tmp
         proc = subprocess.run([sys.executable, "-m", "orthocal_ros.cli", "recover", str(path),
                                *extra], capture_output=True, text=True, timeout=60,
                               preexec_fn=small_disk, env={**os.environ})
+        fault("`orthocal recover` on a full disk", "file size limit (EFBIG) below the bag",
+              f"exit {proc.returncode}; one line, "
+              + ("naming 'File too large'" if "File too large" in proc.stderr
+                 else "not naming the error") + "; the bag untouched",
+              lost=int(sorted(p.name for p in path.iterdir()) != before))
         assert proc.returncode == 1, proc.stdout + proc.stderr
         assert proc.stderr.startswith("orthocal recover: ") and "Traceback" not in proc.stderr
         assert "File too large" in proc.stderr
@@ -222,7 +248,8 @@ def test_recover_on_a_full_disk_raises_bag_error_and_leaves_no_file(run_bag, tmp
         assert not (tmp_path / "out").exists()
 
 
-def test_damaged_index_or_first_chunk_is_said_not_hidden(run_bag, tmp_path):
+@pytest.mark.fault
+def test_damaged_index_or_first_chunk_is_said_not_hidden(run_bag, tmp_path, fault):
     path, data = copy(run_bag, tmp_path)
     all_msgs = messages_in(run_bag[0])
     with open(data, "rb") as f:
@@ -235,6 +262,10 @@ def test_damaged_index_or_first_chunk_is_said_not_hidden(run_bag, tmp_path):
         f.seek(summary_start + 300)
         f.write(bytes([bit]))
     with BagReader(path) as r:
+        fault("one bit flipped in the bag's index", "summary section bit flip",
+              "index CRC fails, said; every message read from the chunks",
+              lost=len(set(all_msgs) - {(m.topic, m.log_time_ns)
+                                        for m in r.messages(decode=False)}))
         assert r.truncated and "index (summary section) fails its CRC" in r.problem
         assert [(m.topic, m.log_time_ns) for m in r.messages(decode=False)] == all_msgs
     flip(data, summary_start + 20)                      # a record that no longer parses
@@ -252,11 +283,15 @@ def test_damaged_index_or_first_chunk_is_said_not_hidden(run_bag, tmp_path):
         assert r.skipped_messages > 0
 
 
-def test_damage_outside_the_chunks_fails_the_data_crc(run_bag, tmp_path):
+@pytest.mark.fault
+def test_damage_outside_the_chunks_fails_the_data_crc(run_bag, tmp_path, fault):
     """A flipped byte in a message index: every message reads, the data CRC says so."""
     path, data = copy(run_bag, tmp_path)
     first = run_bag[1][0]
     flip(data, first.chunk_start_offset + first.chunk_length + 20)
     with BagReader(path) as r:
+        fault("flipped byte in a message index", "bit flip between chunks",
+              "data CRC fails, said; every message read",
+              lost=len(messages_in(run_bag[0])) - r.message_count)
         assert r.skipped_chunks == 0 and r.message_count == len(messages_in(run_bag[0]))
         assert "the data section CRC fails although every chunk's CRC holds" in r.problem
