@@ -213,7 +213,8 @@ def test_replay_cli_errors(live_bag, args, message):
     assert message in proc.stderr
 
 
-def test_replay_of_an_empty_or_unreadable_bag_fails_with_the_reason(live_bag, tmp_path):
+@pytest.mark.fault
+def test_replay_of_an_empty_or_unreadable_bag_fails_with_the_reason(live_bag, tmp_path, fault):
     BagRecorder(tmp_path / "empty", TOPICS).close()         # a real bag with no message
     unreadable = tmp_path / "unreadable"
     shutil.copytree(live_bag[0], unreadable)
@@ -232,5 +233,9 @@ def test_replay_of_an_empty_or_unreadable_bag_fails_with_the_reason(live_bag, tm
         proc = subprocess.run([sys.executable, "-m", "orthocal_ros.nodes.bag_replay", str(bag),
                                "--ack-timeout", "0.5"], capture_output=True, text=True,
                               timeout=60)
+        if bag == unreadable:
+            fault("`orthocal replay` of a bag whose every chunk is damaged",
+                  "CRC of every chunk broken", f"exit {proc.returncode}: replayed nothing, "
+                  "the damaged chunks named", wrong_as_good=proc.returncode == 0)
         assert proc.returncode == 1, proc.stderr
         assert "replayed nothing" in proc.stderr and reason in proc.stderr, proc.stderr
