@@ -15,8 +15,9 @@ from . import configurations, results
 from .errors import OrthocalError
 from .parameters import (Spec, chain_list, check_values, choice, flag, integer, non_empty, real,
                          text)
-from .runs import (CalibrationRun, QualificationRun, ValidationRun, qualification_poses,
-                   unique_run_name)
+from .runs import (OK, WARN, CalibrationRun, QualificationRun, Status, ValidationRun,
+                   qualification_poses, unique_run_name)
+from .sources import refusal
 from .session import RunSettings, check_settings
 from .validation import held_out_poses
 
@@ -142,6 +143,9 @@ class CalibratorServices:
         self.run = self.val = self.qual = None    # the current (or last) of each kind
         self.model = self.model_label = None
         self.load_model(p)
+        self.suite_reasons = []              # why a second suite or calibrator is suspected
+        self.warned = None                   # "idle": the idle status says so; "run": a run's
+        #                                      final status does (then it stays latched)
 
     # -- the model in use --------------------------------------------------------------
     def load_model(self, p):
@@ -206,11 +210,40 @@ class CalibratorServices:
             return "a run is in progress; change the run settings after it ends"
         return check_params(merged)
 
+    # -- a second suite in the domain -----------------------------------------------------
+    def start_refusal(self, reasons):
+        """The answer of calibrate / validate / qualify_noise while sources are mixed, or None."""
+        self.suite_reasons = list(reasons)
+        return refusal(reasons) if reasons else None
+
+    def sources_changed(self, reasons):
+        """The sources were checked (sources.suite_conflicts gave `reasons`): (run, actions).
+
+        An active run, validation or qualification ends with ERROR and the reasons (its bag
+        keeps every message, the second source's too; that final status stays latched); when
+        idle, the status says a second suite is present (WARN), and idle again (OK) once it
+        is gone."""
+        self.suite_reasons = list(reasons)
+        r = self.active()
+        if reasons and r is not None:
+            self.warned = "run"              # its final status says it; it stays latched
+            return r, r.fail("stopped: " + "; ".join(reasons))
+        if r is not None or bool(reasons) == bool(self.warned):
+            return None, []
+        if reasons:
+            self.warned = "idle"
+            return None, [Status(WARN, "idle: " + "; ".join(reasons),
+                                 {"state": "idle", "reason": "; ".join(reasons)})]
+        was, self.warned = self.warned, None
+        return None, [Status(OK, "idle", {"state": "idle", "reason": ""})] if was == "idle" else []
+
     # -- services ------------------------------------------------------------------------
-    def calibrate_refusal(self, follow, plan_topic):
+    def calibrate_refusal(self, follow, plan_topic, reasons=()):
         why = self.busy()
         if why:
             return f"refused: {why}"
+        if reasons:
+            return self.start_refusal(reasons)
         if (self.plan is None or len(self.plan) == 0) and not follow:
             return f"refused: no planned poses received on {plan_topic}; call plan_poses first"
         return None
@@ -255,11 +288,13 @@ class CalibratorServices:
             q_cmd_of=self.q_cmd_of, info=self.run_info(p))
         return self.val
 
-    def new_qualification(self, p):
+    def new_qualification(self, p, reasons=()):
         """(QualificationRun, None) or (None, why refused)."""
         why = self.busy()
         if why:
             return None, f"refused: {why}"
+        if reasons:
+            return None, self.start_refusal(reasons)
         try:
             poses = qualification_poses(p["configuration"], p["qualify_count"])
             path = Path(p["noise_model_file"] or Path(p["output_dir"]) / "noise_model.yaml")

@@ -577,6 +577,13 @@ class QualificationRun:
         self.state, self.level, self.reason = CANCELLED, WARN, "cancelled on request"
         return [Log("warn", "noise qualification cancelled"), self.status()]
 
+    def fail(self, reason):
+        """End now with ERROR and `reason` (no model written)."""
+        if not self.active:
+            return []
+        self.active, self.q_cmd = False, None
+        return self._failed(reason)
+
     def _failed(self, reason):
         self.state, self.level, self.reason = "error", ERROR, reason
         return [Log("error", reason), self.status()]

@@ -10,6 +10,9 @@ The decisions are ROS-free (calibrator_services: which run, refusals, the model 
 poses, samples, reports): this node declares the parameters, decodes each message once, feeds
 the active run and carries out the actions it returns. Status values: README "Interfaces".
 """
+import math
+import os
+import socket
 import time
 from datetime import datetime
 
@@ -30,6 +33,7 @@ from orthocal_ros.calibrator_services import (PARAMS, TRAJECTORY_TOPIC, Calibrat
                                               check_params, frame_refusal)
 from orthocal_ros.errors import OrthocalError
 from orthocal_ros.runs import Estimate, Finish, Log, Prebuffer, Status, Target, WriteFile
+from orthocal_ros.sources import Calibrators, SourceTracker, suite_conflicts
 
 from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, declare, log, merged, run,
                      validating_callback)
@@ -69,8 +73,16 @@ class Calibrator(Node):
         self.pubs["tf_static"] = self.create_publisher(
             TFMessage, convert.TF_STATIC_TOPIC, to_rclpy_qos([tf_static_qos()]))
         self.tf_raw = None                   # (bytes, t_ns) of the latest /tf_static message
+        # who else publishes what this node consumes (sources.py): writers told apart by
+        # their sequence numbers, other calibrators by the `instance` of their status
+        self.instance = f"calibrator pid {os.getpid()} on {socket.gethostname()}"
+        self.trackers = {n: SourceTracker() for n in (*STREAMS, "target")}
+        self.plan_tracker = SourceTracker(window_s=math.inf)
+        self.calibrators = Calibrators(self.instance)
+        self.create_subscription(DiagnosticStatus, "calibration_status", self._on_status,
+                                 TOPICS["calibration_status"][1])
         cbs = {n: (lambda raw, n=n: self._on_camera(n, raw)) for n in CAMERA_RECORDED}
-        cbs.update({n: (lambda raw, n=n: self._on_stream(n, raw)) for n in STREAMS})
+        cbs.update({n: (lambda raw, info, n=n: self._on_stream(n, raw, info)) for n in STREAMS})
         cbs.update(planned_poses=self._on_plan, target=self._on_target)
         self.subs = {n: self.create_subscription(CLASSES[n], n, cbs[n], TOPICS[n][1], raw=True)
                      for n in cbs if n not in ADAPTIVE}
@@ -82,8 +94,8 @@ class Calibrator(Node):
             self.create_service(Trigger, name, cb)
         self.timer = self.create_timer(1.0 / p["tick_hz"], self._tick)
         self.qos_timer = self.create_timer(1.0, self._match_qos)
-        self.pubs["calibration_status"].publish(convert.diagnostic_status_to_msg(
-            convert.OK, STATUS_NAME, "idle", {"state": "idle"}))
+        self.pubs["calibration_status"].publish(self._status_msg(
+            Status(convert.OK, "idle", {"state": "idle"})))
         self._publish_frame()
 
     def _publish_frame(self, params=None):
@@ -98,10 +110,32 @@ class Calibrator(Node):
         finally:
             self.pubs["tf_static"].publish(msg)
 
-    # -- parameters, QoS ------------------------------------------------------------------
+    # -- parameters, QoS, other sources --------------------------------------------------
     def _match_qos(self):
+        """Every second: the subscriptions' reliability, and whether another suite publishes
+        what this node consumes (an active run then ends with ERROR, an idle node warns)."""
         self.matched.match()
         self.subs.update(self.matched.subs)
+        r, actions = self.sv.sources_changed(self._suite_reasons())
+        self._carry_out(r, actions)
+
+    def _suite_reasons(self):
+        """sources.suite_conflicts on what this node saw and the graph has now."""
+        topics = [*STREAMS, "planned_poses"] + (["target"] if self._follow() else [])
+        names = {self._topic(n): [f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                                  for i in self.get_publishers_info_by_topic(self._topic(n))]
+                 for n in topics}
+        servers = self.count_services(f"{self.get_namespace().rstrip('/')}/calibrate")
+        self.calibrators.forget_gone(servers)
+        trackers = {self._topic(n): self.trackers[n] for n in topics if n != "planned_poses"}
+        return suite_conflicts(time.monotonic(), trackers, names,
+                               self.calibrators.others(servers), len(self.plan_tracker.chains),
+                               self._topic("planned_poses"), self._follow())
+
+    def _on_status(self, msg):
+        """calibration_status, ours or another calibrator's (then it has another instance)."""
+        inst = next((kv.value for kv in msg.values if kv.key == "instance"), "")
+        self.calibrators.status(inst, time.monotonic())
 
     def _apply(self, params):
         names = {x.name for x in params}
@@ -110,6 +144,8 @@ class Calibrator(Node):
         if names & {"model_file", "configuration", "base_frame", "camera_frame"}:
             self.get_logger().info(f"model in use: {self.p['model_file'] or 'a-priori'}")
             self._publish_frame()
+        if "follow_targets" in names:       # our own targets were in the tracker
+            self.trackers["target"].reset()
         if "tick_hz" in names:
             self.destroy_timer(self.timer)
             self.timer = self.create_timer(1.0 / self.p["tick_hz"], self._tick)
@@ -160,7 +196,8 @@ class Calibrator(Node):
         if name in self.camera_topics:
             self._record_input(self.sv.active(), name, raw)
 
-    def _on_plan(self, raw):
+    def _on_plan(self, raw, info):
+        self.plan_tracker.add(info.get("publication_sequence_number"), time.monotonic())
         msg = deserialize_message(raw, PoseArray)
         if not self._in_frame(None, "planned_poses", msg, "base_frame"):
             return
@@ -175,9 +212,10 @@ class Calibrator(Node):
             r.set_plan(self.sv.plan)
             self._record_input(r, "planned_poses", raw)
 
-    def _on_stream(self, name, raw):
+    def _on_stream(self, name, raw, info):
         """joint_states / board_pose, decoded once: to the active run (and its bag) or, in
         follow mode before a run, the prebuffer. A message in another frame is refused."""
+        self.trackers[name].add(info.get("publication_sequence_number"), time.monotonic())
         r = self.sv.active()
         if r is None and not self._follow():
             return
@@ -202,12 +240,17 @@ class Calibrator(Node):
         feed = r.joint_reading if name == "joint_states" else r.board_pose
         self._carry_out(r, feed(stamp, value, time.monotonic()))
 
-    def _on_target(self, raw):
+    def _on_target(self, raw, info):
         """Only in follow_targets mode: someone else (a bag replay) drives the poses."""
         if not self._follow():
             return
+        self.trackers["target"].add(info.get("publication_sequence_number"), time.monotonic())
         r = self.sv.run
         if not (r is not None and r.active):                # a replay starts a run
+            why = self.sv.start_refusal(self._suite_reasons())
+            if why:
+                log(self, "error", f"not following the received targets: {why}", throttled=True)
+                return
             if self.sv.busy() or not self._start(False)[0]:
                 return
             r = self.sv.run
@@ -280,9 +323,11 @@ class Calibrator(Node):
         finally:
             self.pubs[name].publish(msg)
 
-    @staticmethod
-    def _status_msg(a):
-        return convert.diagnostic_status_to_msg(a.level, STATUS_NAME, a.text, a.values,
+    def _status_msg(self, a):
+        """A status as published: its values and this node's `instance` (other calibrators
+        tell theirs from it)."""
+        return convert.diagnostic_status_to_msg(a.level, STATUS_NAME, a.text,
+                                                {**a.values, "instance": self.instance},
                                                 hardware_id=a.hardware_id)
 
     # -- services -----------------------------------------------------------------------
@@ -292,13 +337,15 @@ class Calibrator(Node):
         return response
 
     def _on_calibrate(self, request, response):
-        why = self.sv.calibrate_refusal(self._follow(), self._topic("planned_poses"))
+        why = self.sv.calibrate_refusal(self._follow(), self._topic("planned_poses"),
+                                        self._suite_reasons())
         return self._answer(response, False, why) if why else self._answer(
             response, *self._start(False))
 
     def _on_validate(self, request, response):
         why = self.sv.busy()
-        return self._answer(response, False, f"refused: {why}") if why else self._answer(
+        why = f"refused: {why}" if why else self.sv.start_refusal(self._suite_reasons())
+        return self._answer(response, False, why) if why else self._answer(
             response, *self._start(True))
 
     def _start(self, validation):
@@ -348,7 +395,7 @@ class Calibrator(Node):
         return self._answer(response, ok, message)
 
     def _on_qualify(self, request, response):
-        qu, why = self.sv.new_qualification(self.p)
+        qu, why = self.sv.new_qualification(self.p, self._suite_reasons())
         if qu is None:
             return self._answer(response, False, why)
         self._carry_out(qu, qu.start(time.monotonic(), self._stamp()))

@@ -14,6 +14,9 @@ configuration 2), noise_model_file (path of a camera noise-model YAML, vision.qu
 e.g. written by the calibrator's `qualify_noise`; when set, C3's noise term (eq. 14) uses that
 qualified per-axis model instead of the configuration's assumed one; a file that does not load
 is rejected at set time; empty: the configuration's model).
+
+plan_poses is refused while another planner serves the same service (both would answer one
+call and publish their plans: second_planner).
 """
 import time
 
@@ -52,6 +55,16 @@ PARAMS = {
 }
 
 
+def second_planner(servers, service):
+    """Why not to plan when `servers` serve plan_poses: a call reaches every planner, each
+    publishes its plan, and the calibrator would take whichever arrives last."""
+    if servers <= 1:
+        return None
+    return (f"refused: {servers} servers of {service}: a second planner (a second suite?) in "
+            "this domain; a restarted planner's old entry leaves the graph within the DDS "
+            "lease (5 s)")
+
+
 def check_plan_params(p):
     """None, or why these planner parameters cannot work."""
     why = check_values(PARAMS, p)
@@ -78,6 +91,12 @@ class Planner(Node):
         self.calibrator_state = convert.diagnostic_status_from_msg(msg).values
 
     def _on_plan(self, request, response):
+        service = f"{self.get_namespace().rstrip('/')}/plan_poses"
+        why = second_planner(self.count_services(service), service)
+        if why:
+            response.success, response.message = False, why
+            self.get_logger().error(why)
+            return response
         state = self.calibrator_state.get("state", "")
         if state in CALIBRATOR_BUSY:
             response.success = False
