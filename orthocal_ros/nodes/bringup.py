@@ -1,6 +1,7 @@
 """bringup: every orthocal node at once, one process each (as a launch file would start them).
 
-    orthocal bringup [--params FILE] [--nodes a,b,...] [--single-process] [--ros-args ...]
+    orthocal bringup [--params FILE] [--nodes a,b,...] [--single-process]
+                     [--respawn-delay S] [--max-restarts N] [--restart-window S] [--ros-args ...]
 
 Default: one child process per node, running the node's own main() (as `ros2 run` does) with
 `--ros-args --params-file FILE ...`, so the planner's DETMAX and the calibrator's
@@ -9,9 +10,15 @@ context already shut down by the stop signal (a publish racing the shutdown) cou
 stopped, not failed. On SIGINT, SIGTERM or SIGHUP every child gets one SIGTERM
 (rclpy shuts a node down on it as on Ctrl-C; a child still importing just exits quietly). Each
 child has its own process group, so a terminal's Ctrl-C reaches it only through bringup, and it
-gets SIGTERM if bringup itself dies. bringup waits for them and exits 0. A
-child that exits on its own is named on stderr, the others are stopped, and bringup exits
-non-zero.
+gets SIGTERM if bringup itself dies. bringup waits for them and exits 0.
+
+A child that exits on its own is named on stderr with its exit code and restarted with the
+same arguments after --respawn-delay s (launch's respawn / respawn_delay); the other nodes
+keep running and keep their state (a calibrator's run sees the gap: topic_timeout ends it
+with ERROR and the reason, or it goes on with the restarted node's data). After
+--max-restarts restarts of one node within --restart-window s, or when a child exits with
+status 2 (its parameters are bad: a restart cannot help), bringup gives up: it names the node,
+stops the others and exits non-zero. --max-restarts 0: the first death stops the suite.
 
 --single-process: all nodes on one MultiThreadedExecutor in this process (fewer processes and
 less memory; every node's callbacks share one interpreter lock, so a long plan_poses or
@@ -40,6 +47,10 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 STOP_NUDGE_S = 5.0          # a child still running this long after SIGTERM gets another
 STOP_GRACE_S = 10.0         # a child still running this long after SIGTERM is killed
 PR_SET_PDEATHSIG = 1
+RESPAWN_DELAY_S = 1.0       # defaults of --respawn-delay, --max-restarts, --restart-window
+MAX_RESTARTS = 3
+RESTART_WINDOW_S = 60.0
+BAD_CONFIGURATION = 2       # a node's exit status for bad parameters (common.run)
 
 
 def camera_mode(params):
@@ -83,6 +94,13 @@ def parse(argv):
                       help="one process per node (the default; kept for older scripts)")
     ap.add_argument("--nodes", help="comma-separated subset of " + ", ".join(NODES)
                     + " (default: all; board_detector when camera_sim is in vision mode)")
+    ap.add_argument("--respawn-delay", type=_non_negative, default=RESPAWN_DELAY_S, metavar="S",
+                    help="a node that exits is restarted after S seconds (default %(default)g)")
+    ap.add_argument("--max-restarts", type=_count, default=MAX_RESTARTS, metavar="N",
+                    help="restarts of one node within --restart-window before bringup gives "
+                         "up and stops everything (default %(default)d; 0: never restart)")
+    ap.add_argument("--restart-window", type=_non_negative, default=RESTART_WINDOW_S,
+                    metavar="S", help="window of --max-restarts [s] (default %(default)g)")
     a = ap.parse_args(argv)
     if a.params is None and DEFAULT_PARAMS.exists():
         a.params = str(DEFAULT_PARAMS)
@@ -99,6 +117,22 @@ def parse(argv):
     if "board_detector" in a.nodes and "calibrator" in a.nodes:
         ros = ros + RECORD_DECIMATED
     return a, ros
+
+
+def _non_negative(text):
+    try:
+        v = float(text)
+    except ValueError:
+        v = -1.0
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0, not {text!r}")
+    return v
+
+
+def _count(text):
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, not {text!r}")
+    return int(text)
 
 
 def ros_args(params, extra):
@@ -128,8 +162,34 @@ def _say(text):
     print(f"orthocal bringup: {text}", file=sys.stderr, flush=True)
 
 
-def run_processes(nodes, args):
-    """One child per node; returns 0 when stopped by a signal and every child stopped cleanly."""
+class RestartPolicy:
+    """When a dead child is restarted (launch's respawn): after `delay` s, at most `limit`
+    times within `window` s; never after exit status 2 (bad parameters)."""
+
+    def __init__(self, delay=RESPAWN_DELAY_S, limit=MAX_RESTARTS, window=RESTART_WINDOW_S):
+        self.delay, self.limit, self.window = float(delay), int(limit), float(window)
+        self.times = {}                      # node -> monotonic times of its restarts
+
+    def give_up(self, node, code, now):
+        """None (restart it), or why not."""
+        if code == BAD_CONFIGURATION:
+            return "its parameters are bad, a restart cannot help"
+        recent = [t for t in self.times.get(node, ()) if now - t <= self.window]
+        self.times[node] = recent
+        if len(recent) >= self.limit:
+            return (f"restarted {len(recent)} times within {self.window:g} s (--max-restarts "
+                    f"{self.limit})" if self.limit else "restarts are off (--max-restarts 0)")
+        return None
+
+    def restarted(self, node, now):
+        self.times.setdefault(node, []).append(now)
+        return len(self.times[node])
+
+
+def run_processes(nodes, args, policy=None):
+    """One child per node, restarted by `policy` when it dies; returns 0 when stopped by a
+    signal and every child stopped cleanly."""
+    policy = policy or RestartPolicy()
     children = {}
     stop = {"signal": None}
 
@@ -141,22 +201,43 @@ def run_processes(nodes, args):
                 if c.poll() is None:
                     c.kill()
 
+    def spawn(n):
+        cmd = [sys.executable, "-m", "orthocal_ros.nodes.bringup",
+               "--child", f"orthocal_ros.nodes.{n}", *args]
+        children[n] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, preexec_fn=_child_setup)
+
     old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
     died = []
     unclean = []
+    due = {}                                # node -> monotonic time of its restart
     try:
         for n in nodes:
             if stop["signal"] is not None:
                 break
-            cmd = [sys.executable, "-m", "orthocal_ros.nodes.bringup",
-                   "--child", f"orthocal_ros.nodes.{n}", *args]
-            children[n] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, preexec_fn=_child_setup)
+            spawn(n)
         while stop["signal"] is None and not died:
-            died = [n for n, c in children.items() if c.poll() is not None]
+            now = time.monotonic()
+            for n, c in list(children.items()):
+                if n in due or c.poll() is None:
+                    continue
+                why = policy.give_up(n, c.returncode, now)
+                if why:
+                    _say(f"node {n} exited with {_exit_text(c.returncode)}; {why}: giving up, "
+                         "stopping the others")
+                    died.append(n)
+                    break
+                due[n] = now + policy.delay
+                _say(f"node {n} exited with {_exit_text(c.returncode)}; restarting it in "
+                     f"{policy.delay:g} s")
+            for n, t in list(due.items()):
+                if not died and time.monotonic() >= t and stop["signal"] is None:
+                    del due[n]
+                    k = policy.restarted(n, time.monotonic())
+                    spawn(n)
+                    _say(f"node {n} restarted (pid {children[n].pid}; restart {k} of at most "
+                         f"{policy.limit} within {policy.window:g} s)")
             if not died:
                 time.sleep(0.1)
-        for n in died:
-            _say(f"node {n} exited with {_exit_text(children[n].returncode)}; stopping the others")
     finally:
         t0 = time.monotonic()
         for c in children.values():
@@ -186,7 +267,10 @@ def run_processes(nodes, args):
     # a child still starting up (before rclpy took over the handler) dies of our SIGTERM
     clean = (0, -signal.SIGINT, -signal.SIGTERM)
     for n, c in children.items():
-        if n not in unclean and c.returncode not in clean:
+        if n in due:
+            _say(f"node {n} was not running (awaiting its restart) when the suite stopped")
+            unclean.append(n)
+        elif n not in unclean and c.returncode not in clean:
             _say(f"node {n} stopped with {_exit_text(c.returncode)}")
             unclean.append(n)
     return 1 if unclean else 0
@@ -236,13 +320,22 @@ def run_in_process(nodes, args):
     from rclpy._rclpy_pybind11 import RCLError
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
-    from .common import init_args
+    from .common import BAD_PARAMETERS, init_args, node_label, startup_error
 
     rclpy.init(args=init_args(args))
     made = []
     try:
         facts = _factories()
-        made = [facts[n]() for n in nodes]
+        for n in nodes:
+            try:
+                made.append(facts[n]())
+            except Exception as err:
+                mod = sys.modules[facts[n].__module__]
+                line = startup_error(node_label(facts[n]), err, getattr(mod, "PARAMS", {}))
+                if line is None:
+                    raise
+                print(line, file=sys.stderr, flush=True)
+                return BAD_PARAMETERS
         ex = MultiThreadedExecutor(num_threads=max(4, len(made) + 1))
         for n in made:
             ex.add_node(n)
@@ -270,7 +363,8 @@ def main(argv=None):
     args = ros_args(a.params, extra)
     if a.single_process:
         return run_in_process(a.nodes, args)
-    return run_processes(a.nodes, args)
+    return run_processes(a.nodes, args, RestartPolicy(a.respawn_delay, a.max_restarts,
+                                                      a.restart_window))
 
 
 if __name__ == "__main__":

@@ -165,12 +165,80 @@ def init_args(argv):
     return ["orthocal"] + argv
 
 
-def run(node_factory, argv=None):
-    """main() of a node: rclpy.init with the ROS args (as `ros2 run` passes them), spin."""
+BAD_PARAMETERS = 2          # exit status of a node started with bad parameters
+
+
+def _typed(text):
+    """A value as rclpy printed it in an exception, back as a Python value (yaml rules)."""
+    import yaml
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def startup_error(node_name, err, specs):
+    """The one line a node started with bad parameters exits with, or None for another error.
+
+    `err` is rclpy's (a value outside the declared range, a wrong type) or the node's own
+    ValueError (its parameter checks); the reason is the parameters.Spec's when the parameter
+    has one, i.e. what a `ros2 param set` of that value is answered."""
+    import re
+
+    from rclpy.exceptions import (InvalidParameterTypeException,
+                                  InvalidParameterValueException, ParameterException)
+    head = f"orthocal {node_name}: bad parameter"
+    if isinstance(err, ValueError):
+        text = str(err).replace("\n", " ")
+        name = text.split(" ", 1)[0].rstrip(":")
+        return (f"{head} {name}: {text[len(name):].lstrip(': ')}" if name in specs else
+                f"{head}s: {text}")
+    if not isinstance(err, ParameterException):
+        return None
+    text = str(err)
+    name = text.rsplit(": ", 1)[-1]
+    text = text[:-(len(name) + 2)] if text.endswith(": " + name) else text
+    value = None
+    if isinstance(err, InvalidParameterValueException):
+        m = re.match(r"Invalid parameter value \((.*)\) for parameter\. Reason: (.*)", text, re.S)
+        if m:
+            value, text = _typed(m.group(1)), m.group(2)
+    elif isinstance(err, InvalidParameterTypeException):
+        m = re.match(r"Trying to set parameter '.*?' to '(.*)' of type", text, re.S)
+        if m:
+            value = _typed(m.group(1))
+    why = specs[name].reason(name, value) if name in specs and value is not None else None
+    why = (why or text).replace("\n", " ")
+    if why.startswith(name + " "):
+        why = why[len(name) + 1:]
+    return f"{head} {name}: {why}"
+
+
+def node_label(node_factory):
+    """The node's module name (calibrator, planner, ...), also when run as `python -m`."""
+    mod = sys.modules.get(node_factory.__module__)
+    spec = getattr(mod, "__spec__", None)
+    return (spec.name if spec is not None else node_factory.__module__).rsplit(".", 1)[-1]
+
+
+def run(node_factory, argv=None, specs=None):
+    """main() of a node: rclpy.init with the ROS args (as `ros2 run` passes them), spin.
+
+    Bad parameters at start end the process with status 2 and one line (startup_error),
+    `specs` being the node's parameters.Spec table (default: its module's PARAMS)."""
     rclpy.init(args=init_args(argv))
     node = None
+    if specs is None:
+        specs = getattr(sys.modules.get(node_factory.__module__), "PARAMS", {})
     try:
-        node = node_factory()
+        try:
+            node = node_factory()
+        except Exception as err:
+            line = startup_error(node_label(node_factory), err, specs)
+            if line is None:
+                raise
+            print(line, file=sys.stderr, flush=True)
+            return BAD_PARAMETERS
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
