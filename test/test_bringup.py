@@ -1,6 +1,7 @@
 """`orthocal bringup` as a user starts it: the default layout keeps the streams at their rates
 while the planner computes, a run driven from an outside client ends `done`, signals stop every
-node cleanly, and a node that dies is named.
+node cleanly, and a node that dies is named and restarted (or, past the bound, the suite is
+stopped).
 
 The planner gets 200 restarts so that plan_poses lasts seconds (several hundred joint_states)
 and the rates are measured over a window worth measuring; motion and settling are fast
@@ -15,6 +16,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -132,11 +134,12 @@ def test_sigint_stops_every_node_and_exits_0(bringup, run):
     assert not [k for k in kids if _alive(k)]
 
 
-def _small_bringup(tmp_path, nodes):
+def _small_bringup(tmp_path, nodes, *flags):
     """bringup of `nodes` (with both simulators), up and streaming; (proc, client)."""
     from bench_bringup import StreamMonitor, wait_streams
     from orthocal_ros.demo import Client
-    proc = subprocess.Popen([sys.executable, "-m", "orthocal_ros.nodes.bringup", "--nodes", nodes],
+    proc = subprocess.Popen([sys.executable, "-m", "orthocal_ros.nodes.bringup", "--nodes", nodes,
+                             *flags],
                             stdout=subprocess.DEVNULL, stderr=open(tmp_path / "stderr.log", "w"),
                             start_new_session=True)
     client = Client("bringup_small_client")
@@ -158,17 +161,192 @@ def test_sigterm_stops_every_node_and_exits_0(tmp_path):
     assert not [k for k in kids if _alive(k)]
 
 
-def test_a_node_that_dies_is_named_and_the_others_stopped(tmp_path):
-    proc, client = _small_bringup(tmp_path, "encoder_sim,camera_sim")
+def _child(pid, node):
+    (k,) = [k for k, c in _children(pid).items() if f"orthocal_ros.nodes.{node} " in c + " "]
+    return k
+
+
+def _wait(pred, timeout, what):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        got = pred()
+        if got:
+            return got
+        time.sleep(0.05)
+    raise TimeoutError(what)
+
+
+def _new_child(pid, node, old):
+    def new():
+        try:
+            k = _child(pid, node)
+        except ValueError:
+            return None
+        return k if k != old else None
+    return _wait(new, 30, f"{node} restarted")
+
+
+def test_a_node_that_dies_is_named_and_restarted_and_the_others_keep_running(tmp_path):
+    from bench_bringup import StreamMonitor
+    proc, client = _small_bringup(tmp_path, "encoder_sim,camera_sim", "--respawn-delay", "0.5")
+    try:
+        enc, cam = _child(proc.pid, "encoder_sim"), _child(proc.pid, "camera_sim")
+        t0 = time.monotonic()
+        os.kill(cam, signal.SIGKILL)
+        cam2 = _new_child(proc.pid, "camera_sim", cam)
+        restarted_s = time.monotonic() - t0
+        monitor = StreamMonitor(client.node)
+        client.wait_for(lambda: len(monitor.seen["board_pose"]) >= 5, 60,
+                        "board_pose from the restarted camera_sim")
+        back_s = time.monotonic() - t0
+        assert proc.poll() is None and _alive(enc) and _child(proc.pid, "encoder_sim") == enc
+        err = (tmp_path / "stderr.log").read_text()
+        assert "node camera_sim exited with signal SIGKILL; restarting it in 0.5 s" in err, err
+        assert f"node camera_sim restarted (pid {cam2}; restart 1 of at most 3 within 60 s)" \
+            in err, err
+        print(f"camera_sim restarted {restarted_s:.2f} s after kill -9, board_pose back after "
+              f"{back_s:.2f} s")
+    finally:
+        client.close()
+        code = _stop(proc)
+    assert code == 0, (tmp_path / "stderr.log").read_text()
+
+
+def test_bringup_gives_up_after_max_restarts_and_stops_the_others(tmp_path):
+    proc, client = _small_bringup(tmp_path, "encoder_sim,camera_sim", "--respawn-delay", "0.2",
+                                  "--max-restarts", "1")
+    client.close()
+    try:
+        enc, cam = _child(proc.pid, "encoder_sim"), _child(proc.pid, "camera_sim")
+        os.kill(cam, signal.SIGKILL)
+        cam2 = _new_child(proc.pid, "camera_sim", cam)
+        os.kill(cam2, signal.SIGKILL)
+        code = proc.wait(30)
+    finally:
+        _stop(proc)
+    err = (tmp_path / "stderr.log").read_text()
+    assert code != 0
+    assert ("node camera_sim exited with signal SIGKILL; restarted 1 times within 60 s "
+            "(--max-restarts 1): giving up, stopping the others") in err, err
+    assert not _alive(enc) and not _alive(cam2)
+
+
+def test_max_restarts_0_stops_the_suite_at_the_first_death(tmp_path):
+    proc, client = _small_bringup(tmp_path, "encoder_sim,camera_sim", "--max-restarts", "0")
     client.close()
     kids = _children(proc.pid)
-    (cam,) = [k for k, c in kids.items() if "orthocal_ros.nodes.camera_sim" in c]
     try:
-        os.kill(cam, signal.SIGKILL)
+        os.kill(_child(proc.pid, "camera_sim"), signal.SIGKILL)
         code = proc.wait(15)
     finally:
         _stop(proc)
     err = (tmp_path / "stderr.log").read_text()
     assert code != 0
-    assert "node camera_sim exited with signal SIGKILL" in err, err
+    assert "node camera_sim exited with signal SIGKILL; restarts are off (--max-restarts 0)" \
+        in err, err
     assert not [k for k in kids if _alive(k)]
+
+
+def test_a_bad_parameter_is_not_restarted(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "orthocal_ros.nodes.bringup", "--nodes",
+                           "encoder_sim,planner", "--ros-args", "-p", "num_poses:=-3"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert "orthocal planner: bad parameter num_poses: must be an integer >= 7, not -3" in \
+        proc.stderr
+    assert ("node planner exited with code 2; its parameters are bad, a restart cannot help: "
+            "giving up") in proc.stderr
+    assert "restarting" not in proc.stderr
+
+
+def _start_run(client):
+    assert client.call("plan_poses", timeout=120).success
+    end = time.monotonic() + 20
+    while True:
+        r = client.call("calibrate")
+        if r.success or "no planned poses" not in r.message or time.monotonic() > end:
+            break
+        client.spin_for(0.2)
+    assert r.success, r.message
+    return r.message.split()[2].rstrip(":")
+
+
+@pytest.mark.parametrize("topic_timeout", [3.0, 10.0])
+def test_camera_killed_mid_run_never_gives_a_bad_done(tmp_path, topic_timeout):
+    """kill -9 camera_sim during a run: it is restarted, the calibrator keeps its process and
+    its run, and the run ends either done with parameters within bounds or with ERROR. With
+    the default topic_timeout (3 s) the gap ends the run; with 10 s the run goes on with the
+    restarted camera (a new writer, not a second suite) and must end done and right."""
+    import numpy as np
+
+    from bench_bringup import StreamMonitor, start_bringup, wait_streams
+    from orthocal_ros.demo import Client, truth_params
+    from orthocal_ros.results import load_result, parameters_array
+    params = _params(tmp_path, restarts=2)
+    params["/orthocal/calibrator"]["ros__parameters"]["topic_timeout"] = topic_timeout
+    proc = start_bringup(params, "processes", tmp_path, log=open(tmp_path / "stderr.log", "w"))
+    client = Client("bringup_kill_client")
+    try:
+        wait_streams(client, StreamMonitor(client.node))
+        cal, cam = _child(proc.pid, "calibrator"), _child(proc.pid, "camera_sim")
+        run = _start_run(client)
+        client.wait_for(lambda: client.status.values.get("run") == run and int(
+            client.status.values.get("samples_collected", 0)) >= 3, 120, "3 samples")
+        os.kill(cam, signal.SIGKILL)
+        _new_child(proc.pid, "camera_sim", cam)
+        client.wait_for(lambda: client.status.values.get("run") == run and
+                        client.status.values.get("state") in ("done", "error"), 180,
+                        f"run {run} to end")
+        st = client.status.values
+        assert _child(proc.pid, "calibrator") == cal and proc.poll() is None
+        err = (tmp_path / "stderr.log").read_text()
+        assert "node camera_sim exited with signal SIGKILL; restarting it in 1 s" in err, err
+        if st["state"] == "done":
+            res = load_result(st["result"])
+            enc = params["/orthocal/encoder_sim"]["ros__parameters"]
+            truth = truth_params(enc["seed"], enc["perturbation"])
+            P = parameters_array(res)
+            assert res["residual_rms_m"] < 2e-4, res["residual_rms_m"]
+            for j, c in enumerate(res["std"]):
+                std = np.array(list(res["std"][c].values()))
+                assert np.all(np.abs(P[j] - truth[j]) < 6 * std), (c, P[j] - truth[j], std)
+        else:
+            assert st["state"] == "error" and "camera_sim" in st["reason"], st
+        if topic_timeout > 5:
+            assert st["state"] == "done", st
+        print(f"run {run} after camera_sim was killed: {st['state']} ({st['reason']})")
+    finally:
+        client.close()
+        _stop(proc)
+
+
+def test_a_killed_calibrator_is_restarted_idle_and_its_bag_recovers(tmp_path):
+    from bench_bringup import StreamMonitor, start_bringup, wait_streams
+    from msg_bridge.bag import BagReader
+    from msg_bridge.bag.recovery import main as recover
+    from orthocal_ros.demo import Client
+    proc = start_bringup(_params(tmp_path, restarts=2), "processes", tmp_path,
+                         log=open(tmp_path / "stderr.log", "w"))
+    client = Client("bringup_kill_cal_client")
+    try:
+        wait_streams(client, StreamMonitor(client.node))
+        enc, cal = _child(proc.pid, "encoder_sim"), _child(proc.pid, "calibrator")
+        run = _start_run(client)
+        client.wait_for(lambda: client.status.values.get("run") == run and int(
+            client.status.values.get("samples_collected", 0)) >= 2, 120, "2 samples")
+        bag = client.status.values["bag"]
+        old = client.status.values["instance"]
+        os.kill(cal, signal.SIGKILL)
+        _new_child(proc.pid, "calibrator", cal)
+        client.wait_for(lambda: client.status.values.get("instance") != old, 60,
+                        "the restarted calibrator's status")
+        assert client.status.values["state"] == "idle" and client.status.level == 0, \
+            client.status.values
+        assert _child(proc.pid, "encoder_sim") == enc
+    finally:
+        client.close()
+        _stop(proc)
+    assert recover([bag]) == 0
+    with BagReader(bag) as rd:
+        assert not rd.truncated
+        assert sum(1 for _ in rd.messages("/orthocal/joint_states", decode=False)) > 0
