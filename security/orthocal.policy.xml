@@ -165,6 +165,8 @@
             <topic>/orthocal/image_recorded</topic>
             <topic>/orthocal/camera_info</topic>
             <topic>/orthocal/camera_status</topic>
+            <!-- other calibrators' statuses: a second suite in the domain -->
+            <topic>/orthocal/calibration_status</topic>
           </topics>
           <services reply="ALLOW">
             <service>/orthocal/calibrate</service>

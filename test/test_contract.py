@@ -26,7 +26,8 @@ SERVED = {"plan_poses": "planner", "calibrate": "calibrator", "identify": "calib
 # who may read what: sim/true_pose is read by camera_sim only (no calibration code)
 SUBSCRIBED = {"camera_sim": {"sim/true_pose"},
               "encoder_sim": {"target", "joint_trajectory_controller/joint_trajectory"},
-              "calibrator": {"planned_poses", "joint_states", "board_pose", "target"}}
+              "calibrator": {"planned_poses", "joint_states", "board_pose", "target",
+                             "calibration_status"}}
 
 
 @pytest.fixture(scope="module")
