@@ -51,10 +51,12 @@ def graph(tmp_path_factory):
         return (all(f"{NS}/{t}" in pubs[who] for t, (_, who, _) in PUBLISHED.items())
                 and all(f"{NS}/{sv}" in srvs[who] for sv, who in SERVED.items()))
 
-    client.wait_for(ready, 30, "the suite's publishers and services")
-    yield client, node
-    client.close()
-    s.stop()
+    try:
+        client.wait_for(ready, 30, "the suite's publishers and services")
+        yield client, node
+    finally:                  # also when the suite never came up: no node outlives the test
+        client.close()
+        s.stop()
 
 
 def test_every_topic_has_its_type_and_publisher(graph):

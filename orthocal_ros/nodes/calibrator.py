@@ -9,6 +9,9 @@ calibration_status and calibration. Each run records bag_dir/RUN (MCAP) and outp
 The decisions are ROS-free (calibrator_services: which run, refusals, the model in use; runs:
 poses, samples, reports): this node declares the parameters, decodes each message once, feeds
 the active run and carries out the actions it returns. Status values: README "Interfaces".
+Every second (and before a start) it checks that nothing else publishes what it consumes
+(sources.py: a second suite, another calibrator): a start is refused, a run ends with ERROR,
+an idle node warns; its statuses carry `instance` so that other calibrators tell it apart.
 """
 import math
 import os
