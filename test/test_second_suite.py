@@ -15,11 +15,16 @@ import yaml
 pytestmark = pytest.mark.ros
 
 
-def _bringup(d, mode):
+def _bringup(d, mode, slow=False):
+    """A suite; `slow`: a robot at 2 cm/s, so that its run lasts minutes (the second suite's
+    start-up takes tens of seconds on a loaded machine)."""
     from orthocal_ros.demo import suite_params
     d.mkdir()
     p = suite_params(configuration=1, poses=18, restarts=2, bag_dir=str(d / "bags"),
                      output_dir=str(d / "results"), fast=True)
+    if slow:
+        p["/orthocal/encoder_sim"]["ros__parameters"]["max_speed"] = 0.02
+        p["/orthocal/calibrator"]["ros__parameters"]["move_timeout"] = 60.0
     (d / "params.yaml").write_text(yaml.safe_dump(p))
     cmd = [sys.executable, "-m", "orthocal_ros.nodes.bringup", "--params", str(d / "params.yaml")]
     return subprocess.Popen(cmd + (["--single-process"] if mode == "single" else []),
@@ -54,7 +59,7 @@ def test_a_second_suite_ends_the_run_and_every_start_is_refused(tmp_path):
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "scripts"))
     from bench_bringup import StreamMonitor, wait_streams
     from orthocal_ros.demo import Client
-    a = _bringup(tmp_path / "a", "processes")
+    a = _bringup(tmp_path / "a", "processes", slow=True)
     b = None
     client = Client("second_suite_client")
     statuses = Statuses(client.node)
@@ -72,7 +77,8 @@ def test_a_second_suite_ends_the_run_and_every_start_is_refused(tmp_path):
         run = r.message.split()[2].rstrip(":")
         client.wait_for(lambda: statuses.of(lambda s: s.values.get("run") == run and int(
             s.values.get("samples_collected", 0)) >= 1), 60, f"a first sample of {run}")
-        (a_instance,) = {s.values["instance"] for _, s in statuses.all}
+        (a_instance,) = {s.values.get("instance") for _, s in statuses.of(
+            lambda s: s.values.get("run") == run)}
 
         b = _bringup(tmp_path / "b", "single")
         t_b = time.monotonic()
@@ -80,11 +86,15 @@ def test_a_second_suite_ends_the_run_and_every_start_is_refused(tmp_path):
         def ended():
             return statuses.of(lambda s: s.values.get("run") == run
                                and s.values.get("state") in ("done", "error"))
-        client.wait_for(ended, 90, f"run {run} to end after the second suite started")
+        client.wait_for(ended, 180, f"run {run} to end after the second suite started")
         t_end, final = ended()[-1]
         assert final.values["state"] == "error", final.values
-        assert "publishers on /orthocal/joint_states" in final.values["reason"], final.values
-        assert "a second suite in this domain?" in final.values["reason"], final.values
+        # whichever B shows first: its encoder_sim's readings or its calibrator's status
+        why = final.values["reason"]
+        assert why.startswith("stopped: "), final.values
+        assert ("2 publishers on /orthocal/joint_states (" in why and
+                "a second suite in this domain?" in why) or \
+            "another calibrator is running in this domain (calibrator pid " in why, why
         detect_s = t_end - t_b
         # B's calibrator, idle, says so (its instance differs from A's)
         client.wait_for(lambda: statuses.of(
