@@ -26,7 +26,8 @@ SERVED = {"plan_poses": "planner", "calibrate": "calibrator", "identify": "calib
 # who may read what: sim/true_pose is read by camera_sim only (no calibration code)
 SUBSCRIBED = {"camera_sim": {"sim/true_pose"},
               "encoder_sim": {"target", "joint_trajectory_controller/joint_trajectory"},
-              "calibrator": {"planned_poses", "joint_states", "board_pose", "target"}}
+              "calibrator": {"planned_poses", "joint_states", "board_pose", "target",
+                             "calibration_status"}}
 
 
 @pytest.fixture(scope="module")
@@ -50,10 +51,12 @@ def graph(tmp_path_factory):
         return (all(f"{NS}/{t}" in pubs[who] for t, (_, who, _) in PUBLISHED.items())
                 and all(f"{NS}/{sv}" in srvs[who] for sv, who in SERVED.items()))
 
-    client.wait_for(ready, 30, "the suite's publishers and services")
-    yield client, node
-    client.close()
-    s.stop()
+    try:
+        client.wait_for(ready, 30, "the suite's publishers and services")
+        yield client, node
+    finally:                  # also when the suite never came up: no node outlives the test
+        client.close()
+        s.stop()
 
 
 def test_every_topic_has_its_type_and_publisher(graph):
