@@ -271,8 +271,9 @@ def _start_run(client):
     return r.message.split()[2].rstrip(":")
 
 
+@pytest.mark.fault
 @pytest.mark.parametrize("topic_timeout", [3.0, 10.0])
-def test_camera_killed_mid_run_never_gives_a_bad_done(tmp_path, topic_timeout):
+def test_camera_killed_mid_run_never_gives_a_bad_done(tmp_path, topic_timeout, fault):
     """kill -9 camera_sim during a run: it is restarted, the calibrator keeps its process and
     its run, and the run ends either done with parameters within bounds or with ERROR. With
     the default topic_timeout (3 s) the gap ends the run; with 10 s the run goes on with the
@@ -298,20 +299,24 @@ def test_camera_killed_mid_run_never_gives_a_bad_done(tmp_path, topic_timeout):
                         client.status.values.get("state") in ("done", "error"), 180,
                         f"run {run} to end")
         st = client.status.values
-        assert _child(proc.pid, "calibrator") == cal and proc.poll() is None
-        err = (tmp_path / "stderr.log").read_text()
-        assert "node camera_sim exited with signal SIGKILL; restarting it in 1 s" in err, err
+        far = []                          # done: |error| / sigma >= 6 or a large residual
         if st["state"] == "done":
             res = load_result(st["result"])
             enc = params["/orthocal/encoder_sim"]["ros__parameters"]
             truth = truth_params(enc["seed"], enc["perturbation"])
             P = parameters_array(res)
-            assert res["residual_rms_m"] < 2e-4, res["residual_rms_m"]
-            for j, c in enumerate(res["std"]):
-                std = np.array(list(res["std"][c].values()))
-                assert np.all(np.abs(P[j] - truth[j]) < 6 * std), (c, P[j] - truth[j], std)
-        else:
-            assert st["state"] == "error" and "camera_sim" in st["reason"], st
+            far = [(c, P[j] - truth[j]) for j, c in enumerate(res["std"]) if np.any(
+                np.abs(P[j] - truth[j]) >= 6 * np.array(list(res["std"][c].values())))]
+            far += [("residual_rms_m", res["residual_rms_m"])] * (res["residual_rms_m"] >= 2e-4)
+        fault(f"camera_sim killed mid-run (topic_timeout {topic_timeout:g} s)", "kill -9",
+              f"restarted by bringup; run ended {st['state']}"
+              + (f" ({st['reason'][:50]})" if st["state"] == "error" else
+                 ", parameters within 6 sigma"), wrong_as_good=bool(far))
+        assert _child(proc.pid, "calibrator") == cal and proc.poll() is None
+        err = (tmp_path / "stderr.log").read_text()
+        assert "node camera_sim exited with signal SIGKILL; restarting it in 1 s" in err, err
+        assert not far, far
+        assert st["state"] == "done" or "camera_sim" in st["reason"], st
         if topic_timeout > 5:
             assert st["state"] == "done", st
         print(f"run {run} after camera_sim was killed: {st['state']} ({st['reason']})")
@@ -320,7 +325,8 @@ def test_camera_killed_mid_run_never_gives_a_bad_done(tmp_path, topic_timeout):
         _stop(proc)
 
 
-def test_a_killed_calibrator_is_restarted_idle_and_its_bag_recovers(tmp_path):
+@pytest.mark.fault
+def test_a_killed_calibrator_is_restarted_idle_and_its_bag_recovers(tmp_path, fault):
     from bench_bringup import StreamMonitor, start_bringup, wait_streams
     from msg_bridge.bag import BagReader
     from msg_bridge.bag.recovery import main as recover
@@ -346,7 +352,12 @@ def test_a_killed_calibrator_is_restarted_idle_and_its_bag_recovers(tmp_path):
     finally:
         client.close()
         _stop(proc)
+    with BagReader(bag) as rd:
+        before = sum(1 for _ in rd.messages(decode=False))
     assert recover([bag]) == 0
     with BagReader(bag) as rd:
+        after = sum(1 for _ in rd.messages(decode=False))
+        fault("calibrator killed mid-run", "kill -9", f"restarted idle by bringup; its "
+              f"journal recovered, {after} messages kept", lost=max(0, before - after))
         assert not rd.truncated
         assert sum(1 for _ in rd.messages("/orthocal/joint_states", decode=False)) > 0

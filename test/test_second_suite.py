@@ -55,7 +55,8 @@ class Statuses:
         return [(t, s) for t, s in self.all if pred(s)]
 
 
-def test_a_second_suite_ends_the_run_and_every_start_is_refused(tmp_path):
+@pytest.mark.fault
+def test_a_second_suite_ends_the_run_and_every_start_is_refused(tmp_path, fault):
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "scripts"))
     from bench_bringup import StreamMonitor, wait_streams
     from orthocal_ros.demo import Client
@@ -88,6 +89,10 @@ def test_a_second_suite_ends_the_run_and_every_start_is_refused(tmp_path):
                                and s.values.get("state") in ("done", "error"))
         client.wait_for(ended, 180, f"run {run} to end after the second suite started")
         t_end, final = ended()[-1]
+        fault("a second suite joins the domain mid-run", "second `orthocal bringup`",
+              f"run ended {final.values['state']} {t_end - t_b:.1f} s after the second "
+              "bringup started, naming it; later starts refused",
+              wrong_as_good=bool(statuses.of(lambda s: s.values.get("state") == "done")))
         assert final.values["state"] == "error", final.values
         # whichever B shows first: its encoder_sim's readings or its calibrator's status
         why = final.values["reason"]
