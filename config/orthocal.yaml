@@ -53,6 +53,7 @@
     polish: true            # Fedorov-exchange polish of DETMAX's best set
     rounds: 0               # iterated-local-search rounds after the polish (0 = none)
     noise_model_file: ""    # qualified camera noise model (qualify_noise output) for C3; "" = configuration's
+    data_root: ""           # noise_model_file must be inside it (read only); "" = working directory at start
 /orthocal/calibrator:
   ros__parameters:
     configuration: 1
@@ -62,8 +63,10 @@
     settle_tolerance: 5.0e-5  # m per joint
     move_timeout: 15.0      # s, then the pose is skipped
     topic_timeout: 3.0      # s without joint_states/board_pose ends the run with ERROR
-    bag_dir: bags
-    output_dir: results
+    data_root: ""           # bag_dir, output_dir, noise_model_file, model_file must be inside it
+                            # (relative to it; read only); "" = the working directory at start
+    bag_dir: bags           # inside data_root
+    output_dir: results     # inside data_root
     run_name: ""
     follow_targets: false
     tick_hz: 50.0

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import configurations, results
-from .errors import OrthocalError
+from . import configurations, files, results
+from .errors import InvalidInputError, OrthocalError
 from .parameters import (Spec, chain_list, check_values, choice, flag, integer, non_empty, real,
                          text)
 from .runs import (CalibrationRun, QualificationRun, ValidationRun, qualification_poses,
@@ -50,7 +50,7 @@ def _names(default, description, count):
     return Spec([str(n) for n in default], description, check)
 
 
-def _model_file(name, v):
+def model_file_check(name, v):
     """A result YAML the model in use can be built from (checked when set), or ""."""
     if not isinstance(v, str):
         return f"{name} must be a path, not {v!r}"
@@ -60,6 +60,12 @@ def _model_file(name, v):
         except OrthocalError as err:
             return f"{name}: {err}"
     return None
+
+
+def _path(name, v):
+    """A path parameter's type; where it points is checked against the data root
+    (check_params: files.inside) before the file system is asked anything about it."""
+    return None if isinstance(v, str) else f"{name} must be a path, not {v!r}"
 
 
 S = RunSettings                   # the run settings' defaults are RunSettings' own
@@ -77,8 +83,13 @@ PARAMS = {
                          open_low=True),
     "topic_timeout": real(3.0, "no joint_states/board_pose for this long ends the run [s]",
                           low=0, open_low=True),
-    "bag_dir": text("bags", "folder of the run bags", non_empty),
-    "output_dir": text("results", "folder of the result YAML files", non_empty),
+    "data_root": text("", "folder every file path parameter (bag_dir, output_dir, "
+                          "noise_model_file, model_file) must resolve inside; relative paths "
+                          "are relative to it; empty: the working directory at start",
+                      read_only=True),
+    "bag_dir": text("bags", "folder of the run bags (inside data_root)", non_empty),
+    "output_dir": text("results", "folder of the result YAML files (inside data_root)",
+                       non_empty),
     "run_name": text("", "name of the next run (bag folder and result file); empty: a "
                          "timestamp", _plain_name),
     "follow_targets": flag(False, "follow received `target` messages instead of publishing "
@@ -89,8 +100,9 @@ PARAMS = {
                              low=3),
     "qualify_samples": integer(20, "qualify_noise: board_pose measurements per static pose "
                                    "(>= 5)", low=5),
-    "noise_model_file": text("", "qualify_noise output YAML; empty: "
-                                 "output_dir/noise_model.yaml"),
+    "noise_model_file": text("", "qualify_noise output YAML (inside data_root; replaces only "
+                                 "an orthocal noise model); empty: output_dir/noise_model.yaml",
+                             _path),
     "record_images": flag(True, "record image_raw, camera_info, camera_status (vision-mode "
                                 "camera) in the run bag when they are published"),
     "base_frame": text("base", "frame of target, planned_poses and the trajectory's poses",
@@ -103,7 +115,7 @@ PARAMS = {
     "move_duration": real(1.0, "time_from_start of each commanded pose [s] (the controller's "
                                "minimum move time)", low=0, open_low=True),
     "model_file": text("", "the model in use: a calibration result YAML (orthocal.calibration"
-                           "/1); empty: the a-priori model", _model_file),
+                           "/1, inside data_root); empty: the a-priori model", _path),
     "validate_count": integer(10, "validate: held-out poses visited", low=2),
     "validate_seed": integer(0, "validate: seed of the held-out pose draw", low=0),
 }
@@ -115,14 +127,52 @@ QUALIFY_FIXED = {"configuration", "qualify_count", "qualify_samples", "noise_mod
 VALIDATE_MIN_DISTANCE = 0.02      # m: a held-out pose is at least this far from every planned one
 
 
+# the parameters whose change re-checks a file (model_file loads, the noise model's target)
+MODEL_CHECKED = {"model_file", "configuration", "data_root"}
+NOISE_CHECKED = {"noise_model_file", "output_dir", "data_root"}
+
+
 def settings_from(p):
     return RunSettings(**{k: p[k] for k in SETTING_NAMES})
 
 
-def check_params(p):
+def resolve_paths(p):
+    """The path parameters resolved inside the data root (files.inside): {bag_dir, output_dir,
+    noise_model_file (its default: output_dir/noise_model.yaml), model_file (None: a-priori)}.
+    Raises InvalidInputError with the one refusal text for a path outside."""
+    root = files.data_root(p.get("data_root", ""))
+    out = {}
+    for name in ("bag_dir", "output_dir", "noise_model_file", "model_file"):
+        if not p[name]:
+            out[name] = None
+            continue
+        out[name], why = files.inside(root, name, p[name])
+        if why:
+            raise InvalidInputError(why)
+    if out["noise_model_file"] is None and out["output_dir"] is not None:
+        out["noise_model_file"] = out["output_dir"] / "noise_model.yaml"
+    return out
+
+
+def check_params(p, changed=None):
+    """None, or why parameters p cannot work. `changed` (names) limits the file checks (the
+    model file loads, the noise model's target is not a foreign file) to the changes that
+    touch them; None: everything (at start)."""
     why = check_values(PARAMS, p)
     if why:
         return why
+    try:
+        paths = resolve_paths(p)
+    except OrthocalError as err:
+        return str(err)
+    if changed is None or set(changed) & MODEL_CHECKED:
+        why = model_file_check("model_file", str(paths["model_file"] or ""))
+        if why:
+            return why
+    if changed is None or set(changed) & NOISE_CHECKED:
+        why = files.overwrite_refusal(paths["noise_model_file"], files.NOISE_MODEL_MARKER)
+        if why:
+            return f"noise_model_file: {why}"
     try:
         check_settings(settings_from(p))
     except (OrthocalError, TypeError, ValueError) as err:
@@ -149,7 +199,8 @@ class CalibratorServices:
         self.configuration = p["configuration"]
         base = configurations.context(p["configuration"], (0, 1, 2))[0].model
         f = p["model_file"]
-        self.model = results.model_from_result(f, base) if f else base
+        self.model = (results.model_from_result(resolve_paths(p)["model_file"], base) if f
+                      else base)
         self.model_label = f
 
     def camera_frame(self, params=None):
@@ -204,7 +255,7 @@ class CalibratorServices:
             return "a noise qualification is in progress; change its settings after it ends"
         if (_active(self.run) or _active(self.val)) and set(new) & RUN_FIXED:
             return "a run is in progress; change the run settings after it ends"
-        return check_params(merged)
+        return check_params(merged, new)
 
     # -- services ------------------------------------------------------------------------
     def calibrate_refusal(self, follow, plan_topic):
@@ -226,12 +277,15 @@ class CalibratorServices:
 
     def prepare(self, p, validation, default_name):
         """(name, bag path, poses) of the next run or validation (raises OrthocalError,
-        OSError); the folders exist afterwards."""
+        OSError); the folders exist afterwards (inside the data root: checked again now, a
+        symlink may have changed since the parameter was set)."""
         poses = self.validate_poses(p) if validation else None
-        name = unique_name(p, default_name, "_validation" if validation else "")
-        bag_path = Path(p["bag_dir"]) / name
+        paths = resolve_paths(p)
+        name = unique_name(paths, p["run_name"] or default_name,
+                           "_validation" if validation else "")
+        bag_path = paths["bag_dir"] / name
         bag_path.parent.mkdir(parents=True, exist_ok=True)
-        Path(p["output_dir"]).mkdir(parents=True, exist_ok=True)
+        paths["output_dir"].mkdir(parents=True, exist_ok=True)
         return name, bag_path, poses
 
     def run_info(self, p):
@@ -243,7 +297,7 @@ class CalibratorServices:
         self.run = CalibrationRun(
             name, settings_from(p), self.plan, now, follow=p["follow_targets"],
             move_timeout=p["move_timeout"], topic_timeout=p["topic_timeout"], bag=bag,
-            result_path=Path(p["output_dir"]) / f"{name}.yaml", topics=topics,
+            result_path=resolve_paths(p)["output_dir"] / f"{name}.yaml", topics=topics,
             q_cmd_of=self.q_cmd_of, info=self.run_info(p))
         return self.run
 
@@ -251,7 +305,7 @@ class CalibratorServices:
         self.val = ValidationRun(
             name, settings_from(p), poses, now, self.model, self.model_label,
             move_timeout=p["move_timeout"], topic_timeout=p["topic_timeout"], bag=bag,
-            result_path=Path(p["output_dir"]) / f"{name}.yaml", topics=topics,
+            result_path=resolve_paths(p)["output_dir"] / f"{name}.yaml", topics=topics,
             q_cmd_of=self.q_cmd_of, info=self.run_info(p))
         return self.val
 
@@ -262,7 +316,10 @@ class CalibratorServices:
             return None, f"refused: {why}"
         try:
             poses = qualification_poses(p["configuration"], p["qualify_count"])
-            path = Path(p["noise_model_file"] or Path(p["output_dir"]) / "noise_model.yaml")
+            path = resolve_paths(p)["noise_model_file"]
+            why = files.overwrite_refusal(path, files.NOISE_MODEL_MARKER)
+            if why:
+                raise InvalidInputError(f"noise_model_file: {why}")
             path.parent.mkdir(parents=True, exist_ok=True)
         except (OrthocalError, OSError) as err:
             return None, f"refused: {err}"
@@ -311,6 +368,6 @@ def frame_refusal(topic, frame_id, param, p):
             f"set {param}:={frame_id} if that frame is meant")
 
 
-def unique_name(p, default, suffix=""):
-    """The next run's name: run_name (or `default`) + suffix, made unique in the folders."""
-    return unique_run_name(p["bag_dir"], p["output_dir"], (p["run_name"] or default) + suffix)
+def unique_name(paths, name, suffix=""):
+    """The next run's name: `name` + suffix, made unique in the (resolved) folders."""
+    return unique_run_name(paths["bag_dir"], paths["output_dir"], name + suffix)

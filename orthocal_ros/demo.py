@@ -38,8 +38,12 @@ def load_params(path=DEFAULTS):
 
 def suite_params(base=None, configuration=1, criterion="C3", poses=18, chains=(0, 1, 2),
                  seed=0, perturbation=1.0, speed=None, restarts=None, bag_dir="bags",
-                 output_dir="results", run_name="", fast=False):
+                 output_dir="results", run_name="", fast=False, data_root=None):
     """The parameter YAML (dict) for one suite: `base` with the run's choices on top.
+
+    data_root (calibrator and planner: every file they read or write is inside it): None
+    gives the folder holding both bag_dir and output_dir when they are absolute paths (a
+    suite in a scratch folder), else the nodes' default (their working directory).
 
     fast=True runs the simulation faster than real time (1 m/s moves, 60 Hz camera, short
     settle) for tests and benchmarks; the calibration logic is unchanged.
@@ -57,6 +61,10 @@ def suite_params(base=None, configuration=1, criterion="C3", poses=18, chains=(0
                chains=[int(c) for c in chains])
     cal.update(configuration=int(configuration), chains=[int(c) for c in chains],
                bag_dir=str(bag_dir), output_dir=str(output_dir), run_name=run_name)
+    if data_root is None and os.path.isabs(str(bag_dir)) and os.path.isabs(str(output_dir)):
+        data_root = os.path.commonpath([str(bag_dir), str(output_dir)])
+    if data_root is not None:
+        cal["data_root"] = pla["data_root"] = str(data_root)
     if restarts is not None:
         pla["restarts"] = int(restarts)
     if fast:

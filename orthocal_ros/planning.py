@@ -51,8 +51,9 @@ def _reachable(configuration):
 
 def _checked_inputs(p):
     """(why or None, reachable candidate indices, camera noise model of eq. 14) for planner
-    parameters p: more poses than reachable candidates, or a camera noise model whose sigma is
-    not a positive finite length over the candidate workspace, cannot give a plan."""
+    parameters p: more poses than reachable candidates, a noise_model_file outside the data root
+    (p["data_root"], empty: the working directory; files.inside), or a camera noise model whose
+    sigma is not a positive finite length over the candidate workspace, cannot give a plan."""
     from .configurations import context
 
     cfg, _ = context(p["configuration"], (0, 1, 2))
@@ -63,8 +64,15 @@ def _checked_inputs(p):
     path = p.get("noise_model_file", "")
     if not path:
         return None, keep, cfg.camera_noise
+    from .files import data_root, inside
     try:
-        model = load_camera_noise(path)
+        resolved, why = inside(data_root(p.get("data_root", "")), "noise_model_file", path)
+    except OrthocalError as err:
+        return str(err), keep, None
+    if why:                                   # one answer, whether or not the file exists
+        return why, keep, None
+    try:
+        model = load_camera_noise(resolved)
     except OrthocalError as err:
         return f"noise_model_file does not load: {err}", keep, None
     try:

@@ -74,9 +74,12 @@ def parameters_array(result):
 
 
 def write_result(path, result):
-    with open(path, "w") as f:
-        yaml.safe_dump(result, f, sort_keys=False, width=100)
-    return path
+    """Write a result document (this schema or validation's) atomically; an existing file is
+    replaced only if it is a result of the same schema (files.write_atomic: never a file
+    orthocal did not write, never half a file on a full disk)."""
+    from .files import write_atomic
+    return write_atomic(path, yaml.safe_dump(result, sort_keys=False, width=100),
+                        result["schema"])
 
 
 def load_result(path):

@@ -4,9 +4,11 @@ Each run is a plain object fed with time-stamped inputs (joint readings, board p
 received in follow mode, and ticks carrying the monotonic time `now` [s] and the clock stamp
 `stamp_ns` a published target gets). Every input returns a list of *actions*, which the node
 carries out in order: publish (Target, Status, Estimate), write a file (WriteFile), log (Log),
-end the run (Finish: record the final status, close the bag, publish it). The run never does
-I/O itself. When carrying out an action raises OSError, the node asks
-``run.io_error(action, err, rest)`` what to do instead of `rest` (the actions still to do).
+end the run (Finish: record the final status, close the bag, publish it), remove a file
+(RemoveFile). The run never does I/O itself. When carrying out an action raises OSError, the
+node asks ``run.io_error(action, err, rest)`` what to do instead of `rest` (the actions still
+to do). Any I/O error ends a run with ERROR and the reason: a run is `done` (`validated`,
+`qualified`) only when its bag was finalised and its result written.
 
 Samples stay a pure function of the recorded stamps (session.try_extract), so
 `orthocal identify --bag` rebuilds exactly what a live run collected.
@@ -66,6 +68,12 @@ class WriteFile:
 
 
 @dataclass(frozen=True)
+class RemoveFile:
+    """Remove `path` (a result that claims more than happened and could not be rewritten)."""
+    path: Path
+
+
+@dataclass(frozen=True)
 class Log:
     severity: str                  # "info", "warn", "error"
     text: str
@@ -75,8 +83,12 @@ class Log:
 @dataclass(frozen=True)
 class Finish:
     """The run is over: record `status` in the bag, close the bag, then publish `status` (so
-    whoever reacts to the end finds a complete bag)."""
+    whoever reacts to the end finds a complete bag). `frame`: the identified parameters a done
+    calibration puts on /tf_static (and in its bag) first. If the bag cannot take the status
+    or be finalised, the node closes it as it is (the journal stays recoverable), publishes
+    nothing and asks the run's io_error. With no bag open, only the publish."""
     status: Status
+    frame: object = field(default=None, repr=False)
 
     @property
     def state(self):
@@ -85,8 +97,12 @@ class Finish:
 
 def _retarget(rest, finish):
     """`rest` without its end (Finish and the closing log), then `finish`: the end now
-    reports what went wrong."""
-    return [a for a in rest if not isinstance(a, (Finish, Log))] + finish
+    reports what went wrong. A final estimate is no longer final (the run is not done)."""
+    kept = [a for a in rest if not isinstance(a, (Finish, Log))]
+    kept = [Estimate(a.level, a.text.replace("final estimate", "estimate"),
+                     dict(a.values, final=False), a.hardware_id, False)
+            if isinstance(a, Estimate) and a.final else a for a in kept]
+    return kept + finish
 
 
 # ------------------------------------------------------------------------- calibration run
@@ -141,6 +157,8 @@ class CalibrationRun:
         self.last_sample = None
         self.pending = []                # follow mode: received targets not begun yet (t_ns, P)
         self.wrote_result = False
+        self.result_on_disk = False      # a result file this run wrote (state in it: any)
+        self.bag_lost = False            # the bag failed: it holds what was written before
 
     @property
     def n_planned(self):
@@ -148,6 +166,8 @@ class CalibrationRun:
 
     # -- inputs ---------------------------------------------------------------------------
     def start(self, now, stamp_ns):
+        if not self.active:              # failed before it began (its bag could not be written)
+            return []
         self.state = "moving"
         out = [self.status()]
         if not self.follow:
@@ -249,13 +269,50 @@ class CalibrationRun:
 
     def io_error(self, action, err, rest):
         """What to do instead of `rest` after carrying out `action` raised OSError `err`
-        (action None: recording a received message). A result that cannot be written turns
-        the run into an error; a failed bag write is logged and the run goes on."""
+        (action None: recording a received message). Every I/O error ends the run with ERROR:
+        - a bag write (a received message, or a published one): the run fails now, so it never
+          decides anything from a message its bag lacks; the bag is closed as it is;
+        - the end (Finish: the final status into the bag, the bag finalised): the bag is kept
+          as written (recoverable) and a result already written as done is rewritten as error
+          (removed if even that fails: `orthocal identify --bag` rebuilds it);
+        - the result: the end reports it instead of done."""
+        note = f"what was recorded stays in {self.bag} (orthocal recover {self.bag})"
+        if isinstance(action, RemoveFile):
+            return [Log("error", f"cannot remove {action.path}: {err}")] + list(rest)
         if isinstance(action, WriteFile):
-            self.state, self.level, self.wrote_result = "error", ERROR, False
-            self.reason = f"cannot write the result {action.path}: {err}"
+            self.wrote_result = False
+            if self.bag_lost:                # rewriting a done result as error failed
+                self.result_on_disk = False
+                self.reason += (f"; the result {action.path} said done and could not be "
+                                f"rewritten ({err}): removed")
+                return [RemoveFile(action.path)] + self._finish_actions()
+            self.result_on_disk = False      # atomic writes: a failed one leaves no file
+            if self.state == "error":        # the error result after another failure
+                self.reason += f"; the result {action.path} could not be written either: {err}"
+            else:
+                self.state, self.level = "error", ERROR
+                self.reason = f"cannot write the result {action.path}: {err}"
             return _retarget(rest, self._finish_actions())
-        return [Log("error", f"bag write failed: {err}", throttle_s=1.0)] + list(rest)
+        if isinstance(action, Finish):
+            if self.bag_lost:                # a second end, with no bag: nothing to redo
+                return [Log("error", f"{action!r} failed: {err}")]
+            self.bag_lost, self.active, self.q_cmd = True, False, None
+            claimed = self.state != "error"
+            if claimed:
+                self.state, self.level = "error", ERROR
+                self.reason = f"the bag could not be finalised: {err}; {note}"
+            elif note not in self.reason:
+                self.reason += f"; the bag could not be finalised either ({err}); {note}"
+            out = [Log("error", f"run {self.name}: {self.reason}")]
+            if self.result_on_disk and claimed:
+                doc = self._result_doc("error")
+                if doc is not None:
+                    out.append(WriteFile(Path(self.result_path), doc, results.write_result))
+            self.wrote_result = False
+            return out + [Finish(self.status())]
+        if not self.active:
+            return [Log("error", f"bag write failed: {err}", throttle_s=1.0)] + list(rest)
+        return self.fail(f"bag write failed: {err}; {note}")
 
     # -- outputs --------------------------------------------------------------------------
     def status(self):
@@ -388,19 +445,27 @@ class CalibrationRun:
         out = []
         if ident is not None:
             self.ident, self.wrote_result = ident, state in ("done", CANCELLED)
-            planned = self.planned if self.planned is not None else [P for _, _, P in self.targets]
-            res = results.build_result(ident, self.store, self.settings, planned, name=self.name,
-                                       state=state, reason=self.reason, bag=self.bag,
-                                       skipped=self.skipped)
-            out += [WriteFile(Path(self.result_path), res, results.write_result),
+            self.result_on_disk = True
+            out += [WriteFile(Path(self.result_path), self._result_doc(state),
+                              results.write_result),
                     self.estimate(ident, final=(state == "done"))]
         return out + self._finish_actions()
 
+    def _result_doc(self, state):
+        """The result document (results.build_result) of the identification, in `state`."""
+        if self.ident is None:
+            return None
+        planned = self.planned if self.planned is not None else [P for _, _, P in self.targets]
+        return results.build_result(self.ident, self.store, self.settings, planned,
+                                    name=self.name, state=state, reason=self.reason,
+                                    bag=self.bag, skipped=self.skipped)
+
     def _finish_actions(self):
-        return [Finish(self.status()),
+        done = self.state == "done" and not self.bag_lost
+        frame = None if self.ident is None or not done else self.ident.params
+        return [Finish(self.status(), frame),
                 Log("info", f"run {self.name} {self.state}: {len(self.store)} samples, bag "
-                            f"{self.bag}" + (f", result {self.result_path}"
-                                             if self.state == "done" else ""))]
+                            f"{self.bag}" + (f", result {self.result_path}" if done else ""))]
 
 
 # ------------------------------------------------------------------------- validation run
@@ -432,13 +497,18 @@ class ValidationRun(CalibrationRun):
         out = []
         if len(self.store):
             self.report = validation.report_from_samples(self.store.samples, self.model)
-            res = validation.build_validation_result(
-                self.report, self.store, self.settings, self.planned, self.model,
-                self.model_label, name=self.name, state=state, reason=self.reason,
-                bag=self.bag, skipped=self.skipped)
-            self.wrote_result = True
-            out.append(WriteFile(Path(self.result_path), res, results.write_result))
+            self.wrote_result = self.result_on_disk = True
+            out.append(WriteFile(Path(self.result_path), self._result_doc(state),
+                                 results.write_result))
         return out + self._finish_actions()
+
+    def _result_doc(self, state):
+        if self.report is None:
+            return None
+        return validation.build_validation_result(
+            self.report, self.store, self.settings, self.planned, self.model,
+            self.model_label, name=self.name, state=state, reason=self.reason,
+            bag=self.bag, skipped=self.skipped)
 
     def status(self):
         st = super().status()
@@ -532,7 +602,7 @@ class QualificationRun:
         that cannot be written ends the qualification with ERROR."""
         if isinstance(action, WriteFile):
             self.result = {}
-            return self._failed(f"qualification failed: {err}")
+            return self._failed(f"qualification failed: cannot write {action.path}: {err}")
         return [Log("error", f"{action!r} failed: {err}", throttle_s=1.0)] + list(rest)
 
     def status(self):

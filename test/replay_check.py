@@ -17,7 +17,8 @@ def replay_into_fresh_calibrator(bag, tmp_path, ns="/rp", topics=INPUT_TOPICS):
     remaps = [x for t in topics for x in ("-r", f"{t}:={ns}/{t.rsplit('/', 1)[1]}")]
     cal = subprocess.Popen(
         [sys.executable, "-m", "orthocal_ros.nodes.calibrator", "--ros-args", "-r", f"__ns:={ns}",
-         "-p", "follow_targets:=true", "-p", f"bag_dir:={tmp_path / 'bags'}",
+         "-p", "follow_targets:=true", "-p", f"data_root:={tmp_path}",
+         "-p", f"bag_dir:={tmp_path / 'bags'}",
          "-p", f"output_dir:={tmp_path / 'results'}", "-p", "run_name:=replayed",
          # topic_timeout is liveness only (the samples are decided from stamps): with margin
          # for a reliable stream that stalls on a retransmission on a starved machine

@@ -14,7 +14,8 @@ PLAN = qualification_poses(1, 8)
 
 def params(tmp_path, **kw):
     p = defaults(cs.PARAMS)
-    p.update(bag_dir=str(tmp_path / "bags"), output_dir=str(tmp_path / "results"), **kw)
+    p.update(data_root=str(tmp_path), bag_dir=str(tmp_path / "bags"),
+             output_dir=str(tmp_path / "results"), **kw)
     return p
 
 
@@ -115,8 +116,129 @@ def test_a_refused_start_leaves_no_journal(tmp_path):
     from orthocal_ros.calibrator_services import PARAMS, CalibratorServices
     blocker = tmp_path / "results"
     blocker.write_text("not a folder")
-    p = {**defaults(PARAMS), "bag_dir": str(tmp_path / "bags"), "output_dir": str(blocker)}
+    p = {**defaults(PARAMS), "data_root": str(tmp_path), "bag_dir": "bags",
+         "output_dir": "results"}
     sv = CalibratorServices(p)
     with pytest.raises(OSError):
         sv.prepare(p, False, "run")
     assert not any((tmp_path / "bags").glob("*"))
+
+
+# ------------------------------------------------------------------------------ data root
+PATH_PARAMS = ("bag_dir", "output_dir", "noise_model_file", "model_file")
+
+
+def _outside_values(tmp_path):
+    """Paths outside the data root tmp_path/root: existing and missing, absolute, with '..',
+    and through symlinks inside the root that point outside."""
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "exists.yaml").write_text("schema: orthocal.calibration/1\n")
+    root = tmp_path / "root"
+    root.mkdir()
+    (root / "to_outside").symlink_to(outside)
+    (root / "dangling").symlink_to(tmp_path / "nowhere")
+    return root, [str(outside / "exists.yaml"), str(outside / "missing.yaml"), str(outside),
+                  "/etc/hostname", "/no/such/dir/x.yaml", "../outside/exists.yaml",
+                  "../outside/missing.yaml", "../../../etc/passwd", "sub/../../outside",
+                  "to_outside/exists.yaml", "to_outside/missing.yaml", "dangling/x",
+                  str(root / "to_outside" / "exists.yaml")]
+
+
+@pytest.mark.parametrize("name", PATH_PARAMS)
+def test_a_path_outside_the_data_root_gets_one_answer_whatever_exists(tmp_path, name):
+    root, values = _outside_values(tmp_path)
+    p = {**defaults(cs.PARAMS), "data_root": str(root)}
+    answers = {cs.check_params({**p, name: v}) for v in values}
+    assert answers == {f"{name} must be inside the data root (data_root)"}
+
+
+def test_paths_inside_the_data_root_resolve_relative_to_it(tmp_path):
+    root = tmp_path / "root"
+    (root / "data").mkdir(parents=True)
+    p = {**defaults(cs.PARAMS), "data_root": str(root), "bag_dir": "data/bags",
+         "output_dir": str(root / "data" / "results")}
+    assert cs.check_params(p) is None
+    paths = cs.resolve_paths(p)
+    assert paths["bag_dir"] == root / "data" / "bags"
+    assert paths["noise_model_file"] == root / "data" / "results" / "noise_model.yaml"
+    assert paths["model_file"] is None
+    sv = cs.CalibratorServices(p)
+    name, bag, _ = sv.prepare(p, False, "run")
+    assert bag == root / "data" / "bags" / "run" and (root / "data" / "results").is_dir()
+    # inside the root a missing model file may say so (that reveals nothing outside)
+    why = cs.check_params({**p, "model_file": "results/none.yaml"})
+    assert why.startswith("model_file: cannot read the result")
+    # the default root is the working directory
+    default = cs.resolve_paths({**p, "data_root": "", "bag_dir": "b", "output_dir": "r"})
+    assert default["bag_dir"].parent == cs.files.data_root("").real
+    assert cs.check_params({**p, "data_root": str(tmp_path / "none")}).startswith(
+        "data_root must be an existing folder")
+    assert cs.PARAMS["data_root"].read_only
+
+
+def test_a_symlink_changed_after_the_parameter_was_set_is_refused_at_the_start(tmp_path):
+    root, _ = _outside_values(tmp_path)
+    (root / "bags").mkdir()
+    p = {**defaults(cs.PARAMS), "data_root": str(root), "bag_dir": "bags/link"}
+    sv = cs.CalibratorServices(p)
+    assert cs.check_params(p) is None
+    (root / "bags" / "link").symlink_to(tmp_path / "outside")
+    sv.plan = PLAN
+    with pytest.raises(cs.OrthocalError, match="bag_dir must be inside the data root"):
+        sv.prepare(p, False, "run")
+    assert list((tmp_path / "outside").iterdir()) == [tmp_path / "outside" / "exists.yaml"]
+
+
+def test_noise_model_file_never_names_a_file_orthocal_did_not_write(tmp_path):
+    p = params(tmp_path)
+    foreign = tmp_path / "notes.yaml"
+    foreign.write_text("my: notes\n")
+    why = cs.check_params({**p, "noise_model_file": "notes.yaml"})
+    assert why == (f"noise_model_file: {foreign} exists and is not an orthocal file of this "
+                   "kind (orthocal_noise_model expected); orthocal does not overwrite files it "
+                   "did not write: choose another path or move that file")
+    # a calibration result is not a noise model either; a folder neither
+    path, _ = identified_result(tmp_path)
+    assert "not an orthocal file" in cs.check_params({**p, "noise_model_file": str(path)})
+    assert "is a folder" in cs.check_params({**p, "noise_model_file": str(tmp_path)})
+    # an orthocal noise model may be replaced; a new file is fine
+    from orthocal_ros.vision.qualify import QualifiedNoiseModel, save_noise_model
+    old = save_noise_model(tmp_path / "old.yaml", QualifiedNoiseModel((1e-5,) * 3, (1e-5,) * 3))
+    assert cs.check_params({**p, "noise_model_file": str(old)}) is None
+    assert cs.check_params({**p, "noise_model_file": "new.yaml"}) is None
+    # the default (output_dir/noise_model.yaml) is checked when output_dir changes
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "elsewhere" / "noise_model.yaml").write_text("x: 1\n")
+    q = {**p, "output_dir": "elsewhere"}
+    assert "not an orthocal file" in cs.check_params(q, {"output_dir"})
+    assert cs.check_params(q, {"tick_hz"}) is None        # other changes are not blocked by it
+    # a foreign file that appears after the parameter was set: qualify_noise refuses to start
+    p = {**p, "noise_model_file": "later.yaml"}
+    sv = cs.CalibratorServices(p)
+    (tmp_path / "later.yaml").write_text("mine\n")
+    qu, why = sv.new_qualification(p)
+    assert qu is None and "later.yaml exists and is not an orthocal file" in why
+    assert (tmp_path / "later.yaml").read_text() == "mine\n"
+
+
+def test_result_files_are_written_atomically_and_only_over_orthocal_files(tmp_path, monkeypatch):
+    from orthocal_ros import files
+    path, _ = identified_result(tmp_path)
+    res = results.load_result(path)
+    results.write_result(path, res)                       # an orthocal result: replaced
+    foreign = tmp_path / "foreign.yaml"
+    foreign.write_text("schema: someone.else/1\n")
+    with pytest.raises(files.FileRefusedError, match="foreign.yaml exists and is not"):
+        results.write_result(foreign, res)
+    assert foreign.read_text() == "schema: someone.else/1\n"
+    # a full disk during the write: the old file stays whole, no temporary is left
+    before = path.read_text()
+
+    def full(fd):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(files.os, "fsync", full)
+    with pytest.raises(OSError, match="No space left"):
+        results.write_result(path, {**res, "residual_rms_m": 1.0})
+    assert path.read_text() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cal.yaml", "foreign.yaml"]

@@ -285,6 +285,7 @@ def test_no_plan_and_topic_timeout_give_clear_refusal_and_error(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-m", "orthocal_ros.nodes.bringup", "--nodes", "planner,calibrator",
          "--ros-args", "-r", "__ns:=/lonely", "-p", "topic_timeout:=1.0", "-p", "restarts:=1",
+         "-p", f"data_root:={tmp_path}",
          "-p", f"bag_dir:={tmp_path / 'bags'}", "-p", f"output_dir:={tmp_path / 'results'}"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     client = Client("lonely_client", namespace="/lonely")

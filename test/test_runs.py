@@ -5,14 +5,16 @@ clock: joint readings at 100 Hz, board poses at 33 Hz, both stamped with the exp
 tick after every step. It carries out the run's Target actions (the robot moves, or refuses),
 so every input the run sees is what the live nodes would send, at a test's chosen time.
 """
+import errno
+
 import numpy as np
 import pytest
 
 from orthocal_ros import configurations, results
 from orthocal_ros.nodes.simcore import CameraSim, RobotSim
 from orthocal_ros.runs import (ERROR, OK, WARN, CalibrationRun, Estimate, Finish, Log, Prebuffer,
-                               QualificationRun, Status, Target, ValidationRun, WriteFile,
-                               qualification_poses, unique_run_name)
+                               QualificationRun, RemoveFile, Status, Target, ValidationRun,
+                               WriteFile, qualification_poses, unique_run_name)
 from orthocal_ros.session import NS, RunSettings, Stream, extract_samples
 from orthocal_ros.vision import qualify  # noqa: F401  (imported by runs at the first fit)
 
@@ -33,13 +35,40 @@ class Cell:
         self.ignore_targets = set()          # indices of targets the robot does not get
         self.camera_on = self.encoders_on = True
         self.n_targets = 0
+        # I/O as the node does it: fails(action) gives the OSError carrying it out raises (or
+        # None); disk_full (an OSError) fails every write: recording a received message, the
+        # published (recorded) actions, files and the bag's end
+        self.fails, self.disk_full = None, None
+        self.failed = []                     # actions that raised, in order
 
     @property
     def now(self):
         return self.t / NS
 
+    def _error(self, a):
+        if isinstance(a, Finish) and getattr(self.run, "bag_lost", False):
+            return None                      # no bag left: the node only publishes
+        if self.fails is not None and self.fails(a) is not None:
+            return self.fails(a)
+        if self.disk_full is not None and not isinstance(a, (Log, RemoveFile)):
+            return self.disk_full
+        return None
+
+    def record(self):
+        """A received message goes into the bag first (the node's _record_input)."""
+        if self.disk_full is not None and self.run.active:
+            self.failed.append(None)
+            self.carry_out(self.run.io_error(None, self.disk_full, []))
+
     def carry_out(self, actions):
-        for a in actions:
+        todo = list(actions)
+        while todo:
+            a = todo.pop(0)
+            err = self._error(a)
+            if err is not None:
+                self.failed.append(a)
+                todo = self.run.io_error(a, err, todo)
+                continue
             self.actions.append(a)
             if isinstance(a, Target):
                 k, self.n_targets = self.n_targets, self.n_targets + 1
@@ -65,10 +94,12 @@ class Cell:
             self.robot.advance(self.now)
             if self.encoders_on:
                 q = self.robot.read_encoders()
+                self.record()
                 self.joints_log.append((self.t, q))
                 self.carry_out(self.run.joint_reading(self.t, q, self.now))
             if self.camera_on and self.step % self.camera_every == 0:
                 X, _, _ = self.camera.measure(self.robot.true_position_base())
+                self.record()
                 self.boards_log.append((self.t, X))
                 self.carry_out(self.run.board_pose(self.t, X, self.now))
             self.carry_out(self.run.tick(self.now, self.t))
@@ -106,6 +137,7 @@ def test_live_run_visits_every_pose_and_finishes_with_the_result(finished):
     assert kinds[-4:] == [WriteFile, Estimate, Finish, Log]
     fin = cell.of(Finish)[0].status
     assert fin.values["state"] == "done" and fin.values["result"] == "results/t.yaml"
+    assert np.array_equal(cell.of(Finish)[0].frame, run.ident.params)   # the identified frame
     assert fin.values["samples_collected"] == 8 and fin.level == OK
     assert RunSettings.from_strings(fin.values) == SETTINGS
     # each sample's window begins after its target and after the settle stamp
@@ -204,14 +236,117 @@ def test_a_result_that_cannot_be_written_turns_the_end_into_an_error():
     assert [type(a) for a in rest] == [Estimate, Finish, Log]
     instead = run.io_error(cell.actions[i], PermissionError(13, "Permission denied"), rest)
     assert [type(a) for a in instead] == [Estimate, Finish, Log]
-    assert instead[0] is rest[0] and instead[0].final       # the estimate is still the final one
+    assert not instead[0].final and not instead[0].values["final"]   # not done: not final
+    assert instead[0].values["n_poses"] == rest[0].values["n_poses"]
     st = instead[1].status
     assert st.level == ERROR and st.values["state"] == "error" and st.values["result"] == ""
     assert st.values["reason"].startswith("cannot write the result results/t.yaml")
-    # a failed bag write is logged and changes nothing else
+    assert instead[1].frame is None                 # the identified frame is not published
+    # after the end, a failed write changes nothing (there is no bag left to fail the run)
     again = run.io_error(None, OSError("disk full"), ["x"])
     assert again[0].severity == "error" and "bag write failed" in again[0].text
     assert again[1:] == ["x"]
+
+
+ENOSPC = OSError(errno.ENOSPC, "No space left on device")
+
+
+def _ends(cell):
+    """The statuses the run published at its end (a Finish's, carried out)."""
+    return [a.status for a in cell.actions if isinstance(a, Finish)]
+
+
+def test_a_full_disk_mid_run_ends_it_with_error_and_keeps_the_samples():
+    """A bag write that fails (here: from the 4th sample on, every write) ends the run at
+    once: ERROR, the errno text in the reason, the bag named; no further target; never done;
+    the samples collected stay (identify works on what the bag holds)."""
+    cell = Cell(live_run(CORNERS)).start()
+    cell.advance(until=lambda c: len(c.run.store) == 4)
+    n_targets = len(cell.of(Target))
+    cell.disk_full = ENOSPC
+    cell.advance(seconds=5.0)
+    run = cell.run
+    assert not run.active and run.state == "error" and run.level == ERROR
+    assert run.reason.startswith("bag write failed: [Errno 28] No space left on device")
+    assert "bags/t" in run.reason and "orthocal recover bags/t" in run.reason
+    assert len(cell.of(Target)) == n_targets and len(run.store) == 4
+    (end,) = _ends(cell)                          # the node published one end, ERROR
+    assert end.level == ERROR and end.values["state"] == "error" and end.values["result"] == ""
+    assert not [a for a in cell.actions if isinstance(a, Status) and a.values["state"] == "done"]
+    # the first failure was a received message's recording; the end's own writes failed too
+    assert cell.failed[0] is None and isinstance(cell.failed[-1], Finish)
+    assert run.bag_lost
+
+
+def test_a_published_message_that_cannot_be_recorded_ends_the_run():
+    """The node records what it publishes (targets, statuses, estimates): a failure there
+    ends the run just as a received message's does."""
+    cell = Cell(live_run(CORNERS))
+    cell.fails = lambda a: ENOSPC if isinstance(a, Target) and cell.n_targets == 2 else None
+    cell.start().advance()
+    run = cell.run
+    assert run.state == "error" and run.reason.startswith("bag write failed: [Errno 28]")
+    assert len(cell.of(Target)) == 2 and isinstance(cell.failed[0], Target)
+    assert _ends(cell)[-1].level == ERROR
+
+
+def test_a_bag_that_cannot_be_finalised_is_never_done():
+    """The result was written, then the bag's end failed: the run ends in ERROR (not done),
+    the result on disk is rewritten with state error, the identified frame is not put out."""
+    cell = Cell(live_run(CORNERS))
+    cell.fails = lambda a: (OSError(errno.ENOSPC, "No space left on device") if
+                            isinstance(a, Finish) and a.state == "done" else None)
+    cell.start().advance()
+    run = cell.run
+    assert run.state == "error" and run.level == ERROR and run.bag_lost
+    assert run.reason.startswith("the bag could not be finalised: [Errno 28] No space left")
+    assert "orthocal recover bags/t" in run.reason
+    done, rewrite = cell.of(WriteFile)
+    assert done.content["run"]["state"] == "done"
+    assert str(rewrite.path) == "results/t.yaml" and rewrite.content["run"]["state"] == "error"
+    assert rewrite.content["run"]["reason"] == run.reason
+    (end,) = cell.of(Finish)
+    assert end.status.values["state"] == "error" and end.status.level == ERROR
+    assert end.frame is None and end.status.values["result"] == ""
+    assert cell.actions[-1] is end and cell.actions[-3].severity == "error"
+
+
+def test_a_done_result_that_cannot_be_rewritten_after_the_bag_failed_is_removed():
+    def fails(a):
+        if isinstance(a, Finish) and a.state == "done":
+            return OSError(errno.EIO, "Input/output error")
+        if isinstance(a, WriteFile) and a.content["run"]["state"] == "error":
+            return ENOSPC
+        return None
+    cell = Cell(live_run(CORNERS))
+    cell.fails = fails
+    cell.start().advance()
+    run = cell.run
+    (rm,) = cell.of(RemoveFile)
+    assert str(rm.path) == "results/t.yaml" and not run.result_on_disk
+    assert "could not be rewritten" in run.reason and "removed" in run.reason
+    assert run.reason.startswith("the bag could not be finalised: [Errno 5]")
+    assert _ends(cell)[-1].values["state"] == "error"
+
+
+def test_full_disk_at_the_result_and_the_bag_keeps_the_first_reason():
+    """A failure at the end (result, then bag): the reason names both, in order."""
+    cell = Cell(live_run(CORNERS))
+    cell.fails = lambda a: ENOSPC if isinstance(a, (WriteFile, Finish)) else None
+    cell.start().advance()
+    run = cell.run
+    assert run.state == "error"
+    assert run.reason.startswith("cannot write the result results/t.yaml: [Errno 28]")
+    assert "the bag could not be finalised either" in run.reason
+    assert not cell.of(WriteFile) and _ends(cell)[-1].level == ERROR
+
+
+def test_a_run_whose_bag_fails_before_it_starts_does_not_start():
+    run = live_run(CORNERS)
+    acts = run.io_error(None, ENOSPC, [])          # recording the plan at the start failed
+    assert not run.active and run.state == "error"
+    assert [a for a in acts if isinstance(a, Finish)][0].status.level == ERROR
+    assert run.start(10.0, 0) == []
 
 
 # ----------------------------------------------------------------------------- follow mode
@@ -362,8 +497,42 @@ def test_qualification_model_file_that_cannot_be_written_is_an_error():
     instead = qu.io_error(w, OSError("read-only file system"), cell.actions[-2:])
     assert [type(a) for a in instead] == [Log, Status]
     assert instead[1].level == ERROR and instead[1].values["state"] == "error"
-    assert "qualification failed: read-only" in instead[1].values["reason"]
+    assert ("qualification failed: cannot write results/noise.yaml: read-only"
+            in instead[1].values["reason"])
     assert "qualify.file" not in instead[1].values
+
+
+def test_qualification_does_not_overwrite_a_file_orthocal_did_not_write(tmp_path):
+    """The model file's writer refuses to replace a foreign file (one that appeared after
+    the parameter was checked): the qualification ends in ERROR naming it, the file intact."""
+    foreign = tmp_path / "notes.yaml"
+    foreign.write_text("my: notes\n")
+    cell = Cell(qual_run(CORNERS[:3], path=foreign), camera_every=2)
+    cell.fails = lambda a: _really_write(a) if isinstance(a, WriteFile) else None
+    cell.start().advance()
+    qu = cell.run
+    assert qu.state == "error" and qu.level == ERROR
+    assert f"{foreign} exists and is not an orthocal file" in qu.reason
+    assert foreign.read_text() == "my: notes\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["notes.yaml"]     # no temporary left
+    # an earlier noise model is replaced (orthocal wrote it)
+    ok = tmp_path / "noise.yaml"
+    ok.write_text("# an older model\northocal_noise_model:\n  format_version: 1\n")
+    cell = Cell(qual_run(CORNERS[:3], path=ok), camera_every=2)
+    cell.fails = lambda a: _really_write(a) if isinstance(a, WriteFile) else None
+    cell.start().advance()
+    assert cell.run.state == "qualified"
+    from orthocal_ros.vision.qualify import load_noise_model
+    assert load_noise_model(ok).valid_distance is not None
+
+
+def _really_write(a):
+    """Carry out a WriteFile for real; the OSError it raises, or None."""
+    try:
+        a.writer(a.path, a.content)
+    except OSError as err:
+        return err
+    return None
 
 
 # ------------------------------------------------------------------- cancel and validation
@@ -459,3 +628,22 @@ def test_cancelled_validation_reports_what_it_measured():
     (w,) = [a for a in acts if isinstance(a, WriteFile)]
     assert w.content["run"]["state"] == "cancelled" and w.content["report"]["n_poses"] == 3
     assert cell.run.identify_request()[0] is False
+
+
+def test_a_validation_whose_bag_cannot_be_finalised_is_not_validated():
+    from orthocal_ros.validation import held_out_poses
+    cfg, _ = configurations.context(1, (0, 1, 2))
+    cand = cfg.candidates_base[configurations.reachable_candidates(cfg)]
+    poses = held_out_poses(cand, 3, 0, CORNERS, 0.02)
+    cell = Cell(validation_run(poses, cfg.model))
+    cell.fails = lambda a: (ENOSPC if isinstance(a, Finish) and a.state == "validated"
+                            else None)
+    cell.start().advance()
+    run = cell.run
+    assert run.state == "error" and run.reason.startswith("the bag could not be finalised")
+    first, rewrite = cell.of(WriteFile)
+    assert first.content["run"]["state"] == "validated"
+    assert rewrite.content["run"]["state"] == "error"
+    (end,) = cell.of(Finish)
+    assert end.status.level == ERROR and end.status.values["state"] == "error"
+    assert end.status.values["kind"] == "validation"

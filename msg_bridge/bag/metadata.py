@@ -57,12 +57,16 @@ def qos_text(qos: list[Qos]) -> str:
 def atomic_write(path: Path, text: str, *, fsync: bool = False) -> None:
     """Replace `path` by `text` so that a reader sees the old file or the new, never half."""
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf8") as f:
-        f.write(text)
-        if fsync:
-            f.flush()
-            os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="utf8") as f:
+            f.write(text)
+            if fsync:
+                f.flush()
+                os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError:                     # a full disk: no half-written .tmp left behind
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def bag_information(name: str, topics: Mapping[str, TopicInfo], counts: Mapping[str, int],

@@ -138,14 +138,23 @@ class BagRecorder:
 
     # -- closing
     def close(self) -> Path:
-        """Finish the bag: rewrite the journal as an indexed MCAP, final metadata.yaml."""
+        """Finish the bag: rewrite the journal as an indexed MCAP, final metadata.yaml.
+
+        If that fails (OSError, e.g. a full disk), the file is closed anyway and the journal
+        stays as written: a prefix of the messages, which BagReader reads and `orthocal
+        recover` rewrites as a complete bag."""
         with self._lock:
             if self.closed:
                 return self.path
             self.closed = True
-            self._journal.finish()      # the journal alone is now a valid (unchunked) MCAP
-            self._file.flush()
-            os.fsync(self._file.fileno())
+            try:
+                self._journal.finish()  # the journal alone is now a valid (unchunked) MCAP
+                self._file.flush()
+                os.fsync(self._file.fileno())
+            except OSError as err:
+                self._close_file()
+                raise BagError(f"cannot finish the journal of bag {self.path}: {err}; what "
+                               f"was written stays (orthocal recover {self.path})") from err
             self._file.close()
             topics = dict(self._topics)
         journal = read_mcap_stream(self.mcap_path)
@@ -155,6 +164,21 @@ class BagRecorder:
                     for m in journal.messages)
         write_bag(self.path, topics, messages, {**self.custom_data, STATE_KEY: "complete"})
         return self.path
+
+    def abort(self) -> None:
+        """Stop recording without finalising (after a failed write): the file is closed as it
+        is, so the journal on disk keeps every message written before (readable, and
+        recoverable with `orthocal recover`). Never raises; a no-op once closed."""
+        with self._lock:
+            if not self.closed:
+                self.closed = True
+                self._close_file()
+
+    def _close_file(self) -> None:
+        try:
+            self._file.close()          # flushes what it can; closes the descriptor anyway
+        except OSError:
+            pass
 
     def __enter__(self) -> BagRecorder:
         return self

@@ -12,6 +12,7 @@ the active run and carries out the actions it returns. Status values: README "In
 """
 import time
 from datetime import datetime
+from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped, PoseArray, PoseWithCovarianceStamped
@@ -29,7 +30,9 @@ from msg_bridge.qos import tf_static_qos, to_rclpy_qos
 from orthocal_ros.calibrator_services import (PARAMS, TRAJECTORY_TOPIC, CalibratorServices,
                                               check_params, frame_refusal)
 from orthocal_ros.errors import OrthocalError
-from orthocal_ros.runs import Estimate, Finish, Log, Prebuffer, Status, Target, WriteFile
+from orthocal_ros.files import data_root
+from orthocal_ros.runs import (Estimate, Finish, Log, Prebuffer, RemoveFile, Status, Target,
+                               WriteFile)
 
 from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, declare, log, merged, run,
                      validating_callback)
@@ -49,13 +52,15 @@ class Calibrator(Node):
     def __init__(self, **kw):
         super().__init__("calibrator", namespace=kw.pop("namespace", NAMESPACE), **kw)
         p = declare(self, PARAMS)
+        self.root = data_root(p["data_root"])      # "" = the working directory at start
+        p = self._params()
         why = check_params(p)
         if why:
             raise ValueError(why)
         self.sv = CalibratorServices(p)
         self.p = p
         validating_callback(self, lambda new: self.sv.parameter_refusal(
-            new, merged(self, PARAMS, new)))
+            new, self._params(new)))
         self.add_post_set_parameters_callback(self._apply)
         self.plan_raw = None                 # (bytes, t_ns) of the plan's message
         self.bag, self.camera_topics = None, ()
@@ -86,13 +91,21 @@ class Calibrator(Node):
             convert.OK, STATUS_NAME, "idle", {"state": "idle"}))
         self._publish_frame()
 
-    def _publish_frame(self, params=None):
-        """base_frame -> camera_frame on /tf_static (latched; recorded in the open bag): the
-        model in use's, or an identification's (`params`) once a run is done."""
+    def _params(self, new=None):
+        """The parameters with `new` on top, data_root as the absolute root in use."""
+        return dict(merged(self, PARAMS, new or {}), data_root=str(self.root.given))
+
+    def _frame_msg(self, params=None):
+        """(message, (raw, t_ns)) of base_frame -> camera_frame on /tf_static: the model in
+        use's, or an identification's (`params`) once a run is done."""
         c, R = self.sv.camera_frame(params)
         msg = convert.tf_message_to_msg([convert.camera_transform_to_msg(
             c, R, self._stamp(), self.p["base_frame"], self.p["camera_frame"])])
-        self.tf_raw = (convert.to_cdr(msg, convert.TF_MESSAGE_TYPE), time.time_ns())
+        return msg, (convert.to_cdr(msg, convert.TF_MESSAGE_TYPE), time.time_ns())
+
+    def _publish_frame(self):
+        """The model in use's frame on /tf_static (latched; recorded in an open bag)."""
+        msg, self.tf_raw = self._frame_msg()
         try:
             self._record("tf_static", *self.tf_raw)
         finally:
@@ -105,7 +118,7 @@ class Calibrator(Node):
 
     def _apply(self, params):
         names = {x.name for x in params}
-        self.p = merged(self, PARAMS, {})
+        self.p = self._params()
         self.sv.apply(self.p, names)
         if names & {"model_file", "configuration", "base_frame", "camera_frame"}:
             self.get_logger().info(f"model in use: {self.p['model_file'] or 'a-priori'}")
@@ -226,15 +239,11 @@ class Calibrator(Node):
     # -- carrying out the runs' actions ---------------------------------------------------
     def _carry_out(self, r, actions):
         """Do the actions in order; when one raises OSError, the run says what to do instead
-        of the rest. A calibration that ends `done` first puts its identified frame on
-        /tf_static (and in its bag)."""
+        of the rest."""
         todo = list(actions)
         while todo:
             a = todo.pop(0)
             try:
-                if (isinstance(a, Finish) and a.state == "done"
-                        and getattr(r, "ident", None) is not None):
-                    self._publish_frame(r.ident.params)
                 self._do(a)
             except OSError as err:
                 todo = r.io_error(a, err, todo)
@@ -253,23 +262,37 @@ class Calibrator(Node):
                 a.level, CALIBRATION_NAME, a.text, a.values, hardware_id=a.hardware_id))
         elif isinstance(a, WriteFile):
             a.writer(a.path, a.content)
+        elif isinstance(a, RemoveFile):
+            Path(a.path).unlink(missing_ok=True)
         elif isinstance(a, Log):
             log(self, a.severity, a.text, a.throttle_s > 0)
         elif isinstance(a, Finish):
-            # The final status goes into the bag, the bag is closed, and only then the world
-            # hears the end: whoever reacts to it (stopping the suite) finds a complete bag.
-            msg, bag, self.bag = self._status_msg(a.status), self.bag, None
-            try:
-                if bag is not None:
-                    try:
-                        bag.write(self._topic("calibration_status"), serialize_message(msg),
-                                  time.time_ns())
-                    finally:
-                        bag.close()
-            finally:
-                self.pubs["calibration_status"].publish(msg)
+            self._finish(a)
         else:
             raise TypeError(f"unknown run action {a!r}")
+
+    def _finish(self, a):
+        """The end of a run: a done calibration's identified frame and the final status go
+        into the bag, the bag is finalised, and only then the world hears the end (whoever
+        reacts to it finds a complete bag). If the bag fails, it is closed as written (the
+        journal stays recoverable), nothing of this end is published and the OSError goes to
+        the run, which ends in ERROR instead."""
+        msg, bag, self.bag = self._status_msg(a.status), self.bag, None
+        frame = None if a.frame is None else self._frame_msg(a.frame)
+        if bag is not None:
+            try:
+                if frame is not None:
+                    bag.write(self._topic("tf_static"), *frame[1])
+                bag.write(self._topic("calibration_status"), serialize_message(msg),
+                          time.time_ns())
+                bag.close()
+            except OSError:
+                bag.abort()
+                raise
+        if frame is not None:
+            self.tf_raw = frame[1]
+            self.pubs["tf_static"].publish(frame[0])
+        self.pubs["calibration_status"].publish(msg)
 
     def _send(self, name, msg):
         """Publish; own messages go into the bag as rclpy serializes them (a trajectory as
@@ -333,6 +356,8 @@ class Calibrator(Node):
             feed = r.joint_reading if topic == "joint_states" else r.board_pose
             self._carry_out(r, feed(stamp, value, now))
         self._carry_out(r, r.start(now, self._stamp()))
+        if not r.active:                 # its bag failed at the start: ERROR on the status
+            return False, f"run {name} failed at its start: {r.reason}"
         msg = self.sv.started(r, self._topic("calibration_status"))
         self.get_logger().info(msg)
         return True, msg
@@ -363,7 +388,7 @@ class Calibrator(Node):
             try:
                 bag.close()
             except OSError:
-                pass
+                bag.abort()
 
 
 def main(argv=None):

@@ -31,8 +31,8 @@ from msg_bridge import convert
 from orthocal_ros.errors import OrthocalError
 from orthocal_ros.measurement import ENCODER_SIGMA
 from orthocal_ros.calibrator_services import PARAMS as CALIBRATOR_PARAMS
-from orthocal_ros.calibrator_services import TRAJECTORY_TOPIC
-from orthocal_ros.parameters import check_values, integer, real
+from orthocal_ros.calibrator_services import TRAJECTORY_TOPIC, model_file_check
+from orthocal_ros.parameters import check_values, integer, real, text
 from orthocal_ros.results import model_from_result
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
@@ -47,7 +47,8 @@ PARAMS = {
     "encoder_sigma": real(ENCODER_SIGMA, "encoder noise, 1 sigma [m]", low=0),
     "trajectory_topic": CALIBRATOR_PARAMS["trajectory_topic"],
     "joint_names": CALIBRATOR_PARAMS["joint_names"],
-    "model_file": CALIBRATOR_PARAMS["model_file"],
+    "model_file": text("", "the controller's model: a calibration result YAML (orthocal."
+                           "calibration/1); empty: the a-priori model", model_file_check),
 }
 
 

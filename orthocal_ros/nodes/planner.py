@@ -13,7 +13,9 @@ of DETMAX's best set, design.optimize; random-restart DETMAX alone stalls on C3 
 configuration 2), noise_model_file (path of a camera noise-model YAML, vision.qualify format,
 e.g. written by the calibrator's `qualify_noise`; when set, C3's noise term (eq. 14) uses that
 qualified per-axis model instead of the configuration's assumed one; a file that does not load
-is rejected at set time; empty: the configuration's model).
+is rejected at set time; empty: the configuration's model; it must resolve inside data_root,
+read-only, default the working directory at start: a path outside gets one answer whether or
+not it exists).
 """
 import time
 
@@ -25,6 +27,7 @@ from std_srvs.srv import Trigger
 from msg_bridge import convert
 from orthocal_ros.criteria import PLANNER_CRITERIA as CRITERIA
 from orthocal_ros.errors import OrthocalError
+from orthocal_ros.files import data_root
 from orthocal_ros.parameters import chain_list, check_values, choice, flag, integer, text
 from orthocal_ros.planning import plan, plan_refusal  # ROS-free planning
 from orthocal_ros.session import MIN_SAMPLES_ONLINE
@@ -47,8 +50,11 @@ PARAMS = {
     "polish": flag(True, "polish DETMAX's best set with Fedorov exchange (design.optimize)"),
     "rounds": integer(0, "iterated-local-search rounds after the polish (design.optimize; "
                          "0 = none)", low=0),
-    "noise_model_file": text("", "camera noise-model YAML (qualify_noise output) for C3; "
-                                 "empty: the configuration's assumed model"),
+    "noise_model_file": text("", "camera noise-model YAML (qualify_noise output) for C3, "
+                                 "inside data_root; empty: the configuration's assumed model"),
+    "data_root": text("", "folder noise_model_file must resolve inside (relative paths are "
+                          "relative to it); empty: the working directory at start",
+                      read_only=True),
 }
 
 
@@ -64,7 +70,8 @@ class Planner(Node):
     def __init__(self, **kw):
         super().__init__("planner", namespace=kw.pop("namespace", NAMESPACE), **kw)
         p = declare(self, PARAMS)
-        why = check_plan_params(p)
+        self.root = data_root(p["data_root"])      # "" = the working directory at start
+        why = check_plan_params(self._params())
         if why:
             raise ValueError(why)
         self.pub = self.create_publisher(PoseArray, "planned_poses", TOPICS["planned_poses"][1])
@@ -72,7 +79,11 @@ class Planner(Node):
         self.create_subscription(DiagnosticStatus, "calibration_status", self._on_status,
                                  TOPICS["calibration_status"][1])
         self.create_service(Trigger, "plan_poses", self._on_plan)
-        validating_callback(self, lambda new: check_plan_params(merged(self, PARAMS, new)))
+        validating_callback(self, lambda new: check_plan_params(self._params(new)))
+
+    def _params(self, new=None):
+        """The parameters with `new` on top, data_root as the absolute root in use."""
+        return dict(merged(self, PARAMS, new or {}), data_root=str(self.root.given))
 
     def _on_status(self, msg):
         self.calibrator_state = convert.diagnostic_status_from_msg(msg).values
@@ -87,7 +98,7 @@ class Planner(Node):
                                 "call cancel")
             self.get_logger().warning(response.message)
             return response
-        p = merged(self, PARAMS, {})
+        p = self._params()
         t0 = time.perf_counter()
         try:
             X, rep = plan(p)

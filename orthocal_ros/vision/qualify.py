@@ -39,11 +39,12 @@ import yaml
 from scipy.special import gammaln
 
 from ..errors import InvalidInputError, require_finite
+from ..files import NOISE_MODEL_MARKER
 from ..measurement import CameraNoiseModel, PerAxisNoise
 
 AXES = ("x", "y", "z")
 FORMAT_VERSION = 1
-TOP_KEY = "orthocal_noise_model"
+TOP_KEY = NOISE_MODEL_MARKER      # the marker files.write_atomic lets a noise model replace
 
 
 def c4(k):
@@ -271,15 +272,16 @@ def qualify(poses, min_samples=5, source="qualification"):
 
 
 def save_noise_model(path, model, qualification=None):
-    """Write the YAML noise-model file (module docstring); returns the path."""
+    """Write the YAML noise-model file (module docstring) atomically; returns the path. An
+    existing file is replaced only if it is a noise model (files.write_atomic)."""
+    from ..files import write_atomic
     body = model.as_dict()
     if qualification is not None:
         body["qualification"] = qualification.as_dict()
-    with open(path, "w") as f:
-        f.write("# orthocal camera noise model: per-axis sigma(d) = intercept + slope * d, SI units,\n"
-                "# camera frame, d = |X_cam|. Read with orthocal_ros.vision.qualify.load_noise_model.\n")
-        yaml.safe_dump({TOP_KEY: body}, f, sort_keys=False)
-    return path
+    text = ("# orthocal camera noise model: per-axis sigma(d) = intercept + slope * d, SI units,\n"
+            "# camera frame, d = |X_cam|. Read with orthocal_ros.vision.qualify.load_noise_model.\n"
+            + yaml.safe_dump({TOP_KEY: body}, sort_keys=False))
+    return write_atomic(path, text, TOP_KEY)
 
 
 def load_noise_model(path):

@@ -1,0 +1,145 @@
+"""Where nodes may read and write files, and how they write them (anyone on the DDS domain can
+set a node's path parameters, so these rules hold whatever a parameter says).
+
+- Confinement: every file-path parameter resolves inside the node's data root (`data_root`,
+  default the node's working directory at start): a relative path is relative to it, and after
+  `..` and symlinks the path must stay inside. A path outside gets one refusal text that does
+  not depend on whether it exists: a lexically outside path is refused without touching the
+  file system, so the answer reveals nothing about it.
+- No overwriting of a file orthocal did not write: a YAML document may replace an existing file
+  only if that file carries the same orthocal marker (`schema: orthocal.calibration/1`,
+  `orthocal_noise_model:`, ...); anything else (another file, a folder) is refused, naming it.
+- Atomic writes: a document goes to a hidden temporary file beside the target, is flushed and
+  fsynced, then renamed over it, so a full disk leaves the old file or none, never half a file.
+"""
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import InvalidInputError, OrthocalError
+
+MARKER_BYTES = 4096                  # how much of a file is read to find its orthocal marker
+NOISE_MODEL_MARKER = "orthocal_noise_model"
+_SCHEMA_LINE = re.compile(r"schema:\s*['\"]?(orthocal\.[a-z_]+/\d+)['\"]?\s*$")
+_NOISE_LINE = re.compile(rf"{NOISE_MODEL_MARKER}:\s*$")
+
+
+class FileRefusedError(OrthocalError, PermissionError):
+    """A write orthocal refuses (a file it did not write, a folder, outside the data root)."""
+
+
+@dataclass(frozen=True)
+class DataRoot:
+    """A node's data root: `real` (absolute, symlinks resolved) and `given` (absolute, as
+    named: an absolute path spelt through a symlinked root is inside it too)."""
+    real: Path
+    given: Path
+
+    def __fspath__(self):
+        return str(self.real)
+
+    def __str__(self):
+        return str(self.real)
+
+
+def data_root(value, cwd=None):
+    """The DataRoot of a node: `value`, or the working directory (`cwd`, default os.getcwd())
+    when empty. Raises InvalidInputError unless it is an existing folder."""
+    base = Path(cwd or os.getcwd())
+    given = Path(value) if value else base
+    given = Path(os.path.normpath(given if given.is_absolute() else base / given))
+    real = given.resolve()
+    if not real.is_dir():
+        raise InvalidInputError(f"data_root must be an existing folder, not {str(value)!r}")
+    return DataRoot(real, given)
+
+
+def outside_refusal(name):
+    """The one answer for a path outside the data root (it names the parameter, not the path)."""
+    return f"{name} must be inside the data root (data_root)"
+
+
+def _within(path, root):
+    return path == root or root in path.parents
+
+
+def inside(root, name, value):
+    """(resolved absolute Path, None) for a path parameter inside the DataRoot `root`, else
+    (None, outside_refusal(name)). Lexically outside: refused before any file-system access;
+    lexically inside: resolved (symlinks) and checked again."""
+    if not isinstance(root, DataRoot):
+        root = DataRoot(Path(root), Path(root))
+    if not isinstance(value, str) or not value or "\x00" in value:
+        return None, outside_refusal(name)
+    p = Path(value)
+    joined = p if p.is_absolute() else root.real / p
+    lexical = Path(os.path.normpath(joined))
+    if not (_within(lexical, root.real) or _within(lexical, root.given)):
+        return None, outside_refusal(name)
+    try:
+        real = joined.resolve()
+    except (OSError, RuntimeError):           # a symlink loop: not a usable path either way
+        return None, outside_refusal(name)
+    if not _within(real, root.real):
+        return None, outside_refusal(name)
+    return real, None
+
+
+def marker(path):
+    """The orthocal marker of an existing regular file (its `schema: orthocal.x/n` value, or
+    NOISE_MODEL_MARKER), None for any other file. Reads at most MARKER_BYTES."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(MARKER_BYTES)
+    except OSError:
+        return None
+    for line in head.decode("utf8", "replace").splitlines():
+        s = line.strip()
+        if not s or s.startswith("#") or s == "---":
+            continue
+        m = _SCHEMA_LINE.fullmatch(s)
+        if m:
+            return m.group(1)
+        return NOISE_MODEL_MARKER if _NOISE_LINE.fullmatch(s) else None
+    return None
+
+
+def overwrite_refusal(path, kind):
+    """None if `path` may be written with a document of marker `kind` (it does not exist, or it
+    is an orthocal file of the same kind), else why not (naming the file)."""
+    path = Path(path)
+    if not os.path.lexists(path):
+        return None
+    if path.is_file() and marker(path) == kind:
+        return None
+    what = "a folder" if path.is_dir() else "not an orthocal file of this kind"
+    return (f"{path} exists and is {what} ({kind} expected); orthocal does not overwrite "
+            "files it did not write: choose another path or move that file")
+
+
+def write_atomic(path, text, kind):
+    """Write `text` to `path` atomically (temporary file beside it, fsync, rename), refusing to
+    replace a file that is not an orthocal file of marker `kind` (FileRefusedError). Raises
+    OSError when the write fails (the temporary file is removed, the old file stays)."""
+    path = Path(path)
+    why = overwrite_refusal(path, kind)
+    if why:
+        raise FileRefusedError(why)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "x", encoding="utf8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        why = overwrite_refusal(path, kind)          # appeared meanwhile
+        if why:
+            raise FileRefusedError(why)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+    return path
