@@ -597,3 +597,74 @@ def test_recorder_under_load_loses_nothing():
         assert r["lost"] == 0, result
         assert r["recorded"] == r["sent"], result
     assert result["topics"]["/orthocal/joint_states"]["sent"] >= 2500      # ~1 kHz for 3 s
+
+
+FILLING = textwrap.dedent("""
+    import resource, signal, sys
+    sys.path.insert(0, sys.argv[2])
+    from test_bag import TOPICS, sample_messages
+    from msg_bridge import convert as c
+    from msg_bridge.bag import BagRecorder
+    rec = BagRecorder(sys.argv[1], TOPICS, metadata_interval=None)
+    msgs = sample_messages(40)
+    for topic, t, msg in msgs[:30]:
+        rec.write(topic, c.to_cdr(msg), t)
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)     # a write past the limit: EFBIG
+    size = rec.mcap_path.stat().st_size
+    resource.setrlimit(resource.RLIMIT_FSIZE, (size + 60, size + 60))
+    try:
+        for topic, t, msg in msgs[30:]:
+            rec.write(topic, c.to_cdr(msg), t)
+    except OSError as err:
+        print(err)
+    try:
+        rec.close()
+    except OSError as err:
+        print(err)
+    rec.abort()                                       # idempotent, never raises
+""")
+
+
+def test_a_write_failure_while_recording_keeps_the_journal_readable(tmp_path):
+    """A write that fails (the file may not grow: as a full disk) raises; close() then fails
+    too and closes the file as it is: every message written before is read back, and
+    `recover` makes a complete bag of them."""
+    r = subprocess.run([sys.executable, "-c", FILLING, str(tmp_path / "full"),
+                        str(Path(__file__).parent)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    first, second = r.stdout.splitlines()
+    assert "File too large" in first
+    assert second.startswith(f"cannot finish the journal of bag {tmp_path / 'full'}")
+    with BagReader(tmp_path / "full") as rd:
+        assert rd.truncated and rd.message_count == 30
+    recover_bag(tmp_path / "full", tmp_path / "rebuilt")
+    with BagReader(tmp_path / "rebuilt") as rd:
+        assert not rd.truncated and rd.message_count == 30
+
+
+def test_final_messages_are_only_in_the_finished_bag(tmp_path, monkeypatch):
+    """close(final=...) appends them to the finished bag; if finishing fails, the journal is
+    left without them (a bag whose end failed never says it ended), and the file is closed."""
+    from msg_bridge.bag import recorder
+    msgs = sample_messages(10)
+    topic, t, last = msgs[-1]
+    rec = BagRecorder(tmp_path / "ok", TOPICS)
+    for tp, ts, msg in msgs[:-1]:
+        rec.write(tp, c.to_cdr(msg), ts)
+    rec.close(final=[(topic, c.to_cdr(last), t)])
+    with BagReader(tmp_path / "ok") as r:
+        assert not r.truncated and r.message_count == len(msgs)
+    rec = BagRecorder(tmp_path / "fails", TOPICS)
+    for tp, ts, msg in msgs[:-1]:
+        rec.write(tp, c.to_cdr(msg), ts)
+
+    def full(*a, **k):
+        raise BagError("could not write bag: [Errno 28] No space left on device")
+    monkeypatch.setattr(recorder, "write_bag", full)
+    with pytest.raises(OSError, match="No space left"):
+        rec.close(final=[(topic, c.to_cdr(last), t)])
+    assert rec.closed and rec._file.closed
+    with BagReader(tmp_path / "fails") as r:
+        assert r.message_count == len(msgs) - 1
+    with pytest.raises(BagError, match="was not declared"):
+        BagRecorder(tmp_path / "x", TOPICS).close(final=[("/nope", b"", 0)])

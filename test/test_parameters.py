@@ -127,3 +127,51 @@ def test_tick_hz_takes_effect(nodes):
     assert cal.timer.timer_period_ns == 20_000_000
     (r,) = cal.set_parameters([Parameter("tick_hz", value=10.0)])
     assert r.successful and cal.timer.timer_period_ns == 100_000_000
+
+
+@pytest.mark.ros
+def test_file_paths_outside_the_data_root_are_refused_alike_on_the_real_nodes(nodes, tmp_path):
+    """set_parameters on a calibrator and a planner whose data_root is tmp_path/root: every
+    path outside gets the same answer whether it exists or not; qualify_noise does not
+    overwrite a file orthocal did not write (refused when set, and at its start when the
+    file appeared later)."""
+    from rclpy.parameter import Parameter
+    from std_srvs.srv import Trigger
+    made, mods = nodes
+    ctx = made["calibrator"].context
+    root = tmp_path / "root"
+    root.mkdir()
+    (tmp_path / "secret.yaml").write_text("orthocal_noise_model:\n")
+    (root / "escape").symlink_to(tmp_path)
+    over = [Parameter("data_root", value=str(root))]
+    cal = mods["calibrator"].Calibrator(context=ctx, namespace="/root_test",
+                                        parameter_overrides=over)
+    pla = mods["planner"].Planner(context=ctx, namespace="/root_test", parameter_overrides=over)
+    try:
+        outside = [str(tmp_path / "secret.yaml"), str(tmp_path / "missing.yaml"), "/etc/passwd",
+                   "/no/such/file", "../secret.yaml", "../missing.yaml", "escape/secret.yaml",
+                   "escape/missing.yaml"]
+        for node, names in ((cal, ("bag_dir", "output_dir", "noise_model_file", "model_file")),
+                            (pla, ("noise_model_file",))):
+            for name in names:
+                answers = {(r.successful, r.reason) for v in outside
+                           for r in node.set_parameters([Parameter(name, value=v)])}
+                assert answers == {(False, f"{name} must be inside the data root (data_root)")}
+        (r,) = cal.set_parameters([Parameter("data_root", value=str(tmp_path))])
+        assert not r.successful and cal.get_parameter("data_root").value == str(root)
+        # no overwriting of a file orthocal did not write
+        notes = root / "notes.yaml"
+        notes.write_text("my notes\n")
+        (r,) = cal.set_parameters([Parameter("noise_model_file", value="notes.yaml")])
+        assert not r.successful and f"{notes} exists and is not an orthocal file" in r.reason
+        (r,) = cal.set_parameters([Parameter("noise_model_file", value="later.yaml")])
+        assert r.successful
+        (root / "later.yaml").write_text("written by someone else\n")
+        resp = cal._on_qualify(Trigger.Request(), Trigger.Response())
+        assert not resp.success and "later.yaml exists and is not an orthocal file" in resp.message
+        assert (root / "later.yaml").read_text() == "written by someone else\n"
+        assert notes.read_text() == "my notes\n"
+    finally:
+        cal.close()
+        cal.destroy_node()
+        pla.destroy_node()

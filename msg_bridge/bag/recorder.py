@@ -10,10 +10,11 @@ swaps it in atomically and writes the final metadata.yaml (bag_state: complete).
 """
 from __future__ import annotations
 
+import itertools
 import os
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -137,15 +138,22 @@ class BagRecorder:
             raise BagError(f"bag {self.path} is closed")
 
     # -- closing
-    def close(self) -> Path:
+    def close(self, final: Iterable[tuple[str, bytes, int]] = ()) -> Path:
         """Finish the bag: rewrite the journal as an indexed MCAP, final metadata.yaml.
 
-        If that fails (OSError, e.g. a full disk), the file is closed anyway and the journal
-        stays as written: a prefix of the messages, which BagReader reads and `orthocal
-        recover` rewrites as a complete bag."""
+        `final`: (topic, raw CDR, log time ns) messages that go into the finished bag only,
+        after the journal's: what a bag may say only once it is complete (a run's end). If
+        finishing fails (OSError, e.g. a full disk), the file is closed anyway and the journal
+        stays as written, without them: a prefix of the messages, which BagReader reads and
+        `orthocal recover` rewrites as a complete bag."""
+        final = [(str(t), bytes(d), int(ts)) for t, d, ts in final]
         with self._lock:
             if self.closed:
                 return self.path
+            for topic, _, _ in final:
+                if topic not in self._channels:
+                    raise BagError(f"topic {topic!r} was not declared; known: "
+                                   f"{sorted(self._topics)}")
             self.closed = True
             try:
                 self._journal.finish()  # the journal alone is now a valid (unchunked) MCAP
@@ -160,8 +168,10 @@ class BagRecorder:
         journal = read_mcap_stream(self.mcap_path)
         if journal.problem:
             raise BagError(f"journal {self.mcap_path} is damaged: {journal.problem}")
-        messages = ((journal.channel_topics[m.channel_id], m.log_time, m.data)
-                    for m in journal.messages)
+        messages = itertools.chain(
+            ((journal.channel_topics[m.channel_id], m.log_time, m.data)
+             for m in journal.messages),
+            ((topic, ts, data) for topic, data, ts in final))
         write_bag(self.path, topics, messages, {**self.custom_data, STATE_KEY: "complete"})
         return self.path
 

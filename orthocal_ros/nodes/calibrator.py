@@ -272,20 +272,20 @@ class Calibrator(Node):
             raise TypeError(f"unknown run action {a!r}")
 
     def _finish(self, a):
-        """The end of a run: a done calibration's identified frame and the final status go
-        into the bag, the bag is finalised, and only then the world hears the end (whoever
+        """The end of a run: the bag is finalised with a done calibration's identified frame
+        and the final status as its last messages (in the finished bag only: a journal whose
+        finalisation failed never says done), and only then the world hears the end (whoever
         reacts to it finds a complete bag). If the bag fails, it is closed as written (the
         journal stays recoverable), nothing of this end is published and the OSError goes to
         the run, which ends in ERROR instead."""
         msg, bag, self.bag = self._status_msg(a.status), self.bag, None
         frame = None if a.frame is None else self._frame_msg(a.frame)
         if bag is not None:
+            last = [] if frame is None else [(self._topic("tf_static"), *frame[1])]
+            last.append((self._topic("calibration_status"), serialize_message(msg),
+                         time.time_ns()))
             try:
-                if frame is not None:
-                    bag.write(self._topic("tf_static"), *frame[1])
-                bag.write(self._topic("calibration_status"), serialize_message(msg),
-                          time.time_ns())
-                bag.close()
+                bag.close(final=last)
             except OSError:
                 bag.abort()
                 raise
