@@ -120,7 +120,8 @@ def test_idle_warns_once_and_clears_once():
 
 
 def test_an_active_run_ends_with_error_and_its_final_status_stays(tmp_path):
-    p = dict(defaults(PARAMS), bag_dir=str(tmp_path / "b"), output_dir=str(tmp_path / "r"))
+    p = dict(defaults(PARAMS), data_root=str(tmp_path), bag_dir=str(tmp_path / "b"),
+             output_dir=str(tmp_path / "r"))
     sv = _services()
     run = sv.new_run(p, "r1", tmp_path / "b" / "r1", 0.0, None)
     run.start(0.0, 1)
@@ -135,7 +136,7 @@ def test_an_active_run_ends_with_error_and_its_final_status_stays(tmp_path):
 
 
 def test_an_active_qualification_ends_with_error(tmp_path):
-    p = dict(defaults(PARAMS), output_dir=str(tmp_path / "r"))
+    p = dict(defaults(PARAMS), data_root=str(tmp_path), output_dir=str(tmp_path / "r"))
     sv = _services()
     qu, _ = sv.new_qualification(p)
     qu.start(0.0, 1)
