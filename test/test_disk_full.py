@@ -120,7 +120,8 @@ def assert_error_and_alive(client, st, seen):
     assert r.message and ("identified from" in r.message or "refused" in r.message)
 
 
-def test_disk_full_mid_run_is_an_error_and_the_samples_stay(cell, capsys):
+@pytest.mark.fault
+def test_disk_full_mid_run_is_an_error_and_the_samples_stay(cell, capsys, fault):
     client, d, mnt = cell
     filler = mnt / "filler"
     client.set_params("calibrator", {"run_name": "mid"})
@@ -132,6 +133,10 @@ def test_disk_full_mid_run_is_an_error_and_the_samples_stay(cell, capsys):
     assert 3 <= n_live < POSES
     bag = mnt / "bags" / "mid"
     store, counts, report = recovered_samples(bag, d / "mid_recovered")
+    fault("disk full mid-run (8 MB tmpfs filled)", "ENOSPC on the bag",
+          f"ERROR '{st.values['reason'][:40]}...'; {n_live} samples, {len(store)} recovered; "
+          "node alive", lost=max(0, n_live - len(store)),
+          wrong_as_good=any(s.get("state") == "done" for s in seen))
     assert len(store) == n_live and counts["target"] >= n_live
     with capsys.disabled():
         print(f"\n[disk full mid-run] live samples {n_live}, recovered {len(store)}; "
@@ -142,7 +147,8 @@ def test_disk_full_mid_run_is_an_error_and_the_samples_stay(cell, capsys):
     assert st.values["state"] == "done" and st.level == 0, st.values
 
 
-def test_disk_full_at_the_end_is_never_done(cell, capsys):
+@pytest.mark.fault
+def test_disk_full_at_the_end_is_never_done(cell, capsys, fault):
     """The disk is filled during the last pose, leaving room for the rest of the recording
     and the result but not for the bag's finalised copy: the run ends in ERROR, the result
     on disk says error, the journal holds all the samples."""
@@ -172,6 +178,11 @@ def test_disk_full_at_the_end_is_never_done(cell, capsys):
     filler.unlink()
     bag = mnt / "bags" / "end"
     store, counts, report = recovered_samples(bag, d / "end_recovered")
+    fault("disk full at the run's end (no room to finalise the bag)", "ENOSPC on finalising",
+          f"ERROR; result on disk says {on_disk and on_disk['state']}; {n_live} samples, "
+          f"{len(store)} recovered", lost=max(0, n_live - len(store)),
+          wrong_as_good=any(s.get("state") == "done" for s in seen)
+          or (on_disk is not None and on_disk["state"] != "error"))
     assert len(store) == n_live
     # the journal never says done (the end goes into the finished bag only); it identifies
     from orthocal_ros.offline import identify_bag
