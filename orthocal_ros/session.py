@@ -148,39 +148,52 @@ class Sample:
 
 
 class Stream:
-    """An append-mostly time series: integer ns stamps and fixed-size float rows, kept sorted."""
+    """An append-mostly time series: integer ns stamps and fixed-size float rows, kept sorted.
+
+    Rows go into a buffer that doubles when full, so appending is amortised O(1) and reading
+    `t` / `v` costs nothing new when the stamps came in order (the usual case); a row stamped
+    before the last one re-sorts the stream once (stable: equal stamps keep arrival order).
+    """
 
     def __init__(self, width):
         self.width = width
-        self._t = np.empty(0, np.int64)
-        self._v = np.empty((0, width))
-        self._pend_t, self._pend_v = [], []
+        self._tb = np.empty(64, np.int64)
+        self._vb = np.empty((64, width))
+        self._n = 0
+        self._sorted = True
 
     def append(self, t_ns, value):
         v = np.asarray(value, float).reshape(self.width)
-        self._pend_t.append(int(t_ns))
-        self._pend_v.append(v)
+        t = int(t_ns)
+        n = self._n
+        if n == len(self._tb):
+            self._tb = np.concatenate([self._tb, np.empty(n, np.int64)])
+            self._vb = np.concatenate([self._vb, np.empty((n, self.width))])
+        if n and t < self._tb[n - 1]:
+            self._sorted = False
+        self._tb[n] = t
+        self._vb[n] = v
+        self._n = n + 1
 
-    def _flush(self):
-        if self._pend_t:
-            t = np.concatenate([self._t, np.asarray(self._pend_t, np.int64)])
-            v = np.concatenate([self._v, np.asarray(self._pend_v, float)])
-            order = np.argsort(t, kind="stable")
-            self._t, self._v = t[order], v[order]
-            self._pend_t, self._pend_v = [], []
+    def _sort(self):
+        if not self._sorted:
+            order = np.argsort(self._tb[:self._n], kind="stable")
+            self._tb[:self._n] = self._tb[:self._n][order]
+            self._vb[:self._n] = self._vb[:self._n][order]
+            self._sorted = True
 
     @property
     def t(self):
-        self._flush()
-        return self._t
+        self._sort()
+        return self._tb[:self._n]
 
     @property
     def v(self):
-        self._flush()
-        return self._v
+        self._sort()
+        return self._vb[:self._n]
 
     def __len__(self):
-        return len(self.t)
+        return self._n
 
     def last_stamp(self):
         t = self.t
