@@ -23,12 +23,14 @@ from mcap.writer import Writer as McapWriter
 from orthocal_ros.errors import BagError
 
 from ..qos import to_rosbags_qos
-from .metadata import STATE_KEY, TopicInfo, bag_information, qos_text, write_metadata
+from .metadata import (STATE_KEY, TOP_KEY, TopicInfo, atomic_write, bag_information, dump_yaml,
+                       qos_text)
 from .stream import read_mcap_stream
 from .typesys import check_msgtype, message_definition, type_hash
 from .writer import write_bag
 
 JOURNAL_LIBRARY = "orthocal msg_bridge journal"
+_MARK = 7_311_000_000_000_000_000          # sentinel numbers in the metadata template
 
 
 class BagRecorder:
@@ -57,6 +59,7 @@ class BagRecorder:
         self.counts: dict[str, int] = {}
         self._start, self._end = 2**63 - 1, 0
         self._last_meta = 0.0
+        self._template = None            # (topic count, metadata.yaml text with sentinels)
         self.closed = False
         try:
             self.path.mkdir(parents=True, exist_ok=True)
@@ -127,10 +130,33 @@ class BagRecorder:
                 self._write_metadata_locked()
 
     def _write_metadata_locked(self) -> None:
-        info = bag_information(self.name, self._topics, self.counts, self._start, self._end,
-                               {**self.custom_data, STATE_KEY: "recording"})
-        write_metadata(self.path / "metadata.yaml", info)
+        atomic_write(self.path / "metadata.yaml", self._metadata_text_locked())
         self._last_meta = time.monotonic()
+
+    def _metadata_text_locked(self) -> str:
+        """metadata.yaml while recording: what write_metadata writes, from a template dumped
+        once per set of topics with sentinel numbers put in (ruamel takes ~0.1-0.2 s per
+        dump of a run's 11 topics, a fifth of a core at one refresh a second)."""
+        custom = {**self.custom_data, STATE_KEY: "recording"}
+        real = bag_information(self.name, self._topics, self.counts, self._start, self._end,
+                               custom)
+        names = list(self._topics)
+        if self._template is None or self._template[0] != len(names):
+            marks = {t: _MARK + 3 + i for i, t in enumerate(names)}
+            info = bag_information(self.name, self._topics, marks, _MARK, _MARK + _MARK // 2,
+                                   custom)
+            info["message_count"] = info["files"][0]["message_count"] = _MARK + 1
+            info["duration"]["nanoseconds"] = info["files"][0]["duration"]["nanoseconds"] = (
+                _MARK + 2)
+            self._template = (len(names), dump_yaml({TOP_KEY: info}))
+        text = self._template[1]
+        numbers = {_MARK + 1: real["message_count"], _MARK + 2: real["duration"]["nanoseconds"],
+                   _MARK: real["starting_time"]["nanoseconds_since_epoch"]}
+        numbers.update({_MARK + 3 + i: e["message_count"]
+                        for i, e in enumerate(real["topics_with_message_count"])})
+        for mark in sorted(numbers, reverse=True):   # longer marks are never prefixes here
+            text = text.replace(str(mark), str(numbers[mark]))
+        return text
 
     def _check_open(self) -> None:
         if self.closed:
