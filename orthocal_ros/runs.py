@@ -19,6 +19,7 @@ import numpy as np
 
 from . import configurations, results, validation
 from .errors import OrthocalError
+from .loss import LossLedger
 from .session import (SampleStore, Stream, identifiability, spread_poses, try_extract,
                       try_static_window)
 
@@ -141,6 +142,7 @@ class CalibrationRun:
         self.last_sample = None
         self.pending = []                # follow mode: received targets not begun yet (t_ns, P)
         self.wrote_result = False
+        self.lost = LossLedger(STREAM_SOURCES)   # messages sent to us and never processed
 
     @property
     def n_planned(self):
@@ -228,6 +230,34 @@ class CalibrationRun:
                       f"{est.values['residual_rms_m'] * 1e3:.4f} mm, converged "
                       f"{ident.converged}"), [est]
 
+    def messages_lost(self, gap, now):
+        """Messages of `gap.topic` sent and never processed (loss.Gap): counted on the status
+        (WARN, the count in the text); a loss inside a sample's window fails the run at its
+        end (see `_loss_refusal`)."""
+        if not self.active or not gap.count:
+            return []
+        say = self.lost.add(gap, now)
+        self.level = max(self.level, WARN)
+        if not say:
+            return []
+        return [Log("warn", f"run {self.name}: {self.lost.text()} (sent by the publisher, "
+                            "never processed: is this machine overloaded?)", throttle_s=1.0),
+                self.status()]
+
+    def _loss_refusal(self):
+        """Why the samples cannot be trusted (messages lost inside a sample's span: from
+        the first reading of its settle test to its last board pose), or None."""
+        if not self.lost:
+            return None
+        settle_ns = int(round(self.settings.settle_time * 1e9))
+        hit = self.lost.in_spans({s.index: (s.t_settle - settle_ns, s.t_last)
+                                  for s in self.store.samples})
+        if not hit:
+            return None
+        return (f"{sum(hit.values())} lost message(s) fall inside the windows of samples "
+                f"{', '.join(map(str, sorted(hit)))} ({self.lost.text()}): those samples were "
+                "taken from incomplete readings")
+
     def refuse(self, topic, why):
         """A `topic` message the node refused (another frame, other joints): said in the
         reason if the topic then times out."""
@@ -263,14 +293,15 @@ class CalibrationRun:
                 "result": str(self.result_path) if self.wrote_result else "",
                 "samples_collected": len(self.store), "samples_planned": self.n_planned,
                 "pose_index": self.k, "skipped": ",".join(map(str, self.skipped)),
-                "reason": self.reason}
+                "reason": self.reason, **self.lost.values()}
         vals.update(self.settings.to_strings())
         vals.update(self.info)
         if self.last_sample is not None:
             vals.update(self.last_sample.window_strings())
         text = (f"{self.state}: {len(self.store)}/{self.n_planned} samples"
                 + (f", {len(self.skipped)} skipped" if self.skipped else "")
-                + (f" ({self.reason})" if self.reason else ""))
+                + (f" ({self.reason})" if self.reason else "")
+                + (f"; {self.lost.text()}" if self.lost else ""))
         return Status(self.level, text, vals, self.name)
 
     def estimate(self, ident, final):
@@ -376,6 +407,9 @@ class CalibrationRun:
         ident, why = self.identify()
         if ident is None:
             return self.fail(f"identification impossible: {why}")
+        lossy = self._loss_refusal()
+        if lossy:
+            return self.fail(lossy)
         self.ident = ident
         self.state = "done"
         return self._close("done")
@@ -424,6 +458,9 @@ class ValidationRun(CalibrationRun):
     def _finish(self):
         if len(self.store) == 0:
             return self.fail("no held-out pose was measured")
+        lossy = self._loss_refusal()
+        if lossy:
+            return self.fail(lossy)
         self.state = "validated"
         return self._close("validated")
 
@@ -500,6 +537,17 @@ class QualificationRun:
         self.state, self.level, self.reason = "qualifying", OK, ""
         self.result = {}
         self.active = True
+        self.lost = LossLedger(STREAM_SOURCES)
+
+    def messages_lost(self, gap, now):
+        """Lost stream messages (loss.Gap): counted on the status, WARN (a qualification
+        takes raw spreads, so a shorter window is still a valid one)."""
+        if not self.active or not gap.count:
+            return []
+        say = self.lost.add(gap, now)
+        self.level = max(self.level, WARN)
+        return [Log("warn", f"noise qualification: {self.lost.text()}", throttle_s=1.0),
+                self.status()] if say else []
 
     def start(self, now, stamp_ns):
         return self._next(now, stamp_ns)
@@ -539,11 +587,13 @@ class QualificationRun:
         vals = {"state": self.state, "run": "qualify_noise", "qualify.poses": len(self.poses),
                 "qualify.pose_index": self.k, "qualify.measured": len(self.measured),
                 "qualify.samples": self.samples,
-                "qualify.skipped": ",".join(map(str, self.skipped)), "reason": self.reason}
+                "qualify.skipped": ",".join(map(str, self.skipped)), "reason": self.reason,
+                **self.lost.values()}
         vals.update(self.result)
         text = (f"noise qualification {self.state}: {len(self.measured)}/{len(self.poses)} poses"
                 + (f", {len(self.skipped)} skipped" if self.skipped else "")
-                + (f" ({self.reason})" if self.reason else ""))
+                + (f" ({self.reason})" if self.reason else "")
+                + (f"; {self.lost.text()}" if self.lost else ""))
         if self.state == "qualified":
             r = self.result
             text += (f"; sigma_z/sigma_xy {r['qualify.z_over_xy_mean']:.2f}, R^2 x "
