@@ -29,10 +29,11 @@ from msg_bridge.qos import tf_static_qos, to_rclpy_qos
 from orthocal_ros.calibrator_services import (PARAMS, TRAJECTORY_TOPIC, CalibratorServices,
                                               check_params, frame_refusal)
 from orthocal_ros.errors import OrthocalError
+from orthocal_ros.loss import Gap, SequenceGaps
 from orthocal_ros.runs import Estimate, Finish, Log, Prebuffer, Status, Target, WriteFile
 
-from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, declare, log, merged, run,
-                     validating_callback)
+from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, PolledGroup, declare, log,
+                     merged, run, take_all, validating_callback)
 
 RECORDED = ("planned_poses", "target", "trajectory", "joint_states", "board_pose",
             "calibration_status", "calibration")
@@ -41,6 +42,7 @@ CAMERA_LATCHED = ("camera_info", "camera_status")
 ADAPTIVE = ("joint_states", "board_pose", "image_raw")   # reliability matched to the publishers
 STATUS_NAME, CALIBRATION_NAME = "orthocal/calibrator", "orthocal/calibration"
 STREAMS = {"joint_states": JointState, "board_pose": PoseWithCovarianceStamped}
+POLL_S = 0.01     # joint_states / board_pose are taken in batches this often (PolledGroup)
 CLASSES = {"image_raw": Image, "camera_info": CameraInfo, "camera_status": DiagnosticStatus,
            "planned_poses": PoseArray, "target": PointStamped, **STREAMS}
 
@@ -74,7 +76,14 @@ class Calibrator(Node):
         cbs.update(planned_poses=self._on_plan, target=self._on_target)
         self.subs = {n: self.create_subscription(CLASSES[n], n, cbs[n], TOPICS[n][1], raw=True)
                      for n in cbs if n not in ADAPTIVE}
-        self.matched = MatchedSubscriptions(self, {n: (CLASSES[n], cbs[n]) for n in ADAPTIVE})
+        # the streams: taken in batches by a timer (common.PolledGroup), each message's
+        # publication sequence number checked for gaps (orthocal_ros.loss)
+        self.seq = {n: SequenceGaps() for n in STREAMS}
+        self.last_stamp = dict.fromkeys(STREAMS)
+        polled = PolledGroup()
+        self.matched = MatchedSubscriptions(
+            self, {n: (CLASSES[n], cbs[n]) for n in ADAPTIVE}, {n: polled for n in STREAMS},
+            before_replace=lambda n, sub: self._take(n, sub) if n in STREAMS else None)
         self.subs.update(self.matched.subs)
         for name, cb in (("calibrate", self._on_calibrate), ("identify", self._on_identify),
                          ("validate", self._on_validate), ("cancel", self._on_cancel),
@@ -82,6 +91,7 @@ class Calibrator(Node):
             self.create_service(Trigger, name, cb)
         self.timer = self.create_timer(1.0 / p["tick_hz"], self._tick)
         self.qos_timer = self.create_timer(1.0, self._match_qos)
+        self.poll_timer = self.create_timer(POLL_S, self._poll)
         self.pubs["calibration_status"].publish(convert.diagnostic_status_to_msg(
             convert.OK, STATUS_NAME, "idle", {"state": "idle"}))
         self._publish_frame()
@@ -175,13 +185,34 @@ class Calibrator(Node):
             r.set_plan(self.sv.plan)
             self._record_input(r, "planned_poses", raw)
 
-    def _on_stream(self, name, raw):
+    def _poll(self):
+        for name in STREAMS:
+            self._take(name, self.subs[name])
+
+    def _take(self, name, sub):
+        """Every message waiting in a stream subscription, in order (see _on_taken)."""
+        publishers = sub.get_publisher_count()
+        take_all(sub, lambda raw, info: self._on_taken(name, raw, info, publishers))
+
+    def _on_taken(self, name, raw, info, publishers):
+        """A stream message with its MessageInfo: a gap in its publisher's sequence numbers
+        is messages lost; logged at its reception time, as `ros2 bag record` does."""
+        gap = self.seq[name].observe(info.get("publication_sequence_number"), publishers)
+        self._on_stream(name, raw, info.get("received_timestamp") or time.time_ns(), gap)
+
+    def _on_stream(self, name, raw, t_ns=None, gap=0):
         """joint_states / board_pose, decoded once: to the active run (and its bag) or, in
-        follow mode before a run, the prebuffer. A message in another frame is refused."""
+        follow mode before a run, the prebuffer. A message in another frame is refused.
+        `gap` messages of the topic were lost just before this one: the run counts them."""
         r = self.sv.active()
         if r is None and not self._follow():
             return
+        t_ns = time.time_ns() if t_ns is None else t_ns
         msg = deserialize_message(raw, STREAMS[name])
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        after, self.last_stamp[name] = self.last_stamp[name], stamp
+        if gap and r is not None:
+            self._carry_out(r, r.messages_lost(Gap(name, gap, after, stamp), time.monotonic()))
         if name == "board_pose" and not self._in_frame(r, name, msg, "camera_frame"):
             return
         try:
@@ -195,10 +226,10 @@ class Calibrator(Node):
             log(self, "error", f"ignoring a bad {name} message: {err}", throttled=True)
             return
         if r is None:
-            self.prebuffer.add(name, stamp, value, (raw, time.time_ns()))
+            self.prebuffer.add(name, stamp, value, (raw, t_ns))
             return
         if r is not self.sv.qual:
-            self._record_input(r, name, raw)
+            self._record_input(r, name, raw, t_ns)
         feed = r.joint_reading if name == "joint_states" else r.board_pose
         self._carry_out(r, feed(stamp, value, time.monotonic()))
 

@@ -5,6 +5,7 @@ The table is DESIGN.md's contract; tests check the running graph against it.
 import sys
 
 import rclpy
+from rclpy.callback_groups import CallbackGroup
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -124,27 +125,68 @@ def log(node, severity, text, throttled=False):
     _LOGS[severity, bool(throttled)](node.get_logger(), text)
 
 
+class PolledGroup(CallbackGroup):
+    """A callback group the executor never runs: its subscriptions are not in the wait set
+    and their messages are taken by `take_all` (from a timer). At kHz rates rclpy's
+    executor spends ~150-200 us of Python per wake-up building its wait set (more than
+    decoding and recording a message); taking a timer's worth of messages per wake-up
+    removes that cost per message."""
+
+    def can_execute(self, entity):
+        return False
+
+    def beginning_execution(self, entity):
+        return False
+
+    def ending_execution(self, entity):
+        pass
+
+
+def take_all(sub, handle, limit=5000):
+    """Take up to `limit` waiting messages of `sub` (raw or decoded, as created), calling
+    handle(msg, info) for each (info: rclpy's MessageInfo dict: source/received timestamps,
+    publication_sequence_number); returns how many. This is what rclpy's executor does for
+    one message (Subscription.handle.take_message), in a loop."""
+    n = 0
+    with sub.handle:
+        while n < limit:
+            got = sub.handle.take_message(sub.msg_type, sub.raw)
+            if got is None:
+                break
+            handle(*got)
+            n += 1
+    return n
+
+
 class MatchedSubscriptions:
     """Raw subscriptions whose reliability follows the publishers' offers, as `ros2 bag
     record` does (msg_bridge.qos.matching_reliability: best effort as soon as one publisher
     offers it, else reliable, so a reliable stream stays reliable). `match()` re-evaluates;
-    call it on a timer and whenever the publisher set matters (a run's start)."""
+    call it on a timer and whenever the publisher set matters (a run's start).
 
-    def __init__(self, node, specs):
+    `groups` gives a subscription a callback group (e.g. a PolledGroup); `before_replace`
+    (name, old subscription) is called before one is replaced, to take what it still holds
+    (its history dies with it)."""
+
+    def __init__(self, node, specs, groups=None, before_replace=None):
         self.node, self.specs = node, dict(specs)     # name -> (message class, callback)
+        self.groups, self.before_replace = dict(groups or {}), before_replace
         self.subs, self.reliability = {}, {}
         for name in self.specs:
             self._create(name, "reliable")
 
     def _create(self, name, reliability):
         if name in self.subs:
+            if self.before_replace is not None:
+                self.before_replace(name, self.subs[name])
             self.node.destroy_subscription(self.subs[name])
         base = TOPICS[name][1]
         qos = QoSProfile(history=base.history, depth=base.depth, durability=base.durability,
                          reliability=ReliabilityPolicy.BEST_EFFORT
                          if reliability == "best_effort" else ReliabilityPolicy.RELIABLE)
         cls, cb = self.specs[name]
-        self.subs[name] = self.node.create_subscription(cls, name, cb, qos, raw=True)
+        self.subs[name] = self.node.create_subscription(cls, name, cb, qos, raw=True,
+                                                        callback_group=self.groups.get(name))
         self.reliability[name] = reliability
 
     def match(self):
