@@ -43,6 +43,9 @@ ADAPTIVE = ("joint_states", "board_pose", "image_raw")   # reliability matched t
 STATUS_NAME, CALIBRATION_NAME = "orthocal/calibrator", "orthocal/calibration"
 STREAMS = {"joint_states": JointState, "board_pose": PoseWithCovarianceStamped}
 POLL_S = 0.01     # joint_states / board_pose are taken in batches this often (PolledGroup)
+# their subscriptions' history: 10 s at 2 kHz (100 s at 200 Hz), so a starved or briefly
+# blocked calibrator (an identification, a bag closing) catches up instead of losing them
+STREAM_DEPTH = 20000
 CLASSES = {"image_raw": Image, "camera_info": CameraInfo, "camera_status": DiagnosticStatus,
            "planned_poses": PoseArray, "target": PointStamped, **STREAMS}
 
@@ -83,7 +86,8 @@ class Calibrator(Node):
         polled = PolledGroup()
         self.matched = MatchedSubscriptions(
             self, {n: (CLASSES[n], cbs[n]) for n in ADAPTIVE}, {n: polled for n in STREAMS},
-            before_replace=lambda n, sub: self._take(n, sub) if n in STREAMS else None)
+            before_replace=lambda n, sub: self._take(n, sub) if n in STREAMS else None,
+            depths={n: STREAM_DEPTH for n in STREAMS})
         self.subs.update(self.matched.subs)
         for name, cb in (("calibrate", self._on_calibrate), ("identify", self._on_identify),
                          ("validate", self._on_validate), ("cancel", self._on_cancel),

@@ -164,13 +164,14 @@ class MatchedSubscriptions:
     offers it, else reliable, so a reliable stream stays reliable). `match()` re-evaluates;
     call it on a timer and whenever the publisher set matters (a run's start).
 
-    `groups` gives a subscription a callback group (e.g. a PolledGroup); `before_replace`
-    (name, old subscription) is called before one is replaced, to take what it still holds
-    (its history dies with it)."""
+    `groups` gives a subscription a callback group (e.g. a PolledGroup), `depths` a history
+    depth other than the table's; `before_replace` (name, old subscription) is called before
+    one is replaced, to take what it still holds (its history dies with it)."""
 
-    def __init__(self, node, specs, groups=None, before_replace=None):
+    def __init__(self, node, specs, groups=None, before_replace=None, depths=None):
         self.node, self.specs = node, dict(specs)     # name -> (message class, callback)
         self.groups, self.before_replace = dict(groups or {}), before_replace
+        self.depths = dict(depths or {})
         self.subs, self.reliability = {}, {}
         for name in self.specs:
             self._create(name, "reliable")
@@ -181,7 +182,8 @@ class MatchedSubscriptions:
                 self.before_replace(name, self.subs[name])
             self.node.destroy_subscription(self.subs[name])
         base = TOPICS[name][1]
-        qos = QoSProfile(history=base.history, depth=base.depth, durability=base.durability,
+        qos = QoSProfile(history=base.history, depth=self.depths.get(name, base.depth),
+                         durability=base.durability,
                          reliability=ReliabilityPolicy.BEST_EFFORT
                          if reliability == "best_effort" else ReliabilityPolicy.RELIABLE)
         cls, cb = self.specs[name]
