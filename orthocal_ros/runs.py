@@ -20,8 +20,8 @@ import numpy as np
 from . import configurations, results, validation
 from .errors import OrthocalError
 from .loss import LossLedger
-from .session import (SampleStore, Stream, identifiability, spread_poses, try_extract,
-                      try_static_window)
+from .session import (NS, SampleStore, SettleScan, Stream, identifiability, spread_poses,
+                      try_extract, try_static_window)
 
 OK, WARN, ERROR = 0, 1, 2          # diagnostic_msgs/DiagnosticStatus levels
 CANCELLED = "cancelled"
@@ -143,6 +143,7 @@ class CalibrationRun:
         self.pending = []                # follow mode: received targets not begun yet (t_ns, P)
         self.wrote_result = False
         self.lost = LossLedger(STREAM_SOURCES)   # messages sent to us and never processed
+        self._scan, self._scan_key = None, None   # the pending pose's SettleScan
 
     @property
     def n_planned(self):
@@ -360,7 +361,12 @@ class CalibrationRun:
     def _try_sample(self):
         """The actions of a newly decided sample, or None while the pose is pending."""
         t_ns, k, P = self.targets[-1]
-        s = try_extract(k, t_ns, P, self.q_cmd, self.joints, self.boards, self.settings)
+        if self._scan is None or self._scan_key != (k, t_ns):
+            self._scan_key = (k, t_ns)
+            self._scan = SettleScan(t_ns, self.q_cmd, int(round(self.settings.settle_time * NS)),
+                                    self.settings.settle_tolerance)
+        s = try_extract(k, t_ns, P, self.q_cmd, self.joints, self.boards, self.settings,
+                        self._scan)
         if s is None:
             return None
         self.store.add(s)

@@ -161,6 +161,7 @@ class Stream:
         self._vb = np.empty((64, width))
         self._n = 0
         self._sorted = True
+        self.reorders = 0              # times a row stamped out of order moved rows
 
     def append(self, t_ns, value):
         v = np.asarray(value, float).reshape(self.width)
@@ -181,6 +182,7 @@ class Stream:
             self._tb[:self._n] = self._tb[:self._n][order]
             self._vb[:self._n] = self._vb[:self._n][order]
             self._sorted = True
+            self.reorders += 1
 
     @property
     def t(self):
@@ -221,6 +223,39 @@ def settle_stamp(joint_t, joint_q, t_target, q_cmd, settle_time_ns, tolerance):
     return int(t[hit[0]]) if hit.size else None
 
 
+class SettleScan:
+    """settle_stamp of one pose over a growing joints Stream, scanning only the readings new
+    since the last call (settle_stamp over every reading since the target is O(n) per tick:
+    12 ms for 15 s of 2 kHz). The same answer as settle_stamp on the whole stream; a reading
+    stamped out of order (the stream re-sorted) restarts the scan."""
+
+    def __init__(self, t_target, q_cmd, settle_time_ns, tolerance):
+        self.t_target, self.q_cmd = int(t_target), np.asarray(q_cmd, float)
+        self.settle_ns, self.tolerance = int(settle_time_ns), tolerance
+        self._m = None                 # readings [.., m) scanned, no settle among them
+        self._last_break = None        # index of the last out-of-tolerance reading before m
+        self._reorders = None
+
+    def __call__(self, joints):
+        jt, jq = joints.t, joints.v
+        start = int(np.searchsorted(jt, self.t_target, side="right"))
+        if self._m is None or joints.reorders != self._reorders or start > self._m:
+            self._m, self._last_break, self._reorders = start, start - 1, joints.reorders
+        m, n = self._m, len(jt)
+        if n == m:
+            return None
+        ok = np.all(np.abs(jq[m:n] - self.q_cmd) <= self.tolerance, axis=1)
+        breaks = np.where(~ok, np.arange(m, n), self._last_break)
+        last_break = np.maximum.accumulate(np.maximum(breaks, self._last_break))
+        run_start = np.minimum(last_break + 1, n - 1)
+        good = ok & (jt[m:n] - jt[run_start] >= self.settle_ns)
+        hit = np.flatnonzero(good)
+        if hit.size:
+            return int(jt[m + hit[0]])
+        self._m, self._last_break = n, int(last_break[-1])
+        return None
+
+
 def board_window(board_t, t_settle, n):
     """Indices of the first n board stamps strictly after t_settle, or None if not all there."""
     board_t = np.asarray(board_t, np.int64)
@@ -246,15 +281,17 @@ def interpolate_joints(joint_t, joint_q, t):
     return q0 + w[:, None] * np.where(exact[:, None], 0.0, joint_q[hi] - joint_q[lo])
 
 
-def try_extract(index, t_target, target_base, q_cmd, joints, boards, settings):
+def try_extract(index, t_target, target_base, q_cmd, joints, boards, settings, scan=None):
     """The sample of pose `index` if the streams already decide it, else None (still pending).
 
     joints, boards: `Stream`s (or objects with .t, .v). Pure: the same messages give the same
-    sample, bit for bit, whatever the order they arrived in.
+    sample, bit for bit, whatever the order they arrived in. `scan`: this pose's SettleScan
+    (live runs: the same settle stamp, found incrementally).
     """
     jt, jq = joints.t, joints.v
-    ts = settle_stamp(jt, jq, t_target, q_cmd, int(round(settings.settle_time * NS)),
-                      settings.settle_tolerance)
+    ts = (scan(joints) if scan is not None else
+          settle_stamp(jt, jq, t_target, q_cmd, int(round(settings.settle_time * NS)),
+                       settings.settle_tolerance))
     if ts is None:
         return None
     win = board_window(boards.t, ts, settings.samples_per_pose)

@@ -83,6 +83,7 @@ class Calibrator(Node):
         # publication sequence number checked for gaps (orthocal_ros.loss)
         self.seq = {n: SequenceGaps() for n in STREAMS}
         self.last_stamp = dict.fromkeys(STREAMS)
+        self.no_seq = set()                  # streams whose rmw gives no sequence numbers
         polled = PolledGroup()
         self.matched = MatchedSubscriptions(
             self, {n: (CLASSES[n], cbs[n]) for n in ADAPTIVE}, {n: polled for n in STREAMS},
@@ -201,7 +202,12 @@ class Calibrator(Node):
     def _on_taken(self, name, raw, info, publishers):
         """A stream message with its MessageInfo: a gap in its publisher's sequence numbers
         is messages lost; logged at its reception time, as `ros2 bag record` does."""
-        gap = self.seq[name].observe(info.get("publication_sequence_number"), publishers)
+        seq = self.seq[name]
+        gap = seq.observe(info.get("publication_sequence_number"), publishers)
+        if not seq.supported and name not in self.no_seq:    # said once
+            self.no_seq.add(name)
+            log(self, "warn", f"{self._topic(name)}: the middleware gives no publication "
+                              "sequence numbers: lost messages cannot be counted")
         self._on_stream(name, raw, info.get("received_timestamp") or time.time_ns(), gap)
 
     def _on_stream(self, name, raw, t_ns=None, gap=0):
