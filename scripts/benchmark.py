@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """All benchmarks in one run (not timed tests): DETMAX time-to-1 %, batched Monte Carlo vs a
-plain scipy loop, recorder load, vision pipeline. Prints each table; `--json FILE` saves all.
+plain scipy loop, recorder load, vision pipeline, a recording calibrator at 2 kHz. Prints each table; `--json FILE` saves all.
 
-    .venv/bin/python scripts/benchmark.py [--quick] [--only detmax,identify,recorder,vision]
+    .venv/bin/python scripts/benchmark.py [--quick] [--only detmax,identify,recorder,vision,calibrator]
 """
 import argparse
 import importlib
@@ -15,7 +15,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 SUITES = {"detmax": "bench_detmax", "identify": "bench_identify",
-          "recorder": "bench_recorder", "vision": "bench_vision"}
+          "recorder": "bench_recorder", "vision": "bench_vision",
+          "calibrator": "bench_calibrator_load"}
 
 
 def main(argv=None):
@@ -31,7 +32,7 @@ def main(argv=None):
         mod = importlib.import_module(SUITES[name])
         print(f"\n=== {name} ===", flush=True)
         kwargs = {}
-        if name == "recorder":
+        if name in ("recorder", "calibrator"):
             kwargs = {"seconds": 5 if args.quick else 60}
         elif "quick" in mod.run.__code__.co_varnames:
             kwargs = {"quick": args.quick}
