@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """All benchmarks in one run (not timed tests): DETMAX time-to-1 %, batched Monte Carlo vs a
-plain scipy loop, recorder load, vision pipeline, a recording calibrator at 2 kHz. Prints each table; `--json FILE` saves all.
+plain scipy loop, recorder load, vision pipeline, a recording calibrator at 2 kHz. Prints
+each table; `--json FILE` saves all.
 
     .venv/bin/python scripts/benchmark.py [--quick] [--only detmax,identify,recorder,vision,calibrator]
 """
