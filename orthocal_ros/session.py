@@ -148,39 +148,54 @@ class Sample:
 
 
 class Stream:
-    """An append-mostly time series: integer ns stamps and fixed-size float rows, kept sorted."""
+    """An append-mostly time series: integer ns stamps and fixed-size float rows, kept sorted.
+
+    Rows go into a buffer that doubles when full, so appending is amortised O(1) and reading
+    `t` / `v` costs nothing new when the stamps came in order (the usual case); a row stamped
+    before the last one re-sorts the stream once (stable: equal stamps keep arrival order).
+    """
 
     def __init__(self, width):
         self.width = width
-        self._t = np.empty(0, np.int64)
-        self._v = np.empty((0, width))
-        self._pend_t, self._pend_v = [], []
+        self._tb = np.empty(64, np.int64)
+        self._vb = np.empty((64, width))
+        self._n = 0
+        self._sorted = True
+        self.reorders = 0              # times a row stamped out of order moved rows
 
     def append(self, t_ns, value):
         v = np.asarray(value, float).reshape(self.width)
-        self._pend_t.append(int(t_ns))
-        self._pend_v.append(v)
+        t = int(t_ns)
+        n = self._n
+        if n == len(self._tb):
+            self._tb = np.concatenate([self._tb, np.empty(n, np.int64)])
+            self._vb = np.concatenate([self._vb, np.empty((n, self.width))])
+        if n and t < self._tb[n - 1]:
+            self._sorted = False
+        self._tb[n] = t
+        self._vb[n] = v
+        self._n = n + 1
 
-    def _flush(self):
-        if self._pend_t:
-            t = np.concatenate([self._t, np.asarray(self._pend_t, np.int64)])
-            v = np.concatenate([self._v, np.asarray(self._pend_v, float)])
-            order = np.argsort(t, kind="stable")
-            self._t, self._v = t[order], v[order]
-            self._pend_t, self._pend_v = [], []
+    def _sort(self):
+        if not self._sorted:
+            order = np.argsort(self._tb[:self._n], kind="stable")
+            self._tb[:self._n] = self._tb[:self._n][order]
+            self._vb[:self._n] = self._vb[:self._n][order]
+            self._sorted = True
+            self.reorders += 1
 
     @property
     def t(self):
-        self._flush()
-        return self._t
+        self._sort()
+        return self._tb[:self._n]
 
     @property
     def v(self):
-        self._flush()
-        return self._v
+        self._sort()
+        return self._vb[:self._n]
 
     def __len__(self):
-        return len(self.t)
+        return self._n
 
     def last_stamp(self):
         t = self.t
@@ -208,6 +223,39 @@ def settle_stamp(joint_t, joint_q, t_target, q_cmd, settle_time_ns, tolerance):
     return int(t[hit[0]]) if hit.size else None
 
 
+class SettleScan:
+    """settle_stamp of one pose over a growing joints Stream, scanning only the readings new
+    since the last call (settle_stamp over every reading since the target is O(n) per tick:
+    12 ms for 15 s of 2 kHz). The same answer as settle_stamp on the whole stream; a reading
+    stamped out of order (the stream re-sorted) restarts the scan."""
+
+    def __init__(self, t_target, q_cmd, settle_time_ns, tolerance):
+        self.t_target, self.q_cmd = int(t_target), np.asarray(q_cmd, float)
+        self.settle_ns, self.tolerance = int(settle_time_ns), tolerance
+        self._m = None                 # readings [.., m) scanned, no settle among them
+        self._last_break = None        # index of the last out-of-tolerance reading before m
+        self._reorders = None
+
+    def __call__(self, joints):
+        jt, jq = joints.t, joints.v
+        start = int(np.searchsorted(jt, self.t_target, side="right"))
+        if self._m is None or joints.reorders != self._reorders or start > self._m:
+            self._m, self._last_break, self._reorders = start, start - 1, joints.reorders
+        m, n = self._m, len(jt)
+        if n == m:
+            return None
+        ok = np.all(np.abs(jq[m:n] - self.q_cmd) <= self.tolerance, axis=1)
+        breaks = np.where(~ok, np.arange(m, n), self._last_break)
+        last_break = np.maximum.accumulate(np.maximum(breaks, self._last_break))
+        run_start = np.minimum(last_break + 1, n - 1)
+        good = ok & (jt[m:n] - jt[run_start] >= self.settle_ns)
+        hit = np.flatnonzero(good)
+        if hit.size:
+            return int(jt[m + hit[0]])
+        self._m, self._last_break = n, int(last_break[-1])
+        return None
+
+
 def board_window(board_t, t_settle, n):
     """Indices of the first n board stamps strictly after t_settle, or None if not all there."""
     board_t = np.asarray(board_t, np.int64)
@@ -233,15 +281,17 @@ def interpolate_joints(joint_t, joint_q, t):
     return q0 + w[:, None] * np.where(exact[:, None], 0.0, joint_q[hi] - joint_q[lo])
 
 
-def try_extract(index, t_target, target_base, q_cmd, joints, boards, settings):
+def try_extract(index, t_target, target_base, q_cmd, joints, boards, settings, scan=None):
     """The sample of pose `index` if the streams already decide it, else None (still pending).
 
     joints, boards: `Stream`s (or objects with .t, .v). Pure: the same messages give the same
-    sample, bit for bit, whatever the order they arrived in.
+    sample, bit for bit, whatever the order they arrived in. `scan`: this pose's SettleScan
+    (live runs: the same settle stamp, found incrementally).
     """
     jt, jq = joints.t, joints.v
-    ts = settle_stamp(jt, jq, t_target, q_cmd, int(round(settings.settle_time * NS)),
-                      settings.settle_tolerance)
+    ts = (scan(joints) if scan is not None else
+          settle_stamp(jt, jq, t_target, q_cmd, int(round(settings.settle_time * NS)),
+                       settings.settle_tolerance))
     if ts is None:
         return None
     win = board_window(boards.t, ts, settings.samples_per_pose)

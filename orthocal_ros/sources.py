@@ -29,34 +29,55 @@ class _Chain:
     count: int = 1
 
 
+UNSUPPORTED = (None, 0, 2**64 - 1)   # rmw: RMW_MESSAGE_INFO_SEQUENCE_NUMBER_UNSUPPORTED, unset
+
+
 @dataclass
 class SourceTracker:
-    """The writers of one topic, told apart by their sequence numbers (see the module doc)."""
+    """The writers of one topic, told apart by their sequence numbers (see the module doc),
+    and the messages they sent that never arrived (a gap within one writer's chain: loss.py
+    turns gaps into the run's loss ledger)."""
     window_s: float = INTERLEAVE_WINDOW_S
     chains: list = field(default_factory=list)
     _last: object = None           # the chain of the latest message
     last_interleave: float = None  # monotonic time [s] a chain last resumed after another
+    lost: int = 0                  # messages lost in the gaps so far
+    supported: bool = True         # False once the RMW gave a message without a number
 
-    def add(self, seq, now):
+    def add(self, seq, now, publishers=None):
         """One message with writer sequence number `seq` (None: the RMW gives none; such a
-        topic is never judged) received at monotonic time `now` [s]. A chain silent for the
-        window is forgotten (a dead writer's), so a restarted writer that counts past the old
-        one's last number does not continue it."""
-        if seq is None:
-            return
+        topic is never judged) received at monotonic time `now` [s]; returns how many
+        messages of its writer were lost just before it (0: it follows on, or begins a
+        chain). It continues the chain it follows on, else the closest one below it, unless
+        fewer chains are known than the graph's `publishers` (a writer heard for the first
+        time: what it sent before we matched is not ours to count); a number below every
+        chain begins one (a restarted writer). Chains silent for the window are passed over
+        (a dead writer's, so a restarted writer that counts past the old one's last number
+        does not continue it), unless every chain is (this reader was stalled)."""
+        if seq in UNSUPPORTED:
+            self.supported = False
+            return 0
         seq = int(seq)
-        self.chains = [c for c in self.chains if now - c.last_rx <= self.window_s]
-        older = [c for c in self.chains if c.last_seq < seq]
-        if older:                       # the chain it continues: the closest below it
-            c = max(older, key=lambda c: (c.last_seq, c.last_rx))
-            if self._last is not None and c is not self._last and self._last in self.chains:
+        live = [c for c in self.chains if now - c.last_rx <= self.window_s]
+        pool = live or self.chains
+        c = next((c for c in pool if c.last_seq == seq - 1), None)
+        gap = 0
+        if c is None:
+            below = [c for c in pool if c.last_seq < seq]
+            if below and not (publishers is not None and len(pool) < publishers):
+                c = max(below, key=lambda c: (c.last_seq, c.last_rx))
+                gap = seq - c.last_seq - 1
+        if c is None:                   # a new writer (or one restarted: it begins again)
+            c = _Chain(seq, now, now)
+            self.chains = (self.chains + [c])[-MAX_CHAINS:]
+        else:
+            if self._last is not None and c is not self._last and self._last in live:
                 self.last_interleave = now
             c.last_seq, c.last_rx = seq, now
             c.count += 1
-        else:                           # a new writer (or one restarted: it begins again)
-            c = _Chain(seq, now, now)
-            self.chains = (self.chains + [c])[-MAX_CHAINS:]
         self._last = c
+        self.lost += gap
+        return gap
 
     def interleaved(self, now):
         """Whether two writers were both sending within the last window."""

@@ -37,12 +37,13 @@ from orthocal_ros.calibrator_services import (PARAMS, TRAJECTORY_TOPIC, Calibrat
                                               check_params, frame_refusal)
 from orthocal_ros.errors import OrthocalError
 from orthocal_ros.files import data_root
+from orthocal_ros.loss import Gap
 from orthocal_ros.runs import (Estimate, Finish, Log, Prebuffer, RemoveFile, Status, Target,
                                WriteFile)
 from orthocal_ros.sources import Calibrators, SourceTracker, suite_conflicts
 
-from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, declare, log, merged, run,
-                     validating_callback)
+from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, PolledGroup, declare, log,
+                     merged, run, take_all, validating_callback)
 
 RECORDED = ("planned_poses", "target", "trajectory", "joint_states", "board_pose",
             "calibration_status", "calibration")
@@ -51,6 +52,10 @@ CAMERA_LATCHED = ("camera_info", "camera_status")
 ADAPTIVE = ("joint_states", "board_pose", "image_raw")   # reliability matched to the publishers
 STATUS_NAME, CALIBRATION_NAME = "orthocal/calibrator", "orthocal/calibration"
 STREAMS = {"joint_states": JointState, "board_pose": PoseWithCovarianceStamped}
+POLL_S = 0.01     # joint_states / board_pose are taken in batches this often (PolledGroup)
+# their subscriptions' history: 10 s at 2 kHz (100 s at 200 Hz), so a starved or briefly
+# blocked calibrator (an identification, a bag closing) catches up instead of losing them
+STREAM_DEPTH = 20000
 CLASSES = {"image_raw": Image, "camera_info": CameraInfo, "camera_status": DiagnosticStatus,
            "planned_poses": PoseArray, "target": PointStamped, **STREAMS}
 
@@ -90,11 +95,19 @@ class Calibrator(Node):
         self.create_subscription(DiagnosticStatus, "calibration_status", self._on_status,
                                  TOPICS["calibration_status"][1])
         cbs = {n: (lambda raw, n=n: self._on_camera(n, raw)) for n in CAMERA_RECORDED}
-        cbs.update({n: (lambda raw, info, n=n: self._on_stream(n, raw, info)) for n in STREAMS})
+        cbs.update({n: (lambda raw, n=n: self._on_stream(n, raw)) for n in STREAMS})
         cbs.update(planned_poses=self._on_plan, target=self._on_target)
         self.subs = {n: self.create_subscription(CLASSES[n], n, cbs[n], TOPICS[n][1], raw=True)
                      for n in cbs if n not in ADAPTIVE}
-        self.matched = MatchedSubscriptions(self, {n: (CLASSES[n], cbs[n]) for n in ADAPTIVE})
+        # the streams: taken in batches by a timer (common.PolledGroup), each message's
+        # publication sequence number given to its topic's tracker (writers, and gaps)
+        self.last_stamp = dict.fromkeys(STREAMS)
+        self.no_seq = set()                  # streams whose rmw gives no sequence numbers
+        polled = PolledGroup()
+        self.matched = MatchedSubscriptions(
+            self, {n: (CLASSES[n], cbs[n]) for n in ADAPTIVE}, {n: polled for n in STREAMS},
+            before_replace=lambda n, sub: self._take(n, sub) if n in STREAMS else None,
+            depths={n: STREAM_DEPTH for n in STREAMS})
         self.subs.update(self.matched.subs)
         for name, cb in (("calibrate", self._on_calibrate), ("identify", self._on_identify),
                          ("validate", self._on_validate), ("cancel", self._on_cancel),
@@ -102,6 +115,7 @@ class Calibrator(Node):
             self.create_service(Trigger, name, cb)
         self.timer = self.create_timer(1.0 / p["tick_hz"], self._tick)
         self.qos_timer = self.create_timer(1.0, self._match_qos)
+        self.poll_timer = self.create_timer(POLL_S, self._poll)
         self.pubs["calibration_status"].publish(self._status_msg(
             Status(convert.OK, "idle", {"state": "idle"})))
         self._publish_frame()
@@ -228,14 +242,40 @@ class Calibrator(Node):
             r.set_plan(self.sv.plan)
             self._record_input(r, "planned_poses", raw)
 
-    def _on_stream(self, name, raw, info):
+    def _poll(self):
+        for name in STREAMS:
+            self._take(name, self.subs[name])
+
+    def _take(self, name, sub):
+        """Every message waiting in a stream subscription, in order (see _on_taken)."""
+        publishers = sub.get_publisher_count()
+        take_all(sub, lambda raw, info: self._on_taken(name, raw, info, publishers))
+
+    def _on_taken(self, name, raw, info, publishers):
+        """A stream message with its MessageInfo: its writer (a second suite?) and a gap in
+        its writer's sequence numbers (messages lost); logged at its reception time, as
+        `ros2 bag record` does."""
+        tr = self.trackers[name]
+        gap = tr.add(info.get("publication_sequence_number"), time.monotonic(), publishers)
+        if not tr.supported and name not in self.no_seq:    # said once
+            self.no_seq.add(name)
+            log(self, "warn", f"{self._topic(name)}: the middleware gives no publication "
+                              "sequence numbers: lost messages cannot be counted")
+        self._on_stream(name, raw, info.get("received_timestamp") or time.time_ns(), gap)
+
+    def _on_stream(self, name, raw, t_ns=None, gap=0):
         """joint_states / board_pose, decoded once: to the active run (and its bag) or, in
-        follow mode before a run, the prebuffer. A message in another frame is refused."""
-        self.trackers[name].add(info.get("publication_sequence_number"), time.monotonic())
+        follow mode before a run, the prebuffer. A message in another frame is refused.
+        `gap` messages of the topic were lost just before this one: the run counts them."""
         r = self.sv.active()
         if r is None and not self._follow():
             return
+        t_ns = time.time_ns() if t_ns is None else t_ns
         msg = deserialize_message(raw, STREAMS[name])
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        after, self.last_stamp[name] = self.last_stamp[name], stamp
+        if gap and r is not None:
+            self._carry_out(r, r.messages_lost(Gap(name, gap, after, stamp), time.monotonic()))
         if name == "board_pose" and not self._in_frame(r, name, msg, "camera_frame"):
             return
         try:
@@ -249,10 +289,10 @@ class Calibrator(Node):
             log(self, "error", f"ignoring a bad {name} message: {err}", throttled=True)
             return
         if r is None:
-            self.prebuffer.add(name, stamp, value, (raw, time.time_ns()))
+            self.prebuffer.add(name, stamp, value, (raw, t_ns))
             return
         if r is not self.sv.qual:
-            self._record_input(r, name, raw)
+            self._record_input(r, name, raw, t_ns)
         feed = r.joint_reading if name == "joint_states" else r.board_pose
         self._carry_out(r, feed(stamp, value, time.monotonic()))
 

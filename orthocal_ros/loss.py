@@ -1,0 +1,78 @@
+"""Messages a publisher sent that the calibrator never processed, from DDS sequence numbers.
+
+Every DDS writer numbers its samples 1, 2, 3, ... (rmw_fastrtps hands the number to rclpy as
+MessageInfo `publication_sequence_number`). A subscriber whose history overflows (reliable
+KEEP_LAST replaces the oldest unread sample, silently: no QoS event fires), a publisher whose
+own history overflows, or a best-effort network drop all leave a gap in the numbers the
+subscriber takes. sources.SourceTracker, which tells the writers of a topic apart by those
+numbers, counts the gaps; this module says what a run lost: `loss_touches` whether a gap
+fell inside a sample's window, `LossLedger` the counts and gaps of one run. Limits: a loss is
+seen only when a later message from the same publisher arrives (the last messages before a
+publisher stops are not counted), and rclpy does not give the publisher's GID, so with
+several publishers on a topic their number sequences are told apart by continuity.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Gap:
+    """`count` messages of `topic` lost between the messages stamped `after_ns` and
+    `before_ns` (None: the stamp of the message before the gap is not known)."""
+    topic: str
+    count: int
+    after_ns: int | None
+    before_ns: int
+
+
+def loss_touches(gap, t_from_ns, t_to_ns) -> bool:
+    """Whether messages lost in `gap` may be stamped in [t_from_ns, t_to_ns] (a sample's
+    span: from its settle test's first reading to its last board pose)."""
+    after = -1 if gap.after_ns is None else gap.after_ns
+    return after < t_to_ns and gap.before_ns > t_from_ns
+
+
+def lost_text(counts) -> str:
+    """'120 joint_states, 3 board_pose messages lost' of {topic: count} (nonzero only)."""
+    parts = [f"{n} {t}" for t, n in counts.items() if n]
+    return f"{', '.join(parts)} messages lost" if parts else ""
+
+
+class LossLedger:
+    """What one run lost, per topic: counts for the status, gaps for the sample windows.
+
+    `add` says whether a status should go out now: at the first loss, then at most once per
+    `every_s` seconds (losses can be found at every poll; the count is cumulative)."""
+
+    def __init__(self, topics, every_s=1.0):
+        self.counts = {t: 0 for t in topics}
+        self.gaps = []
+        self.every_s = float(every_s)
+        self._said = None
+
+    def __bool__(self):
+        return any(self.counts.values())
+
+    def add(self, gap, now) -> bool:
+        self.counts[gap.topic] = self.counts.get(gap.topic, 0) + int(gap.count)
+        self.gaps.append(gap)
+        if self._said is None or now - self._said >= self.every_s:
+            self._said = now
+            return True
+        return False
+
+    def values(self):
+        return {f"messages_lost.{t}": n for t, n in self.counts.items()}
+
+    def text(self):
+        return lost_text(self.counts)
+
+    def in_spans(self, spans):
+        """{span key: messages lost that may lie in it} for {key: (t_from_ns, t_to_ns)}."""
+        out = {}
+        for key, (a, b) in spans.items():
+            n = sum(g.count for g in self.gaps if loss_touches(g, a, b))
+            if n:
+                out[key] = n
+        return out
