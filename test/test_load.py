@@ -121,7 +121,8 @@ def test_a_run_without_loss_stays_ok_and_says_zero():
 
 # ------------------------------------------------------------- a real recording calibrator
 @pytest.mark.ros
-def test_2khz_into_a_recording_calibrator_loses_nothing():
+@pytest.mark.fault
+def test_2khz_into_a_recording_calibrator_loses_nothing(fault):
     """5 s of 2 kHz + 200 Hz: the bag holds every message sent, the status counts 0 lost.
     Any loss must be the reported one; a loss on a machine other jobs saturate (the suite
     shares 2 cores; at a load average of 10-13 about one 5 s run in two lost some) gets up to
@@ -140,6 +141,10 @@ def test_2khz_into_a_recording_calibrator_loses_nothing():
             break
     summary = [({t: x["missing"] for t, x in r["topics"].items()}, r["load_average"],
                 r["calibrator"]["cpu_percent"]) for r in tries]
+    fault("2 kHz joint_states + 200 Hz board_pose for 5 s", "load on a recording calibrator",
+          f"{len(tries)} tries; missing per try {[m for m, _, _ in summary]}, each reported "
+          "on the status", lost=sum(x["missing"] - x["reported_lost"] for t in tries
+                                    for x in t["topics"].values()))
     assert all(x["missing"] == 0 and x["recorded"] == x["sent"]
                for x in r["topics"].values()), summary
     assert r["topics"]["joint_states"]["sent"] == 10000
@@ -149,7 +154,8 @@ def test_2khz_into_a_recording_calibrator_loses_nothing():
 
 
 @pytest.mark.ros
-def test_a_stalled_calibrator_reports_exactly_what_it_lost():
+@pytest.mark.fault
+def test_a_stalled_calibrator_reports_exactly_what_it_lost(fault):
     """SIGSTOP the calibrator 3 s in a 2 kHz stream: the publisher's history (2000) overflows,
     so messages are sent and never processed; the status counts every one of them."""
     import bench_calibrator_load as bench
@@ -157,6 +163,9 @@ def test_a_stalled_calibrator_reports_exactly_what_it_lost():
         r = bench.run(seconds=6.0, stop_at=1.0, stop_for=3.0,
                       log=str(Path(d) / "calibrator.log"))
     js = r["topics"]["joint_states"]
+    fault("calibrator stalled 3 s (SIGSTOP) in a 2 kHz stream", "publisher history overflows",
+          f"{js['missing']} joint_states lost, {js['reported_lost']} reported (WARN, and in the "
+          "final text)", lost=abs(js["missing"] - js["reported_lost"]))
     assert js["missing"] > 0 and js["missing"] == js["reported_lost"], js
     assert js["recorded"] + js["missing"] == js["sent"]
     assert js["reported_lost_while_running"] > 0
