@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import configurations, results
+from . import configurations, online_runs, results
 from .errors import OrthocalError
 from .parameters import (Spec, chain_list, check_values, choice, flag, integer, non_empty, real,
                          text)
@@ -107,9 +107,10 @@ PARAMS = {
     "validate_count": integer(10, "validate: held-out poses visited", low=2),
     "validate_seed": integer(0, "validate: seed of the held-out pose draw", low=0),
 }
+PARAMS.update(online_runs.PARAMS)          # run_mode and the adaptive / monitor settings
 SETTING_NAMES = tuple(f.name for f in fields(RunSettings))
 RUN_FIXED = set(SETTING_NAMES) | {"follow_targets", "model_file", "base_frame", "camera_frame",
-                                  "joint_names"}
+                                  "joint_names"} | online_runs.FIXED
 QUALIFY_FIXED = {"configuration", "qualify_count", "qualify_samples", "noise_model_file",
                  "model_file"}
 VALIDATE_MIN_DISTANCE = 0.02      # m: a held-out pose is at least this far from every planned one
@@ -207,11 +208,12 @@ class CalibratorServices:
         return check_params(merged)
 
     # -- services ------------------------------------------------------------------------
-    def calibrate_refusal(self, follow, plan_topic):
-        why = self.busy()
+    def calibrate_refusal(self, follow, plan_topic, p=None):
+        why = self.busy() or (p is not None and online_runs.refusal(p, self.model_label))
         if why:
             return f"refused: {why}"
-        if (self.plan is None or len(self.plan) == 0) and not follow:
+        planned = p is None or p["run_mode"] == "planned"
+        if (self.plan is None or len(self.plan) == 0) and not follow and planned:
             return f"refused: no planned poses received on {plan_topic}; call plan_poses first"
         return None
 
@@ -240,6 +242,11 @@ class CalibratorServices:
                 "joint_names": ",".join(p["joint_names"]), "model_file": self.model_label}
 
     def new_run(self, p, name, bag, now, topics):
+        """The calibration run `calibrate` starts: run_mode's (online_runs) unless following."""
+        if p["run_mode"] != "planned" and not p["follow_targets"]:
+            self.run = online_runs.new_run(p, self, name, bag, now, topics,
+                                           Path(p["output_dir"]) / f"{name}.yaml")
+            return self.run
         self.run = CalibrationRun(
             name, settings_from(p), self.plan, now, follow=p["follow_targets"],
             move_timeout=p["move_timeout"], topic_timeout=p["topic_timeout"], bag=bag,
@@ -277,7 +284,8 @@ class CalibratorServices:
             return (f"started noise qualification: {len(r.poses)} static poses x {r.samples} "
                     f"board_pose samples, model file {r.path}; progress on {status_topic}")
         kind = "validation" if r is self.val else "run"
-        return (f"started {kind} {r.name}: {r.n_planned} poses, model in use "
+        return (f"started {kind} {r.name}: {getattr(r, 'plan_text', f'{r.n_planned} poses')}, "
+                f"model in use "
                 f"{self.model_label or 'a-priori'}, bag {r.bag}; progress on {status_topic}")
 
     def identify(self):

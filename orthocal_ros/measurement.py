@@ -80,3 +80,23 @@ class EncoderNoiseModel:
     def bound(self, confidence=CONFIDENCE):
         """b_q_sup of eq. 14."""
         return confidence * self.sigma
+
+
+@dataclass(frozen=True)
+class AveragedNoise(PerAxisNoise):
+    """The noise of the mean of `n` independent measurements of one pose (a calibration
+    sample averages samples_per_pose board poses): sigma / sqrt(n) of the `base` model."""
+
+    base: object
+    n: int
+
+    def sigma(self, X_cam):
+        return self.base.sigma(X_cam) / np.sqrt(self.n)
+
+
+def averaged(camera_noise, encoder_noise, n):
+    """(camera, encoder) noise models of an n-measurement average (sample noise)."""
+    if int(n) < 1:
+        raise InvalidInputError(f"an average needs at least 1 measurement, not {n!r}")
+    return (AveragedNoise(camera_noise, int(n)),
+            EncoderNoiseModel(encoder_noise.sigma / np.sqrt(int(n))))

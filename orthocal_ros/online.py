@@ -327,6 +327,7 @@ class AdaptiveRun:
         self.seed, self.initial_restarts = int(seed), int(initial_restarts)
         self.estimate, self.accuracy, self.result = model, None, None
         self.used, self.failed, self.X, self.q = [], [], [], []
+        self.last_choice = None
 
     def initial(self):
         data = criteria.pose_data(self.apriori, self.candidates, self.camera_noise,
@@ -348,14 +349,24 @@ class AdaptiveRun:
         X, q = np.array(self.X), np.array(self.q)
         self.result = self._identify(self.apriori, X, q, scaling=self.scaling,
                                      x0=self.estimate.params)
-        self.estimate = self.apriori.with_params(self.result.params)
+        return self.adopt(self.result.params)
+
+    def adopt(self, params):
+        """Take an identification of every sample so far made elsewhere (the calibrator's, so
+        its result and this run's choices share one estimate) as the current estimate and
+        predict the accuracy; (stop, reason, Accuracy)."""
+        X = np.array(self.X)
+        self.estimate = self.apriori.with_params(np.asarray(params, float))
         C = parameter_covariance(self.estimate, X, self.camera_noise, self.encoder_noise)
         self.accuracy = predicted_accuracy(self.estimate, C, self.workspace, self.rule.level)
         stop, why = self.rule.check(self.accuracy, len(X))
         return stop, why, self.accuracy
 
     def next(self):
-        """The next best candidate index at the current estimate, or None."""
-        return next_best(self.estimate, self.candidates, np.array(self.X), self.camera_noise,
-                         self.encoder_noise, self.scaling, criterion=self.criterion,
-                         exclude=self.used + self.failed, workspace_cam=self.workspace).index
+        """The next best candidate index at the current estimate, or None (the NextBest, with
+        its time, is kept as `last_choice`)."""
+        self.last_choice = next_best(
+            self.estimate, self.candidates, np.array(self.X), self.camera_noise,
+            self.encoder_noise, self.scaling, criterion=self.criterion,
+            exclude=self.used + self.failed, workspace_cam=self.workspace)
+        return self.last_choice.index

@@ -232,7 +232,7 @@ class Calibrator(Node):
         while todo:
             a = todo.pop(0)
             try:
-                if (isinstance(a, Finish) and a.state == "done"
+                if (isinstance(a, Finish) and a.state == "done" and getattr(r, "identifies", True)
                         and getattr(r, "ident", None) is not None):
                     self._publish_frame(r.ident.params)
                 self._do(a)
@@ -292,7 +292,7 @@ class Calibrator(Node):
         return response
 
     def _on_calibrate(self, request, response):
-        why = self.sv.calibrate_refusal(self._follow(), self._topic("planned_poses"))
+        why = self.sv.calibrate_refusal(self._follow(), self._topic("planned_poses"), self.p)
         return self._answer(response, False, why) if why else self._answer(
             response, *self._start(False))
 
@@ -305,23 +305,24 @@ class Calibrator(Node):
         """Open the bag and begin a calibration run or a validation; (ok, message)."""
         p, now = self.p, time.monotonic()
         self._match_qos()
+        streams, prev = {t: self._topic(t) for t in STREAMS}, (self.sv.run, self.sv.val)
         try:
             name, bag_path, poses = self.sv.prepare(
                 p, validation, datetime.now().strftime("orthocal_%Y%m%d_%H%M%S"))
+            r = (self.sv.new_validation(p, poses, name, bag_path, now, streams) if validation
+                 else self.sv.new_run(p, name, bag_path, now, streams))   # run_mode's run
             camera = tuple(t for t in CAMERA_RECORDED if p["record_images"]
                            and self.count_publishers(self._topic(t)) > 0)
             topics = {self._topic(n): self._offered(n) for n in RECORDED + camera}
             topics[convert.TF_STATIC_TOPIC] = (convert.TF_MESSAGE_TYPE, tf_static_qos())
             bag = BagRecorder(bag_path, topics, custom_data={"orthocal.run": name})
         except (OrthocalError, OSError, ValueError) as err:
+            self.sv.run, self.sv.val = prev          # nothing started
             msg = f"refused: cannot start a {'validation' if validation else 'run'}: {err}"
             self.get_logger().error(msg)
             return False, msg
-        streams = {t: self._topic(t) for t in STREAMS}
-        r = (self.sv.new_validation(p, poses, name, bag_path, now, streams) if validation else
-             self.sv.new_run(p, name, bag_path, now, streams))
         self.bag, self.camera_topics = bag, camera
-        if self.plan_raw is not None:
+        if self.plan_raw is not None and getattr(r, "uses_plan", True):
             self._record_input(r, "planned_poses", *self.plan_raw)
         if self.tf_raw is not None:      # latched: the run's bag holds the frame it ran in
             self._record_input(r, "tf_static", *self.tf_raw)
