@@ -12,6 +12,7 @@
     trajectory_topic: joint_trajectory_controller/joint_trajectory   # joint command (read only)
     joint_names: [x_axis, y_axis, z_axis]
     model_file: ""          # the controller's model for Cartesian targets: a result YAML; "" = a-priori
+    drift_leg_m: [0.0, 0.0, 0.0]   # m, true leg length change per chain (x, y, z), applied when set
 /orthocal/camera_sim:
   ros__parameters:
     configuration: 1        # 1: cube, sigma_xy 0.13-0.23 mm; 2: singularity-bounded, 5x slope
@@ -53,6 +54,8 @@
     polish: true            # Fedorov-exchange polish of DETMAX's best set
     rounds: 0               # iterated-local-search rounds after the polish (0 = none)
     noise_model_file: ""    # qualified camera noise model (qualify_noise output) for C3; "" = configuration's
+    next_pose_from: ""      # next_pose: the samples so far (a result YAML or a run bag folder)
+    next_pose_criterion: accuracy   # next_pose: accuracy (predicted workspace RMS) or C1, C2, C3, D
 /orthocal/calibrator:
   ros__parameters:
     configuration: 1
@@ -79,3 +82,10 @@
     model_file: ""          # the model in use: a calibration result YAML; "" = a-priori model
     validate_count: 10      # validate: held-out poses
     validate_seed: 0        # validate: seed of their draw
+    run_mode: planned       # calibrate runs: planned (planner's poses), adaptive, monitor
+    target_accuracy: 0.0002 # m, adaptive: stop at this predicted 95 % workspace RMS error
+    max_poses: 40           # adaptive: at most this many samples (then WARN)
+    monitor_window: 10      # monitor: samples per chi-square window
+    monitor_alpha: 0.0001   # monitor: false alarms per window
+    monitor_poses: 0        # monitor: poses before the session ends (0 = until cancel)
+    monitor_seed: 0         # monitor: seed of the visited poses

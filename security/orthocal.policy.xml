@@ -116,12 +116,14 @@
         <profile ns="/orthocal" node="planner">
           <topics publish="ALLOW">
             <topic>/orthocal/planned_poses</topic>
+            <topic>/orthocal/next_pose</topic>
           </topics>
           <topics subscribe="ALLOW">
             <topic>/orthocal/calibration_status</topic>
           </topics>
           <services reply="ALLOW">
             <service>/orthocal/plan_poses</service>
+            <service>/orthocal/next_pose</service>
           </services>
           <!-- common to every node: logging, time, parameters -->
           <topics publish="ALLOW">

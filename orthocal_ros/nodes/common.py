@@ -39,6 +39,7 @@ TOPICS = {
     "target": ("geometry_msgs/msg/PointStamped", QOS_COMMAND),
     "sim/true_pose": ("geometry_msgs/msg/PoseStamped", QOS_STREAM),
     "planned_poses": ("geometry_msgs/msg/PoseArray", QOS_LATCHED),
+    "next_pose": ("geometry_msgs/msg/PointStamped", QOS_LATCHED),
     "calibration_status": ("diagnostic_msgs/msg/DiagnosticStatus", QOS_LATCHED),
     "calibration": ("diagnostic_msgs/msg/DiagnosticStatus", QOS_LATCHED),
     # The camera (camera_sim vision mode or a driver) publishes image_raw (full rate, sensor-data
@@ -57,6 +58,7 @@ TOPICS = {
 }
 SERVICES = {
     "plan_poses": "std_srvs/srv/Trigger",
+    "next_pose": "std_srvs/srv/Trigger",
     "calibrate": "std_srvs/srv/Trigger",
     "identify": "std_srvs/srv/Trigger",
     "qualify_noise": "std_srvs/srv/Trigger",

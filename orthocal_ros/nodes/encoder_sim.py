@@ -14,8 +14,11 @@ Parameters: seed (int, truth + encoder noise), perturbation (scale of the truth'
 1.0 = 2 mm on L and MB', 1 deg on psi/theta per parameter, 1 sigma), rate_hz (100),
 max_speed (m/s, 0.1), encoder_sigma (m, 1e-5), joint_names, trajectory_topic (read only),
 model_file (the controller's model for Cartesian targets and paths: a calibration result YAML,
-checked when set; empty: the a-priori model; the truth stays). Changing seed/perturbation
-re-draws the truth in place and homes the robot (benchmarks run many robots on one graph).
+checked when set; empty: the a-priori model; the truth stays), drift_leg_m (each chain's leg
+length L changed from the seed's truth by this much [m], at once when set: a drift for the
+calibrator's monitor mode to detect; simcore.RobotSim.drift). Changing seed/perturbation
+re-draws the truth in place (keeping drift_leg_m) and homes the robot (benchmarks run many
+robots on one graph).
 """
 import time
 
@@ -32,7 +35,7 @@ from orthocal_ros.errors import OrthocalError
 from orthocal_ros.measurement import ENCODER_SIGMA
 from orthocal_ros.calibrator_services import PARAMS as CALIBRATOR_PARAMS
 from orthocal_ros.calibrator_services import TRAJECTORY_TOPIC
-from orthocal_ros.parameters import check_values, integer, real
+from orthocal_ros.parameters import check_values, integer, real, reals
 from orthocal_ros.results import model_from_result
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
@@ -48,7 +51,10 @@ PARAMS = {
     "trajectory_topic": CALIBRATOR_PARAMS["trajectory_topic"],
     "joint_names": CALIBRATOR_PARAMS["joint_names"],
     "model_file": CALIBRATOR_PARAMS["model_file"],
+    "drift_leg_m": reals([0.0, 0.0, 0.0], "change of each chain's true leg length L from the "
+                         "seed's truth [m] (x, y, z chain; applied when set)", 3),
 }
+MAX_DRIFT = 5e-3                 # m: a leg change beyond this is no drift but a different robot
 
 
 class EncoderSim(Node):
@@ -60,6 +66,8 @@ class EncoderSim(Node):
             raise ValueError(why)
         self.robot = RobotSim(p["seed"], p["perturbation"], p["max_speed"], p["encoder_sigma"])
         self._set_model(p["model_file"])
+        self.leg_drift = np.zeros(3)             # drift_leg_m applied to the truth
+        self._drift(p["drift_leg_m"])
         self.joint_stamps = deque(maxlen=16)     # stamps of the latest joint trajectories
         self.pub_joints = self.create_publisher(JointState, "joint_states", TOPICS["joint_states"][1])
         self.pub_true = self.create_publisher(PoseStamped, "sim/true_pose", TOPICS["sim/true_pose"][1])
@@ -75,7 +83,10 @@ class EncoderSim(Node):
 
     @staticmethod
     def _check(p):
-        return check_values(PARAMS, p)
+        why = check_values(PARAMS, p)
+        if why is None and max(abs(v) for v in p["drift_leg_m"]) > MAX_DRIFT:
+            why = f"drift_leg_m must be within +-{MAX_DRIFT:g} m, not {list(p['drift_leg_m'])}"
+        return why
 
     def _validate(self, new):
         return self._check(merged(self, PARAMS, new))
@@ -86,8 +97,11 @@ class EncoderSim(Node):
         if names & {"seed", "perturbation", "encoder_sigma"}:
             try:
                 self.robot.reseed(p["seed"], p["perturbation"], p["encoder_sigma"])
+                self.leg_drift[:] = 0.0
             except OrthocalError as err:
                 self.get_logger().error(f"new truth cannot stand at the current joints: {err}")
+        if names & {"seed", "perturbation", "encoder_sigma", "drift_leg_m"}:
+            self._drift(p["drift_leg_m"])
         if "model_file" in names:
             self._set_model(p["model_file"])
         if "max_speed" in names:
@@ -96,6 +110,22 @@ class EncoderSim(Node):
             self.timer.cancel()
             self.destroy_timer(self.timer)
             self.timer = self.create_timer(1.0 / p["rate_hz"], self._tick)
+
+    def _drift(self, offsets):
+        """Change the truth's leg lengths so that they are `offsets` [m] from the seed's."""
+        d = np.zeros(np.shape(self.robot.truth.params))
+        d[:, self.robot.truth.param_names.index("L")] = np.asarray(offsets, float) - self.leg_drift
+        if not np.any(d):
+            return
+        try:
+            self.robot.drift(d)
+        except OrthocalError as err:
+            self.get_logger().error(f"drift_leg_m {list(offsets)} not applied (the truth stays "
+                                    f"{self.leg_drift.tolist()} m from the seed's): {err}")
+            return
+        self.leg_drift = np.asarray(offsets, float).copy()
+        self.get_logger().warning(f"true leg lengths now {self.leg_drift.tolist()} m from the "
+                                  "seed's truth (drift_leg_m)")
 
     def _set_model(self, path):
         self.robot.set_controller_model(model_from_result(path, self.robot.a_priori) if path

@@ -14,17 +14,29 @@ configuration 2), noise_model_file (path of a camera noise-model YAML, vision.qu
 e.g. written by the calibrator's `qualify_noise`; when set, C3's noise term (eq. 14) uses that
 qualified per-axis model instead of the configuration's assumed one; a file that does not load
 is rejected at set time; empty: the configuration's model).
+
+Service `next_pose` (std_srvs/Trigger): the next best pose after the samples of
+`next_pose_from` (a calibration result YAML or a run bag folder; online_runs.next_pose_query,
+the adaptive run's own choice: `next_pose_criterion` over the reachable candidates at the
+samples' identification, measured candidates excluded), published on `next_pose`
+(PointStamped, base, transient local) and given in the response with the predicted accuracy,
+e.g. "next pose [0.0412, -0.1002, 0.0188] m (candidate 733 of 1331, 9 samples): predicted
+workspace RMS 0.231 mm, 95 % bound 0.318 mm; with it 0.214 mm (accuracy, 12 ms)". For a client
+that moves the robot itself (a cell program between production moves, or more poses after a
+planned run), without starting a calibrator run.
 """
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseArray
+from geometry_msgs.msg import PointStamped, PoseArray
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from msg_bridge import convert
 from orthocal_ros.criteria import PLANNER_CRITERIA as CRITERIA
 from orthocal_ros.errors import OrthocalError
+from orthocal_ros.online import ACCURACY
+from orthocal_ros.online_runs import next_pose_query
 from orthocal_ros.parameters import chain_list, check_values, choice, flag, integer, text
 from orthocal_ros.planning import plan, plan_refusal  # ROS-free planning
 from orthocal_ros.session import MIN_SAMPLES_ONLINE
@@ -49,6 +61,11 @@ PARAMS = {
                          "0 = none)", low=0),
     "noise_model_file": text("", "camera noise-model YAML (qualify_noise output) for C3; "
                                  "empty: the configuration's assumed model"),
+    "next_pose_from": text("", "next_pose: the samples so far, a calibration result YAML or a "
+                               "run bag folder"),
+    "next_pose_criterion": choice(ACCURACY, "next_pose: accuracy (the predicted workspace RMS "
+                                            "positioning error) or C1, C2, C3, D",
+                                  (ACCURACY,) + tuple(CRITERIA)),
 }
 
 
@@ -68,10 +85,12 @@ class Planner(Node):
         if why:
             raise ValueError(why)
         self.pub = self.create_publisher(PoseArray, "planned_poses", TOPICS["planned_poses"][1])
+        self.pub_next = self.create_publisher(PointStamped, "next_pose", TOPICS["next_pose"][1])
         self.calibrator_state = {}        # the calibrator's latest status values (latched topic)
         self.create_subscription(DiagnosticStatus, "calibration_status", self._on_status,
                                  TOPICS["calibration_status"][1])
         self.create_service(Trigger, "plan_poses", self._on_plan)
+        self.create_service(Trigger, "next_pose", self._on_next_pose)
         validating_callback(self, lambda new: check_plan_params(merged(self, PARAMS, new)))
 
     def _on_status(self, msg):
@@ -105,6 +124,35 @@ class Planner(Node):
                             f"{p['noise_model_file'] or 'configuration ' + str(p['configuration'])}, "
                             f"restarts {p['restarts']}, seed {p['seed']}, "
                             f"{time.perf_counter() - t0:.1f} s)")
+        self.get_logger().info(response.message)
+        return response
+
+
+    def _on_next_pose(self, request, response):
+        p = merged(self, PARAMS, {})
+        response.success = False
+        if not p["next_pose_from"]:
+            response.message = ("refused: set next_pose_from to a calibration result YAML or a "
+                                "run bag folder (the samples so far)")
+            return response
+        try:
+            a = next_pose_query(p["next_pose_from"], p["configuration"],
+                                p["next_pose_criterion"])
+        except OrthocalError as err:
+            response.message = f"next_pose failed: {err}"
+            self.get_logger().error(response.message)
+            return response
+        P, acc = a["pose_base"], a["accuracy"]
+        self.pub_next.publish(convert.point_stamped_to_msg(
+            self.get_clock().now().nanoseconds, P, convert.FRAME_BASE))
+        cost = (f"with it {a['cost'] * 1e3:.4g} mm" if a["criterion"] == ACCURACY else
+                f"{a['criterion']} with it {a['cost']:.6g}")
+        response.success = True
+        response.message = (f"next pose {[round(float(v), 6) for v in P]} m (candidate "
+                            f"{a['index']}, {a['n_samples']} samples): predicted workspace RMS "
+                            f"{acc.rms * 1e3:.4g} mm, {100 * acc.level:g} % bound "
+                            f"{acc.bound * 1e3:.4g} mm; {cost} ({a['criterion']}, "
+                            f"{a['cpu_s'] * 1e3:.0f} ms CPU)")
         self.get_logger().info(response.message)
         return response
 
