@@ -180,7 +180,9 @@ class CalibrationRun:
             if quiet > self.topic_timeout:
                 decided = len(self.store) + len(self.skipped)
                 if self.follow and self.k >= 0 and decided >= self.n_planned:
-                    break                # a replay that has ended: nothing more to wait for
+                    if self.planned is None and self.q_cmd is None and not self.pending:
+                        return self._finish()    # a replay of a bag with no plan (adaptive,
+                    break                # monitor) has ended; else nothing more to wait for
                 why = (f"; its last message was refused: {self.refused[topic]}"
                        if topic in self.refused else
                        f"; is the {STREAM_SOURCES[topic]} running?")

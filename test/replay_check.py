@@ -8,8 +8,9 @@ INPUT_TOPICS = ["/orthocal/planned_poses", "/orthocal/target", "/orthocal/joint_
                 "/orthocal/board_pose"]
 
 
-def replay_into_fresh_calibrator(bag, tmp_path, ns="/rp", topics=INPUT_TOPICS):
-    """bag_replay republishes the run's inputs under `ns`; a calibrator there follows them.
+def replay_into_fresh_calibrator(bag, tmp_path, ns="/rp", topics=INPUT_TOPICS, params=()):
+    """bag_replay republishes the run's inputs under `ns`; a calibrator there follows them
+    (with `params`, e.g. the live run's model_file:=...).
 
     Returns (the replayed result dict, the bag_replay CompletedProcess).
     """
@@ -21,7 +22,8 @@ def replay_into_fresh_calibrator(bag, tmp_path, ns="/rp", topics=INPUT_TOPICS):
          "-p", f"output_dir:={tmp_path / 'results'}", "-p", "run_name:=replayed",
          # topic_timeout is liveness only (the samples are decided from stamps): with margin
          # for a reliable stream that stalls on a retransmission on a starved machine
-         "-p", "samples_per_pose:=6", "-p", "settle_time:=0.05", "-p", "topic_timeout:=10.0"],
+         "-p", "samples_per_pose:=6", "-p", "settle_time:=0.05", "-p", "topic_timeout:=10.0",
+         *(x for kv in params for x in ("-p", kv))],
         stdout=subprocess.DEVNULL, stderr=open(tmp_path / "calibrator.log", "w"))
     try:
         rep = subprocess.run(
@@ -34,6 +36,8 @@ def replay_into_fresh_calibrator(bag, tmp_path, ns="/rp", topics=INPUT_TOPICS):
         while not out.exists() and time.monotonic() < end and cal.poll() is None:
             time.sleep(0.1)          # waiting for a file the calibrator writes, not discovery
         assert out.exists(), "the fresh calibrator wrote no result"
+        while time.monotonic() < end and not _complete(out):
+            time.sleep(0.1)          # written, not yet whole (a long run's file)
     finally:
         cal.send_signal(signal.SIGINT)
         try:
@@ -41,6 +45,15 @@ def replay_into_fresh_calibrator(bag, tmp_path, ns="/rp", topics=INPUT_TOPICS):
         except subprocess.TimeoutExpired:
             cal.kill()
     return load_result(out), rep
+
+
+def _complete(path):
+    """Whether the result file is whole: it parses and ends with its last section."""
+    from orthocal_ros.results import load_result
+    try:
+        return "identification" in (load_result(path) or {})
+    except Exception:
+        return False
 
 
 def replay_diff(replayed, live, rep, tmp_path):

@@ -16,12 +16,14 @@ PUBLISHED = {
     "target": ("geometry_msgs/msg/PointStamped", "calibrator", False),
     "sim/true_pose": ("geometry_msgs/msg/PoseStamped", "encoder_sim", False),
     "planned_poses": ("geometry_msgs/msg/PoseArray", "planner", True),
+    "next_pose": ("geometry_msgs/msg/PointStamped", "planner", True),
     "calibration_status": ("diagnostic_msgs/msg/DiagnosticStatus", "calibrator", True),
     "calibration": ("diagnostic_msgs/msg/DiagnosticStatus", "calibrator", True),
     "joint_trajectory_controller/joint_trajectory": ("trajectory_msgs/msg/JointTrajectory",
                                                      "calibrator", False),
 }
-SERVED = {"plan_poses": "planner", "calibrate": "calibrator", "identify": "calibrator",
+SERVED = {"plan_poses": "planner", "next_pose": "planner", "calibrate": "calibrator",
+          "identify": "calibrator",
           "validate": "calibrator", "cancel": "calibrator", "qualify_noise": "calibrator"}
 # who may read what: sim/true_pose is read by camera_sim only (no calibration code)
 SUBSCRIBED = {"camera_sim": {"sim/true_pose"},

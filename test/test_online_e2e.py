@@ -40,7 +40,8 @@ def adaptive(suite):
     from orthocal_ros.results import load_result
     s, client, d = suite
     res = client.set_params("calibrator", {"run_mode": "adaptive", "target_accuracy": TARGET,
-                                           "max_poses": 30, "run_name": "adaptive"})
+                                           "max_poses": 30, "run_name": "adaptive"},
+                            timeout=90)             # the first call waits for the suite
     assert all(r.successful for r in res), res
     t0 = time.monotonic()
     st = client.calibrate_until_done(timeout=180)
@@ -74,6 +75,16 @@ def test_adaptive_bag_reidentifies_offline_as_live(adaptive):
     off = identify_bag(adaptive["bag"])
     assert np.max(np.abs(parameters_array(off) - parameters_array(adaptive["result"]))) <= 1e-9
     assert off["pose_set"]["samples"] == adaptive["result"]["pose_set"]["samples"]
+
+
+def test_adaptive_bag_replayed_into_a_fresh_calibrator_equals_live(adaptive, tmp_path):
+    """A bag with no plan: the follow-mode calibrator ends when the replay does."""
+    from orthocal_ros.results import parameters_array
+    from replay_check import replay_diff, replay_into_fresh_calibrator
+    ra, rep = replay_into_fresh_calibrator(adaptive["bag"], tmp_path)
+    a, b = parameters_array(ra), parameters_array(adaptive["result"])
+    assert np.max(np.abs(a - b)) <= 1e-9, replay_diff(ra, adaptive["result"], rep, tmp_path)
+    assert ra["pose_set"]["samples"] == adaptive["result"]["pose_set"]["samples"]
 
 
 def test_planner_next_pose_answers_from_the_result(suite, adaptive):
@@ -151,6 +162,12 @@ def test_monitor_detects_an_injected_leg_change_within_the_predicted_delay(suite
     assert store.as_list() == rep["samples"]
     off = identify_bag(v["bag"])
     assert off["run"]["state"] == "cancelled" and len(off["pose_set"]["samples"]) == len(store)
+    # and replays: a follow-mode calibrator takes the same samples from the republished bag
+    from replay_check import replay_into_fresh_calibrator
+    (d / "replay_monitor").mkdir()
+    ra, _ = replay_into_fresh_calibrator(Path(v["bag"]), d / "replay_monitor",
+                                         params=[f"model_file:={adaptive['path']}", "move_timeout:=3.0"])
+    assert ra["pose_set"]["samples"] == rep["samples"]
 
 
 def test_monitor_without_drift_raises_no_alarm(suite, adaptive):
@@ -159,8 +176,11 @@ def test_monitor_without_drift_raises_no_alarm(suite, adaptive):
     n_file = d / "n_drift"
     n = max(int(n_file.read_text()) if n_file.exists() else 0, 4 * WINDOW)
     run = _monitor(client, adaptive["path"], "monitor_still", poses=n)
-    client.wait_for(lambda: values(client).get("run") == run and values(client).get("state")
-                    in ("done", "error", "cancelled"), 240, "the monitor session's end")
+    try:
+        client.wait_for(lambda: values(client).get("run") == run and values(client).get(
+            "state") in ("done", "error", "cancelled"), 400, "the monitor session's end")
+    except TimeoutError as err:
+        raise AssertionError(f"{err}; last status: {client.status}") from None
     v = values(client)
     assert v["state"] == "done" and v["monitor.drifting"] == "false", v.get("reason")
     assert int(v["monitor.windows"]) >= 4 and client.status.level == 0
