@@ -129,6 +129,10 @@ class AdaptiveCalibrationRun(CalibrationRun):
         return (f"adaptive, at most {self.rule.max_poses} poses to a predicted "
                 f"{100 * self.rule.level:g} % workspace RMS of {self.rule.target * 1e3:.4g} mm")
 
+    def start(self, now, stamp_ns):
+        self.last_rx = {t: now for t in self.last_rx}    # choosing the initial set took time
+        return super().start(now, stamp_ns)
+
     def _choose(self):
         """The initial set first, then the next best at the current estimate; before an
         estimate exists (a skipped initial pose) the candidate farthest from every pose tried."""

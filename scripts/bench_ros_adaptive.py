@@ -91,6 +91,8 @@ class Bench:
         self.statuses.clear()
         self.set("calibrator", {"run_name": name})
         st = self.client.calibrate_until_done(timeout=900)
+        if st.values["state"] != "done":
+            raise RuntimeError(f"run {name} ended {st.values['state']}: {st.values['reason']}")
         self.client.spin_for(0.5)
         run = st.values["run"]
         est = {int(v["n_poses"]): params_of(v) for v in self.estimates

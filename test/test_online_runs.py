@@ -156,3 +156,11 @@ def test_monitor_needs_a_calibrated_model_and_all_chains():
     assert online_runs.refusal(p, "r.yaml") is None
     assert "chains" in online_runs.refusal(dict(p, run_mode="adaptive", chains=[0]), "")
     assert online_runs.refusal(dict(p, run_mode="planned", chains=[0]), "") is None
+
+
+def test_adaptive_run_starts_its_stream_clock_after_the_set_up():
+    """Choosing the initial set may take seconds on a loaded machine: the topic timeout counts
+    from start(), not from the run's construction."""
+    run = adaptive(0.5e-3, topic_timeout=0.5)
+    run.start(100.0, 10 * 10 ** 9)                  # 90 s after construction (now=10.0)
+    assert run.active and not run.tick(100.3, 10 * 10 ** 9) and run.active

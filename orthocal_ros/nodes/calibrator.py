@@ -6,6 +6,8 @@ reliability matched to the publishers': common.MatchedSubscriptions; a board_pos
 camera_frame, a plan or target outside base_frame is refused); publishes target, the joint
 command (JointTrajectory on trajectory_topic: the model in use's inverse of the target),
 calibration_status and calibration. Each run records bag_dir/RUN (MCAP) and output_dir/RUN.yaml.
+`run_mode` chooses what calibrate starts: the planned poses, an adaptive run or a monitoring
+session (online_runs).
 The decisions are ROS-free (calibrator_services: which run, refusals, the model in use; runs:
 poses, samples, reports): this node declares the parameters, decodes each message once, feeds
 the active run and carries out the actions it returns. Status values: README "Interfaces".
@@ -333,7 +335,7 @@ class Calibrator(Node):
             self._record_input(r, topic, raw, t_ns)
             feed = r.joint_reading if topic == "joint_states" else r.board_pose
             self._carry_out(r, feed(stamp, value, now))
-        self._carry_out(r, r.start(now, self._stamp()))
+        self._carry_out(r, r.start(time.monotonic(), self._stamp()))   # after its set-up
         msg = self.sv.started(r, self._topic("calibration_status"))
         self.get_logger().info(msg)
         return True, msg
