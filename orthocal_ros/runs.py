@@ -130,6 +130,7 @@ class CalibrationRun:
     (see `_follow`). No joint reading or board pose for topic_timeout ends the run with
     ERROR and the reason; the bag keeps what was collected.
     """
+    identifies = True       # a done run's identified frame goes on /tf_static (a monitor: no)
 
     def __init__(self, name, settings, planned, now, follow=False, move_timeout=15.0,
                  topic_timeout=3.0, bag="", result_path="", topics=None, q_cmd_of=None,
@@ -203,7 +204,9 @@ class CalibrationRun:
             if quiet > self.topic_timeout:
                 decided = len(self.store) + len(self.skipped)
                 if self.follow and self.k >= 0 and decided >= self.n_planned:
-                    break                # a replay that has ended: nothing more to wait for
+                    if self.planned is None and self.q_cmd is None and not self.pending:
+                        return self._finish()    # a replay of a bag with no plan (adaptive,
+                    break                # monitor) has ended; else nothing more to wait for
                 why = (f"; its last message was refused: {self.refused[topic]}"
                        if topic in self.refused else
                        f"; is the {STREAM_SOURCES[topic]} running?")
@@ -502,7 +505,8 @@ class CalibrationRun:
 
     def _finish_actions(self):
         done = self.state == "done" and not self.bag_lost
-        frame = None if self.ident is None or not done else self.ident.params
+        frame = (self.ident.params if done and self.identifies and self.ident is not None
+                 else None)
         return [Finish(self.status(), frame),
                 Log("info", f"run {self.name} {self.state}: {len(self.store)} samples, bag "
                             f"{self.bag}" + (f", result {self.result_path}" if done else ""))]

@@ -100,11 +100,12 @@ def _services():
 
 def test_a_start_is_refused_with_the_reasons():
     sv = _services()
-    why = sv.calibrate_refusal(False, "/orthocal/planned_poses", ["2 publishers on X (a, b)"])
+    why = sv.calibrate_refusal(False, "/orthocal/planned_poses",
+                               reasons=["2 publishers on X (a, b)"])
     assert why == "refused: 2 publishers on X (a, b)"
     qu, why = sv.new_qualification(defaults(PARAMS), ["another calibrator"])
     assert qu is None and why == "refused: another calibrator"
-    assert sv.calibrate_refusal(False, "/orthocal/planned_poses", []) is None
+    assert sv.calibrate_refusal(False, "/orthocal/planned_poses", reasons=[]) is None
 
 
 def test_idle_warns_once_and_clears_once():

@@ -6,6 +6,8 @@ reliability matched to the publishers': common.MatchedSubscriptions; a board_pos
 camera_frame, a plan or target outside base_frame is refused); publishes target, the joint
 command (JointTrajectory on trajectory_topic: the model in use's inverse of the target),
 calibration_status and calibration. Each run records bag_dir/RUN (MCAP) and output_dir/RUN.yaml.
+`run_mode` chooses what calibrate starts: the planned poses, an adaptive run or a monitoring
+session (online_runs).
 The decisions are ROS-free (calibrator_services: which run, refusals, the model in use; runs:
 poses, samples, reports): this node declares the parameters, decodes each message once, feeds
 the active run and carries out the actions it returns. Status values: README "Interfaces".
@@ -403,7 +405,7 @@ class Calibrator(Node):
         return response
 
     def _on_calibrate(self, request, response):
-        why = self.sv.calibrate_refusal(self._follow(), self._topic("planned_poses"),
+        why = self.sv.calibrate_refusal(self._follow(), self._topic("planned_poses"), self.p,
                                         self._suite_reasons())
         return self._answer(response, False, why) if why else self._answer(
             response, *self._start(False))
@@ -418,23 +420,24 @@ class Calibrator(Node):
         """Open the bag and begin a calibration run or a validation; (ok, message)."""
         p, now = self.p, time.monotonic()
         self._match_qos()
+        streams, prev = {t: self._topic(t) for t in STREAMS}, (self.sv.run, self.sv.val)
         try:
             name, bag_path, poses = self.sv.prepare(
                 p, validation, datetime.now().strftime("orthocal_%Y%m%d_%H%M%S"))
+            r = (self.sv.new_validation(p, poses, name, bag_path, now, streams) if validation
+                 else self.sv.new_run(p, name, bag_path, now, streams))   # run_mode's run
             camera = tuple(t for t in CAMERA_RECORDED if p["record_images"]
                            and self.count_publishers(self._topic(t)) > 0)
             topics = {self._topic(n): self._offered(n) for n in RECORDED + camera}
             topics[convert.TF_STATIC_TOPIC] = (convert.TF_MESSAGE_TYPE, tf_static_qos())
             bag = BagRecorder(bag_path, topics, custom_data={"orthocal.run": name})
         except (OrthocalError, OSError, ValueError) as err:
+            self.sv.run, self.sv.val = prev          # nothing started
             msg = f"refused: cannot start a {'validation' if validation else 'run'}: {err}"
             self.get_logger().error(msg)
             return False, msg
-        streams = {t: self._topic(t) for t in STREAMS}
-        r = (self.sv.new_validation(p, poses, name, bag_path, now, streams) if validation else
-             self.sv.new_run(p, name, bag_path, now, streams))
         self.bag, self.camera_topics = bag, camera
-        if self.plan_raw is not None:
+        if self.plan_raw is not None and getattr(r, "uses_plan", True):
             self._record_input(r, "planned_poses", *self.plan_raw)
         if self.tf_raw is not None:      # latched: the run's bag holds the frame it ran in
             self._record_input(r, "tf_static", *self.tf_raw)
@@ -445,7 +448,7 @@ class Calibrator(Node):
             self._record_input(r, topic, raw, t_ns)
             feed = r.joint_reading if topic == "joint_states" else r.board_pose
             self._carry_out(r, feed(stamp, value, now))
-        self._carry_out(r, r.start(now, self._stamp()))
+        self._carry_out(r, r.start(time.monotonic(), self._stamp()))   # after its set-up
         if not r.active:                 # its bag failed at the start: ERROR on the status
             return False, f"run {name} failed at its start: {r.reason}"
         msg = self.sv.started(r, self._topic("calibration_status"))
