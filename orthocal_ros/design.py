@@ -562,7 +562,7 @@ def _nearest_candidates(data, k):
 
 def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, start=None,
            progress=None, polish=False, perturb=0, target=None, time_limit=None, fast=True,
-           local_kick=0, cpu_limit=None):
+           local_kick=0, cpu_limit=None, stop=None):
     """DETMAX with seeded restarts; the best design over the restarts.
 
     data: criteria.PoseData (any chains); criterion: any of criteria.CRITERIA; start: optional
@@ -572,9 +572,11 @@ def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, 
     starting from the best design so far with 1..q of its points replaced at random.
     local_kick: K > 0 draws most replacements among the replaced point's K nearest candidates
     (`_perturb`). target: stop once the best cost is <= target; time_limit / cpu_limit: stop
-    starting restarts after that many seconds (wall / process CPU). fast=False scores additions by plain eigvalsh (to check the fast path).
+    starting restarts after that many seconds (wall / process CPU); stop: optional callable,
+    true to stop starting restarts. fast=False scores additions by plain eigvalsh (to check the fast path).
     """
     t0, c0 = time.perf_counter(), time.process_time()
+    should_stop = stop
     n = _check(data, n_poses)
     restarts = max(int(restarts), 1)
     ev = _Evaluator(data, criterion)
@@ -617,6 +619,9 @@ def detmax(data, n_poses, criterion="C3", restarts=20, seed=0, max_excursion=4, 
         if cpu_limit is not None and cpu[-1] >= cpu_limit:
             stop = f"CPU limit {cpu_limit:g} s reached after {r + 1} restarts"
             break
+        if should_stop is not None and should_stop():
+            stop = f"stopped after {r + 1} restarts"
+            break
     uniq = sorted(set(reasons))
     summary = f"{len(costs)} restarts; " + "; ".join(f"{reasons.count(u)}x {u}" for u in uniq)
     return DesignResult(np.sort(best_idx), float(best_cost), criterion,
@@ -650,12 +655,14 @@ def fedorov(data, n_poses, criterion="C3", start=None, seed=0, max_iter=500, fas
 
 
 def optimize(data, n_poses, criterion="C3", restarts=200, seed=0, polish=True, progress=None,
-             max_excursion=4, rounds=0, perturb=3):
+             max_excursion=4, rounds=0, perturb=3, tempering_steps=0):
     """Best known optimum: DETMAX random restarts, then a Fedorov-exchange polish of the best.
 
     rounds > 0 adds that many iterated-local-search rounds from the polished best (perturb 1..
     `perturb` points, DETMAX + exchange, keep if better): on rugged landscapes (7 poses in
     configuration 2) they find markedly better sets than more random restarts do.
+    tempering_steps > 0 then runs that many steps of parallel tempering (`anneal`, its coldest
+    replica started from the best so far) and keeps its set if better.
     """
     t0 = time.perf_counter()
     res = detmax(data, n_poses, criterion, restarts=restarts, seed=seed,
@@ -681,8 +688,17 @@ def optimize(data, n_poses, criterion="C3", restarts=200, seed=0, polish=True, p
         if _better(ils.cost, best.cost):
             best = ils
         notes.append(f"{rounds} iterated rounds: {ils.cost:.6g}")
+    if tempering_steps > 0:
+        tem = anneal(data, n_poses, criterion, seed=np.random.SeedSequence([int(seed), 3]),
+                     steps=int(tempering_steps), start=best.indices)
+        evals += tem.evaluations
+        exact_evals += tem.exact_evaluations
+        if _better(tem.cost, best.cost):
+            best = tem
+        notes.append(f"{tempering_steps} tempering steps: {tem.cost:.6g}")
     return DesignResult(np.sort(best.indices), float(best.cost), criterion,
-                        "detmax+fedorov" + (" (+iterated)" if rounds > 0 else ""),
+                        "detmax+fedorov" + (" (+iterated)" if rounds > 0 else "")
+                        + (" (+tempering)" if tempering_steps > 0 else ""),
                         restart_costs=res.restart_costs, restart_times=res.restart_times,
                         restart_cpu=res.restart_cpu,
                         evaluations=evals, exact_evaluations=exact_evals,
@@ -713,3 +729,6 @@ def closest_subset(pool_base, targets_base):
     out = np.empty(targets.shape[0], int)
     out[rows] = cols
     return out
+
+
+from .design_search import anneal  # noqa: E402,F401  (parallel tempering, its own module)

@@ -1,0 +1,355 @@
+"""Pose-set search by parallel tempering over the exchange neighbourhood (design.anneal).
+
+Why: DETMAX and the Fedorov exchange are descents; on rugged landscapes (7 of 6731 candidates,
+configuration 2, C3 of eq. 13-14) restarts of them end in many different local optima, and
+iterated restarts reach the best known sets only after tens of seconds. Here R replicas of an
+N-point set walk by one-point swaps (Metropolis on log cost, so the temperatures are relative
+cost changes and do not depend on the criterion's units), at temperatures on a geometric ladder;
+neighbouring replicas swap their sets now and then (replica exchange), so the cold ones, which
+descend, are fed the hot ones' explorations. A swap replaces one point of the set by one of the
+replaced point's K nearest candidates (mostly) or by any candidate.
+
+Speed. Each replica proposes `batch` swaps per step, taken in order up to its first accepted one
+(so the walk is the sequential Metropolis chain, only batched). A swap changes a Gram block by
+r_new r_new^T - r_old r_old^T, formed directly. For the criteria with `extremes` in
+criteria.TABLE, which are non-increasing in lambda_min and non-decreasing in lambda_max, a
+proposal is rejected without an eigensolver when the block's smallest eigenvalue is provably
+below the value `_lmin_bound` that the acceptance threshold allows, given the Rayleigh lower
+bound on lambda_max: G - a I not positive definite (an LDL^T sweep over all proposals at once,
+`_positive_definite`). Only the first surviving proposal of each replica is evaluated exactly
+(eigvalsh; criteria.costs_from_spectrum, the same cost as criteria.evaluate).
+"""
+import time
+
+import numpy as np
+
+from . import criteria
+
+# The smallest lambda_min a set can have and still cost less than `thr`, given lambda_max >= b
+# and the eq. 14 noise sum n: the inverse in a of each `extremes` cost of criteria.TABLE
+# (test_design checks them against the table). Criteria missing here are not pruned.
+_LMIN_BOUND = {
+    "C1": lambda thr, b, n: b / thr ** 2,                    # sqrt(b/a) < thr      (eq. 9)
+    "C2": lambda thr, b, n: np.sqrt(b) / thr,                # sqrt(b)/a < thr      (eq. 10)
+    "C3": lambda thr, b, n: np.sqrt(b * n) / thr,            # sqrt(b n)/a < thr    (eq. 13-14)
+    "E": lambda thr, b, n: 1.0 / thr,
+    "O2": lambda thr, b, n: b * thr ** 2,                    # -sqrt(a/b) < thr < 0
+    "O3": lambda thr, b, n: thr ** 2,                        # -sqrt(a) < thr < 0
+    "O4": lambda thr, b, n: -thr * np.sqrt(b),               # -a/sqrt(b) < thr < 0
+}
+
+
+def _lmin_bound(criterion, thr, b, n):
+    """a such that lambda_min <= a implies cost >= thr (thr the acceptance threshold); 0 where
+    no bound applies (thr infinite, or a maximized criterion's thr >= 0)."""
+    with np.errstate(all="ignore"):
+        a = _LMIN_BOUND[criterion](thr, b, n)
+    ok = np.isfinite(thr) & np.isfinite(a)
+    if criterion.startswith("O"):
+        ok &= thr < 0
+    return np.where(ok, np.maximum(a, 0.0), 0.0)
+
+
+def _positive_definite(A):
+    """Which of the symmetric matrices A (..., p, p) are positive definite (LDL^T pivots > 0);
+    A is overwritten."""
+    p = A.shape[-1]
+    ok = np.ones(A.shape[:-2], bool)
+    for k in range(p):
+        d = A[..., k, k]
+        ok &= d > 0
+        if k + 1 < p:
+            with np.errstate(all="ignore"):
+                col = A[..., k + 1:, k] / np.where(d > 0, d, 1.0)[..., None]
+            A[..., k + 1:, k + 1:] -= col[..., :, None] * A[..., k, None, k + 1:]
+    return ok
+
+
+class Tempering:
+    """Parallel tempering state for one criterion; `run` walks until a target or a limit."""
+
+    def __init__(self, ev, n, rng, replicas=24, t_min=0.002, t_max=0.3, neighbours=None,
+                 p_global=0.2, batch=8, starts=None, near_power=2.0):
+        self.ev, self.n, self.rng = ev, int(n), rng
+        self.crit = ev.criterion
+        self.R, self.B = int(replicas), max(int(batch), 1)
+        self.T = np.geomspace(t_min, t_max, self.R) if self.R > 1 else np.array([t_min])
+        self.near_power = float(near_power)
+        self.nb, self.p_global = neighbours, float(p_global) if neighbours is not None else 1.0
+        self.rows = ev.rows                                        # (M, c, p)
+        self.nsq = ev.nsq
+        # Rayleigh direction for the lambda_max bound: each chain's dominant direction over all
+        # candidates (the rows share one, so u^T G u is close to lambda_max)
+        u = np.linalg.eigh(criteria.gram(self.rows))[1][..., -1]   # (c, p)
+        self.u = u
+        S = []
+        for r in range(self.R):
+            if starts is not None and r < len(starts):
+                S.append(np.sort(np.asarray(starts[r], int)))
+            else:
+                from .design import _random_start
+                S.append(_random_start(ev, rng, self.n)[0])
+        self.S = np.stack(S)
+        self.inS = np.zeros((self.R, ev.M), bool)
+        self.inS[np.arange(self.R)[:, None], self.S] = True
+        self._refresh()
+        self.best_cost, self.best_idx = np.inf, None
+        self._note_best(np.arange(self.R))
+        self.steps = self.accepted = self.evaluated = 0
+
+    def _refresh(self):
+        """Gram blocks, noise sums and exact costs of the replicas' sets, from scratch."""
+        self.G = criteria.gram(self.rows[self.S])                  # (R, c, p, p)
+        self.N = self.nsq[self.S].sum(1)
+        self.cost = self.ev.exact_many(self.S)
+
+    def _note_best(self, who):
+        if who.size == 0:
+            return
+        j = who[np.argmin(self.cost[who])]
+        if self.cost[j] < self.best_cost:
+            self.best_cost, self.best_idx = float(self.cost[j]), np.sort(self.S[j])
+
+    def step(self):
+        R, B, n, M, rng = self.R, self.B, self.n, self.ev.M, self.rng
+        pos = rng.integers(n, size=(R, B))
+        old = np.take_along_axis(self.S, pos, 1)
+        new = rng.integers(M, size=(R, B))
+        if self.nb is not None:
+            near = rng.random((R, B)) >= self.p_global
+            K = self.nb.shape[1]
+            k = (K * rng.random((R, B)) ** self.near_power).astype(int)          # nearer ones more often
+            new = np.where(near, self.nb[old, k], new)
+        free = ~np.take_along_axis(self.inS, new, 1)
+        # duplicate targets within one replica's batch are fine: the first accepted one ends it
+        ro, rn = self.rows[old], self.rows[new]                    # (R, B, c, p)
+        G2 = (self.G[:, None] - ro[..., :, None] * ro[..., None, :]
+              + rn[..., :, None] * rn[..., None, :])               # (R, B, c, p, p)
+        N2 = self.N[:, None] - self.nsq[old] + self.nsq[new]
+        with np.errstate(divide="ignore"):
+            thr = self.cost[:, None] * np.exp(-self.T[:, None] * np.log(rng.random((R, B))))
+        if self.crit in _LMIN_BOUND:
+            ray = np.einsum("rbcij,ci,cj->rbc", G2, self.u, self.u).max(-1)
+            tr = np.trace(G2, axis1=-2, axis2=-1).max(-1) / G2.shape[-1]
+            a = _lmin_bound(self.crit, thr, np.maximum(ray, tr), N2)
+            p = G2.shape[-1]
+            A = G2 - a[..., None, None, None] * np.eye(p)
+            survive = free & _positive_definite(A).all(-1)
+        else:
+            survive = free
+        has = survive.any(1)
+        rr = np.flatnonzero(has)
+        bb = np.argmax(survive[rr], 1)
+        self.steps += 1
+        if rr.size == 0:
+            return
+        self.evaluated += rr.size
+        Gs, Ns = G2[rr, bb], N2[rr, bb]
+        lam = np.linalg.eigvalsh(Gs)
+        c = criteria.costs_from_spectrum(lam, Ns, n * self.rows.shape[1], self.crit)
+        acc = c < thr[rr, bb]
+        a_r, a_b = rr[acc], bb[acc]
+        if a_r.size:
+            o, w = old[a_r, a_b], new[a_r, a_b]
+            self.inS[a_r, o] = False
+            self.inS[a_r, w] = True
+            self.S[a_r, pos[a_r, a_b]] = w
+            self.G[a_r], self.N[a_r], self.cost[a_r] = Gs[acc], Ns[acc], c[acc]
+            self.accepted += a_r.size
+            self._note_best(a_r)
+
+    def exchange(self):
+        """Replica exchange between neighbouring temperatures (alternating pairs)."""
+        if self.R < 2:
+            return
+        i = np.arange(self.steps % 2, self.R - 1, 2)
+        with np.errstate(all="ignore"):
+            lc = np.log(np.where(np.isfinite(self.cost), self.cost, np.inf))
+            d = (1.0 / self.T[i] - 1.0 / self.T[i + 1]) * (lc[i] - lc[i + 1])
+        d = np.nan_to_num(d, nan=-np.inf, posinf=np.inf)
+        sw = i[np.log(self.rng.random(i.size)) < d]
+        if sw.size:
+            for name in ("S", "inS", "G", "N", "cost"):
+                arr = getattr(self, name)
+                arr[sw], arr[sw + 1] = arr[sw + 1].copy(), arr[sw].copy()
+
+    def run(self, target=None, time_limit=None, cpu_limit=None, max_steps=None, refresh=100,
+            on_best=None, t0=None, c0=None, stop=None):
+        """Walk until best <= target, a limit, max_steps, or stop() is true (checked every
+        `refresh` steps); on_best(cost) after improvements."""
+        t0 = time.perf_counter() if t0 is None else t0
+        c0 = time.process_time() if c0 is None else c0
+        last = self.best_cost
+        while True:
+            self.step()
+            self.exchange()
+            if self.best_cost < last:
+                last = self.best_cost
+                if on_best is not None:
+                    on_best(last)
+            if target is not None and self.best_cost <= target:
+                return f"target {target:.6g} reached after {self.steps} steps"
+            if max_steps is not None and self.steps >= max_steps:
+                return "step budget"
+            if self.steps % refresh == 0:
+                self._refresh()                                    # no drift of the updates
+                if time_limit is not None and time.perf_counter() - t0 >= time_limit:
+                    return f"time limit {time_limit:g} s reached after {self.steps} steps"
+                if cpu_limit is not None and time.process_time() - c0 >= cpu_limit:
+                    return f"CPU limit {cpu_limit:g} s reached after {self.steps} steps"
+                if stop is not None and stop():
+                    return f"stopped after {self.steps} steps"
+
+
+def anneal(data, n_poses, criterion="C3", seed=0, steps=3000, replicas=24, t_min=0.002,
+           t_max=0.3, local_kick=60, p_global=0.2, batch=8, start=None, polish=True,
+           polish_every=200, target=None, time_limit=None, cpu_limit=None, progress=None,
+           stop=None):
+    """Parallel tempering over one-point swaps (see the module docstring); the best set seen.
+
+    steps: tempering steps (each: `batch` proposals per replica, then replica exchange); None
+    runs until target / time_limit / cpu_limit. local_kick: K nearest candidates for the local
+    swaps (0: every swap uniform over the candidates); p_global: share of uniform swaps.
+    start: optional set for the coldest replica. polish: Fedorov exchange of the best set every
+    `polish_every` steps when it changed (0: at the end only), and at the end; a better polished
+    set replaces the coldest replica's. stop: optional callable, true to end the walk. Deterministic for a seed unless a time limit stops it.
+    restart_costs/_times/_cpu of the result trace each improvement of the best.
+    """
+    from .design import DesignResult, _Evaluator, _check, _exchange, _nearest_candidates
+    from .design import _start_from
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    n = _check(data, n_poses)
+    if steps is None and target is None and time_limit is None and cpu_limit is None:
+        raise ValueError("anneal needs steps, a target or a time limit to stop")
+    ev = _Evaluator(data, criterion)
+    rng = np.random.default_rng(seed)
+    nb = _nearest_candidates(data, local_kick) if local_kick else None
+    starts = None if start is None else [_start_from(ev, start, n)[0]]
+    tp = Tempering(ev, n, rng, replicas, t_min, t_max, nb, p_global, batch, starts)
+    trace = []
+
+    def note(cost):
+        trace.append((cost, time.perf_counter() - t0, time.process_time() - c0))
+
+    def polish_best():
+        S, c, _, _ = _exchange(ev, tp.best_idx, tp.best_cost)
+        if c < tp.best_cost:
+            tp.best_idx, tp.best_cost = np.sort(S), float(c)
+            tp.S[0] = tp.best_idx                   # the coldest replica continues from it
+            tp.inS[0] = False
+            tp.inS[0, tp.best_idx] = True
+            tp._refresh()
+            note(tp.best_cost)
+
+    note(tp.best_cost)
+    why, polished = "", None
+    chunk = polish_every if polish and polish_every else None
+    while True:
+        left = None if steps is None else steps - tp.steps
+        m = left if chunk is None else (chunk if left is None else min(chunk, left))
+        why = tp.run(target=target, time_limit=time_limit, cpu_limit=cpu_limit,
+                     max_steps=None if m is None else tp.steps + m, on_best=note, t0=t0, c0=c0,
+                     stop=stop)
+        if polish and polished != tp.best_cost:
+            polish_best()
+            polished = tp.best_cost
+        if progress is not None:
+            progress(tp.steps, steps or 0)
+        if target is not None and tp.best_cost <= target:
+            why = f"target {target:.6g} reached after {tp.steps} steps"
+            break
+        if why != "step budget" or (steps is not None and tp.steps >= steps):
+            why = why if why != "step budget" else f"{tp.steps} steps"
+            break
+    cost = ev.exact(tp.best_idx)
+    tr = np.array(trace, float).reshape(-1, 3)
+    return DesignResult(np.sort(tp.best_idx), float(cost), criterion,
+                        "tempering" + ("+fedorov" if polish else ""),
+                        restart_costs=tr[:, 0], restart_times=tr[:, 1], restart_cpu=tr[:, 2],
+                        evaluations=ev.evaluations + tp.steps * tp.R * tp.B,
+                        exact_evaluations=ev.exact_evaluations + tp.evaluated,
+                        time=time.perf_counter() - t0,
+                        converged=f"{why}; {tp.R} replicas, {tp.accepted} swaps accepted",
+                        iterations=tp.steps)
+
+
+# --------------------------------------------------------------------------------------------
+# Portfolio: tempering and iterated restarts side by side, one process each
+# --------------------------------------------------------------------------------------------
+# Why two methods: on configuration 1's near-ties the exchange-polished iterated restarts with
+# local kicks reach the best sets fastest, on configuration 2's rugged landscape tempering does
+# (scripts/bench_detmax.py --compare); on two cores both run at once and the first to reach a
+# target stops the other.
+ILS_KICK = 60
+
+
+def _member(kind, data, n, criterion, seed, budget, limits, t_start, stop_event, out):
+    t_off = time.perf_counter() - t_start
+    stop = stop_event.is_set if stop_event is not None else None
+    if kind == "tempering":
+        res = anneal(data, n, criterion, seed=seed, steps=budget, stop=stop, **limits)
+    else:
+        from .design import detmax
+        res = detmax(data, n, criterion, restarts=budget + 1 if budget else 10 ** 9, seed=seed,
+                     polish=True, perturb=3, local_kick=ILS_KICK, stop=stop, **limits)
+    res.restart_times = res.restart_times + t_off
+    target = limits.get("target")
+    if stop_event is not None and target is not None and res.cost <= target:
+        stop_event.set()
+    res.method = f"{kind}: {res.method}"
+    out.put((kind, res, time.process_time())) if out is not None else None
+    return kind, res, time.process_time()
+
+
+def portfolio(data, n_poses, criterion="C3", seed=0, steps=3000, rounds=300, target=None,
+              time_limit=None, cpu_limit=None, workers=2):
+    """Best of tempering (`anneal`, `steps`) and iterated restarts with local kicks
+    (`design.detmax(perturb=3, local_kick=60)`, `rounds`), run in `workers` (1 or 2) processes.
+
+    With a target, the first member to reach it stops the other; without one the result is
+    deterministic for a seed (unless a time limit cuts a member). Two workers use a forkserver
+    process (no threads of the caller, such as a ROS node's, are forked). restart_times are wall
+    seconds from the call; `time` is wall, `evaluations` are summed over the members; the
+    `converged` text gives each member's result and CPU seconds.
+    """
+    from .design import DesignResult, _check
+
+    t0 = time.perf_counter()
+    n = _check(data, n_poses)
+    criteria.check_criterion(criterion)
+    limits = dict(target=target, time_limit=time_limit, cpu_limit=cpu_limit)
+    plan = [("tempering", seed, steps), ("iterated", [int(seed), 2], rounds)]
+    if steps is None and rounds is None and target is None and time_limit is None \
+            and cpu_limit is None:
+        raise ValueError("portfolio needs steps and rounds, a target or a time limit to stop")
+    results = []
+    if int(workers) <= 1:
+        for kind, s, b in plan:
+            results.append(_member(kind, data, n, criterion, s, b, limits, t0, None, None))
+            if target is not None and results[-1][1].cost <= target:
+                break
+    else:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("forkserver")
+        ev, out = ctx.Event(), ctx.Queue()
+        procs = [ctx.Process(target=_member, args=(kind, data, n, criterion, s, b, limits, t0, ev,
+                                                   out), daemon=True) for kind, s, b in plan]
+        for p in procs:
+            p.start()
+        for _ in procs:
+            results.append(out.get())
+        for p in procs:
+            p.join()
+    results.sort(key=lambda r: r[0])                 # fixed order: ties resolved the same way
+    kind, best, _ = min(results, key=lambda r: r[1].cost)
+    notes = "; ".join(f"{k} {r.cost:.6g} ({cpu:.2f} s CPU, {r.converged})"
+                      for k, r, cpu in results)
+    return DesignResult(best.indices, best.cost, criterion, f"portfolio ({best.method})",
+                        restart_costs=best.restart_costs, restart_times=best.restart_times,
+                        restart_cpu=best.restart_cpu,
+                        evaluations=sum(r.evaluations for _, r, _ in results),
+                        exact_evaluations=sum(r.exact_evaluations for _, r, _ in results),
+                        time=time.perf_counter() - t0, converged=notes,
+                        iterations=sum(r.iterations for _, r, _ in results))
