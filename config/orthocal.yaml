@@ -52,6 +52,7 @@
     seed: 0
     polish: true            # Fedorov-exchange polish of DETMAX's best set
     rounds: 0               # iterated-local-search rounds after the polish (0 = none)
+    tempering_steps: 0      # parallel-tempering steps after the polish and rounds (0 = none)
     noise_model_file: ""    # qualified camera noise model (qualify_noise output) for C3; "" = configuration's
 /orthocal/calibrator:
   ros__parameters:

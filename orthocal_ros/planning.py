@@ -20,11 +20,13 @@ def load_camera_noise(path):
 
 
 def plan_poses(model, candidates_base, camera_noise, encoder_noise, chains, n_poses,
-               criterion="C3", scaling=None, restarts=10, seed=0, polish=True, rounds=0):
+               criterion="C3", scaling=None, restarts=10, seed=0, polish=True, rounds=0,
+               tempering_steps=0):
     """(positions (N, 3) base, candidate indices (N,), criteria report) of the best N-pose set.
 
     polish: design.optimize (DETMAX restarts, Fedorov-exchange polish, `rounds` iterated
-    local-search rounds); else plain design.detmax. scaling None: extremal scaling over the
+    local-search rounds, `tempering_steps` steps of parallel tempering); else plain
+    design.detmax. scaling None: extremal scaling over the
     candidates (scaling.py).
     """
     from .design import detmax, optimize
@@ -35,7 +37,7 @@ def plan_poses(model, candidates_base, camera_noise, encoder_noise, chains, n_po
     data = pose_data(model, cand, camera_noise, encoder_noise, tuple(chains), scaling=scaling)
     if polish:
         res = optimize(data, int(n_poses), criterion, restarts=int(restarts), seed=int(seed),
-                       rounds=int(rounds))
+                       rounds=int(rounds), tempering_steps=int(tempering_steps))
     else:
         res = detmax(data, int(n_poses), criterion, restarts=int(restarts), seed=int(seed))
     idx = np.asarray(res.indices, int)
@@ -97,5 +99,6 @@ def plan(p):
     X, _, rep = plan_poses(cfg.model, cfg.candidates_base[keep], noise, cfg.encoder_noise,
                            chains, int(p["num_poses"]), p["criterion"], scaling=s,
                            restarts=int(p["restarts"]), seed=int(p["seed"]),
-                           polish=p.get("polish", True), rounds=int(p.get("rounds", 0)))
+                           polish=p.get("polish", True), rounds=int(p.get("rounds", 0)),
+                           tempering_steps=int(p.get("tempering_steps", 0)))
     return X, rep

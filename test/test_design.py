@@ -278,3 +278,116 @@ def test_local_kick_reproducible_never_worse_and_optimal_on_tiny_set(data1):
 def test_cpu_limit_stops_restarts(data1):
     res = design.detmax(data1, 7, "C3", restarts=10 ** 6, seed=0, cpu_limit=0.2)
     assert "CPU limit" in res.converged and res.restart_cpu[-1] >= 0.2
+
+
+# ------------------------------------------------------------------ parallel tempering (design_search)
+
+from orthocal_ros import design_search  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def small2(data2):
+    """20 of configuration 2's candidates (a spread sample): small enough for exhaustive search."""
+    rng = np.random.default_rng(11)
+    return data2.subset(np.sort(rng.choice(data2.size, 20, replace=False)))
+
+
+@pytest.fixture(scope="module")
+def exhaustive_c3(small2):
+    """The true C3 optimum over all C(20, 7) = 77 520 seven-sets (batched eigvalsh)."""
+    sets = np.array(list(itertools.combinations(range(small2.size), 7)))
+    ev = design._Evaluator(small2, "C3")
+    costs = np.concatenate([ev.exact_many(sets[i:i + 8192]) for i in range(0, len(sets), 8192)])
+    k = int(np.argmin(costs))
+    return sets[k], float(costs[k]), np.sort(costs)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_tempering_reaches_the_exhaustive_optimum(small2, exhaustive_c3, seed):
+    best_set, best, costs = exhaustive_c3
+    assert costs[1] > best * (1 + 1e-9)            # a unique optimum: the test can tell
+    res = design.anneal(small2, 7, "C3", seed=seed, steps=300, replicas=8, local_kick=6,
+                        polish=False)
+    assert res.cost == pytest.approx(best, rel=1e-12)
+    assert list(res.indices) == list(best_set)
+    assert res.cost == pytest.approx(criteria.evaluate(small2, res.indices, "C3"), rel=1e-12)
+
+
+def test_tempering_is_deterministic_for_a_seed(data2):
+    a = design.anneal(data2, 7, "C3", seed=4, steps=150)
+    b = design.anneal(data2, 7, "C3", seed=4, steps=150)
+    c = design.anneal(data2, 7, "C3", seed=5, steps=150)
+    assert list(a.indices) == list(b.indices) and a.cost == b.cost
+    assert list(a.restart_costs) == list(b.restart_costs)
+    assert list(c.restart_costs) != list(a.restart_costs)
+    assert a.iterations == 150
+
+
+def test_tempering_beats_random_and_descends(data2):
+    res = design.anneal(data2, 7, "C3", seed=0, steps=400)
+    rnd = design.best_random(data2, 7, "C3", count=2000, seed=0)
+    assert res.cost < rnd.cost
+    assert np.all(np.diff(res.restart_costs) < 0)          # the trace records improvements
+    # the result is a fixed point of the exchange (it was polished)
+    pol = design.fedorov(data2, 7, "C3", start=res.indices)
+    assert pol.cost == pytest.approx(res.cost, rel=1e-12)
+
+
+@pytest.mark.parametrize("crit", sorted(design_search._LMIN_BOUND))
+def test_lmin_bound_inverts_the_table_cost(crit):
+    """lambda_min <= _lmin_bound(thr) must imply cost >= thr: at the bound the cost equals thr,
+    and the cost is non-increasing in lambda_min (what the pruning relies on)."""
+    rng = np.random.default_rng(0)
+    a = rng.uniform(0.01, 1.0, 200)
+    b = a + rng.uniform(0.0, 5.0, 200)
+    n = rng.uniform(1e-6, 1e-3, 200)
+    f = criteria.TABLE[crit].extremes
+    thr = f(a, b, n)
+    bound = design_search._lmin_bound(crit, thr, b, n)
+    np.testing.assert_allclose(f(bound, b, n), thr, rtol=1e-10)
+    assert np.all(f(0.5 * bound, b, n) >= thr)
+    assert set(design_search._LMIN_BOUND) <= set(criteria.EXTREME_CRITERIA)
+
+
+def test_positive_definite_test_agrees_with_eigvalsh():
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(2000, 6, 6))
+    A = A @ np.swapaxes(A, 1, 2)
+    A -= np.linalg.eigvalsh(A)[:, :1, None] * rng.uniform(0, 2, (2000, 1, 1)) * np.eye(6)
+    truth = np.linalg.eigvalsh(A)[:, 0] > 0
+    assert 200 < truth.sum() < 1800
+    assert np.array_equal(design_search._positive_definite(A.copy()), truth)
+
+
+@pytest.mark.parametrize("crit", ["C2", "D"])
+def test_tempering_works_for_other_criteria(data1, crit):
+    """C2 takes the pruned path, D (no `extremes`) the plain one: both beat random sets."""
+    res = design.anneal(data1, 7, crit, seed=0, steps=150)
+    rnd = design.best_random(data1, 7, crit, count=1000, seed=0)
+    assert res.cost <= rnd.cost
+    assert res.cost == pytest.approx(criteria.evaluate(data1, res.indices, crit), rel=1e-12)
+
+
+def test_optimize_with_tempering_not_worse(data2):
+    base = design.optimize(data2, 7, "C3", restarts=2, seed=3)
+    tem = design.optimize(data2, 7, "C3", restarts=2, seed=3, tempering_steps=200)
+    assert tem.cost <= base.cost
+    assert "tempering" in tem.method and "200 tempering steps" in tem.converged
+
+
+def test_portfolio_two_processes_equal_one(small2, exhaustive_c3):
+    """Without a target the portfolio is deterministic, whether its members run in one process
+    or two; with a target the first to reach it stops the other."""
+    one = design_search.portfolio(small2, 7, "C3", seed=1, steps=100, rounds=10, workers=1)
+    two = design_search.portfolio(small2, 7, "C3", seed=1, steps=100, rounds=10, workers=2)
+    assert list(one.indices) == list(two.indices) and one.cost == two.cost
+    assert one.cost == pytest.approx(exhaustive_c3[1], rel=1e-12)
+    hit = design_search.portfolio(small2, 7, "C3", seed=1, steps=None, rounds=None,
+                                  target=exhaustive_c3[1] * 1.0001, time_limit=120, workers=2)
+    assert hit.cost <= exhaustive_c3[1] * 1.0001
+    assert "target" in hit.converged
+
+
+def test_anneal_needs_a_way_to_stop(data1):
+    with pytest.raises(ValueError, match="stop"):
+        design.anneal(data1, 7, "C3", steps=None)

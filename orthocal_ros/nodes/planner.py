@@ -10,7 +10,8 @@ Parameters (rejected at set time when invalid): criterion (C1, C2, C3, D), num_p
 chains (integer array, distinct among 0 1 2), configuration (1 or 2: the candidate workspace and
 the noise model of eq. 14), restarts (>= 1), seed (>= 0), polish (bool: Fedorov-exchange polish
 of DETMAX's best set, design.optimize; random-restart DETMAX alone stalls on C3 in
-configuration 2), noise_model_file (path of a camera noise-model YAML, vision.qualify format,
+configuration 2), rounds (iterated-local-search rounds after the polish), tempering_steps
+(parallel tempering after them, design_search.py; used only with polish), noise_model_file (path of a camera noise-model YAML, vision.qualify format,
 e.g. written by the calibrator's `qualify_noise`; when set, C3's noise term (eq. 14) uses that
 qualified per-axis model instead of the configuration's assumed one; a file that does not load
 is rejected at set time; empty: the configuration's model).
@@ -47,6 +48,8 @@ PARAMS = {
     "polish": flag(True, "polish DETMAX's best set with Fedorov exchange (design.optimize)"),
     "rounds": integer(0, "iterated-local-search rounds after the polish (design.optimize; "
                          "0 = none)", low=0),
+    "tempering_steps": integer(0, "parallel-tempering steps after the polish and rounds "
+                                  "(design.optimize; 0 = none)", low=0),
     "noise_model_file": text("", "camera noise-model YAML (qualify_noise output) for C3; "
                                  "empty: the configuration's assumed model"),
 }
