@@ -24,7 +24,8 @@ eigvalsh over the n in-design points. Every design DETMAX compares is evaluated 
 Finding (7 poses, 6 parameters): DETMAX's greedy additions rank the improving swaps' incoming
 points in the hundreds or thousands, so plain DETMAX restarts often stall far from the best known
 sets; polishing each restart with the exchange, and iterated restarts from the perturbed best
-(`perturb`), reach them far faster (scripts/bench_detmax.py).
+(`perturb`), reach them far faster (scripts/bench_detmax.py). On configuration 2's landscape
+parallel tempering (`anneal`, design_search.py) reaches the best known sets faster still.
 """
 from dataclasses import dataclass, field
 import time

@@ -17,8 +17,11 @@ For 7 poses on the x-axis chain, in configuration 1 (cube grid) and 2 (singulari
   configuration 1's C2- and C3-optimal 7-sets are identical (paper sec. 4.2, Table 1);
 * side by side (`--compare` runs only this): time to within 1 % of the best C3 ever found
   (BEST_EVER) for today's iterated restarts and for iterated restarts with local kicks
-  (`detmax(local_kick=K)`), per seed, with CPU and wall seconds and the load average; runs are
-  cut by CPU time, not wall time, so that a loaded machine does not shorten them.
+  (`detmax(local_kick=K)`), parallel tempering (`design.anneal`) and the two-process portfolio
+  of tempering and local-kick restarts (`design_search.portfolio`), per seed, with CPU and wall
+  seconds and the load average; runs are cut by CPU time (per process), not wall time, so that
+  a loaded machine does not shorten them. The portfolio's CPU seconds are its winning process's
+  (the other ran alongside); its wall seconds count from the call, process start included.
 
     .venv/bin/python scripts/bench_detmax.py [--quick] [--compare] [--json FILE]
 """
@@ -33,7 +36,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from orthocal_ros import criteria, design  # noqa: E402
+from orthocal_ros import criteria, design, design_search  # noqa: E402
 from orthocal_ros.configurations import configuration_1, configuration_2  # noqa: E402
 
 N_POSES = 7
@@ -46,12 +49,17 @@ METHODS = {
     "iterated": dict(polish=True, perturb=3),          # restarts from the perturbed best
 }
 GRIDS = {"1": [7, 9, 11, 13], "2": [0.04, 0.033, 0.025, 0.02]}   # points/axis, spacing [m]
-# Best C3 [m] ever found for 7 poses, x chain (long iterated runs; the sets are printed by
-# `--compare` when a run reaches them)
+# Best C3 [m] ever found for 7 poses, x chain (long iterated runs and tempering; the sets:
+# configuration 1 [413, 483, 1089, 1099, 1139, 1260, 1330], configuration 2 [145, 157, 3006,
+# 3042, 6231, 6340, 6437]; `--compare` prints any better set a run finds)
 BEST_EVER = {"1": 1.1207231879241164, "2": 0.46888496988315853}
 COMPARE = {
-    "iterated": dict(polish=True, perturb=3),
-    "iterated, local kicks": dict(polish=True, perturb=3, local_kick=60),
+    "iterated": (design.detmax, dict(restarts=10 ** 6, polish=True, perturb=3)),
+    "iterated, local kicks": (design.detmax, dict(restarts=10 ** 6, polish=True, perturb=3,
+                                                  local_kick=60)),
+    "tempering": (design.anneal, dict(steps=None)),
+    "portfolio, 2 processes": (design_search.portfolio, dict(steps=None, rounds=None,
+                                                             workers=2)),
 }
 
 
@@ -114,11 +122,11 @@ def compare(seeds, cpu_budget):
         data = pose_data(name)
         target = BEST_EVER[name] * (1 + TOL)
         out[name] = dict(M=data.size, best_ever=BEST_EVER[name], target=target, methods={})
-        for method, kw in COMPARE.items():
+        for method, (fn, kw) in COMPARE.items():
             runs = []
             for s in seeds:
-                res = design.detmax(data, N_POSES, "C3", restarts=10 ** 6, seed=1000 + s,
-                                    target=target, cpu_limit=cpu_budget, **kw)
+                res = fn(data, N_POSES, "C3", seed=1000 + s, target=target, cpu_limit=cpu_budget,
+                         **kw)
                 hit = bool(res.cost <= target)
                 inf = float("inf")
                 runs.append(dict(seed=s, reached=hit, best=float(res.cost),
@@ -289,9 +297,12 @@ def main(argv=None):
     ap.add_argument("--compare", action="store_true",
                     help="only the side-by-side time to the best C3 ever found")
     ap.add_argument("--json", default=None, help="save the numbers to this file")
+    ap.add_argument("--budget", type=float, default=None,
+                    help="--compare: CPU seconds per run (default 30, --quick 8)")
     args = ap.parse_args(argv)
     if args.compare:
-        out = compare(list(range(3 if args.quick else 5)), 8.0 if args.quick else 30.0)
+        budget = args.budget if args.budget else (8.0 if args.quick else 30.0)
+        out = compare(list(range(3 if args.quick else 5)), budget)
     else:
         out = run(quick=args.quick)
         out["compare"] = compare(out["seeds"], 3.0 * out["budget_s"])
