@@ -53,8 +53,9 @@
     seed: 0
     polish: true            # Fedorov-exchange polish of DETMAX's best set
     rounds: 0               # iterated-local-search rounds after the polish (0 = none)
+    tempering_steps: 0      # parallel-tempering steps after the polish and rounds (0 = none)
     noise_model_file: ""    # qualified camera noise model (qualify_noise output) for C3; "" = configuration's
-    data_root: ""           # noise_model_file must be inside it (read only); "" = working directory at start
+    data_root: ""           # noise_model_file, next_pose_from must be inside it (read only); "" = working directory at start
     next_pose_from: ""      # next_pose: the samples so far (a result YAML or a run bag folder)
     next_pose_criterion: accuracy   # next_pose: accuracy (predicted workspace RMS) or C1, C2, C3, D
 /orthocal/calibrator:
