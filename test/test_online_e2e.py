@@ -166,7 +166,9 @@ def test_monitor_detects_an_injected_leg_change_within_the_predicted_delay(suite
     from replay_check import replay_into_fresh_calibrator
     (d / "replay_monitor").mkdir()
     ra, _ = replay_into_fresh_calibrator(Path(v["bag"]), d / "replay_monitor",
-                                         params=[f"model_file:={adaptive['path']}", "move_timeout:=3.0"])
+                                         params=[f"data_root:={d}",   # the model file's too
+                                                 f"model_file:={adaptive['path']}",
+                                                 "move_timeout:=3.0"])
     assert ra["pose_set"]["samples"] == rep["samples"]
 
 
