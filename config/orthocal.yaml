@@ -52,6 +52,7 @@
     seed: 0
     polish: true            # Fedorov-exchange polish of DETMAX's best set
     rounds: 0               # iterated-local-search rounds after the polish (0 = none)
+    samples_per_pose: 10    # the calibrator's; used by C3 only with a systematic noise part
     noise_model_file: ""    # qualified camera noise model (qualify_noise output) for C3; "" = configuration's
     data_root: ""           # noise_model_file must be inside it (read only); "" = working directory at start
 /orthocal/calibrator:

@@ -7,6 +7,7 @@
     orthocal replay BAG [--rate R]             what `ros2 bag play BAG` does
     orthocal identify --bag BAG                re-identify a recorded run offline, no ROS graph
     orthocal validate --bag BAG                a validation run's positioning error, offline
+    orthocal systematic --bag BAG --noise-model FILE   the camera's systematic error, into the model
     orthocal recover BAG [--out DIR]           rewrite a killed, cut or damaged bag
 
 Each subcommand's module is imported only when used, so `orthocal study` never loads rclpy.
@@ -24,6 +25,8 @@ COMMANDS = {
     "replay": ("orthocal_ros.nodes.bag_replay", "main", "republish a bag on its topics"),
     "identify": ("orthocal_ros.offline", "main", "re-identify from a bag, offline"),
     "validate": ("orthocal_ros.offline", "validate_main", "positioning error from a bag, offline"),
+    "systematic": ("orthocal_ros.systematic_bag", "main",
+                   "the camera's systematic error from run bags, into the noise model"),
     "recover": ("msg_bridge.bag.recovery", "main", "rewrite a killed, cut or damaged bag"),
 }
 

@@ -7,7 +7,9 @@ Everything is computed from two per-pose quantities, precomputed once per candid
   mechanism's parameters per chain, 6 for the Orthoglide);
 * the per-pose noise bound of eq. 14,      n_i = b_q_sup + |d eps_i / dX| b_X_sup(X_i),
   with |.| element-wise, d eps/dX = -dq_c/dX in the camera frame, and b_X_sup the camera's
-  pose-dependent, anisotropic per-axis bound (measurement.py).
+  pose-dependent, anisotropic per-axis bound (measurement.py); a camera model may instead bound
+  its random part by the covariance ellipsoid and add a systematic part (the camera model's
+  projected_bound, averaged over `frames` board poses per pose).
 
 For a pose set, the chains are independent, so J_P^T J_P is block diagonal with one p x p Gram
 block per chain; its singular values are the union of the blocks' ones. A set whose blocks fail
@@ -59,8 +61,12 @@ class PoseData:
 
 
 def pose_data(model, X_base, camera_noise, encoder_noise, chains=(0,), scaling=None,
-              confidence=CONFIDENCE):
-    """Build PoseData for candidate poses X_base (M, 3) in the base frame."""
+              confidence=CONFIDENCE, frames=1):
+    """Build PoseData for candidate poses X_base (M, 3) in the base frame.
+
+    frames: board poses averaged per pose; divides the camera's random bound by sqrt(frames)
+    (its systematic part, if any, is not averaged). 1 is eq. 14 as the paper has it.
+    """
     from .scaling import extremal_scaling
 
     X_base = np.atleast_2d(np.asarray(X_base, float))
@@ -73,9 +79,8 @@ def pose_data(model, X_base, camera_noise, encoder_noise, chains=(0,), scaling=N
     if not np.all(np.isfinite(dq_dxi)):
         raise InvalidInputError("a candidate pose is unreachable or singular for the model")
     rows = scaled_rows(dq_dxi, scaling)                        # eq. 6, scaled
-    bX = camera_noise.bound(X_cam, confidence)                 # (M, 3) per camera axis
-    noise = encoder_noise.bound(confidence) + np.einsum(       # eq. 14 inner term
-        "mck,mk->mc", np.abs(dq_dX), bX)
+    noise = encoder_noise.bound(confidence) + camera_noise.projected_bound(   # eq. 14 inner
+        X_cam, dq_dX, confidence, frames)                                     # term (M, c)
     return PoseData(rows, noise, X_cam, X_base, chains, scaling)
 
 

@@ -73,8 +73,8 @@ def _rows_noise(model, X_cam, chains, scaling, camera_noise, encoder_noise, conf
     with np.errstate(invalid="ignore"):
         _, dq_dxi, dq_dX = model.jacobians(X_cam, chains)
     rows = scaled_rows(dq_dxi, scaling)
-    noise = encoder_noise.bound(confidence) + np.einsum(
-        "mck,mk->mc", np.abs(dq_dX), camera_noise.bound(X_cam, confidence))
+    noise = encoder_noise.bound(confidence) + camera_noise.projected_bound(
+        X_cam, dq_dX, confidence)
     return rows, noise
 
 

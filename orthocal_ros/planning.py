@@ -20,8 +20,12 @@ def load_camera_noise(path):
 
 
 def plan_poses(model, candidates_base, camera_noise, encoder_noise, chains, n_poses,
-               criterion="C3", scaling=None, restarts=10, seed=0, polish=True, rounds=0):
+               criterion="C3", scaling=None, restarts=10, seed=0, polish=True, rounds=0,
+               frames=1):
     """(positions (N, 3) base, candidate indices (N,), criteria report) of the best N-pose set.
+
+    frames: board poses averaged per pose (criteria.pose_data: the camera's random bound over
+    sqrt(frames), its systematic part not averaged).
 
     polish: design.optimize (DETMAX restarts, Fedorov-exchange polish, `rounds` iterated
     local-search rounds); else plain design.detmax. scaling None: extremal scaling over the
@@ -32,7 +36,8 @@ def plan_poses(model, candidates_base, camera_noise, encoder_noise, chains, n_po
     cand = np.atleast_2d(np.asarray(candidates_base, float))
     if int(n_poses) > len(cand):
         raise InvalidInputError(f"num_poses {n_poses} exceeds the {len(cand)} candidates")
-    data = pose_data(model, cand, camera_noise, encoder_noise, tuple(chains), scaling=scaling)
+    data = pose_data(model, cand, camera_noise, encoder_noise, tuple(chains), scaling=scaling,
+                     frames=frames)
     if polish:
         res = optimize(data, int(n_poses), criterion, restarts=int(restarts), seed=int(seed),
                        rounds=int(rounds))
@@ -93,6 +98,16 @@ def plan_refusal(p):
     return _checked_inputs(p)[0]
 
 
+def frames_for(noise, p):
+    """Board poses per pose that C3's noise term averages over: the planner's samples_per_pose
+    when the camera model has a systematic part (the random part then averages down against a
+    part that does not), else 1 -- without one, averaging scales eq. 14's camera term alike at
+    every pose, and C3 keeps the paper's single-measurement values."""
+    if getattr(noise, "systematic", None) is None:
+        return 1
+    return int(p.get("samples_per_pose", 1))
+
+
 def plan(p):
     """(positions (N, 3) base, criteria report dict) for planner parameters p (node PARAMS)."""
     from .configurations import context
@@ -105,5 +120,6 @@ def plan(p):
     X, _, rep = plan_poses(cfg.model, cfg.candidates_base[keep], noise, cfg.encoder_noise,
                            chains, int(p["num_poses"]), p["criterion"], scaling=s,
                            restarts=int(p["restarts"]), seed=int(p["seed"]),
-                           polish=p.get("polish", True), rounds=int(p.get("rounds", 0)))
+                           polish=p.get("polish", True), rounds=int(p.get("rounds", 0)),
+                           frames=frames_for(noise, p))
     return X, rep

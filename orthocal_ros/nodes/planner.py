@@ -15,7 +15,9 @@ e.g. written by the calibrator's `qualify_noise`; when set, C3's noise term (eq.
 qualified per-axis model instead of the configuration's assumed one; a file that does not load
 is rejected at set time; empty: the configuration's model; it must resolve inside data_root,
 read-only, default the working directory at start: a path outside gets one answer whether or
-not it exists).
+not it exists), samples_per_pose (board poses the calibrator averages per pose, as its own
+parameter; used only when the noise model has a systematic part: eq. 14's random camera bound
+over sqrt(samples_per_pose) plus the unaveraged systematic bound).
 
 plan_poses is refused while another planner serves the same service (both would answer one
 call and publish their plans: second_planner).
@@ -53,6 +55,10 @@ PARAMS = {
     "polish": flag(True, "polish DETMAX's best set with Fedorov exchange (design.optimize)"),
     "rounds": integer(0, "iterated-local-search rounds after the polish (design.optimize; "
                          "0 = none)", low=0),
+    "samples_per_pose": integer(10, "board poses the calibrator averages per pose (its "
+                                    "samples_per_pose): with a noise model that has a "
+                                    "systematic part, C3's random camera bound is divided by "
+                                    "sqrt of it, the systematic part is not", low=1),
     "noise_model_file": text("", "camera noise-model YAML (qualify_noise output) for C3, "
                                  "inside data_root; empty: the configuration's assumed model"),
     "data_root": text("", "folder noise_model_file must resolve inside (relative paths are "

@@ -1,12 +1,13 @@
 """Noise qualification: fit the camera's per-axis accuracy model from repeated measurements.
 
 Input: static board poses, each with k repeated measurements of the board origin in the camera
-frame. Per pose and camera axis the sample standard deviation s is computed about the sample
-mean (repeatability; the offset of the mean from a given true position is reported as bias,
+frame. Per pose and axis (camera axes, or with frame="line_of_sight" the axes of
+measurement.line_of_sight_axes: two across the ray to the board, one along it) the sample
+standard deviation s is computed about the sample mean (repeatability; the offset of the mean from a given true position is reported as bias,
 not mixed into sigma). The model of paper sec. 4.2, linear in the camera-board distance d, is
 fitted per axis,
 
-    sigma_axis(d) = a_axis + b_axis d,        axis in (x_C, y_C, z_C),
+    sigma_axis(d) = a_axis + b_axis d,        axis in (x_C, y_C, z_C) or (e1, e2, e_los),
 
 by weighted least squares on the unbiased estimates s/c4(k), each weighted by its variance
 sigma^2 (1 - c4^2)/c4^2 (~ sigma^2 / (2 (k - 1)), normal samples), with sigma taken from the
@@ -20,9 +21,10 @@ The result is a QualifiedNoiseModel: the methods of orthocal_ros.measurement.Cam
 takes either. YAML file (SI units; `load_noise_model` reads it)::
 
     orthocal_noise_model:
-      format_version: 1
+      format_version: 2              # 1: no random_bound / systematic, frame camera only
       kind: per_axis_linear          # or xy_depth_ratio (CameraNoiseModel's shape)
-      frame: camera                  # x_C, y_C, z_C (z_C = optical axis)
+      frame: camera                  # x_C, y_C, z_C (z_C = optical axis), or line_of_sight
+      random_bound: box              # eq. 14's per-axis box, or ellipsoid (measurement.py)
       distance: norm of X_cam (camera centre to board origin M), m
       axes:                          # sigma_axis(d) = intercept + slope * d, m and m/m
         x: {intercept: ..., slope: ...}
@@ -30,7 +32,15 @@ takes either. YAML file (SI units; `load_noise_model` reads it)::
         z: {intercept: ..., slope: ...}
       valid_distance_m: [d_min, d_max]   # where it was qualified (optional)
       extrapolate: false             # false: sigma held at its end values outside that range
+      systematic:                    # optional: per-pose bias tau_axis(d) = ratio * sigma_axis(d)
+        kind: ratio_to_sigma
+        ratio: {x: ..., y: ..., z: ...}
+        ratio_std: {x: ..., y: ..., z: ...}
+        estimate: {...}              # how (systematic.py), informational
       qualification: {...}           # fit quality, informational
+
+Version 1 files (no frame but camera, no random_bound, no systematic) load unchanged as the
+same model; the writer writes version 2.
 """
 from dataclasses import dataclass, field
 
@@ -40,10 +50,12 @@ from scipy.special import gammaln
 
 from ..errors import InvalidInputError, require_finite
 from ..files import NOISE_MODEL_MARKER
-from ..measurement import CameraNoiseModel, PerAxisNoise
+from ..measurement import (FRAMES, RANDOM_BOUNDS, CameraNoiseModel, PerAxisNoise,
+                           SystematicPart, line_of_sight_axes)
 
 AXES = ("x", "y", "z")
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 TOP_KEY = NOISE_MODEL_MARKER      # the marker files.write_atomic lets a noise model replace
 
 
@@ -68,8 +80,16 @@ class QualifiedNoiseModel(PerAxisNoise):
     valid_distance: tuple = None
     source: str = ""
     extrapolate: bool = False
+    frame: str = "camera"              # measurement.FRAMES
+    random_bound: str = "box"          # measurement.RANDOM_BOUNDS
+    systematic: SystematicPart = None
 
     def __post_init__(self):
+        if self.frame not in FRAMES:
+            raise InvalidInputError(f"noise-model frame {self.frame!r}: choose {FRAMES}")
+        if self.random_bound not in RANDOM_BOUNDS:
+            raise InvalidInputError(f"noise-model random_bound {self.random_bound!r}: choose "
+                                    f"{RANDOM_BOUNDS}")
         a = require_finite("noise-model intercepts", self.intercepts).reshape(-1)
         b = require_finite("noise-model slopes", self.slopes).reshape(-1)
         if a.shape != (3,) or b.shape != (3,):
@@ -84,6 +104,11 @@ class QualifiedNoiseModel(PerAxisNoise):
         r = m.depth_ratio
         return cls((m.intercept, m.intercept, r * m.intercept), (m.slope, m.slope, r * m.slope),
                    source=source)
+
+    def with_(self, **changes):
+        """A copy with fields changed (e.g. systematic=SystematicPart(...), random_bound=...)."""
+        from dataclasses import replace
+        return replace(self, **changes)
 
     def to_camera_noise_model(self, d_ref=None):
         """The nearest CameraNoiseModel: x/y lines averaged, z as a ratio (at d_ref)."""
@@ -116,7 +141,8 @@ class QualifiedNoiseModel(PerAxisNoise):
         out = {
             "format_version": FORMAT_VERSION,
             "kind": "per_axis_linear",
-            "frame": "camera",
+            "frame": self.frame,
+            "random_bound": self.random_bound,
             "distance": "norm of X_cam (camera centre to board origin M), m",
             "axes": {ax: {"intercept": self.intercepts[i], "slope": self.slopes[i]}
                      for i, ax in enumerate(AXES)},
@@ -126,6 +152,8 @@ class QualifiedNoiseModel(PerAxisNoise):
             out["extrapolate"] = bool(self.extrapolate)
         if self.source:
             out["source"] = self.source
+        if self.systematic is not None:
+            out["systematic"] = self.systematic.as_dict()
         return out
 
 
@@ -230,12 +258,16 @@ def _fit_line(d, y, k, iterations=20):
                    chi2, dof), np.sqrt(v) * sig
 
 
-def qualify(poses, min_samples=5, source="qualification"):
+def qualify(poses, min_samples=5, source="qualification", frame="camera"):
     """Fit the per-axis noise model from [(position (3,), samples (k, 3)), ...] (camera frame).
 
     position: the true board position (or the mean, if unknown) -- it sets the distance d
     and the reported bias. At least 3 poses at 2+ distinct distances, min_samples each.
+    frame: the axes the sigmas are fitted on (measurement.FRAMES); line_of_sight: each pose's
+    samples and bias are expressed on its line-of-sight axes first.
     """
+    if frame not in FRAMES:
+        raise InvalidInputError(f"qualification frame {frame!r}: choose {FRAMES}")
     poses = list(poses)
     if len(poses) < 3:
         raise InvalidInputError("qualification needs at least 3 static poses")
@@ -248,6 +280,9 @@ def qualify(poses, min_samples=5, source="qualification"):
         if len(smp) < min_samples:
             raise InvalidInputError(f"pose {i}: {len(smp)} samples, need at least {min_samples}")
         d.append(np.linalg.norm(pos))
+        if frame == "line_of_sight":           # on the axes of the ray through the mean
+            A = line_of_sight_axes(smp.mean(axis=0))
+            smp, pos = smp @ A, pos @ A
         s.append(smp.std(axis=0, ddof=1) / c4(len(smp)))
         k.append(len(smp))
         bias.append(smp.mean(axis=0) - pos)
@@ -261,7 +296,7 @@ def qualify(poses, min_samples=5, source="qualification"):
         fits[ax], se[:, j] = _fit_line(d, s[:, j], k)
     model = QualifiedNoiseModel(tuple(fits[a].intercept for a in AXES),
                                 tuple(fits[a].slope for a in AXES),
-                                (float(d.min()), float(d.max())), source)
+                                (float(d.min()), float(d.max())), source, frame=frame)
     ratio = s[:, 2] / np.sqrt(0.5 * (s[:, 0] ** 2 + s[:, 1] ** 2))
     # diagnostic: exponent p of sigma ~ d^p (log-log least squares); 1 for the paper's model
     # with zero intercept, ~1.7 (lateral) and ~2.7 (depth) for single-board PnP
@@ -279,7 +314,8 @@ def save_noise_model(path, model, qualification=None):
     if qualification is not None:
         body["qualification"] = qualification.as_dict()
     text = ("# orthocal camera noise model: per-axis sigma(d) = intercept + slope * d, SI units,\n"
-            "# camera frame, d = |X_cam|. Read with orthocal_ros.vision.qualify.load_noise_model.\n"
+            f"# {model.frame} frame, d = |X_cam|. Read with "
+            "orthocal_ros.vision.qualify.load_noise_model.\n"
             + yaml.safe_dump({TOP_KEY: body}, sort_keys=False))
     return write_atomic(path, text, TOP_KEY)
 
@@ -294,11 +330,19 @@ def load_noise_model(path):
     if not isinstance(doc, dict) or TOP_KEY not in doc:
         raise InvalidInputError(f"{path}: not a noise-model file (no top key {TOP_KEY!r})")
     body = doc[TOP_KEY]
-    if body.get("format_version") != FORMAT_VERSION:
-        raise InvalidInputError(f"{path}: format_version {body.get('format_version')!r}, "
-                                f"this reader knows {FORMAT_VERSION}")
-    if body.get("frame", "camera") != "camera":
-        raise InvalidInputError(f"{path}: noise model must be in the camera frame")
+    version = body.get("format_version")
+    if version not in READABLE_VERSIONS:
+        raise InvalidInputError(f"{path}: format_version {version!r}, this reader knows "
+                                f"{', '.join(map(str, READABLE_VERSIONS))}")
+    frame = body.get("frame", "camera")
+    if frame not in (FRAMES if version >= 2 else ("camera",)):
+        raise InvalidInputError(f"{path}: noise-model frame {frame!r} (version {version} "
+                                f"knows {FRAMES if version >= 2 else ('camera',)})")
+    extra = {"frame": frame}
+    if version >= 2:
+        extra["random_bound"] = body.get("random_bound", "box")
+        if "systematic" in body:
+            extra["systematic"] = _systematic(path, body["systematic"])
     kind = body.get("kind")
     valid = body.get("valid_distance_m")
     src = body.get("source", str(path))
@@ -308,13 +352,29 @@ def load_noise_model(path):
             return QualifiedNoiseModel(tuple(float(ax[a]["intercept"]) for a in AXES),
                                        tuple(float(ax[a]["slope"]) for a in AXES),
                                        tuple(valid) if valid else None, src,
-                                       bool(body.get("extrapolate", False)))
+                                       bool(body.get("extrapolate", False)), **extra)
         if kind == "xy_depth_ratio":
             m = CameraNoiseModel(float(body["intercept"]), float(body["slope"]),
                                  float(body["depth_ratio"]))
             q = QualifiedNoiseModel.from_camera_noise_model(m, src)
-            return QualifiedNoiseModel(q.intercepts, q.slopes, tuple(valid) if valid else None, src)
+            return QualifiedNoiseModel(q.intercepts, q.slopes, tuple(valid) if valid else None, src,
+                                       **extra)
     except (KeyError, TypeError, ValueError) as e:
         raise InvalidInputError(f"{path}: malformed noise model ({e!r})") from e
     raise InvalidInputError(f"{path}: unknown noise-model kind {kind!r} "
                             "(per_axis_linear or xy_depth_ratio)")
+
+
+def _systematic(path, body):
+    """SystematicPart from the YAML `systematic` mapping."""
+    if not isinstance(body, dict) or body.get("kind") != "ratio_to_sigma":
+        raise InvalidInputError(f"{path}: systematic part of unknown kind "
+                                f"{body.get('kind') if isinstance(body, dict) else body!r} "
+                                "(ratio_to_sigma)")
+    try:
+        ratio = tuple(float(body["ratio"][a]) for a in AXES)
+        std = body.get("ratio_std")
+        std = tuple(float(std[a]) for a in AXES) if std is not None else None
+    except (KeyError, TypeError, ValueError) as e:
+        raise InvalidInputError(f"{path}: malformed systematic part ({e!r})") from e
+    return SystematicPart(ratio, std, body.get("estimate"))
