@@ -23,7 +23,7 @@ demo: $(STAMP)
 	$(BIN)/orthocal demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q test
+	$(BIN)/python -m pytest -q --durations=25 test
 
 study: $(STAMP)
 	$(BIN)/orthocal study --out study_out
