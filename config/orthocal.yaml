@@ -86,10 +86,11 @@
     model_file: ""          # the model in use: a calibration result YAML; "" = a-priori model
     validate_count: 10      # validate: held-out poses
     validate_seed: 0        # validate: seed of their draw
-    run_mode: planned       # calibrate runs: planned (planner's poses), adaptive, monitor
+    run_mode: planned       # calibrate runs: planned (planner's poses), adaptive, monitor, watch
     target_accuracy: 0.0002 # m, adaptive: stop at this predicted 95 % workspace RMS error
     max_poses: 40           # adaptive: at most this many samples (then WARN)
-    monitor_window: 10      # monitor: samples per chi-square window
-    monitor_alpha: 0.0001   # monitor: false alarms per window
-    monitor_poses: 0        # monitor: poses before the session ends (0 = until cancel)
+    monitor_window: 10      # monitor, watch: samples per chi-square window
+    monitor_alpha: 0.0001   # monitor, watch: false alarms per window
+    monitor_poses: 0        # monitor: poses, watch: samples, before the session ends (0 = until cancel)
     monitor_seed: 0         # monitor: seed of the visited poses
+    watch_move_threshold: 0.001   # m, watch: a new sample once a joint moved this far from the last

@@ -10,6 +10,8 @@ run's to the last bit (the tests check 1e-9).
     orthocal identify --bag BAG [--out FILE.yaml] [--compare LIVE.yaml]
     orthocal validate --bag BAG [--out FILE.yaml] [--compare LIVE.yaml]
 
+A watching session's bag (run_mode watch: no targets) is rebuilt by the still-period rule
+(still.still_samples, with the move threshold and sample limit of its last status).
 `validate` recomputes a validation run's positioning error (the `validate` service's bag) from
 its samples, rebuilt the same way.
 """
@@ -127,6 +129,9 @@ def samples_from_bag(bag_path, warnings=None):
     settings, planned, targets, joints, boards, skipped, last, name, q_cmd = read_run(
         bag_path, warnings, ranges)
     store = SampleStore()
+    if last.get("monitor.watching") == "true":
+        return (_watched(store, settings, joints, boards, last, ranges, warnings), settings,
+                planned, skipped, last, name)
     if not ranges:
         for s in extract_samples(targets, joints, boards, settings, q_cmd, skipped):
             store.add(s)
@@ -146,6 +151,32 @@ def samples_from_bag(bag_path, warnings=None):
         warnings.append(f"poses without a sample: {missing} of {len(planned)} planned "
                         f"({len(dropped)} dropped as their data spans the lost part)")
     return store, settings, planned, skipped, last, name
+
+
+def _watched(store, settings, joints, boards, last, ranges, warnings):
+    """The samples of a watching session's bag (still.py), at most its sample limit; from a bag
+    with a hole, those whose still period or window overlaps it are dropped."""
+    from .still import still_samples
+    try:
+        threshold = float(last["watch.move_threshold_m"])
+        limit = int(last.get("samples_planned", 0))
+    except (KeyError, ValueError) as err:
+        raise BagError(f"a watching session's status lacks its move threshold ({err!r})"
+                       ) from None
+    samples = still_samples(joints, boards, settings, threshold)
+    samples = samples[:limit] if limit else samples
+    jt = np.asarray(joints.t)
+    dropped = 0
+    for s in samples:
+        end = jt[min(np.searchsorted(jt, s.t_last), len(jt) - 1)]
+        if any(a <= end and b >= s.t_target for a, b in ranges):
+            dropped += 1
+        else:
+            store.add(s)
+    if dropped and warnings is not None:
+        warnings.append(f"{dropped} of {len(samples)} watched samples dropped as their data "
+                        "spans the lost part")
+    return store
 
 
 def identify_bag(bag_path):

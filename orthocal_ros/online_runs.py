@@ -10,8 +10,12 @@
   monitor   MonitorRun: with a calibrated model in use (`model_file`), visit seeded random
             workspace poses and test every sample against the model (drift.DriftMonitor, a
             windowed chi-square); a drift raises WARN with the suspected parameters and the
-            recommendation to recalibrate.
-Both are CalibrationRuns: the same commands, settle test, sample windows, skips, timeouts,
+            recommendation to recalibrate;
+  watch     WatchRun: the same test, passively: no target, no joint command; whenever the
+            robot (driven by something else, e.g. a production program) stands still and the
+            camera sees the board, one sample (still.py: the still-period rule, at most one
+            per still period) goes to the same DriftMonitor.
+adaptive and monitor are CalibrationRuns: the same commands, settle test, sample windows, skips, timeouts,
 statuses and bag, so `orthocal identify --bag` rebuilds their samples (their bags hold no
 planned_poses: the targets are the poses). The noise model is the configuration's, for the
 mean of samples_per_pose measurements (measurement.averaged). `next_pose_query` is the planner's
@@ -23,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import configurations, drift, online, results
+from . import configurations, drift, online, results, still
 from .errors import InvalidInputError, OrthocalError
 from .measurement import averaged
 from .parameters import Spec, choice, integer, real
@@ -31,7 +35,7 @@ from .runs import WARN, CalibrationRun, Log, Target, WriteFile
 from .session import MIN_SAMPLES_ONLINE
 
 ALL_CHAINS = (0, 1, 2)
-RUN_MODES = ("planned", "adaptive", "monitor")
+RUN_MODES = ("planned", "adaptive", "monitor", "watch")
 WORKSPACE_POINTS = 300           # workspace sample the accuracy is predicted over
 INITIAL_RESTARTS = 10            # DETMAX restarts of the initial set
 MONITOR_SCHEMA = "orthocal.monitoring/1"
@@ -44,19 +48,24 @@ def _probability(name, v):
 
 PARAMS = {
     "run_mode": choice("planned", "what calibrate starts: planned (the planner's poses), "
-                                  "adaptive (next best pose until target_accuracy) or monitor "
-                                  "(drift monitoring of the model in use)", RUN_MODES),
+                                  "adaptive (next best pose until target_accuracy), monitor "
+                                  "(drift monitoring of the model in use at commanded poses) "
+                                  "or watch (the same, passively, at the poses where someone "
+                                  "else stops the robot)", RUN_MODES),
     "target_accuracy": real(2.0e-4, "adaptive: stop once the predicted 95 % bound of the "
                                     "workspace RMS positioning error is at most this [m]",
                             low=0, open_low=True),
     "max_poses": integer(40, "adaptive: at most this many samples (then WARN: target not "
                              "reached)", low=MIN_SAMPLES_ONLINE),
-    "monitor_window": integer(10, "monitor: samples per chi-square test window", low=1),
-    "monitor_alpha": Spec(1.0e-4, "monitor: false-alarm probability per window",
+    "monitor_window": integer(10, "monitor, watch: samples per chi-square test window", low=1),
+    "monitor_alpha": Spec(1.0e-4, "monitor, watch: false-alarm probability per window",
                           _probability, (0.0, 1.0)),
-    "monitor_poses": integer(0, "monitor: poses visited before the session ends (0: until "
-                                "cancel)", low=0),
+    "monitor_poses": integer(0, "monitor: poses visited, watch: samples taken, before the "
+                                "session ends (0: until cancel)", low=0),
     "monitor_seed": integer(0, "monitor: seed of the visited workspace poses", low=0),
+    "watch_move_threshold": real(1.0e-3, "watch: a new sample only once some joint moved more "
+                                         "than this from the last sample's [m]",
+                                 low=0, open_low=True),
 }
 FIXED = set(PARAMS)             # refused while a run is in progress
 
@@ -69,8 +78,8 @@ def refusal(p, model_label):
     if tuple(sorted(p["chains"])) != ALL_CHAINS:
         return (f"run_mode {mode} predicts the positioning accuracy of the whole robot: set "
                 f"chains:=[0, 1, 2] (not {list(p['chains'])})")
-    if mode == "monitor" and not model_label:
-        return ("run_mode monitor checks a calibrated model: set model_file to a calibration "
+    if mode in ("monitor", "watch") and not model_label:
+        return (f"run_mode {mode} checks a calibrated model: set model_file to a calibration "
                 "result (the a-priori model is known to be off by millimetres)")
     return None
 
@@ -294,15 +303,23 @@ class MonitorRun(CalibrationRun):
                 out.append(Log("warn", f"run {self.name}: {st.message}"))
         return out + [self.status()]
 
-    def predicted_delay(self, delta_params, quantile=0.99, draws=20):
+    def predicted_delay(self, delta_params, quantile=0.99, draws=20, cycle_cam=None):
         """Samples from a drift `delta_params` (c, p) to its alarm, at `quantile`, for windows
         of this run's random poses (drift.predicted_delay on the median per-window power over
-        `draws` seeded windows; the current prior, so conservative before it has learned)."""
-        rng = np.random.default_rng(0)
+        `draws` seeded windows; the current prior, so conservative before it has learned).
+        cycle_cam (L, 3): the poses of a repeated cycle instead (a production program's, as a
+        watch session sees them), with the weakest window over every phase of the cycle."""
         win = self.monitor.window
-        power = np.median([self.monitor.predicted_power(delta_params, self.model.base_to_camera(
-            self.candidates[rng.integers(len(self.candidates), size=win)]))[0]
-            for _ in range(draws)])
+        if cycle_cam is None:
+            rng = np.random.default_rng(0)
+            power = np.median([self.monitor.predicted_power(
+                delta_params, self.model.base_to_camera(
+                    self.candidates[rng.integers(len(self.candidates), size=win)]))[0]
+                for _ in range(draws)])
+        else:
+            X = np.asarray(cycle_cam, float).reshape(-1, 3)
+            power = min(self.monitor.predicted_power(
+                delta_params, X[(k + np.arange(win)) % len(X)])[0] for k in range(len(X)))
         return drift.predicted_delay(float(power), win, quantile)
 
     def recommendation(self):
@@ -368,8 +385,132 @@ class MonitorRun(CalibrationRun):
                 ] + self._finish_actions()
 
 
+@lru_cache(maxsize=None)
+def _workspace_tree(configuration):
+    """(KD-tree of the reachable candidates (base), their grid step [m]): a point farther than
+    one grid step from every candidate lies outside the workspace the calibration and the
+    monitor's predictions are about."""
+    from scipy.spatial import cKDTree
+    cand, _ = _space(int(configuration))
+    tree = cKDTree(cand)
+    return tree, float(np.median(tree.query(cand, 2)[0][:, 1]))
+
+
+class WatchRun(MonitorRun):
+    """`calibrate` with run_mode watch (module doc): publishes no target and no joint command.
+    Every still-period sample of the streams it receives (still.StillSampler) goes to the
+    store (what `orthocal identify --bag` rebuilds from the bag), and to the DriftMonitor when
+    the model in use can judge it: a sample outside the workspace (farther than one candidate
+    grid step from every reachable candidate) or with no inverse in the model in use is not
+    monitored, counted by reason on the status. Ends at `samples_limit` samples (0: on
+    cancel). A silent board_pose does not end it (the board may be out of view); silent
+    joint_states end it with ERROR after topic_timeout."""
+
+    REASONS = {"outside_workspace": "outside the workspace",
+               "no_inverse": "no inverse in the model in use"}
+
+    def __init__(self, name, settings, now, model, model_label, covariance, window, alpha,
+                 move_threshold, samples_limit=0, **kw):
+        super().__init__(name, settings, now, model, model_label, covariance, window, alpha,
+                         samples_limit, **kw)
+        self.sampler = still.StillSampler(settings, move_threshold)
+        self.unmonitored = {r: [] for r in self.REASONS}      # reason -> sample indices
+        self._tree, self._step = _workspace_tree(settings.configuration)
+
+    @property
+    def n_planned(self):
+        return self.limit
+
+    @property
+    def plan_text(self):
+        return (f"watching, {self.limit or 'until cancel'} samples at the robot's still "
+                f"periods, windows of {self.monitor.window} samples at "
+                f"{self.monitor.alpha:g} false alarms each")
+
+    def start(self, now, stamp_ns):
+        if not self.active:
+            return []
+        self.state = "watching"
+        self.last_rx = {t: now for t in self.last_rx}
+        return [self.status()]
+
+    def tick(self, now, stamp_ns):
+        if not self.active:
+            return []
+        quiet = now - self.last_rx["joint_states"]
+        if quiet > self.topic_timeout:
+            why = (f"; its last message was refused: {self.refused['joint_states']}"
+                   if "joint_states" in self.refused else "; is the encoder_sim running?")
+            return self.fail(f"no {self.topics['joint_states']} message for {quiet:.1f} s "
+                             f"(topic_timeout {self.topic_timeout:g} s){why}")
+        out = self._collect()
+        if self.active and self.limit and len(self.store) >= self.limit:
+            out += self._finish()
+        return out
+
+    def _collect(self):
+        """The actions of the samples the streams decide now (at most `limit` in all)."""
+        out = []
+        for s in self.sampler.update(self.joints, self.boards):
+            if self.limit and len(self.store) >= self.limit:
+                break
+            self.k = s.index
+            self.store.add(s)
+            self.last_sample = s
+            out += self._on_sample() + [self.status()]
+        return out
+
+    def _unmonitorable(self, X_cam):
+        """The REASONS key why a sample at X_cam cannot be tested, or None."""
+        d, _ = self._tree.query(self.model.camera_to_base(X_cam))
+        if d > self._step:
+            return "outside_workspace"
+        _, B, A = self.model.jacobians(np.atleast_2d(X_cam))
+        return None if np.all(np.isfinite(B)) and np.all(np.isfinite(A)) else "no_inverse"
+
+    def _on_sample(self):
+        s = self.last_sample
+        why = self._unmonitorable(s.X_cam)
+        if why is None:
+            return super()._on_sample()
+        self.unmonitored[why].append(s.index)
+        return [Log("info", f"run {self.name}: sample {s.index} not monitored: "
+                            f"{self.REASONS[why]}", throttle_s=1.0)]
+
+    def _close(self, state):
+        out = self._collect() if self.active else []        # what the bag holds decides
+        return out + super()._close(state)
+
+    def _watch_values(self):
+        return {"monitor.watching": True,
+                "watch.move_threshold_m": self.sampler.move_threshold,
+                "watch.moved_in_window": self.sampler.moved_in_window,
+                "watch.unmonitored": ",".join(map(str, sorted(
+                    i for v in self.unmonitored.values() for i in v))),
+                **{f"watch.unmonitored_{r}": len(v) for r, v in self.unmonitored.items()}}
+
+    def status(self):
+        st = super().status()
+        n = len(self.store)
+        text = st.text.replace(f"{n}/{self.limit} samples",
+                               f"{n} samples" + (f" of {self.limit}" if self.limit else ""), 1)
+        skipped = {r: len(v) for r, v in self.unmonitored.items() if v}
+        if skipped:
+            text += "; not monitored: " + ", ".join(f"{c} {self.REASONS[r]}"
+                                                    for r, c in skipped.items())
+        return type(st)(st.level, text, dict(st.values, **self._watch_values()),
+                        st.hardware_id)
+
+    def report(self, state):
+        rep = super().report(state)
+        rep["watch"] = {"move_threshold_m": self.sampler.move_threshold,
+                        "moved_in_window": self.sampler.moved_in_window,
+                        "unmonitored": {r: list(v) for r, v in self.unmonitored.items()}}
+        return rep
+
+
 def new_run(p, sv, name, bag, now, topics, result_path):
-    """The run `calibrate` starts in run_mode adaptive or monitor (parameters p, services sv:
+    """The run `calibrate` starts in run_mode adaptive, monitor or watch (parameters p, services sv:
     the model in use and its inverse); raises OrthocalError when the model in use is unusable."""
     from .calibrator_services import settings_from
     kw = dict(move_timeout=p["move_timeout"], topic_timeout=p["topic_timeout"], bag=bag,
@@ -380,6 +521,9 @@ def new_run(p, sv, name, bag, now, topics, result_path):
         return AdaptiveCalibrationRun(name, settings, now, p["target_accuracy"],
                                       p["max_poses"], **kw)
     C = calibration_covariance(results.load_result(sv.model_label), sv.model)
+    if p["run_mode"] == "watch":
+        return WatchRun(name, settings, now, sv.model, sv.model_label, C, p["monitor_window"],
+                        p["monitor_alpha"], p["watch_move_threshold"], p["monitor_poses"], **kw)
     return MonitorRun(name, settings, now, sv.model, sv.model_label, C, p["monitor_window"],
                       p["monitor_alpha"], p["monitor_poses"], p["monitor_seed"], **kw)
 

@@ -294,7 +294,15 @@ def try_extract(index, t_target, target_base, q_cmd, joints, boards, settings, s
                        settings.settle_tolerance))
     if ts is None:
         return None
-    win = board_window(boards.t, ts, settings.samples_per_pose)
+    return window_sample(index, t_target, target_base, ts, joints, boards, settings)
+
+
+def window_sample(index, t_target, target_base, t_settle, joints, boards, settings):
+    """The sample of the robot settled at t_settle: the first samples_per_pose board poses
+    after it, the joints interpolated at their stamps, both averaged; None while the streams
+    do not decide it (the window is incomplete or its last stamp not bracketed by joints)."""
+    jt, jq = joints.t, joints.v
+    win = board_window(boards.t, t_settle, settings.samples_per_pose)
     if win is None:
         return None
     bt = boards.t[win]
@@ -305,8 +313,8 @@ def try_extract(index, t_target, target_base, q_cmd, joints, boards, settings, s
         return None
     X = boards.v[win]
     return Sample(index=int(index), target_base=np.asarray(target_base, float).copy(),
-                  t_target=int(t_target), t_settle=ts, t_first=int(bt[0]), t_last=int(bt[-1]),
-                  n=len(win), X_cam=X.mean(axis=0), q=qa.mean(axis=0),
+                  t_target=int(t_target), t_settle=int(t_settle), t_first=int(bt[0]),
+                  t_last=int(bt[-1]), n=len(win), X_cam=X.mean(axis=0), q=qa.mean(axis=0),
                   X_std=X.std(axis=0), q_std=qa.std(axis=0))
 
 
