@@ -13,6 +13,7 @@
     joint_names: [x_axis, y_axis, z_axis]
     model_file: ""          # the controller's model for Cartesian targets: a result YAML; "" = a-priori
     drift_leg_m: [0.0, 0.0, 0.0]   # m, true leg length change per chain (x, y, z), applied when set
+    drift_rate_leg_m_s: [0.0, 0.0, 0.0]   # m/s, true leg length ramp per chain from when set (held at +-5 mm total)
 /orthocal/camera_sim:
   ros__parameters:
     configuration: 1        # 1: cube, sigma_xy 0.13-0.23 mm; 2: singularity-bounded, 5x slope

@@ -204,3 +204,24 @@ def test_watch_refusals():
     assert online_runs.refusal(p, "r.yaml") is None
     with pytest.raises(Exception, match="move_threshold"):
         StillSampler(SETTINGS, 0.0)
+
+
+def test_leg_drift_ramp_grows_from_when_set_and_stops_at_the_bound():
+    from orthocal_ros.nodes.simcore import LegDrift
+    legs = LegDrift(5e-3)
+    legs.set_step([0.0, 1e-3, 0.0])
+    legs.set_rate([0.0, 1e-3, -2e-3], 10.0)
+    np.testing.assert_allclose(legs.advance(10.0), [0.0, 1e-3, 0.0])
+    np.testing.assert_allclose(legs.advance(11.5), [0.0, 2.5e-3, -3e-3], atol=1e-15)
+    np.testing.assert_allclose(legs.advance(13.0), [0.0, 4e-3, -5e-3], atol=1e-15)
+    assert legs.at_bound.tolist() == [False, False, True]
+    np.testing.assert_allclose(legs.advance(20.0), [0.0, 5e-3, -5e-3], atol=1e-15)
+    legs.set_rate([0.0, -1e-3, 0.0], 20.0)             # back from the bound at once
+    np.testing.assert_allclose(legs.advance(21.0), [0.0, 4e-3, -5e-3], atol=1e-15)
+    assert not legs.at_bound.any()
+    legs.set_step([0.0, 0.0, 0.0])                     # the total, at once; the ramp goes on
+    np.testing.assert_allclose(legs.advance(22.0), [0.0, -1e-3, 0.0], atol=1e-15)
+    with pytest.raises(Exception, match="within"):
+        legs.set_step([0.0, 6e-3, 0.0])
+    with pytest.raises(Exception, match="finite"):
+        legs.set_rate([0.0, float("nan"), 0.0], 23.0)

@@ -272,3 +272,49 @@ def test_watch_without_drift_raises_no_alarm(suite, calibration):
     print(f"watch without drift: {n} samples in {k} poses, {len(rep['windows'])} windows, "
           f"chi2 {[round(w['statistic'], 1) for w in rep['windows']]} <= "
           f"{rep['windows'][0]['threshold']:.1f}")
+
+
+def test_encoder_sim_leg_ramp_moves_the_truth_at_its_rate(suite):
+    """drift_rate_leg_m_s: with the robot parked, the true board position (sim/true_pose)
+    moves as the truth's leg length ramps; drift_leg_m then puts it back at once."""
+    from geometry_msgs.msg import PoseStamped
+    from orthocal_ros.nodes.common import TOPICS
+    from orthocal_ros.nodes.simcore import true_model
+    s, client, prog = suite
+    prog.go(POSES[0])
+    seen = []
+    sub = client.node.create_subscription(
+        PoseStamped, "sim/true_pose", lambda m: seen.append((
+            m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec,
+            [m.pose.position.x, m.pose.position.y, m.pose.position.z])),
+        TOPICS["sim/true_pose"][1])
+    rate = 2e-3                                        # m/s on y_axis.L
+    try:
+        client.wait_for(lambda: len(seen) > 5, 30, "sim/true_pose")
+        assert all(r.successful for r in client.set_params(
+            "encoder_sim", {"drift_rate_leg_m_s": [0.0, rate, 0.0]}))
+        n0 = len(seen)
+        client.spin_for(1.0)
+        ramp = seen[n0:]
+    finally:
+        assert all(r.successful for r in client.set_params(
+            "encoder_sim", {"drift_rate_leg_m_s": [0.0, 0.0, 0.0]}))
+        assert all(r.successful for r in client.set_params(
+            "encoder_sim", {"drift_leg_m": [0.0, 0.0, 0.0]}))
+    n1 = len(seen)
+    client.spin_for(0.3)
+    client.node.destroy_subscription(sub)
+    # the truth's sensitivity at the parked joints: dX/dL of the y chain
+    truth = true_model(SEED)
+    q = prog.q
+    d = np.zeros((3, 6))
+    d[1, 0] = 1e-4
+    X0 = truth.camera_to_base(truth.direct(q))
+    dX = (truth.camera_to_base(truth.with_params(truth.params + d).direct(q)) - X0) / 1e-4
+    t = np.array([a for a, _ in ramp])
+    X = np.array([b for _, b in ramp])
+    assert t[-1] - t[0] > 0.5 and len(t) > 20
+    slope = np.polyfit(t - t[0], X, 1)[0]               # m/s per axis
+    np.testing.assert_allclose(slope, dX * rate, atol=0.15 * np.linalg.norm(dX * rate))
+    back = np.array([b for _, b in seen[n1:]])
+    assert len(back) and np.max(np.linalg.norm(back - X0, axis=1)) < 1e-4   # q as read: encoder noise

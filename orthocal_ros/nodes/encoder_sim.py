@@ -16,9 +16,12 @@ max_speed (m/s, 0.1), encoder_sigma (m, 1e-5), joint_names, trajectory_topic (re
 model_file (the controller's model for Cartesian targets and paths: a calibration result YAML,
 checked when set; empty: the a-priori model; the truth stays), drift_leg_m (each chain's leg
 length L changed from the seed's truth by this much [m], at once when set: a drift for the
-calibrator's monitor mode to detect; simcore.RobotSim.drift). Changing seed/perturbation
-re-draws the truth in place (keeping drift_leg_m) and homes the robot (benchmarks run many
-robots on one graph).
+calibrator's monitor mode to detect; simcore.RobotSim.drift), drift_rate_leg_m_s (each chain's
+leg length changing at this rate [m/s] from when set, a thermal-expansion-like ramp; setting
+drift_leg_m sets the total change at once and the ramp goes on from there; the total stays
+within +-5 mm, where the ramp stops; simcore.LegDrift). Changing
+seed/perturbation re-draws the truth in place (keeping drift_leg_m and the ramp's rate, not
+what it accumulated) and homes the robot (benchmarks run many robots on one graph).
 """
 import time
 
@@ -39,7 +42,7 @@ from orthocal_ros.parameters import check_values, integer, real, reals, text
 from orthocal_ros.results import model_from_result
 
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
-from .simcore import RobotSim
+from .simcore import LegDrift, RobotSim
 
 PARAMS = {
     "seed": integer(0, "seed of the true geometry and of the encoder noise", low=0),
@@ -54,6 +57,9 @@ PARAMS = {
                            "calibration/1); empty: the a-priori model", model_file_check),
     "drift_leg_m": reals([0.0, 0.0, 0.0], "change of each chain's true leg length L from the "
                          "seed's truth [m] (x, y, z chain; applied when set)", 3),
+    "drift_rate_leg_m_s": reals([0.0, 0.0, 0.0], "rate of change of each chain's true leg "
+                                "length from when set [m/s] (a thermal-expansion-like ramp on "
+                                "top of drift_leg_m; held at +-5 mm total)", 3),
 }
 MAX_DRIFT = 5e-3                 # m: a leg change beyond this is no drift but a different robot
 
@@ -67,8 +73,12 @@ class EncoderSim(Node):
             raise ValueError(why)
         self.robot = RobotSim(p["seed"], p["perturbation"], p["max_speed"], p["encoder_sigma"])
         self._set_model(p["model_file"])
-        self.leg_drift = np.zeros(3)             # drift_leg_m applied to the truth
-        self._drift(p["drift_leg_m"])
+        self.legs = LegDrift(MAX_DRIFT)          # drift_leg_m + the ramp: the truth's change
+        self.leg_drift = np.zeros(3)             # what the truth holds of it
+        self.legs.set_step(p["drift_leg_m"])
+        self.legs.set_rate(p["drift_rate_leg_m_s"], time.monotonic())
+        self._drift()
+        self._said_bound = False
         self.joint_stamps = deque(maxlen=16)     # stamps of the latest joint trajectories
         self.pub_joints = self.create_publisher(JointState, "joint_states", TOPICS["joint_states"][1])
         self.pub_true = self.create_publisher(PoseStamped, "sim/true_pose", TOPICS["sim/true_pose"][1])
@@ -99,10 +109,18 @@ class EncoderSim(Node):
             try:
                 self.robot.reseed(p["seed"], p["perturbation"], p["encoder_sigma"])
                 self.leg_drift[:] = 0.0
+                self.legs.reset_ramp(time.monotonic())
             except OrthocalError as err:
                 self.get_logger().error(f"new truth cannot stand at the current joints: {err}")
+        if "drift_leg_m" in names:
+            self.legs.set_step(p["drift_leg_m"])
+        if "drift_rate_leg_m_s" in names:
+            self.legs.set_rate(p["drift_rate_leg_m_s"], time.monotonic())
+            self._said_bound = False
+            self.get_logger().warning(f"true leg lengths now changing at "
+                                      f"{list(p['drift_rate_leg_m_s'])} m/s (drift_rate_leg_m_s)")
         if names & {"seed", "perturbation", "encoder_sigma", "drift_leg_m"}:
-            self._drift(p["drift_leg_m"])
+            self._drift(say=True)
         if "model_file" in names:
             self._set_model(p["model_file"])
         if "max_speed" in names:
@@ -112,21 +130,26 @@ class EncoderSim(Node):
             self.destroy_timer(self.timer)
             self.timer = self.create_timer(1.0 / p["rate_hz"], self._tick)
 
-    def _drift(self, offsets):
-        """Change the truth's leg lengths so that they are `offsets` [m] from the seed's."""
+    def _drift(self, say=False):
+        """Change the truth's leg lengths so that they are legs.total [m] from the seed's; if
+        the truth cannot stand at the joints with them, it stays (and so does legs.total)."""
+        offsets = self.legs.total
         d = np.zeros(np.shape(self.robot.truth.params))
-        d[:, self.robot.truth.param_names.index("L")] = np.asarray(offsets, float) - self.leg_drift
+        d[:, self.robot.truth.param_names.index("L")] = offsets - self.leg_drift
         if not np.any(d):
             return
         try:
             self.robot.drift(d)
         except OrthocalError as err:
-            self.get_logger().error(f"drift_leg_m {list(offsets)} not applied (the truth stays "
-                                    f"{self.leg_drift.tolist()} m from the seed's): {err}")
+            self.legs.step, self.legs.ramp = self.leg_drift - self.legs.ramp, self.legs.ramp
+            self.get_logger().error(f"leg change {offsets.tolist()} not applied (the truth stays "
+                                    f"{self.leg_drift.tolist()} m from the seed's): {err}",
+                                    throttle_duration_sec=1.0)
             return
-        self.leg_drift = np.asarray(offsets, float).copy()
-        self.get_logger().warning(f"true leg lengths now {self.leg_drift.tolist()} m from the "
-                                  "seed's truth (drift_leg_m)")
+        self.leg_drift = offsets.copy()
+        if say:
+            self.get_logger().warning(f"true leg lengths now {self.leg_drift.tolist()} m from "
+                                      "the seed's truth (drift_leg_m)")
 
     def _set_model(self, path):
         self.robot.set_controller_model(model_from_result(path, self.robot.a_priori) if path
@@ -158,7 +181,15 @@ class EncoderSim(Node):
         self.get_logger().debug(f"moving to {np.round(P, 4).tolist()} m")
 
     def _tick(self):
-        self.robot.advance(time.monotonic())
+        now = time.monotonic()
+        if np.any(self.legs.rate):
+            self.legs.advance(now)
+            self._drift()
+            if np.any(self.legs.at_bound) and not self._said_bound:
+                self._said_bound = True
+                self.get_logger().warning(f"leg drift ramp held at {self.legs.total.tolist()} m "
+                                          f"(+-{MAX_DRIFT:g} m from the seed's truth)")
+        self.robot.advance(now)
         t = self.get_clock().now().nanoseconds
         try:
             X = self.robot.true_position_base()

@@ -204,6 +204,59 @@ class RobotSim:
         return self.encoder.sample(self.q, self.rng)
 
 
+class LegDrift:
+    """How far each chain's true leg length L is from the seed's truth: a step (`set_step`: the
+    total at once, replacing what the ramp accumulated) plus a ramp (`set_rate`: m/s from when
+    it is set, a thermal-expansion-like drift), the total held within +-limit per chain (the
+    ramp stops at the bound: `at_bound`)."""
+
+    def __init__(self, limit):
+        self.limit = float(limit)
+        self.step, self.rate, self.ramp = np.zeros(3), np.zeros(3), np.zeros(3)
+        self._t = None
+
+    @property
+    def total(self):
+        return self.step + self.ramp
+
+    @property
+    def at_bound(self):
+        """Chains whose ramp is held at the bound (it would go further)."""
+        return (np.abs(self.total) >= self.limit) & (np.sign(self.rate) == np.sign(self.total)) \
+            & (self.rate != 0)
+
+    def _check(self, name, v):
+        v = np.asarray(v, float).reshape(-1)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            raise InvalidInputError(f"{name} must be 3 finite numbers, not {v.tolist()}")
+        return v
+
+    def set_step(self, offsets):
+        step = self._check("the leg change", offsets)
+        if np.any(np.abs(step) > self.limit):
+            raise InvalidInputError(f"the leg change must be within +-{self.limit:g} m, not "
+                                    f"{step.tolist()}")
+        self.step, self.ramp = step, np.zeros(3)       # the total, at once; the ramp goes on
+
+    def set_rate(self, rate, t):
+        """The ramp's rate [m/s] from time t [s] on (what accumulated so far stays)."""
+        self.advance(t)
+        self.rate = self._check("the drift rate", rate)
+
+    def reset_ramp(self, t):
+        """Forget what the ramp accumulated (a new truth); the rate stays."""
+        self.ramp, self._t = np.zeros(3), float(t)
+
+    def advance(self, t):
+        """The total at time t [s]: the ramp grown by rate * (t - last call), bounded."""
+        t = float(t)
+        if self._t is not None and t > self._t:
+            grown = self.step + self.ramp + self.rate * (t - self._t)
+            self.ramp = np.clip(grown, -self.limit, self.limit) - self.step
+        self._t = t if self._t is None or t > self._t else self._t
+        return self.total
+
+
 class CameraSim:
     """Noisy board measurements in the camera frame for one configuration's noise model."""
 
