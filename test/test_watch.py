@@ -225,3 +225,16 @@ def test_leg_drift_ramp_grows_from_when_set_and_stops_at_the_bound():
         legs.set_step([0.0, 6e-3, 0.0])
     with pytest.raises(Exception, match="finite"):
         legs.set_rate([0.0, float("nan"), 0.0], 23.0)
+
+
+def test_samples_the_model_cannot_judge_are_counted_by_reason(calibrated):
+    model, _ = calibrated
+    run = watch(calibrated)
+    cand, _ = online_runs._space(1)
+    inside = model.base_to_camera(cand[0])
+    assert run._unmonitorable(inside) is None
+    assert run._unmonitorable(model.base_to_camera(OUTSIDE)) == "outside_workspace"
+    p = np.array(model.params)
+    p[:, 0] *= 0.3                         # legs too short to reach the workspace
+    run.model = model.with_params(p)
+    assert run._unmonitorable(inside) == "no_inverse"
