@@ -165,8 +165,10 @@ def test_monitor_detects_an_injected_leg_change_within_the_predicted_delay(suite
     # and replays: a follow-mode calibrator takes the same samples from the republished bag
     from replay_check import replay_into_fresh_calibrator
     (d / "replay_monitor").mkdir()
+    model_file = d / "replay_monitor" / "model.yaml"      # inside the replayer's data root
+    model_file.write_bytes(adaptive["path"].read_bytes())
     ra, _ = replay_into_fresh_calibrator(Path(v["bag"]), d / "replay_monitor",
-                                         params=[f"model_file:={adaptive['path']}", "move_timeout:=3.0"])
+                                         params=[f"model_file:={model_file}", "move_timeout:=3.0"])
     assert ra["pose_set"]["samples"] == rep["samples"]
 
 
