@@ -13,6 +13,7 @@
     joint_names: [x_axis, y_axis, z_axis]
     model_file: ""          # the controller's model for Cartesian targets: a result YAML; "" = a-priori
     drift_leg_m: [0.0, 0.0, 0.0]   # m, true leg length change per chain (x, y, z), applied when set
+    drift_rate_leg_m_s: [0.0, 0.0, 0.0]   # m/s, true leg length ramp per chain from when set (held at +-5 mm total)
 /orthocal/camera_sim:
   ros__parameters:
     configuration: 1        # 1: cube, sigma_xy 0.13-0.23 mm; 2: singularity-bounded, 5x slope
@@ -87,10 +88,11 @@
     model_file: ""          # the model in use: a calibration result YAML; "" = a-priori model
     validate_count: 10      # validate: held-out poses
     validate_seed: 0        # validate: seed of their draw
-    run_mode: planned       # calibrate runs: planned (planner's poses), adaptive, monitor
+    run_mode: planned       # calibrate runs: planned (planner's poses), adaptive, monitor, watch
     target_accuracy: 0.0002 # m, adaptive: stop at this predicted 95 % workspace RMS error
     max_poses: 40           # adaptive: at most this many samples (then WARN)
-    monitor_window: 10      # monitor: samples per chi-square window
-    monitor_alpha: 0.0001   # monitor: false alarms per window
-    monitor_poses: 0        # monitor: poses before the session ends (0 = until cancel)
+    monitor_window: 10      # monitor, watch: samples per chi-square window
+    monitor_alpha: 0.0001   # monitor, watch: false alarms per window
+    monitor_poses: 0        # monitor: poses, watch: samples, before the session ends (0 = until cancel)
     monitor_seed: 0         # monitor: seed of the visited poses
+    watch_move_threshold: 0.001   # m, watch: a new sample once a joint moved this far from the last
