@@ -6,8 +6,10 @@ reliability matched to the publishers': common.MatchedSubscriptions; a board_pos
 camera_frame, a plan or target outside base_frame is refused); publishes target, the joint
 command (JointTrajectory on trajectory_topic: the model in use's inverse of the target),
 calibration_status and calibration. Each run records bag_dir/RUN (MCAP) and output_dir/RUN.yaml.
-`run_mode` chooses what calibrate starts: the planned poses, an adaptive run or a monitoring
-session (online_runs).
+`run_mode` chooses what calibrate starts: the planned poses, an adaptive run, a monitoring
+session that commands its poses, or one that watches the robot at work and commands nothing
+(online_runs, still.py). joint_states and board_pose are taken in batches by a timer, each
+message's publication sequence number checked for lost messages (loss.py).
 The decisions are ROS-free (calibrator_services: which run, refusals, the model in use; runs:
 poses, samples, reports): this node declares the parameters, decodes each message once, feeds
 the active run and carries out the actions it returns. Status values: README "Interfaces".
