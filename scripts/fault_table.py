@@ -20,17 +20,16 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def rows_from(xml_path):
-    """[(test id, outcome, row dict or None)] from a JUnit XML file."""
+    """[(test id, outcome, row dict or None)] from a JUnit XML file (a test may give several
+    rows, one per case it injects)."""
     out = []
     for case in ET.parse(xml_path).getroot().iter("testcase"):
         tid = f"{case.get('classname', '')}::{case.get('name', '')}"
         outcome = ("failed" if case.find("failure") is not None or case.find("error") is not None
                    else "skipped" if case.find("skipped") is not None else "passed")
-        row = None
-        for prop in case.iter("property"):
-            if prop.get("name") == "fault":
-                row = json.loads(prop.get("value"))
-        out.append((tid, outcome, row))
+        rows = [json.loads(p.get("value")) for p in case.iter("property")
+                if p.get("name") == "fault"]
+        out.extend((tid, outcome, row) for row in rows or [None])
     return out
 
 

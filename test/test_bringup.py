@@ -310,7 +310,7 @@ def test_camera_killed_mid_run_never_gives_a_bad_done(tmp_path, topic_timeout, f
             far += [("residual_rms_m", res["residual_rms_m"])] * (res["residual_rms_m"] >= 2e-4)
         fault(f"camera_sim killed mid-run (topic_timeout {topic_timeout:g} s)", "kill -9",
               f"restarted by bringup; run ended {st['state']}"
-              + (f" ({st['reason'][:50]})" if st["state"] == "error" else
+              + (f" ({st['reason'].split(' (')[0]})" if st["state"] == "error" else
                  ", parameters within 6 sigma"), wrong_as_good=bool(far))
         assert _child(proc.pid, "calibrator") == cal and proc.poll() is None
         err = (tmp_path / "stderr.log").read_text()

@@ -130,7 +130,9 @@ def test_tick_hz_takes_effect(nodes):
 
 
 @pytest.mark.ros
-def test_file_paths_outside_the_data_root_are_refused_alike_on_the_real_nodes(nodes, tmp_path):
+@pytest.mark.fault
+def test_file_paths_outside_the_data_root_are_refused_alike_on_the_real_nodes(nodes, tmp_path,
+                                                                             fault):
     """set_parameters on a calibrator and a planner whose data_root is tmp_path/root: every
     path outside gets the same answer whether it exists or not; qualify_noise does not
     overwrite a file orthocal did not write (refused when set, and at its start when the
@@ -152,10 +154,14 @@ def test_file_paths_outside_the_data_root_are_refused_alike_on_the_real_nodes(no
                    "/no/such/file", "../secret.yaml", "../missing.yaml", "escape/secret.yaml",
                    "escape/missing.yaml"]
         for node, names in ((cal, ("bag_dir", "output_dir", "noise_model_file", "model_file")),
-                            (pla, ("noise_model_file",))):
+                            (pla, ("noise_model_file", "next_pose_from"))):
             for name in names:
                 answers = {(r.successful, r.reason) for v in outside
                            for r in node.set_parameters([Parameter(name, value=v)])}
+                fault(f"{node.get_name()} `{name}` set to 8 paths outside the data root",
+                      "existing, missing, absolute, `..`, through a symlink",
+                      f"{len(answers)} distinct answer(s): refused alike",
+                      wrong_as_good=any(ok for ok, _ in answers))
                 assert answers == {(False, f"{name} must be inside the data root (data_root)")}
         (r,) = cal.set_parameters([Parameter("data_root", value=str(tmp_path))])
         assert not r.successful and cal.get_parameter("data_root").value == str(root)
@@ -169,6 +175,10 @@ def test_file_paths_outside_the_data_root_are_refused_alike_on_the_real_nodes(no
         (root / "later.yaml").write_text("written by someone else\n")
         resp = cal._on_qualify(Trigger.Request(), Trigger.Response())
         assert not resp.success and "later.yaml exists and is not an orthocal file" in resp.message
+        fault("qualify_noise onto a file orthocal did not write", "a foreign file at "
+              "noise_model_file (when set, and appearing after)", "refused both times; the file "
+              "unchanged", lost=int((root / "later.yaml").read_text() != "written by someone "
+                                    "else\n" or notes.read_text() != "my notes\n"))
         assert (root / "later.yaml").read_text() == "written by someone else\n"
         assert notes.read_text() == "my notes\n"
     finally:

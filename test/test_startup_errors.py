@@ -11,6 +11,7 @@ CASES = [
     ("calibrator", "samples_per_pose:=-3", "must be an integer >= 1, not -3"),
     ("calibrator", "configuration:=abc", "must be 1 or 2, not 'abc'"),
     ("calibrator", "run_name:=-x", "must be letters, digits"),
+    ("calibrator", "bag_dir:=/etc/orthocal", "must be inside the data root (data_root)"),
     ("planner", "num_poses:=-3", "must be an integer >= 7, not -3"),
     ("planner", "configuration:=abc", "must be 1 or 2, not 'abc'"),
     ("encoder_sim", "rate_hz:=-1.0", "must be a positive number, not -1.0"),
@@ -27,10 +28,14 @@ def _start(args):
                           timeout=120)
 
 
+@pytest.mark.fault
 @pytest.mark.parametrize("node,override,reason", CASES)
-def test_a_bad_start_value_is_one_line_and_status_2(node, override, reason):
+def test_a_bad_start_value_is_one_line_and_status_2(node, override, reason, fault):
     r = _start([f"orthocal_ros.nodes.{node}", "--ros-args", "-p", override])
     name = override.split(":=")[0]
+    fault(f"bad start value: {node} `-p {override}`", "hostile or mistyped parameter",
+          f"exit {r.returncode}, {len(r.stderr.splitlines())} line(s) on stderr",
+          wrong_as_good=r.returncode == 0)
     assert r.returncode == 2, (r.returncode, r.stderr)
     lines = [x for x in r.stderr.splitlines() if x.strip()]
     assert lines == [f"orthocal {node}: bad parameter {name}: {lines[0].split(': ', 2)[2]}"], \
