@@ -259,8 +259,10 @@ def test_a_bad_parameter_is_not_restarted(tmp_path):
     assert "restarting" not in proc.stderr
 
 
-def _start_run(client):
-    assert client.call("plan_poses", timeout=120).success
+def start_run(client):
+    """plan_poses, then calibrate once the plan has reached the calibrator; the run's name."""
+    r = client.call("plan_poses", timeout=120)
+    assert r.success, r.message
     end = time.monotonic() + 20
     while True:
         r = client.call("calibrate")
@@ -290,7 +292,7 @@ def test_camera_killed_mid_run_never_gives_a_bad_done(tmp_path, topic_timeout, f
     try:
         wait_streams(client, StreamMonitor(client.node))
         cal, cam = _child(proc.pid, "calibrator"), _child(proc.pid, "camera_sim")
-        run = _start_run(client)
+        run = start_run(client)
         client.wait_for(lambda: client.status.values.get("run") == run and int(
             client.status.values.get("samples_collected", 0)) >= 3, 120, "3 samples")
         os.kill(cam, signal.SIGKILL)
@@ -337,7 +339,7 @@ def test_a_killed_calibrator_is_restarted_idle_and_its_bag_recovers(tmp_path, fa
     try:
         wait_streams(client, StreamMonitor(client.node))
         enc, cal = _child(proc.pid, "encoder_sim"), _child(proc.pid, "calibrator")
-        run = _start_run(client)
+        run = start_run(client)
         client.wait_for(lambda: client.status.values.get("run") == run and int(
             client.status.values.get("samples_collected", 0)) >= 2, 120, "2 samples")
         bag = client.status.values["bag"]

@@ -118,6 +118,7 @@ def _monitor(client, result, name, poses=0):
 
 
 def test_monitor_detects_an_injected_leg_change_within_the_predicted_delay(suite, adaptive):
+    from drift_check import check_drift_alarm, end_undrifted
     from orthocal_ros import configurations, online_runs, results
     from orthocal_ros.session import RunSettings
     s, client, d = suite
@@ -142,14 +143,9 @@ def test_monitor_detects_an_injected_leg_change_within_the_predicted_delay(suite
         client.wait_for(lambda: values(client).get("monitor.drifting") == "true",
                         120, "the drift alarm")
         v = dict(values(client))
-        assert client.status.level == 1                               # WARN
-        assert int(v["monitor.first_alarm_observation"]) - at <= predicted
-        assert v["monitor.suspects"].split(",")[0].startswith("y_axis")
-        assert "recalibrate" in v["monitor.recommendation"]
+        check_drift_alarm(client, v, at, predicted)
     finally:
-        c = client.call("cancel")
-        assert all(r.successful for r in client.set_params(
-            "encoder_sim", {"drift_leg_m": [0.0, 0.0, 0.0]}))
+        c = end_undrifted(client)
     assert c.success, c.message
     client.wait_for(lambda: values(client).get("state") == "cancelled", 30, "the end")
     v = values(client)

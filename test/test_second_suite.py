@@ -60,22 +60,14 @@ def test_a_second_suite_ends_the_run_and_every_start_is_refused(tmp_path, fault)
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "scripts"))
     from bench_bringup import StreamMonitor, wait_streams
     from orthocal_ros.demo import Client
+    from test_bringup import start_run
     a = _bringup(tmp_path / "a", "processes", slow=True)
     b = None
     client = Client("second_suite_client")
     statuses = Statuses(client.node)
     try:
         wait_streams(client, StreamMonitor(client.node))
-        r = client.call("plan_poses", timeout=120)
-        assert r.success, r.message
-        end = time.monotonic() + 20
-        while True:
-            r = client.call("calibrate")
-            if r.success or "no planned poses" not in r.message or time.monotonic() > end:
-                break
-            client.spin_for(0.2)
-        assert r.success, r.message
-        run = r.message.split()[2].rstrip(":")
+        run = start_run(client)
         client.wait_for(lambda: statuses.of(lambda s: s.values.get("run") == run and int(
             s.values.get("samples_collected", 0)) >= 1), 60, f"a first sample of {run}")
         (a_instance,) = {s.values.get("instance") for _, s in statuses.of(

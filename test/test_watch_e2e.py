@@ -131,6 +131,7 @@ def _bag_topics(bag):
 
 
 def test_watch_detects_an_injected_leg_change_within_the_predicted_delay(suite, calibration):
+    from drift_check import check_drift_alarm, end_undrifted
     from orthocal_ros import online_runs, results
     from orthocal_ros.session import RunSettings
     s, client, prog = suite
@@ -162,16 +163,11 @@ def test_watch_detects_an_injected_leg_change_within_the_predicted_delay(suite, 
                 f"no alarm within {allowed} observations: {client.status}"
         client.spin_for(0.2)
         v = dict(values(client))
-        assert client.status.level == 1                               # WARN
-        assert int(v["monitor.first_alarm_observation"]) - at <= allowed, (at, allowed, v)
-        assert v["monitor.suspects"].split(",")[0].startswith("y_axis")
-        assert "recalibrate" in v["monitor.recommendation"]
+        check_drift_alarm(client, v, at, allowed)
         assert int(v["watch.unmonitored_outside_workspace"]) >= 1     # the outside pose
         assert v["monitor.watching"] == "true" and v["state"] == "watching"
     finally:
-        c = client.call("cancel")
-        assert all(r.successful for r in client.set_params(
-            "encoder_sim", {"drift_leg_m": [0.0, 0.0, 0.0]}))
+        c = end_undrifted(client)
     assert c.success, c.message
     client.wait_for(lambda: values(client).get("state") == "cancelled", 30, "the end")
     print(f"watch drift: change at observation {at}, alarm at "
