@@ -7,8 +7,14 @@ calibration_status message), then identified
 and written with results.build_result. Same messages, same code: the parameters equal the live
 run's to the last bit (the tests check 1e-9).
 
-    orthocal identify --bag BAG [--out FILE.yaml] [--compare LIVE.yaml]
+    orthocal identify --bag BAG [--weighted | --no-weighted] [--encoder-sigma S]
+                      [--out FILE.yaml] [--compare LIVE.yaml]
     orthocal validate --bag BAG [--out FILE.yaml] [--compare LIVE.yaml]
+
+The identification is the run's own (its settings weighted_identification and encoder_sigma,
+recorded with the others); `--weighted` / `--no-weighted` and `--encoder-sigma` identify the
+same samples otherwise (each sample's X_cov is rebuilt from the recorded board_pose
+covariances, as the live run built it).
 
 A watching session's bag (run_mode watch: no targets) is rebuilt by the still-period rule
 (still.still_samples, with the move threshold and sample limit of its last status).
@@ -16,6 +22,7 @@ A watching session's bag (run_mode watch: no targets) is rebuilt by the still-pe
 its samples, rebuilt the same way.
 """
 import argparse
+import dataclasses
 import sys
 
 import numpy as np
@@ -23,7 +30,8 @@ import numpy as np
 from .errors import BagError, InvalidInputError, OrthocalError
 from .configurations import commanded_joints, context
 from .results import build_result, identify_samples, load_result, parameters_array, write_result
-from .session import RunSettings, SampleStore, Stream, extract_samples
+from .session import (BOARD_WIDTH, RunSettings, SampleStore, Stream, board_row,
+                      extract_samples)
 
 STATUS = "calibration_status"
 
@@ -73,7 +81,7 @@ def read_run(bag_path, warnings=None, lost_ranges=None):
                        "is it a bag recorded by the calibrator?")
     last = runs[-1]
     names = tuple(n for n in last.get("joint_names", "").split(",") if n) or convert.JOINT_NAMES
-    joints, boards = Stream(3), Stream(3)
+    joints, boards = Stream(3), Stream(BOARD_WIDTH)
     targets, planned, commanded, any_trajectory = [], None, {}, False
     for m in messages:
         name = _suffix(m.topic)
@@ -82,7 +90,8 @@ def read_run(bag_path, warnings=None, lost_ranges=None):
             joints.append(s.stamp_ns, s.positions)
         elif name == "board_pose":
             s = convert.pose_with_covariance_from_msg(m.msg, frame_id=None)
-            boards.append(s.stamp_ns, s.position)
+            boards.append(s.stamp_ns, board_row(s.position,
+                                                convert.position_covariance(s.covariance)))
         elif name == "target":
             t = convert.point_stamped_from_msg(m.msg)
             targets.append((t.stamp_ns, len(targets), np.asarray(t.point)))
@@ -179,14 +188,20 @@ def _watched(store, settings, joints, boards, last, ranges, warnings):
     return store
 
 
-def identify_bag(bag_path):
+def identify_bag(bag_path, weighted=None, encoder_sigma=None):
     """The result dict (results.py schema) of a recorded run, identified offline.
 
+    weighted / encoder_sigma None: as the run was (its recorded settings); else they replace
+    the run's weighted_identification / encoder_sigma (the result's settings say so).
     From a damaged bag it is identified from what is readable: `warnings` lists what was
     lost and run.reason says so.
     """
     lost = []
     store, settings, planned, skipped, last, name = samples_from_bag(bag_path, lost)
+    change = {k: v for k, v in (("weighted_identification", weighted),
+                                ("encoder_sigma", encoder_sigma)) if v is not None}
+    if change:
+        settings = dataclasses.replace(settings, **change)
     try:
         ident = identify_samples(store, settings)
     except OrthocalError as err:
@@ -235,10 +250,16 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="orthocal identify", description=__doc__.splitlines()[0])
     ap.add_argument("--bag", required=True, help="run bag folder (rosbag2 MCAP)")
     ap.add_argument("--out", help="write the result YAML here")
+    ap.add_argument("--weighted", action=argparse.BooleanOptionalAction, default=None,
+                    help="generalized least squares with each sample's camera covariance "
+                         "(--no-weighted: ordinary least squares); default: as the run did")
+    ap.add_argument("--encoder-sigma", type=float, metavar="S",
+                    help="encoder noise, 1 sigma [m], for --weighted; default: the run's "
+                         "setting (1e-5 in runs recorded before it existed)")
     ap.add_argument("--compare", help="a live result YAML to compare the parameters with")
     a = ap.parse_args(argv)
     try:
-        res = identify_bag(a.bag)
+        res = identify_bag(a.bag, a.weighted, a.encoder_sigma)
     except OrthocalError as err:
         print(f"orthocal identify: {err}", file=sys.stderr)
         return 1
@@ -246,7 +267,10 @@ def main(argv=None):
     for w in res.get("warnings", []):
         print(f"orthocal identify: warning: {w}", file=sys.stderr)
     print(f"{a.bag}: {len(res['pose_set']['samples'])} samples, residual RMS "
-          f"{res['residual_rms_m'] * 1e3:.4f} mm")
+          f"{res['residual_rms_m'] * 1e3:.4f} mm"
+          + (", weighted (encoder_sigma {:g} m): reduced chi-square ".format(
+              res["settings"]["encoder_sigma"]) + ", ".join(
+              f"{c} {v:.3g}" for c, v in res["reduced_chi2"].items()) if res["weighted"] else ""))
     for c, vals in res["parameters"].items():
         std = res["std"].get(c, {})
         print(f"  {c}: " + ", ".join(

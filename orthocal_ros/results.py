@@ -6,7 +6,11 @@ Schema `orthocal.calibration/1` (every length in m, every angle in rad, stamps i
     run:            {name, state ("done" | "partial" | "error"), reason, bag}
     configuration:  1 | 2                 measurement configuration (configurations.py)
     settings:       RunSettings (session.py): chains, samples_per_pose, settle_time [s],
-                    settle_tolerance [m]
+                    settle_tolerance [m], weighted_identification, encoder_sigma [m]
+    weighted:       whether the identification was generalized least squares (eq. 3-4) with
+                    each sample's X_cov and encoder_sigma
+    reduced_chi2:   {chain: eps_w^T eps_w / (N - p)} (weighted only; 1 expected when the
+                    covariances are right)
     units:          {length: m, angle: rad}
     identification: IdentificationResult.to_dict() (identify.py): parameters {chain: {L, mb_x,
                     mb_y, mb_z, psi, theta}} (camera frame, SI), per identified chain:
@@ -18,7 +22,9 @@ Schema `orthocal.calibration/1` (every length in m, every angle in rad, stamps i
                     A, E, O1..O5, noise_bound [m], sigma_max, sigma_min), a-priori model,
                     configuration scaling
     pose_set:       {planned_base: [[x, y, z], ...], samples: [Sample.as_dict(), ...],
-                     skipped: [index, ...]}
+                     skipped: [index, ...]}; a sample's X_cov (3x3, m^2, the covariance of its
+                    mean) is absent in results written before it existed (sample_store reads
+                    both)
 """
 import numpy as np
 import yaml
@@ -30,9 +36,28 @@ from .identify import identify
 SCHEMA = "orthocal.calibration/1"
 
 def identify_samples(store, settings):
-    """Identify the run's chains from a SampleStore with the configuration's scaling."""
+    """Identify the run's chains from a SampleStore with the configuration's scaling; with
+    settings.weighted_identification by generalized least squares on the samples' X_cov and
+    settings.encoder_sigma (InvalidInputError when a sample has no covariance)."""
     cfg, s = context(settings.configuration, settings.chains)
+    if settings.weighted_identification:
+        return identify(cfg.model, store.X_cam, store.q, chains=settings.chains, scaling=s,
+                        X_cov=store.X_cov, encoder_sigma=settings.encoder_sigma)
     return identify(cfg.model, store.X_cam, store.q, chains=settings.chains, scaling=s)
+
+
+def sample_store(result):
+    """The SampleStore of a result dict (this schema), old results (no X_cov) included."""
+    from .errors import InvalidInputError
+    from .session import Sample, SampleStore
+    try:
+        rows = result["pose_set"]["samples"]
+    except (KeyError, TypeError) as err:
+        raise InvalidInputError(f"the result lacks its samples ({err!r})") from None
+    store = SampleStore()
+    for d in rows:
+        store.add(Sample.from_dict(d))
+    return store
 
 
 def criterion_values(settings, X_base):
@@ -59,6 +84,9 @@ def build_result(ident, store, settings, planned_base, name="", state="done", re
         "parameters": d["parameters"],
         "std": {c: v["std"] for c, v in d["chains"].items()},
         "residual_rms_m": float(np.sqrt(np.mean(res ** 2))),
+        "weighted": bool(ident.weighted),
+        **({"reduced_chi2": {c: v["reduced_chi2"] for c, v in d["chains"].items()}}
+           if ident.weighted else {}),
         "criteria": criterion_values(settings, [s.target_base for s in store.samples]),
         "pose_set": {"planned_base": np.asarray(planned_base, float).reshape(-1, 3).tolist(),
                      "samples": store.as_list(), "skipped": [int(i) for i in skipped]},
@@ -116,9 +144,12 @@ def status_values(ident):
             v[f"{c}.{p}"] = float(ident.params[j, i])
             v[f"{c}.{p}.std"] = float(ident.std[k, i])
         v[f"{c}.rms_m"] = float(ident.rms[k])
+        if ident.weighted:
+            v[f"{c}.reduced_chi2"] = float(ident.reduced_chi2[k])
     v["residual_rms_m"] = float(np.sqrt(np.mean(np.asarray(ident.residuals) ** 2)))
     v["n_poses"] = int(ident.n_poses)
     v["converged"] = bool(ident.converged)
+    v["weighted"] = bool(ident.weighted)
     return v
 
 

@@ -22,8 +22,8 @@ import numpy as np
 from . import configurations, results, validation
 from .errors import OrthocalError
 from .loss import LossLedger
-from .session import (NS, SampleStore, SettleScan, Stream, identifiability, spread_poses,
-                      try_extract, try_static_window)
+from .session import (BOARD_WIDTH, NS, SampleStore, SettleScan, Stream, board_row,
+                      identifiability, spread_poses, try_extract, try_static_window)
 
 OK, WARN, ERROR = 0, 1, 2          # diagnostic_msgs/DiagnosticStatus levels
 CANCELLED = "cancelled"
@@ -107,13 +107,20 @@ def _retarget(rest, finish):
 
 
 # ------------------------------------------------------------------------- calibration run
-def _append_reading(topic, stream, stamp_ns, value):
-    """Append a reading (3 finite values) to its stream: [] when taken, else the Log saying
+def _append_reading(topic, stream, stamp_ns, value, cov=None):
+    """Append a reading (3 finite values; a board stream's row also carries the position
+    covariance `cov` (3, 3), NaN when None) to its stream: [] when taken, else the Log saying
     why it was ignored (a bad reading never ends a run)."""
     v = np.asarray(value, float).reshape(-1)
     if v.shape != (3,) or not np.all(np.isfinite(v)):
         return [Log("error", f"ignoring a bad {topic} reading {v.tolist()} (not 3 finite "
                              "values)", throttle_s=1.0)]
+    if stream.width == BOARD_WIDTH:
+        c = None if cov is None else np.asarray(cov, float)
+        if c is not None and (c.shape != (3, 3) or not np.all(np.isfinite(c))):
+            return [Log("error", f"ignoring a {topic} reading with a bad covariance (not 3 x 3 "
+                                 "finite values)", throttle_s=1.0)]
+        v = board_row(v, c)
     stream.append(int(stamp_ns), v)
     return []
 
@@ -146,7 +153,7 @@ class CalibrationRun:
         self.bag, self.result_path = str(bag), result_path
         self.topics = {t: t for t in STREAM_SOURCES} if topics is None else dict(topics)
         self.store = SampleStore()
-        self.joints, self.boards = Stream(3), Stream(3)
+        self.joints, self.boards = Stream(3), Stream(BOARD_WIDTH)
         self.k = -1                      # current pose index
         self.targets = []                # (t_ns, index, P)
         self.skipped = []
@@ -186,8 +193,9 @@ class CalibrationRun:
     def joint_reading(self, stamp_ns, q, now):
         return self._receive("joint_states", self.joints, stamp_ns, q, now)
 
-    def board_pose(self, stamp_ns, X_cam, now):
-        return self._receive("board_pose", self.boards, stamp_ns, X_cam, now)
+    def board_pose(self, stamp_ns, X_cam, now, cov=None):
+        """A board position and its covariance's (3, 3) position block (None: not given)."""
+        return self._receive("board_pose", self.boards, stamp_ns, X_cam, now, cov)
 
     def target(self, stamp_ns, P, now):
         """follow mode: a target someone else (a bag replay) published."""
@@ -369,14 +377,16 @@ class CalibrationRun:
         vals = results.status_values(ident)
         vals.update({"run": self.name, "final": bool(final)})
         text = (f"{'final' if final else 'online'} estimate from {ident.n_poses} poses, "
-                f"residual RMS {vals['residual_rms_m'] * 1e3:.4f} mm")
+                f"residual RMS {vals['residual_rms_m'] * 1e3:.4f} mm"
+                + (", weighted: reduced chi-square " + ", ".join(
+                    f"{r:.3g}" for r in ident.reduced_chi2) if ident.weighted else ""))
         return Estimate(OK if ident.converged else WARN, text, vals, self.name, bool(final))
 
     # -- the poses ------------------------------------------------------------------------
-    def _receive(self, topic, stream, stamp_ns, value, now):
+    def _receive(self, topic, stream, stamp_ns, value, now, cov=None):
         if not self.active:
             return []
-        bad = _append_reading(topic, stream, stamp_ns, value)
+        bad = _append_reading(topic, stream, stamp_ns, value, cov)
         if bad:
             return bad
         self.last_rx[topic] = now
@@ -635,8 +645,8 @@ class QualificationRun:
     def joint_reading(self, stamp_ns, q, now):
         return self._receive("joint_states", self.joints, stamp_ns, q)
 
-    def board_pose(self, stamp_ns, X_cam, now):
-        return self._receive("board_pose", self.boards, stamp_ns, X_cam)
+    def board_pose(self, stamp_ns, X_cam, now, cov=None):
+        return self._receive("board_pose", self.boards, stamp_ns, X_cam)   # spreads, not cov
 
     def tick(self, now, stamp_ns):
         if not self.active:

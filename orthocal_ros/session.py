@@ -6,7 +6,8 @@ is made of is a pure function of three recorded message streams (stamps in integ
 
   targets  (T_k, P_k)                      from the `target` topic
   joints   (t, q (3,))                     from `joint_states` (encoders)
-  boards   (t, X_cam (3,))                 from `board_pose` (camera frame)
+  boards   (t, X_cam (3,), Sigma_X (3, 3))  from `board_pose` (camera frame; its covariance's
+                                           position block, a row of BOARD_WIDTH values)
 
 and of the run settings (recorded on `calibration_status` when the run starts). The live
 calibrator feeds the messages as they arrive; `orthocal identify --bag` feeds the same messages
@@ -21,7 +22,9 @@ Rules (each a function below):
   * window (`board_window`): the first `samples_per_pose` board poses stamped after t_s.
   * time alignment (`interpolate_joints`): the joints at each board stamp, linearly interpolated
     between the two bracketing joint readings (exact when the stamps coincide, as in the sim).
-  * averaging: X_cam = mean of the window's board positions, q = mean of the aligned joints.
+  * averaging: X_cam = mean of the window's board positions, q = mean of the aligned joints,
+    X_cov = identify.window_covariance of the window's per-frame covariances (the covariance
+    of the mean; what weighted identification uses).
 A sample is final only once a joint reading at or after its last board stamp exists, so
 messages arriving later can never change it (each topic arrives in order from one publisher).
 """
@@ -31,9 +34,19 @@ from typing import get_args, get_origin
 import numpy as np
 
 from .errors import InvalidInputError, OrthocalError
+from .identify import window_covariance
 from .rank import deficient_chains, scaled_rows
 
 NS = 1_000_000_000
+# a board stream's row: the position (3) and its 3 x 3 covariance, row-major (9; NaN: unknown)
+BOARD_WIDTH = 12
+
+
+def board_row(position, covariance=None):
+    """A board stream row (BOARD_WIDTH,): position (3,) [m] and its covariance (3, 3) [m^2]
+    (None: not known, NaN)."""
+    c = np.full(9, np.nan) if covariance is None else np.asarray(covariance, float).reshape(9)
+    return np.concatenate([np.asarray(position, float).reshape(3), c])
 
 
 def min_samples_online(n_params):
@@ -52,7 +65,11 @@ MIN_SAMPLES_ONLINE = _product_min_samples()
 
 
 def _as_field(ftype, value):
-    """value as the field type says: int, float, or tuple[int, ...]."""
+    """value as the field type says: bool, int, float, or tuple[int, ...]."""
+    if ftype is bool:
+        if not isinstance(value, (bool, np.bool_)):
+            raise InvalidInputError(f"expected true or false, not {value!r}")
+        return bool(value)
     if get_origin(ftype) is tuple:
         (item, _) = get_args(ftype)
         return tuple(item(v) for v in value)
@@ -60,6 +77,10 @@ def _as_field(ftype, value):
 
 
 def _from_string(ftype, text):
+    if ftype is bool:
+        if text not in ("True", "False"):
+            raise InvalidInputError(f"expected True or False, not {text!r}")
+        return text == "True"
     if get_origin(ftype) is tuple:
         return _as_field(ftype, [v for v in text.split(",") if v])
     return _as_field(ftype, text)
@@ -67,7 +88,8 @@ def _from_string(ftype, text):
 
 @dataclass
 class RunSettings:
-    """Everything (besides the messages) that decides the samples; recorded at run start.
+    """Everything (besides the messages) that decides the samples and their identification;
+    recorded at run start.
 
     The field types drive the conversions (node parameters, status strings), so a new
     setting is one field here plus its node parameter."""
@@ -77,6 +99,9 @@ class RunSettings:
     samples_per_pose: int = 10
     settle_time: float = 0.2          # s
     settle_tolerance: float = 5.0e-5  # m, per joint, vs the commanded joints
+    # generalized least squares with each sample's X_cov and this encoder sigma (identify.py)
+    weighted_identification: bool = False
+    encoder_sigma: float = 1.0e-5     # m, 1 sigma of a joint reading (encoder_sim's default)
 
     def __post_init__(self):
         for f in fields(self):
@@ -115,6 +140,8 @@ def check_settings(s):
         raise InvalidInputError("settle_time must be a finite number of seconds >= 0")
     if not (s.settle_tolerance > 0.0 and np.isfinite(s.settle_tolerance)):
         raise InvalidInputError("settle_tolerance must be a positive length in m")
+    if not (s.encoder_sigma >= 0.0 and np.isfinite(s.encoder_sigma)):
+        raise InvalidInputError("encoder_sigma must be a finite length >= 0 in m")
 
 
 @dataclass
@@ -132,13 +159,34 @@ class Sample:
     q: np.ndarray              # (3,) mean time-aligned joints [m]
     X_std: np.ndarray = field(default_factory=lambda: np.zeros(3))  # per-axis spread of the window
     q_std: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # (3, 3) covariance of X_cam (of the mean, identify.window_covariance) [m^2], camera
+    # frame; None when a board pose of the window carried none
+    X_cov: np.ndarray = None
 
     def as_dict(self):
-        return {"index": self.index, "target_base": self.target_base.tolist(),
-                "t_target_ns": int(self.t_target), "t_settle_ns": int(self.t_settle),
-                "t_first_ns": int(self.t_first), "t_last_ns": int(self.t_last), "n": int(self.n),
-                "X_cam": self.X_cam.tolist(), "q": self.q.tolist(),
-                "X_std": self.X_std.tolist(), "q_std": self.q_std.tolist()}
+        d = {"index": self.index, "target_base": self.target_base.tolist(),
+             "t_target_ns": int(self.t_target), "t_settle_ns": int(self.t_settle),
+             "t_first_ns": int(self.t_first), "t_last_ns": int(self.t_last), "n": int(self.n),
+             "X_cam": self.X_cam.tolist(), "q": self.q.tolist(),
+             "X_std": self.X_std.tolist(), "q_std": self.q_std.tolist()}
+        if self.X_cov is not None:
+            d["X_cov"] = np.asarray(self.X_cov, float).tolist()
+        return d
+
+    @classmethod
+    def from_dict(cls, d):
+        """Inverse of `as_dict`; a sample of a result written before X_cov existed has none."""
+        try:
+            return cls(index=int(d["index"]), target_base=np.array(d["target_base"], float),
+                       t_target=int(d["t_target_ns"]), t_settle=int(d["t_settle_ns"]),
+                       t_first=int(d["t_first_ns"]), t_last=int(d["t_last_ns"]), n=int(d["n"]),
+                       X_cam=np.array(d["X_cam"], float), q=np.array(d["q"], float),
+                       X_std=np.array(d.get("X_std", [0.0] * 3), float),
+                       q_std=np.array(d.get("q_std", [0.0] * 3), float),
+                       X_cov=None if d.get("X_cov") is None else
+                       np.array(d["X_cov"], float).reshape(3, 3))
+        except (KeyError, TypeError, ValueError) as err:
+            raise InvalidInputError(f"a sample lacks a field or has a bad one ({err!r})") from None
 
     def window_strings(self):
         """The window as DiagnosticStatus key/values (published on calibration_status)."""
@@ -311,11 +359,15 @@ def window_sample(index, t_target, target_base, t_settle, joints, boards, settin
     qa = interpolate_joints(jt, jq, bt)
     if qa is None:
         return None
-    X = boards.v[win]
+    rows = boards.v[win]
+    X = np.ascontiguousarray(rows[:, :3])
+    X_cov = None
+    if rows.shape[1] >= BOARD_WIDTH and np.all(np.isfinite(rows[:, 3:BOARD_WIDTH])):
+        X_cov = window_covariance([rows[:, 3:BOARD_WIDTH].reshape(-1, 3, 3)])[0]
     return Sample(index=int(index), target_base=np.asarray(target_base, float).copy(),
                   t_target=int(t_target), t_settle=int(t_settle), t_first=int(bt[0]),
                   t_last=int(bt[-1]), n=len(win), X_cam=X.mean(axis=0), q=qa.mean(axis=0),
-                  X_std=X.std(axis=0), q_std=qa.std(axis=0))
+                  X_std=X.std(axis=0), q_std=qa.std(axis=0), X_cov=X_cov)
 
 
 class SampleStore:
@@ -337,6 +389,17 @@ class SampleStore:
     @property
     def q(self):
         return np.array([s.q for s in self.samples]).reshape(-1, 3)
+
+    @property
+    def X_cov(self):
+        """(N, 3, 3) covariances of X_cam; InvalidInputError naming the samples without one."""
+        missing = [s.index for s in self.samples if s.X_cov is None]
+        if missing:
+            raise InvalidInputError(
+                f"samples of poses {missing} have no camera covariance (their board_pose "
+                "messages carried none, or the result predates it): weighted identification "
+                "needs one per sample")
+        return np.array([s.X_cov for s in self.samples], float).reshape(-1, 3, 3)
 
     def as_list(self):
         return [s.as_dict() for s in self.samples]
@@ -420,4 +483,4 @@ def try_static_window(t_target, q_cmd, joints, boards, settle_time, settle_toler
     win = board_window(boards.t, ts, n)
     if win is None:
         return None
-    return boards.v[win].copy()
+    return boards.v[win][:, :3].copy()

@@ -31,7 +31,7 @@ def bag_samples(bag_path):
     if len(store) == 0:
         raise InvalidInputError(f"{bag_path}: no sample to estimate from")
     _, _, _, joints, boards, *_ = read_run(bag_path)
-    bt, bv = boards.t, boards.v
+    bt, bv = boards.t, boards.v[:, :3]
     covs, dofs = [], []
     for s in store.samples:
         win = bv[(bt >= s.t_first) & (bt <= s.t_last)]

@@ -15,7 +15,8 @@ from orthocal_ros.nodes.simcore import CameraSim, RobotSim
 from orthocal_ros.runs import (ERROR, OK, WARN, CalibrationRun, Estimate, Finish, Log, Prebuffer,
                                QualificationRun, RemoveFile, Status, Target, ValidationRun,
                                WriteFile, qualification_poses, unique_run_name)
-from orthocal_ros.session import NS, RunSettings, Stream, extract_samples
+from orthocal_ros.session import (BOARD_WIDTH, NS, RunSettings, Stream, board_row,
+                                  extract_samples)
 from orthocal_ros.vision import qualify  # noqa: F401  (imported by runs at the first fit)
 
 MS = 1_000_000
@@ -98,10 +99,10 @@ class Cell:
                 self.joints_log.append((self.t, q))
                 self.carry_out(self.run.joint_reading(self.t, q, self.now))
             if self.camera_on and self.step % self.camera_every == 0:
-                X, _, _ = self.camera.measure(self.robot.true_position_base())
+                X, _, cov = self.camera.measure(self.robot.true_position_base())
                 self.record()
-                self.boards_log.append((self.t, X))
-                self.carry_out(self.run.board_pose(self.t, X, self.now))
+                self.boards_log.append((self.t, board_row(X, cov[:3, :3])))
+                self.carry_out(self.run.board_pose(self.t, X, self.now, cov=cov[:3, :3]))
             self.carry_out(self.run.tick(self.now, self.t))
         return self
 
@@ -147,7 +148,7 @@ def test_live_run_visits_every_pose_and_finishes_with_the_result(finished):
 
 def test_samples_are_a_pure_function_of_the_recorded_stamps(finished):
     """offline (session.extract_samples on the same messages) == what the live run took."""
-    joints, boards = Stream(3), Stream(3)
+    joints, boards = Stream(3), Stream(BOARD_WIDTH)
     for st, log in ((joints, finished.joints_log), (boards, finished.boards_log)):
         for t, v in log:
             st.append(t, v)
@@ -365,7 +366,10 @@ def _follow_run():
 def _feed(run, msgs, now=0.0):
     out = []
     for t, kind, v in msgs:
-        f = {"target": run.target, "joint": run.joint_reading, "board": run.board_pose}[kind]
+        if kind == "board":                # a board row: position and covariance
+            out += run.board_pose(t, v[:3], now, cov=v[3:].reshape(3, 3))
+            continue
+        f = {"target": run.target, "joint": run.joint_reading}[kind]
         out += f(t, v, now)
     return out
 

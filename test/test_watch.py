@@ -6,7 +6,7 @@ import pytest
 
 from orthocal_ros import configurations, online_runs, results
 from orthocal_ros.runs import OK, WARN, CalibrationRun, Finish, Target, WriteFile
-from orthocal_ros.session import NS, RunSettings, Stream
+from orthocal_ros.session import BOARD_WIDTH, NS, RunSettings, Stream
 from orthocal_ros.still import StillSampler, still_samples
 
 from test_runs import Cell
@@ -18,7 +18,7 @@ OUTSIDE = np.array([0.11, 0.0, 0.0])       # reachable, 38 mm outside configurat
 
 
 def streams(cell):
-    joints, boards = Stream(3), Stream(3)
+    joints, boards = Stream(3), Stream(BOARD_WIDTH)
     for st, log in ((joints, cell.joints_log), (boards, cell.boards_log)):
         for t, v in log:
             st.append(t, v)
@@ -125,7 +125,7 @@ def test_the_sampler_decides_only_what_later_messages_cannot_change(calibrated):
     whole = still_samples(*streams(cell), SETTINGS, THRESHOLD)
     assert len(whole) >= 5
     rng = np.random.default_rng(0)
-    sampler, joints, boards = StillSampler(SETTINGS, THRESHOLD), Stream(3), Stream(3)
+    sampler, joints, boards = StillSampler(SETTINGS, THRESHOLD), Stream(3), Stream(BOARD_WIDTH)
     J, B = cell.joints_log, cell.boards_log
     got, bi = [], 0
     while len(joints) < len(J):

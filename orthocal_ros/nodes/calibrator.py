@@ -283,9 +283,10 @@ class Calibrator(Node):
         if name == "board_pose" and not self._in_frame(r, name, msg, "camera_frame"):
             return
         try:
-            if name == "board_pose":
+            if name == "board_pose":      # position and its covariance's (3, 3) block
                 s = convert.pose_with_covariance_from_msg(msg, frame_id=None)
-                stamp, value = s.stamp_ns, s.position
+                stamp = s.stamp_ns
+                value = (s.position, convert.position_covariance(s.covariance))
             else:
                 s = convert.joint_state_from_msg(msg, tuple(self.p["joint_names"]))
                 stamp, value = s.stamp_ns, s.positions
@@ -297,8 +298,7 @@ class Calibrator(Node):
             return
         if r is not self.sv.qual:
             self._record_input(r, name, raw, t_ns)
-        feed = r.joint_reading if name == "joint_states" else r.board_pose
-        self._carry_out(r, feed(stamp, value, time.monotonic()))
+        self._carry_out(r, _feed(r, name, stamp, value, time.monotonic()))
 
     def _on_target(self, raw, info):
         """Only in follow_targets mode: someone else (a bag replay) drives the poses."""
@@ -448,8 +448,7 @@ class Calibrator(Node):
                 self._record_input(r, t, *self.latched_raw[t])
         for topic, stamp, value, (raw, t_ns) in self.prebuffer.drain():   # follow mode
             self._record_input(r, topic, raw, t_ns)
-            feed = r.joint_reading if topic == "joint_states" else r.board_pose
-            self._carry_out(r, feed(stamp, value, now))
+            self._carry_out(r, _feed(r, topic, stamp, value, now))
         self._carry_out(r, r.start(time.monotonic(), self._stamp()))   # after its set-up
         if not r.active:                 # its bag failed at the start: ERROR on the status
             return False, f"run {name} failed at its start: {r.reason}"
@@ -484,6 +483,13 @@ class Calibrator(Node):
                 bag.close()
             except OSError:
                 bag.abort()
+
+
+def _feed(r, name, stamp, value, now):
+    """A decoded stream message to the run: joints, or a board pose (position, covariance)."""
+    if name == "joint_states":
+        return r.joint_reading(stamp, value, now)
+    return r.board_pose(stamp, value[0], now, cov=value[1])
 
 
 def main(argv=None):
