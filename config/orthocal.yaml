@@ -68,7 +68,7 @@
     settle_time: 0.2        # s
     settle_tolerance: 5.0e-5  # m per joint
     weighted_identification: false   # generalized least squares with the samples' camera covariances
-    encoder_sigma: 1.0e-5   # m, 1 sigma of a joint reading, in those weights
+    encoder_sigma: 1.0e-5   # m, 1 sigma of one joint reading, in those weights (/ sqrt(samples_per_pose) for a sample)
     move_timeout: 15.0      # s, then the pose is skipped
     topic_timeout: 3.0      # s without joint_states/board_pose ends the run with ERROR
     data_root: ""           # bag_dir, output_dir, noise_model_file, model_file must be inside it

@@ -83,8 +83,8 @@ PARAMS = {
     "weighted_identification": flag(S.weighted_identification, "identify by generalized "
                                     "least squares with each sample's camera covariance "
                                     "(board_pose) and encoder_sigma"),
-    "encoder_sigma": real(S.encoder_sigma, "encoder noise, 1 sigma [m], in the weights of "
-                                           "weighted_identification", low=0),
+    "encoder_sigma": real(S.encoder_sigma, "encoder noise of one reading, 1 sigma [m], in "
+                                           "the weights of weighted_identification", low=0),
     "move_timeout": real(15.0, "a pose not settled after this long is skipped [s]", low=0,
                          open_low=True),
     "topic_timeout": real(3.0, "no joint_states/board_pose for this long ends the run [s]",

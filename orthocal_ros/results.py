@@ -37,12 +37,14 @@ SCHEMA = "orthocal.calibration/1"
 
 def identify_samples(store, settings):
     """Identify the run's chains from a SampleStore with the configuration's scaling; with
-    settings.weighted_identification by generalized least squares on the samples' X_cov and
-    settings.encoder_sigma (InvalidInputError when a sample has no covariance)."""
+    settings.weighted_identification by generalized least squares on the samples' X_cov
+    (covariances of their means) and the sigma of their mean joints, encoder_sigma (one
+    reading's) / sqrt(samples_per_pose) (InvalidInputError when a sample has no X_cov)."""
     cfg, s = context(settings.configuration, settings.chains)
     if settings.weighted_identification:
+        sigma_q = settings.encoder_sigma / np.sqrt(settings.samples_per_pose)
         return identify(cfg.model, store.X_cam, store.q, chains=settings.chains, scaling=s,
-                        X_cov=store.X_cov, encoder_sigma=settings.encoder_sigma)
+                        X_cov=store.X_cov, encoder_sigma=sigma_q)
     return identify(cfg.model, store.X_cam, store.q, chains=settings.chains, scaling=s)
 
 

@@ -56,14 +56,15 @@ def test_a_weighted_run_is_identify_with_the_samples_covariances(weighted, unwei
     run = weighted.run
     cfg, s = configurations.context(1, (0, 1, 2))
     X, q, C = run.store.X_cam, run.store.q, run.store.X_cov
-    want = identify(cfg.model, X, q, scaling=s, X_cov=C, encoder_sigma=1e-5)
+    sigma_q = 1e-5 / np.sqrt(4)            # the mean joints of 4 readings of sigma 1e-5 each
+    want = identify(cfg.model, X, q, scaling=s, X_cov=C, encoder_sigma=sigma_q)
     assert np.array_equal(run.ident.params, want.params) and run.ident.weighted
     assert np.array_equal(run.ident.reduced_chi2, want.reduced_chi2)
     # online estimates too: the one from the first 7 samples is the weighted fit of those
     est = weighted.of(Estimate)
     assert [e.final for e in est] == [False, False, True] and all(e.values["weighted"]
                                                                   for e in est)
-    first = identify(cfg.model, X[:7], q[:7], scaling=s, X_cov=C[:7], encoder_sigma=1e-5)
+    first = identify(cfg.model, X[:7], q[:7], scaling=s, X_cov=C[:7], encoder_sigma=sigma_q)
     for k, c in enumerate(cfg.model.chain_names):
         assert est[0].values[f"{c}.L"] == float(first.params[k, 0])
         assert est[-1].values[f"{c}.reduced_chi2"] == float(want.reduced_chi2[k])
