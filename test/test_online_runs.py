@@ -7,7 +7,7 @@ import pytest
 from orthocal_ros import configurations, drift, online, online_runs, results
 from orthocal_ros.nodes.simcore import true_model
 from orthocal_ros.runs import OK, WARN, Finish, Target, WriteFile
-from orthocal_ros.session import BOARD_WIDTH, RunSettings, Stream, extract_samples
+from orthocal_ros.session import RunSettings, extract_samples
 
 from test_runs import Cell
 
@@ -57,10 +57,7 @@ def test_adaptive_run_stops_when_the_target_is_certified(reached):
 
 def test_adaptive_samples_are_rebuilt_offline_from_the_stamps(reached):
     """What `orthocal identify --bag` does: the targets as the poses, no plan."""
-    joints, boards = Stream(3), Stream(BOARD_WIDTH)
-    for st, log in ((joints, reached.joints_log), (boards, reached.boards_log)):
-        for t, v in log:
-            st.append(t, v)
+    joints, boards = reached.streams()
     run = reached.run
     again = extract_samples(run.targets, joints, boards, SETTINGS, run.q_cmd_of, run.skipped)
     assert [s.as_dict() for s in again] == run.store.as_list()

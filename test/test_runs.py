@@ -46,6 +46,14 @@ class Cell:
     def now(self):
         return self.t / NS
 
+    def streams(self):
+        """(joints, boards): the Streams of what the cell published, as a bag holds them."""
+        joints, boards = Stream(3), Stream(BOARD_WIDTH)
+        for st, log in ((joints, self.joints_log), (boards, self.boards_log)):
+            for t, v in log:
+                st.append(t, v)
+        return joints, boards
+
     def _error(self, a):
         if isinstance(a, Finish) and getattr(self.run, "bag_lost", False):
             return None                      # no bag left: the node only publishes
@@ -148,10 +156,7 @@ def test_live_run_visits_every_pose_and_finishes_with_the_result(finished):
 
 def test_samples_are_a_pure_function_of_the_recorded_stamps(finished):
     """offline (session.extract_samples on the same messages) == what the live run took."""
-    joints, boards = Stream(3), Stream(BOARD_WIDTH)
-    for st, log in ((joints, finished.joints_log), (boards, finished.boards_log)):
-        for t, v in log:
-            st.append(t, v)
+    joints, boards = finished.streams()
     off = extract_samples(finished.run.targets, joints, boards, SETTINGS,
                           lambda P: configurations.commanded_joints(1, P))
     live = finished.run.store.samples

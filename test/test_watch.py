@@ -17,14 +17,6 @@ THRESHOLD = 1e-3
 OUTSIDE = np.array([0.11, 0.0, 0.0])       # reachable, 38 mm outside configuration 1's cube
 
 
-def streams(cell):
-    joints, boards = Stream(3), Stream(BOARD_WIDTH)
-    for st, log in ((joints, cell.joints_log), (boards, cell.boards_log)):
-        for t, v in log:
-            st.append(t, v)
-    return joints, boards
-
-
 class Program:
     """A production program on the cell: joint moves to base points with the model it was
     given, each followed by a pause; `moving` logs (t_ns, moving) at every step."""
@@ -106,7 +98,7 @@ def test_one_sample_per_still_period_none_while_moving_and_the_same_offline(cali
         assert not prog.moved_between(x.t_target + 10_000_000, x.t_last)
         assert x.t_settle - x.t_target >= SETTINGS.settle_time * NS and x.n == 4
     # what `orthocal identify --bag` does with the recorded streams
-    joints, boards = streams(cell)
+    joints, boards = cell.streams()
     again = still_samples(joints, boards, SETTINGS, THRESHOLD)
     assert [a.as_dict() for a in again] == run.store.as_list()
     st = run.status().values
@@ -122,7 +114,7 @@ def test_the_sampler_decides_only_what_later_messages_cannot_change(calibrated):
     prog = Program(cell, model)
     for k, P in enumerate(cycle(8, seed=2)):
         prog.go(P, 0.2 if k % 3 else 0.06)
-    whole = still_samples(*streams(cell), SETTINGS, THRESHOLD)
+    whole = still_samples(*cell.streams(), SETTINGS, THRESHOLD)
     assert len(whole) >= 5
     rng = np.random.default_rng(0)
     sampler, joints, boards = StillSampler(SETTINGS, THRESHOLD), Stream(3), Stream(BOARD_WIDTH)
@@ -194,7 +186,7 @@ def test_watch_without_drift_ends_at_its_sample_limit_with_no_alarm(calibrated):
     assert run.state == "done" and len(run.store) == 30 and len(run.monitor.history) == 3
     fin = cell.of(Finish)[0].status
     assert fin.level == OK and not run.monitor.drifting and not run.identifies
-    joints, boards = streams(cell)
+    joints, boards = cell.streams()
     assert len(still_samples(joints, boards, SETTINGS, THRESHOLD)) >= 30
 
 

@@ -14,7 +14,7 @@ from orthocal_ros import configurations, results
 from orthocal_ros.errors import InvalidInputError
 from orthocal_ros.identify import identify, window_covariance
 from orthocal_ros.runs import CalibrationRun, Estimate, WriteFile
-from orthocal_ros.session import BOARD_WIDTH, RunSettings, SampleStore, Stream, extract_samples
+from orthocal_ros.session import RunSettings, SampleStore, extract_samples
 
 from test_runs import CORNERS, Cell
 
@@ -88,10 +88,7 @@ def test_a_weighted_run_is_identify_with_the_samples_covariances(weighted, unwei
 
 def test_offline_rebuilds_the_weighted_run_exactly(weighted):
     """What `orthocal identify --bag` does: the same messages give the same X_cov and fit."""
-    joints, boards = Stream(3), Stream(BOARD_WIDTH)
-    for st, log in ((joints, weighted.joints_log), (boards, weighted.boards_log)):
-        for t, v in log:
-            st.append(t, v)
+    joints, boards = weighted.streams()
     off = extract_samples(weighted.run.targets, joints, boards, SETTINGS,
                           lambda P: configurations.commanded_joints(1, P))
     assert [s.as_dict() for s in off] == weighted.run.store.as_list()
