@@ -82,6 +82,10 @@ class Tempering:
         # candidates (the rows share one, so u^T G u is close to lambda_max)
         u = np.linalg.eigh(criteria.gram(self.rows))[1][..., -1]   # (c, p)
         self.u = u
+        # per candidate, for the swap's bounds by rank-one updates: (u . r)^2 and |r|^2 (M, c)
+        self.ru2 = np.einsum("mcp,cp->mc", self.rows, u) ** 2
+        self.rr = np.einsum("mcp,mcp->mc", self.rows, self.rows)
+        self._ar = np.arange(self.R)[:, None]
         S = []
         for r in range(self.R):
             if starts is not None and r < len(starts):
@@ -102,6 +106,14 @@ class Tempering:
         self.G = criteria.gram(self.rows[self.S])                  # (R, c, p, p)
         self.N = self.nsq[self.S].sum(1)
         self.cost = self.ev.exact_many(self.S)
+        self.uGu, self.trG = np.zeros(self.G.shape[:2]), np.zeros(self.G.shape[:2])
+        self._bounds(np.arange(self.R))
+
+    def _bounds(self, who):
+        """u^T G u and trace G (per chain) of the replicas `who`, for the swap bounds."""
+        G = self.G[who]
+        self.uGu[who] = np.einsum("rcij,ci,cj->rc", G, self.u, self.u)
+        self.trG[who] = np.trace(G, axis1=-2, axis2=-1)
 
     def _note_best(self, who):
         if who.size == 0:
@@ -112,15 +124,16 @@ class Tempering:
 
     def step(self):
         R, B, n, M, rng = self.R, self.B, self.n, self.ev.M, self.rng
+        ar = self._ar
         pos = rng.integers(n, size=(R, B))
-        old = np.take_along_axis(self.S, pos, 1)
+        old = self.S[ar, pos]
         new = rng.integers(M, size=(R, B))
         if self.nb is not None:
             near = rng.random((R, B)) >= self.p_global
             K = self.nb.shape[1]
             k = (K * rng.random((R, B)) ** self.near_power).astype(int)          # nearer ones more often
             new = np.where(near, self.nb[old, k], new)
-        free = ~np.take_along_axis(self.inS, new, 1)
+        free = ~self.inS[ar, new]
         # duplicate targets within one replica's batch are fine: the first accepted one ends it
         ro, rn = self.rows[old], self.rows[new]                    # (R, B, c, p)
         G2 = (self.G[:, None] - ro[..., :, None] * ro[..., None, :]
@@ -129,11 +142,14 @@ class Tempering:
         with np.errstate(divide="ignore"):
             thr = self.cost[:, None] * np.exp(-self.T[:, None] * np.log(rng.random((R, B))))
         if self.crit in _LMIN_BOUND:
-            ray = np.einsum("rbcij,ci,cj->rbc", G2, self.u, self.u).max(-1)
-            tr = np.trace(G2, axis1=-2, axis2=-1).max(-1) / G2.shape[-1]
+            # lower bounds on lambda_max of the swapped set: u^T G u (Rayleigh) and trace / p,
+            # each updated by the swap's rank-one terms (per chain; the largest chain's)
+            ray = (self.uGu[:, None] - self.ru2[old] + self.ru2[new]).max(-1)
+            tr = (self.trG[:, None] - self.rr[old] + self.rr[new]).max(-1) / G2.shape[-1]
             a = _lmin_bound(self.crit, thr, np.maximum(ray, tr), N2)
             p = G2.shape[-1]
-            A = G2 - a[..., None, None, None] * np.eye(p)
+            A = G2.copy()
+            A[..., np.arange(p), np.arange(p)] -= a[..., None, None]
             survive = free & _positive_definite(A).all(-1)
         else:
             survive = free
@@ -155,6 +171,7 @@ class Tempering:
             self.inS[a_r, w] = True
             self.S[a_r, pos[a_r, a_b]] = w
             self.G[a_r], self.N[a_r], self.cost[a_r] = Gs[acc], Ns[acc], c[acc]
+            self._bounds(a_r)
             self.accepted += a_r.size
             self._note_best(a_r)
 
@@ -169,7 +186,7 @@ class Tempering:
         d = np.nan_to_num(d, nan=-np.inf, posinf=np.inf)
         sw = i[np.log(self.rng.random(i.size)) < d]
         if sw.size:
-            for name in ("S", "inS", "G", "N", "cost"):
+            for name in ("S", "inS", "G", "N", "cost", "uGu", "trG"):
                 arr = getattr(self, name)
                 arr[sw], arr[sw + 1] = arr[sw + 1].copy(), arr[sw].copy()
 
@@ -302,10 +319,18 @@ def _member(kind, data, n, criterion, seed, budget, limits, t_start, stop_event,
     return kind, res, time.process_time()
 
 
+MEMBERS = ("tempering", "iterated")
+
+
 def portfolio(data, n_poses, criterion="C3", seed=0, steps=3000, rounds=300, target=None,
-              time_limit=None, cpu_limit=None, workers=2):
+              time_limit=None, cpu_limit=None, workers=2, members=MEMBERS):
     """Best of tempering (`anneal`, `steps`) and iterated restarts with local kicks
     (`design.detmax(perturb=3, local_kick=60)`, `rounds`), run in `workers` (1 or 2) processes.
+    members: the kinds run side by side, e.g. ("tempering", "tempering") for two independent
+    tempering walks, one per core (the first tempering walk is seeded `seed`, a further k-th one
+    [seed, 3, k]; the k-th iterated one [seed, 2 + k]). Why two walks: tempering's time to a
+    target is heavy-tailed over seeds, so the first of two independent walks comes much sooner
+    than one walk's median.
 
     With a target, the first member to reach it stops the other; without one the result is
     deterministic for a seed (unless a time limit cuts a member). Two workers use a forkserver
@@ -319,7 +344,14 @@ def portfolio(data, n_poses, criterion="C3", seed=0, steps=3000, rounds=300, tar
     n = _check(data, n_poses)
     criteria.check_criterion(criterion)
     limits = dict(target=target, time_limit=time_limit, cpu_limit=cpu_limit)
-    plan = [("tempering", seed, steps), ("iterated", [int(seed), 2], rounds)]
+    bad = [m for m in members if m not in MEMBERS]
+    if bad or not members:
+        raise ValueError(f"portfolio members must be some of {MEMBERS}, got {members}")
+    plan, count = [], {}
+    for kind in members:
+        k = count[kind] = count.get(kind, -1) + 1
+        s = (seed if k == 0 else [int(seed), 3, k]) if kind == "tempering" else [int(seed), 2 + k]
+        plan.append((kind, s, steps if kind == "tempering" else rounds))
     if steps is None and rounds is None and target is None and time_limit is None \
             and cpu_limit is None:
         raise ValueError("portfolio needs steps and rounds, a target or a time limit to stop")
@@ -342,7 +374,8 @@ def portfolio(data, n_poses, criterion="C3", seed=0, steps=3000, rounds=300, tar
             results.append(out.get())
         for p in procs:
             p.join()
-    results.sort(key=lambda r: r[0])                 # fixed order: ties resolved the same way
+    # fixed order: ties resolved the same way whichever member finished first
+    results.sort(key=lambda r: (r[0], r[1].cost, tuple(r[1].indices)))
     kind, best, _ = min(results, key=lambda r: r[1].cost)
     notes = "; ".join(f"{k} {r.cost:.6g} ({cpu:.2f} s CPU, {r.converged})"
                       for k, r, cpu in results)

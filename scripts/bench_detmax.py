@@ -60,6 +60,8 @@ COMPARE = {
     "tempering": (design.anneal, dict(steps=None)),
     "portfolio, 2 processes": (design_search.portfolio, dict(steps=None, rounds=None,
                                                              workers=2)),
+    "2 tempering walks, 2 processes": (design_search.portfolio, dict(
+        steps=None, rounds=None, workers=2, members=("tempering", "tempering"))),
 }
 
 

@@ -391,3 +391,16 @@ def test_portfolio_two_processes_equal_one(small2, exhaustive_c3):
 def test_anneal_needs_a_way_to_stop(data1):
     with pytest.raises(ValueError, match="stop"):
         design.anneal(data1, 7, "C3", steps=None)
+
+
+def test_portfolio_of_two_tempering_walks(small2, exhaustive_c3):
+    """Two independent walks (one per core) reach the exhaustive optimum; without a target the
+    result is the same in one process or two, and unknown member kinds are refused."""
+    kw = dict(seed=2, steps=150, rounds=None, members=("tempering", "tempering"))
+    one = design_search.portfolio(small2, 7, "C3", workers=1, **kw)
+    two = design_search.portfolio(small2, 7, "C3", workers=2, **kw)
+    assert list(one.indices) == list(two.indices) and one.cost == two.cost
+    assert one.cost == pytest.approx(exhaustive_c3[1], rel=1e-12)
+    assert one.converged.count("tempering") == 2
+    with pytest.raises(ValueError, match="members"):
+        design_search.portfolio(small2, 7, "C3", members=("tempering", "genetic"))

@@ -1,26 +1,64 @@
-"""study.vision_compare: the quick comparison runs end to end and returns the three E values."""
+"""study.vision_compare: the comparison over independent campaigns runs end to end, pairs its
+Monte Carlo runs, and reports what it measured."""
+import json
+
 import numpy as np
+import pytest
 
 
-def test_quick_comparison_returns_three_E_values():
+@pytest.fixture(scope="module")
+def small():
     from orthocal_ros.study import vision_compare
-    r = vision_compare.run(quick=True, seed=1)
-    assert set(r["E"]) == {"C3_qualified", "C3_assumed", "C2"}
-    for k, e in r["E"].items():
-        assert np.isfinite(e) and 0 < e < 0.05, (k, e)
-        s = r["sets"][k]
-        assert len(s["indices"]) == 7 and s["n_converged"] >= s["n_runs"] - 1
-    q = r["qualified_model"]["axes"]
-    assert q["z"]["slope"] > q["x"]["slope"]           # depth grows faster than lateral
-    lines = vision_compare.markdown(r)
-    assert lines[0].startswith("## ") and any("C3, qualified model" in x for x in lines)
+    return vision_compare.run(seeds=(0, 1), n_runs=40, variants=("C2", "C3_rep", "C3_sys"),
+                              pool=12, frames=4, qual_poses=6, qual_samples=8, cal_poses=10,
+                              starts=1)
 
 
-def test_qualified_model_by_simulation_depth_worse_than_lateral():
-    from orthocal_ros.study.vision_compare import qualified_model
-    from orthocal_ros.configurations import configuration_1
-    qual = qualified_model(n_poses=4, samples=6, seed=3)
-    X = configuration_1().candidates_cam[:50]
-    s = qual.model.sigma(X)
-    assert np.all(s[:, 2] > s[:, :2].max(axis=1))
-    assert qual.anisotropy["z_over_xy_mean"] > 2
+def test_every_campaign_gives_E_per_variant_weighted_and_not(small):
+    assert [r["seed"] for r in small["seeds"]] == [0, 1]
+    for r in small["seeds"]:
+        assert set(r["sets"]) == {"C2", "C3_rep", "C3_sys"}
+        for v, s in r["sets"].items():
+            assert len(s["indices"]) == 7 and s["converged"] >= s["runs"] - 1, (v, s)
+            assert np.isfinite(s["E"]) and 0 < s["E"] < 0.05
+            assert np.isfinite(s["E_weighted"]) and 0 < s["E_weighted"] < 0.05
+            assert "_err" not in s                      # per-run errors stay out of the JSON
+        q = r["qualification"]["fits"]
+        assert q["z"]["slope"] > q["x"]["slope"]        # depth worsens faster than lateral
+    json.dumps(small)
+
+
+def test_one_set_found_by_two_criteria_has_one_E(small):
+    """Common random numbers: the same set gets the same runs, so its E difference is 0 and
+    the per-campaign test says 'same set', never a difference."""
+    for r in small["seeds"]:
+        a, b = r["sets"]["C3_sys"], r["sets"]["C3_rep"]
+        if a["indices"] == b["indices"]:
+            assert a["E"] == b["E"]
+    p = small["paired"]["C3_sys-C3_rep"]
+    for t in p["per_seed"]:
+        if t["same_set"]:
+            assert t["diff"] == 0.0 and t["p"] == 1.0
+
+
+def test_paired_statistics_follow_the_per_seed_numbers(small):
+    from orthocal_ros.study.vision_compare import paired
+    res = small["seeds"]
+    p = paired(res, "C3_rep", "C2")
+    rel = [r["sets"]["C3_rep"]["E"] / r["sets"]["C2"]["E"] - 1 for r in res]
+    assert p["rel_mean"] == pytest.approx(np.mean(rel))
+    assert p["rel_low"] < p["rel_mean"] < p["rel_high"]
+    assert p["wins"] == sum(x < 0 for x in rel) and p["n"] == 2
+    # without the per-run errors (a study.json read back) the test falls back to the s.e.s
+    t = p["per_seed"][0]
+    assert t["p"] <= 1.0 and np.sign(t["z"]) == np.sign(t["diff"])
+
+
+def test_report_section_names_every_variant_and_comparison(small):
+    from orthocal_ros.study.vision_compare import VARIANTS, markdown
+    lines = markdown(small)
+    text = "\n".join(lines)
+    assert lines[0].startswith("## ")
+    for v in ("C2", "C3_rep", "C3_sys"):
+        assert VARIANTS[v][3] in text
+    assert "| C3_rep-C2 |" in text and "Weighted identification" in text

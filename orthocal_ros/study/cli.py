@@ -26,10 +26,14 @@ def _public(obj):
     return obj
 
 
-def run(out_dir, settings, progress=True, vision_runs=0):
+def run(out_dir, settings, progress=True, vision_seeds=0, vision_runs=1000, vision_first_seed=0,
+        vision_variants=None):
     """Run the whole study into out_dir; returns the study.json content.
 
-    vision_runs > 0 adds issue 4's comparison through the simulated camera (study/vision_compare).
+    vision_seeds > 0 adds the comparison of the criteria through the simulated camera over that
+    many independent campaigns (seeds vision_first_seed.. ; study/vision_compare), with
+    `vision_runs` simulated calibrations per set, for `vision_variants` (default: all of
+    vision_compare.DEFAULT_VARIANTS).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -37,9 +41,18 @@ def run(out_dir, settings, progress=True, vision_runs=0):
     t1 = table1(settings, progress)
     s5 = section5(settings, progress)
     vision = None
-    if vision_runs > 0:
+    if vision_seeds > 0:
         from . import vision_compare
-        vision = vision_compare.run(n_runs=vision_runs, seed=settings.seed)
+
+        def said(r):
+            if progress:
+                print(f"vision campaign {r['seed']}: " + ", ".join(
+                    f"{v} {x['E'] * 1e3:.4f}" for v, x in r["sets"].items())
+                    + f" (E x1e3; {r['time_s']['total']:.0f} s)", flush=True)
+        first = int(vision_first_seed)
+        vision = vision_compare.run(range(first, first + int(vision_seeds)), int(vision_runs),
+                                    vision_variants or vision_compare.DEFAULT_VARIANTS,
+                                    progress=said)
     elapsed = time.perf_counter() - t0
 
     figs = {}
@@ -75,7 +88,8 @@ def run(out_dir, settings, progress=True, vision_runs=0):
     if vision is not None:
         from .vision_compare import markdown
         extra = markdown(vision) + [
-            "Measured camera accuracy vs distance (qualification): ![sigma](vision_sigma.png)", ""]
+            "Measured camera accuracy vs distance (campaign 0's qualification): "
+            "![sigma](vision_sigma.png)", ""]
     write_report(out / "report.md", public, extra)
     return public
 
@@ -87,16 +101,31 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=None, help="design and noise seed")
     ap.add_argument("--restarts", type=int, default=None, help="DETMAX restarts per optimization")
     ap.add_argument("--n-sim", type=int, default=None, help="Monte Carlo simulations per set")
-    ap.add_argument("--vision-runs", type=int, default=None,
-                    help="simulated calibrations through the camera pipeline for the vision "
-                         "comparison (default 200, 0 with --quick)")
+    ap.add_argument("--vision-seeds", type=int, default=None,
+                    help="independent campaigns (seeds 0..N-1) of the comparison through the "
+                         "camera pipeline, ~45 s each (default 10, 0 with --quick)")
+    ap.add_argument("--vision-runs", type=int, default=1000,
+                    help="simulated calibrations per pose set in that comparison (default 1000)")
+    ap.add_argument("--vision-first-seed", type=int, default=0,
+                    help="seed of the first campaign (default 0)")
+    ap.add_argument("--vision-variants", nargs="+", default=None, metavar="VARIANT",
+                    help="criteria variants to compare (default: "
+                         "C2 C3_assumed C3_rep C3_rep_avg C3_sys C3_sys_true C3_los_ell)")
     args = ap.parse_args(argv)
     settings = StudySettings.quick() if args.quick else StudySettings()
     for field, value in (("seed", args.seed), ("restarts", args.restarts), ("n_sim", args.n_sim)):
         if value is not None:
             setattr(settings, field, value)
-    vision_runs = args.vision_runs if args.vision_runs is not None else (0 if args.quick else 200)
-    study = run(args.out, settings, vision_runs=vision_runs)
+    vision_seeds = args.vision_seeds if args.vision_seeds is not None else (0 if args.quick else 10)
+    if vision_seeds < 0 or args.vision_runs < 2:
+        ap.error("--vision-seeds must be >= 0 and --vision-runs >= 2")
+    if args.vision_variants:
+        from .vision_compare import VARIANTS
+        bad = [v for v in args.vision_variants if v not in VARIANTS]
+        if bad:
+            ap.error(f"unknown --vision-variants {' '.join(bad)}: use some of {' '.join(VARIANTS)}")
+    study = run(args.out, settings, vision_seeds=vision_seeds, vision_runs=args.vision_runs,
+                vision_first_seed=args.vision_first_seed, vision_variants=args.vision_variants)
     c = study["configurations"]
     for name in ("1", "2"):
         r = c[name]

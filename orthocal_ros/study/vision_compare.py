@@ -1,202 +1,361 @@
-"""C3 with the qualified camera model vs C3 with the paper's assumed model vs C2, through the
-simulated camera (issue 4). ROS-free.
+"""Which criterion picks the better pose sets through the vision pipeline, over independent
+user campaigns (issue 10; `orthocal study` runs it, or `python -m orthocal_ros.study.vision_compare`).
+ROS-free.
 
-Question: the paper's C3 (eq. 13-14) weighs each pose by an assumed camera noise model
-(configuration 1: sigma_xy 0.13-0.23 mm, linear in distance, depth = 2 x lateral). The
-simulated camera (vision: render -> corner detection -> PnP) has its own, measured accuracy.
-Does planning C3 with the *qualified* model (fitted from repeated measurements at static
-poses, vision.qualify) give smaller parameter errors than C3 with the assumed model, or C2?
-
-Set-up (what `run` does):
-  * configuration 1 (the prototype cube, 11^3 candidates), chain x_axis only, 7-pose sets as
-    in the paper's Table 1; extremal scaling s over the candidates (scaling.extremal_scaling);
-  * qualified model: `qualified_model` -- n_poses static poses spread over the cube
-    (farthest-point sampling), `samples` frames each through the whole pipeline, per-axis
-    sigma(d) = a + b d fitted (vision.qualify.qualify);
-  * three sets by design.optimize (DETMAX + Fedorov polish): C3 with the qualified model,
-    C3 with configuration_1().camera_noise, C2 (noise-free criterion);
-  * Monte Carlo: for each set and each run, each pose's board (true geometry: the seeded
-    perturbed model, TRUTH_SEED as in the study) is rendered at its true camera-frame position
-    (board mounted square to the optical axis, vision.FACING), detected and solved by PnP: the
-    PnP position is the measured X (one frame per pose); the joints get the encoder noise.
-    The chain is identified from the nominal model (identify_batch, eq. 2) and
-    E = mean ||(xi_id - xi_true) * s|| over the converged runs (paper sec. 4.2).
-Images are independent across runs (seeded Generator per set), so every run is an independent
-simulated calibration; a frame that cannot be measured drops its run (counted, never guessed).
+Why several campaigns: one seed's answer is one qualification, one set of near-tied optima and
+one set of per-pose PnP biases; the answer flipped between seeds 0 and 1 before. So, per seed,
+one independent user campaign, everything through render -> detect -> PnP:
+  1. qualification: `qual_poses` static poses spread over configuration 1's cube, `qual_samples`
+     frames each (the calibrator's qualify_noise defaults); per-axis sigma(d) fitted in the
+     camera frame and, from the same frames, in the line-of-sight frame (vision.qualify);
+  2. a calibration run: an 18-pose, 3-chain C3 plan with the qualified model, `frames` frames
+     averaged per pose, the encoders with their noise; with the qualification's poses (their
+     joints are recorded too) the systematic ratio is estimated from the identification
+     residuals in excess of each pose's in-situ repeatability (systematic.estimate; no truth);
+  3. 7-pose x-chain sets (as the paper's Table 1) by each variant of VARIANTS, each optimized
+     by two DETMAX + exchange + 150-round iterated local searches; the best set under each
+     variant's own criterion among all sets found (by every variant) is kept;
+  4. E = mean ||(xi_id - xi_true) s|| over `n_runs` simulated calibrations per set (paper sec.
+     4.2): each pose's measurement is the mean of `frames` frames drawn with replacement from a
+     pool of `pool` pipeline frames of that pose (its bias is the pipeline's own: render,
+     corners, PnP), the joints get the encoder noise; identification from the nominal model
+     (identify_batch, eq. 2), unweighted and, on the same runs, weighted (GLS with the
+     covariance board_pose carries and the encoder sigma).
+Seeds are independent (qualification, calibration run, pools, Monte Carlo draws). Per seed, two
+sets' E are compared by a z test on their Monte Carlo standard errors (the sets are fixed, so
+this asks whether *that campaign's* sets differ); over seeds, by the paired difference with a t
+interval, a Wilcoxon signed-rank test and the count of seeds where the first is lower.
 """
 import time
 
 import numpy as np
 
 from ..configurations import configuration_1
-from ..criteria import evaluate, pose_data, report
-from ..design import optimize
+from ..criteria import evaluate, pose_data
+from ..design import detmax
 from ..identify import identify_batch
 from ..model.perturbation import perturbed_model
 from ..scaling import extremal_scaling
 from ..session import spread_poses
-from ..vision import FACING, Chessboard, PinholeCamera, RenderSettings, measure
+from ..systematic import estimate, in_situ_covariance
+from ..measurement import SystematicPart
+from ..vision import FACING, Chessboard, PinholeCamera, RenderSettings
+from ..vision.pipeline import measure_static
 from ..vision.qualify import qualify
 
-TRUTH_SEED = 2024      # same simulated robot as the paper study (study/paper.py)
-CHAIN = 0              # x_axis, as Table 1
+TRUTH_SEED = 2024
+CHAIN = 0
 N_POSES = 7
-LABELS = {"C3_qualified": "C3, qualified model", "C3_assumed": "C3, paper's assumed model",
-          "C2": "C2"}
+# name -> (model key, criterion, averaged frames in the bound?, label)
+VARIANTS = {
+    "C2": ("cam", "C2", False, "C2"),
+    "C3_rep": ("cam", "C3", False, "C3, repeatability (per axis, camera frame; today's)"),
+    "C3_rep_avg": ("cam", "C3", True, "C3, repeatability averaged over the frames"),
+    "C3_sys": ("cam_sys", "C3", True, "C3, repeatability averaged + systematic"),
+    "C3_sys_true": ("cam_sys_true", "C3", True, "C3, repeatability averaged + systematic "
+                                                "ratio from truth (an oracle)"),
+    "C3_assumed": ("assumed", "C3", False, "C3, the paper's assumed camera model"),
+    "C3_los": ("los", "C3", False, "C3, line-of-sight frame, box"),
+    "C3_los_ell": ("los_ell", "C3", False, "C3, line-of-sight frame, ellipsoid"),
+    "C3_los_ell_sys": ("los_ell_sys", "C3", True, "C3, line-of-sight ellipsoid averaged + "
+                                                   "systematic"),
+}
 
 
-def measure_positions(X_cam, n_frames, rng, camera=None, board=None, settings=None):
-    """PnP positions (n_frames, N, 3) of boards at X_cam (N, 3) and a (n_frames, N) ok mask."""
-    camera = PinholeCamera() if camera is None else camera
-    board = Chessboard() if board is None else board
-    settings = RenderSettings() if settings is None else settings
-    X_cam = np.atleast_2d(np.asarray(X_cam, float))
-    out = np.full((n_frames,) + X_cam.shape, np.nan)
-    ok = np.zeros((n_frames, len(X_cam)), bool)
-    for r in range(n_frames):
-        for i, X in enumerate(X_cam):
-            det = measure(camera, board, FACING, X, rng, settings)
-            if det.ok:
-                out[r, i] = det.t
-                ok[r, i] = True
-    return out, ok
+def _frames(camera, board, X, n, rng, settings, with_cov=False):
+    """(n, 3) PnP positions of a static board at X (NaN rows where no pose came out), and with
+    with_cov their (n, 3, 3) position covariances (what board_pose carries)."""
+    out = np.full((n, 3), np.nan)
+    cov = np.full((n, 3, 3), np.nan)
+    for r, det in enumerate(measure_static(camera, board, FACING, X, n, rng, settings)):
+        if det.ok:
+            out[r] = det.t
+            cov[r] = det.position_covariance
+    return (out, cov) if with_cov else out
 
 
-def qualified_model(n_poses=12, samples=30, seed=0, config=None, camera=None, board=None,
-                    settings=None):
-    """Qualification by simulation: repeated pipeline measurements at static poses.
-
-    Returns the vision.qualify Qualification (its .model is the QualifiedNoiseModel).
-    """
-    cfg = configuration_1() if config is None else config
-    idx = spread_poses(cfg.candidates_base, n_poses)
-    X = cfg.candidates_cam[idx]
-    rng = np.random.default_rng([int(seed), 41])
-    meas, ok = measure_positions(X, samples, rng, camera, board, settings)
-    poses = [(X[i], meas[ok[:, i], i]) for i in range(len(X)) if ok[:, i].sum() >= 5]
-    return qualify(poses, source=f"vision_compare.qualified_model(n_poses={n_poses}, "
-                                 f"samples={samples}, seed={seed})")
+def _best(data, crit, seed, starts=2):
+    """Best of `starts` independent DETMAX + exchange + iterated local searches."""
+    found = []
+    for k in range(starts):
+        st = detmax(data, N_POSES, crit, restarts=10, seed=[seed, 7, k], polish=True)
+        res = detmax(data, N_POSES, crit, restarts=150, seed=[seed, 8, k], polish=True,
+                     perturb=3, local_kick=60, start=st.indices)
+        found.append(np.sort(np.asarray(res.indices, int)))
+    return found
 
 
-def _monte_carlo(nominal, truth, X_base, scaling, encoder_noise, n_runs, rng):
-    X_true = truth.base_to_camera(X_base)
-    q_true = truth.inverse(X_true, (CHAIN,))[..., 0]
-    X_meas, ok = measure_positions(X_true, n_runs, rng)
-    q_meas = q_true + encoder_noise.sigma * rng.standard_normal((n_runs,) + q_true.shape)
-    good = ok.all(axis=1)
-    err = np.full(n_runs, np.nan)
-    conv = np.zeros(n_runs, bool)
-    if good.any():
-        params, c = identify_batch(nominal, X_meas[good], q_meas[good], scaling, CHAIN)[:2]
-        err[good] = np.linalg.norm((params - truth.params[CHAIN]) * scaling, axis=-1)
-        conv[good] = c
-    use = conv & np.isfinite(err)
-    pos_err = X_meas[good] - X_true[None]
-    return {
-        "E": float(np.mean(err[use])) if use.any() else float("nan"),
-        "E_std": float(np.std(err[use], ddof=1)) if use.sum() > 1 else float("nan"),
-        "E_median": float(np.median(err[use])) if use.any() else float("nan"),
-        "E_se": float(np.std(err[use], ddof=1) / np.sqrt(use.sum())) if use.sum() > 1 else float("nan"),
-        "n_runs": int(n_runs), "n_measured": int(good.sum()), "n_converged": int(use.sum()),
-        "pnp_sigma_m": np.nanstd(pos_err, axis=0, ddof=1).tolist() if len(pos_err) > 1 else None,
-        "pnp_bias_m": np.nanmean(pos_err, axis=0).tolist() if len(pos_err) else None,
-    }
+def _campaign(seed, cfg, truth, camera, board, settings, qual_poses, qual_samples, frames,
+              cal_poses):
+    """Qualified models (camera / line-of-sight) and the systematic estimates, as a user
+    would get them: frames through the pipeline, no truth used by the estimate."""
+    rng = np.random.default_rng([seed, 51])
+    qidx = spread_poses(cfg.candidates_base, qual_poses)
+    Xq_true = truth.base_to_camera(cfg.candidates_base[qidx])
+    qframes = [_frames(camera, board, X, qual_samples, rng, settings) for X in Xq_true]
+    poses = [(f[np.isfinite(f[:, 0])].mean(0), f[np.isfinite(f[:, 0])]) for f in qframes]
+    q_cam = qualify(poses, source=f"systematic_compare seed {seed}")
+    q_los = qualify(poses, source=f"systematic_compare seed {seed}", frame="line_of_sight")
+    # the calibration run: 18 poses, 3 chains, C3 with the qualified model (today's planner)
+    s3 = extremal_scaling(cfg.model, cfg.candidates_cam, (0, 1, 2))
+    d3 = pose_data(cfg.model, cfg.candidates_base, q_cam.model, cfg.encoder_noise, (0, 1, 2), s3)
+    cal = detmax(d3, cal_poses, "C3", restarts=5, seed=[seed, 52], polish=True).indices
+    Xc_true = truth.base_to_camera(cfg.candidates_base[np.asarray(cal)])
+    cframes = [_frames(camera, board, X, frames, rng, settings) for X in Xc_true]
+    X, C, dof, qs = [], [], [], []
+    for Xt, f in list(zip(Xq_true, qframes)) + list(zip(Xc_true, cframes)):
+        f = f[np.isfinite(f[:, 0])]
+        if len(f) < 2:
+            continue
+        c, k = in_situ_covariance(f)
+        X.append(f.mean(0))
+        C.append(c)
+        dof.append(k)
+        qs.append(truth.inverse(Xt) + cfg.encoder_noise.sigma * rng.standard_normal(3))
+    X, C, dof, qs = np.array(X), np.array(C), np.array(dof), np.array(qs)
+    ev = cfg.encoder_noise.sigma ** 2
+    est = {k: estimate(cfg.model, X, qs, C, ev, m, scaling=s3, cov_dof=dof)
+           for k, m in (("cam", q_cam.model), ("los", q_los.model))}
+    ell = q_los.model.with_(random_bound="ellipsoid")
+    true_ratio = _true_ratio(Xq_true, qframes, q_cam.model)
+    models = {"cam": q_cam.model, "cam_sys": q_cam.model.with_(systematic=est["cam"].part()),
+              "cam_sys_true": q_cam.model.with_(systematic=SystematicPart(
+                  tuple(true_ratio), estimate={"method": "truth (simulation only)"})),
+              "assumed": cfg.camera_noise,
+              "los": q_los.model, "los_ell": ell,
+              "los_ell_sys": ell.with_(systematic=est["los"].part())}
+    return models, est, q_cam, q_los, len(X), true_ratio
 
 
-def run(n_runs=200, seed=0, quick=False, restarts=None, qual_poses=None, qual_samples=None):
-    """The comparison; a plain dict (JSON-able except nothing: all lists and floats).
+def _true_ratio(X_true, frames, model):
+    """Per camera axis |bias| / sigma of the pipeline at the qualification poses, from truth:
+    sqrt(mean over poses of (bias^2 - var / n) / sigma^2), clipped at 0. Only a simulation can
+    know it; it tells whether a *right* magnitude would help C3 (the oracle variant)."""
+    r = []
+    for X, f in zip(X_true, frames):
+        f = f[np.isfinite(f[:, 0])]
+        b, var = f.mean(0) - X, f.var(0, ddof=1)
+        r.append((b ** 2 - var / len(f)) / model.sigma(X) ** 2)
+    return np.sqrt(np.clip(np.mean(r, axis=0), 0.0, None))
 
-    quick=True: 8 runs, 6 x 8 qualification frames, 3 restarts (a smoke test, ~10 s).
-    """
+
+def run_seed(seed, n_runs=1000, pool=40, frames=10, qual_poses=8, qual_samples=20,
+             cal_poses=18, starts=2, variants=tuple(VARIANTS)):
+    """One seed's campaign, sets and E per variant (dict of plain values)."""
     t0 = time.perf_counter()
-    if quick:
-        n_runs = min(n_runs, 8)
-    restarts = (3 if quick else 20) if restarts is None else restarts
-    qual_poses = (6 if quick else 12) if qual_poses is None else qual_poses
-    qual_samples = (8 if quick else 30) if qual_samples is None else qual_samples
     cfg = configuration_1()
-    nominal = cfg.model
-    truth = perturbed_model(nominal, TRUTH_SEED)
-    scaling = extremal_scaling(nominal, cfg.candidates_cam, (CHAIN,))
-    qual = qualified_model(qual_poses, qual_samples, seed, cfg)
-    t_qual = time.perf_counter() - t0
-    data_q = pose_data(nominal, cfg.candidates_base, qual.model, cfg.encoder_noise, (CHAIN,),
-                       scaling)
-    data_a = pose_data(nominal, cfg.candidates_base, cfg.camera_noise, cfg.encoder_noise,
-                       (CHAIN,), scaling)
-    plans = {"C3_qualified": (data_q, "C3"), "C3_assumed": (data_a, "C3"), "C2": (data_a, "C2")}
-    found = {}
-    for k, (data, crit) in plans.items():
-        res = optimize(data, N_POSES, crit, restarts=restarts, seed=seed)
-        found[k] = np.sort(np.asarray(res.indices, int))
-    # best known set per criterion: a set optimized for another criterion may score better
-    # (DETMAX is a local search); never report a worse set than one we already hold
-    sets = {k: min(found.values(), key=lambda idx: evaluate(data, idx, crit))
-            for k, (data, crit) in plans.items()}
-    t_plan = time.perf_counter() - t0 - t_qual
-    out = {"n_runs": int(n_runs), "seed": int(seed), "quick": bool(quick),
-           "n_poses": N_POSES, "chain": "x_axis", "configuration": "1",
-           "truth_seed": TRUTH_SEED, "restarts": int(restarts),
-           "qualification": qual.as_dict(), "qualified_model": qual.model.as_dict(),
-           "assumed_model": cfg.camera_noise.as_dict(), "sets": {}}
-    for j, (k, idx) in enumerate(sets.items()):
-        rng = np.random.default_rng([int(seed), 43, j])
-        mc = _monte_carlo(nominal, truth, cfg.candidates_base[idx], scaling[0],
-                          cfg.encoder_noise, n_runs, rng)
-        rq, ra = report(data_q, idx), report(data_a, idx)
-        mc.update({"label": LABELS[k], "indices": idx.tolist(),
-                   "poses_base_m": cfg.candidates_base[idx].tolist(),
-                   "camera_distance_m": np.linalg.norm(cfg.candidates_cam[idx], axis=1).tolist(),
-                   "C2": float(ra["C2"]), "C3_qualified_m": float(rq["C3"]),
-                   "C3_assumed_m": float(ra["C3"])})
-        out["sets"][k] = mc
-    out["E"] = {k: v["E"] for k, v in out["sets"].items()}
-    out["same_sets"] = {"C3_qualified==C3_assumed": bool(np.array_equal(sets["C3_qualified"], sets["C3_assumed"])),
-                        "C3_qualified==C2": bool(np.array_equal(sets["C3_qualified"], sets["C2"]))}
-    out["time_s"] = {"qualification": t_qual, "planning": t_plan,
-                     "monte_carlo": time.perf_counter() - t0 - t_qual - t_plan,
-                     "total": time.perf_counter() - t0}
+    truth = perturbed_model(cfg.model, TRUTH_SEED)
+    camera, board, settings = PinholeCamera(), Chessboard(), RenderSettings()
+    models, est, q_cam, q_los, n_est, true_ratio = _campaign(seed, cfg, truth, camera, board, settings,
+                                                 qual_poses, qual_samples, frames, cal_poses)
+    t_campaign = time.perf_counter() - t0
+    s = extremal_scaling(cfg.model, cfg.candidates_cam, (CHAIN,))
+    data = {}
+    for v in variants:
+        key, crit, avg, _ = VARIANTS[v]
+        data[v] = (pose_data(cfg.model, cfg.candidates_base, models[key], cfg.encoder_noise,
+                             (CHAIN,), s, frames=frames if avg else 1), crit)
+    found = [idx for v in variants for idx in _best(*data[v], seed, starts)]
+    sets = {v: min(found, key=lambda idx, v=v: evaluate(data[v][0], idx, data[v][1]))
+            for v in variants}
+    t_plan = time.perf_counter() - t0 - t_campaign
+    # pools of pipeline frames at every pose of every set
+    rng = np.random.default_rng([seed, 53])
+    poses = sorted({int(i) for idx in sets.values() for i in idx})
+    X_true = truth.base_to_camera(cfg.candidates_base[poses])
+    pools, covs = {}, {}
+    for i, X in zip(poses, X_true):
+        pools[i], covs[i] = _frames(camera, board, X, pool, rng, settings, with_cov=True)
+    t_pool = time.perf_counter() - t0 - t_campaign - t_plan
+    out = {"seed": int(seed), "sets": {}, "ratio_estimate": {},
+           "qualification": q_cam.as_dict(),
+           "true_ratio_qualification": [float(v) for v in true_ratio]}
+    for k, e in est.items():
+        out["ratio_estimate"][k] = {"ratio": float(e.ratio[0]),
+                                    "ratio_std": float(e.ratio_std[0]),
+                                    "z_no_bias": float(e.z_no_bias), "poses": n_est}
+    # the pipeline's own bias / sigma over the pooled poses (truth; to judge the estimate)
+    rb = []
+    for i, X in zip(poses, X_true):
+        f = pools[i][np.isfinite(pools[i][:, 0])]
+        b, sd = f.mean(0) - X, f.std(0, ddof=1)
+        rb.append(((b ** 2 - sd ** 2 / len(f)) / q_cam.model.sigma(X) ** 2))
+    out["pipeline_ratio"] = float(np.sqrt(max(np.mean(rb), 0.0)))
+    q_true = truth.inverse(X_true, (CHAIN,))[..., 0]
+    pos = {i: k for k, i in enumerate(poses)}
+    for v, idx in sets.items():
+        # common random numbers: every set of a seed gets the same stream, so one set found by
+        # two criteria has one E, and differences between sets are paired run by run
+        mc = np.random.default_rng([seed, 54])
+        P = np.stack([pools[int(i)] for i in idx])                 # (7, pool, 3)
+        ok = np.isfinite(P[..., 0])
+        draws = np.stack([mc.choice(np.flatnonzero(ok[k]), size=(n_runs, frames))
+                          for k in range(len(idx))], axis=1)       # (runs, 7, frames)
+        X = P[np.arange(len(idx))[None, :, None], draws].mean(axis=2)
+        q = q_true[[pos[int(i)] for i in idx]] + cfg.encoder_noise.sigma * mc.standard_normal(
+            (n_runs, len(idx)))
+        params, conv = identify_batch(cfg.model, X, q, s[0], CHAIN)[:2]
+        err = np.linalg.norm((params - truth.params[CHAIN]) * s[0], axis=-1)
+        # the same runs identified by GLS with the covariance board_pose carries (the mean of
+        # the drawn frames' PnP covariances / frames, identify.window_covariance) + encoders
+        CP = np.stack([covs[int(i)] for i in idx])                # (7, pool, 3, 3)
+        X_cov = CP[np.arange(len(idx))[None, :, None], draws].mean(axis=2) / frames
+        pw, cw = identify_batch(cfg.model, X, q, s[0], CHAIN, X_cov=X_cov,
+                                encoder_sigma=cfg.encoder_noise.sigma)[:2]
+        err_w = np.linalg.norm((pw - truth.params[CHAIN]) * s[0], axis=-1)
+        both = conv & cw
+        dw = err_w[both] - err[both]
+        runs_err = np.where(conv, err, np.nan)
+        err = err[conv]
+        mean_bias = X.mean(0) - X_true[[pos[int(i)] for i in idx]]
+        out["sets"][v] = {"_err": runs_err,
+                          "indices": [int(i) for i in idx], "E": float(err.mean()),
+                          "E_se": float(err.std(ddof=1) / np.sqrt(len(err))),
+                          "E_weighted": float(err_w[cw].mean()),
+                          "E_weighted_se": float(err_w[cw].std(ddof=1) / np.sqrt(cw.sum())),
+                          "weighted_minus_unweighted": float(dw.mean()),
+                          "weighted_minus_unweighted_se": float(dw.std(ddof=1)
+                                                                / np.sqrt(len(dw))),
+                          "converged": int(conv.sum()), "converged_weighted": int(cw.sum()),
+                          "runs": int(n_runs),
+                          "distance_mm": float(np.linalg.norm(
+                              cfg.candidates_cam[idx], axis=1).mean() * 1e3),
+                          "max_abs_bias_um": (np.abs(mean_bias).max(0) * 1e6).tolist()}
+    out["time_s"] = {"campaign": t_campaign, "planning": t_plan, "pools": t_pool,
+                     "total": time.perf_counter() - t0, "pool_poses": len(poses)}
+    return out
+
+
+DEFAULT_VARIANTS = ("C2", "C3_assumed", "C3_rep", "C3_rep_avg", "C3_sys", "C3_sys_true",
+                    "C3_los_ell")
+# (a, b): the comparisons the report makes; a - b < 0 means a picks the better sets
+COMPARISONS = (("C3_rep", "C2"), ("C3_assumed", "C2"), ("C3_rep", "C3_assumed"),
+               ("C3_sys", "C3_rep"), ("C3_sys", "C2"), ("C3_sys_true", "C3_rep"),
+               ("C3_sys_true", "C2"), ("C3_rep_avg", "C3_rep"), ("C3_los_ell", "C3_rep"),
+               ("C3_los", "C3_rep"), ("C3_los_ell_sys", "C3_sys"))
+
+
+def run(seeds=(0, 1, 2, 3, 4), n_runs=1000, variants=DEFAULT_VARIANTS, progress=None,
+        pool=40, frames=10, qual_poses=8, qual_samples=20, cal_poses=18, starts=2):
+    """The comparison over independent campaigns: {"seeds": [run_seed per seed], "paired":
+    {"a-b": paired(...)}, "weighted": weighting(...), "settings": ...}; the rest as run_seed."""
+    t0 = time.perf_counter()
+    kw = dict(pool=int(pool), frames=int(frames), qual_poses=int(qual_poses),
+              qual_samples=int(qual_samples), cal_poses=int(cal_poses), starts=int(starts))
+    res = []
+    for sd in seeds:
+        res.append(run_seed(sd, n_runs, variants=tuple(variants), **kw))
+        if progress is not None:
+            progress(res[-1])
+    pairs = {f"{a}-{b}": paired(res, a, b) for a, b in COMPARISONS
+             if a in variants and b in variants}
+    for r in res:                                  # the per-run errors served the tests
+        for x in r["sets"].values():
+            x.pop("_err", None)
+    return {"seeds": res, "paired": pairs, "weighted": weighting(res),
+            "settings": dict(kw, n_runs=int(n_runs), variants=list(variants),
+                             seeds=[int(x) for x in seeds], chain="x_axis", n_poses=N_POSES,
+                             configuration="1", truth_seed=TRUTH_SEED),
+            "qualification": res[0]["qualification"] if res else None,
+            "time_s": time.perf_counter() - t0}
+
+
+def seed_test(r, a, b):
+    """Within one campaign: E_a - E_b, its z and two-sided p. The runs are paired (common
+    random numbers): the s.e. is that of the run-by-run differences where both converged;
+    without the per-run errors (a loaded JSON), the two standard errors combined."""
+    from scipy import stats
+    A, B = r["sets"][a], r["sets"][b]
+    d = A["E"] - B["E"]
+    if "_err" in A and "_err" in B:
+        dd = A["_err"] - B["_err"]
+        dd = dd[np.isfinite(dd)]
+        se = dd.std(ddof=1) / np.sqrt(len(dd)) if len(dd) > 1 else np.nan
+    else:
+        se = np.hypot(A["E_se"], B["E_se"])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = d / se if se > 0 else (0.0 if d == 0 else np.sign(d) * np.inf)
+    return {"diff": float(d), "rel": float(A["E"] / B["E"] - 1.0), "z": float(z),
+            "p": float(2 * stats.norm.sf(abs(z))), "same_set": A["indices"] == B["indices"]}
+
+
+def paired(results, a, b):
+    """Over seeds: mean of E_a - E_b with its 95 % t interval, the mean relative difference
+    with its own, the Wilcoxon signed-rank p (two-sided), wins (seeds where a is lower) and,
+    per seed, seed_test."""
+    from scipy import stats
+    d = np.array([r["sets"][a]["E"] - r["sets"][b]["E"] for r in results])
+    rel = np.array([r["sets"][a]["E"] / r["sets"][b]["E"] - 1.0 for r in results])
+    n = len(d)
+
+    def half(x):
+        return stats.t.ppf(0.975, n - 1) * x.std(ddof=1) / np.sqrt(n) if n > 1 else np.nan
+
+    nz = d[d != 0]
+    wil = float(stats.wilcoxon(nz).pvalue) if len(nz) >= 1 and n > 1 else float("nan")
+    per = [seed_test(r, a, b) for r in results]
+    return {"mean": float(d.mean()), "low": float(d.mean() - half(d)),
+            "high": float(d.mean() + half(d)), "rel_mean": float(rel.mean()),
+            "rel_low": float(rel.mean() - half(rel)), "rel_high": float(rel.mean() + half(rel)),
+            "rel_sd": float(rel.std(ddof=1)) if n > 1 else float("nan"),
+            "wilcoxon_p": wil, "wins": int(np.sum(d < 0)), "n": n,
+            "significant_lower": int(sum(t["p"] < 0.05 and t["diff"] < 0 for t in per)),
+            "significant_higher": int(sum(t["p"] < 0.05 and t["diff"] > 0 for t in per)),
+            "same_set": int(sum(t["same_set"] for t in per)), "per_seed": per}
+
+
+def weighting(results):
+    """Weighted minus unweighted E, per variant over seeds (paired on the same runs)."""
+    from scipy import stats
+    out = {}
+    for v in results[0]["sets"] if results else ():
+        rel = np.array([r["sets"][v]["E_weighted"] / r["sets"][v]["E"] - 1.0 for r in results])
+        n = len(rel)
+        h = stats.t.ppf(0.975, n - 1) * rel.std(ddof=1) / np.sqrt(n) if n > 1 else np.nan
+        out[v] = {"rel_mean": float(rel.mean()), "rel_low": float(rel.mean() - h),
+                  "rel_high": float(rel.mean() + h), "lower": int(np.sum(rel < 0)), "n": n}
     return out
 
 
 def markdown(result):
-    """The report section (list of lines, mm in the text)."""
-    r = result
-    q = r["qualification"]
-    f = q["fits"]
-    a = q["anisotropy"]
-    L = ["## Pose selection with the qualified camera model (vision pipeline)", ""]
-    L.append(f"Configuration {r['configuration']}, chain {r['chain']}, {r['n_poses']}-pose sets; "
-             f"{r['n_runs']} simulated calibrations per set, each pose measured by rendering the "
-             "board, detecting its corners and solving PnP (one frame per pose); truth = the "
-             f"study's perturbed robot (seed {r['truth_seed']}); E = mean ||(xi_id - xi_true) s||.")
-    L.append("")
-    L.append(f"Qualified model ({q['poses']} static poses, {q['samples_per_pose'][1]} frames each, "
-             f"d = {q['distance_m'][0] * 1e3:.0f}-{q['distance_m'][1] * 1e3:.0f} mm):")
-    L.append("")
-    L.append("| axis | intercept (um) | slope (um/m) | R^2 | chi2/dof |")
-    L.append("|---|---|---|---|---|")
-    for ax in ("x", "y", "z"):
-        L.append(f"| {ax}_C | {f[ax]['intercept'] * 1e6:.2f} | {f[ax]['slope'] * 1e6:.2f} | "
-                 f"{f[ax]['r2']:.3f} | {f[ax]['chi2_dof']:.2f} |")
-    L.append("")
-    L.append(f"Anisotropy sigma_z / sigma_xy = {a['z_over_xy_mean']:.2f} +- {a['z_over_xy_std']:.2f} "
-             f"(range {a['z_over_xy_min']:.2f}-{a['z_over_xy_max']:.2f}); the paper assumes 2 "
-             "and sigma_xy 0.13-0.23 mm.")
-    L.append("")
-    L.append("| pose set | E (scaled, x1e3) | +- s.e. | C2 | C3 qualified (mm) | C3 assumed (mm) "
-             "| mean distance (mm) | runs used |")
-    L.append("|---|---|---|---|---|---|---|---|")
-    for k, s in r["sets"].items():
-        L.append(f"| {s['label']} | {s['E'] * 1e3:.4f} | {s['E_se'] * 1e3:.4f} | {s['C2']:.3f} | "
-                 f"{s['C3_qualified_m'] * 1e3:.4f} | {s['C3_assumed_m'] * 1e3:.4f} | "
-                 f"{np.mean(s['camera_distance_m']) * 1e3:.0f} | {s['n_converged']}/{s['n_runs']} |")
-    L.append("")
-    same = r["same_sets"]
-    L.append(f"Same set: C3 qualified = C3 assumed: {same['C3_qualified==C3_assumed']}; "
-             f"C3 qualified = C2: {same['C3_qualified==C2']}. "
-             f"({r['time_s']['total']:.0f} s; restarts {r['restarts']}, seed {r['seed']}.)")
-    L.append("")
+    """The report section (list of lines)."""
+    res, st = result["seeds"], result["settings"]
+    vs = list(res[0]["sets"])
+    L = ["## Pose selection through the vision pipeline, over independent campaigns", "",
+         f"Configuration {st['configuration']}, chain {st['chain']}, {st['n_poses']}-pose sets; "
+         f"{len(res)} independent campaigns (seeds {', '.join(str(r['seed']) for r in res)}), "
+         "each its own qualification, calibration run, optimization and pipeline frames; "
+         f"{st['n_runs']} simulated calibrations per set, each pose the mean of "
+         f"{st['frames']} frames rendered, detected and solved by PnP; truth = the "
+         f"study's perturbed robot (seed {st['truth_seed']}); E = mean ||(xi_id - xi_true) s|| "
+         "(x1e3, +- Monte Carlo s.e.).", "",
+         "| variant | " + " | ".join(f"seed {r['seed']}" for r in res) + " |",
+         "|---" * (len(res) + 1) + "|"]
+    for v in vs:
+        L.append(f"| {VARIANTS[v][3]} | " + " | ".join(
+            f"{r['sets'][v]['E'] * 1e3:.4f} +- {r['sets'][v]['E_se'] * 1e3:.4f}" for r in res)
+            + " |")
+    L += ["", "Paired over the campaigns (a - b < 0: a picks the better sets): mean relative "
+          "difference of E with its 95 % t interval, Wilcoxon signed-rank p, campaigns where a "
+          "is lower, and per campaign the z tests at 5 % (significantly lower / higher; same "
+          "set):", "",
+          "| a - b | mean | 95 % interval | Wilcoxon p | a lower | per campaign: lower / higher "
+          "/ same set |", "|---|---|---|---|---|---|"]
+    for key, p in result["paired"].items():
+        L.append(f"| {key} | {p['rel_mean'] * 100:+.1f} % | {p['rel_low'] * 100:+.1f} .. "
+                 f"{p['rel_high'] * 100:+.1f} % | {p['wilcoxon_p']:.2f} | {p['wins']}/{p['n']} "
+                 f"| {p['significant_lower']} / {p['significant_higher']} / {p['same_set']} |")
+    L += ["", "Weighted identification (GLS with board_pose's covariance and the encoder sigma) "
+          "against unweighted, on the same runs: mean relative change of E (95 % t interval), "
+          "campaigns where it is lower:", ""]
+    L.append("; ".join(f"{v} {w['rel_mean'] * 100:+.1f} % ({w['rel_low'] * 100:+.1f} .. "
+                       f"{w['rel_high'] * 100:+.1f} %), {w['lower']}/{w['n']}"
+                       for v, w in result["weighted"].items()) + ".")
+    L += ["", "Systematic ratio |bias| / sigma: estimated without truth (camera frame) per "
+          "campaign " + ", ".join(f"{r['ratio_estimate']['cam']['ratio']:.2f} +- "
+                                  f"{r['ratio_estimate']['cam']['ratio_std']:.2f}" for r in res)
+          + "; measured with truth over the sets' poses " + ", ".join(
+              f"{r['pipeline_ratio']:.2f}" for r in res) + f". ({result['time_s']:.0f} s.)", ""]
     return L
 
 
@@ -204,13 +363,22 @@ if __name__ == "__main__":
     import argparse
     import json
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=200)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--runs", type=int, default=1000)
+    ap.add_argument("--pool", type=int, default=40)
+    ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS), choices=list(VARIANTS))
     ap.add_argument("--json")
     a = ap.parse_args()
-    res = run(a.runs, a.seed, a.quick)
-    print("\n".join(markdown(res)))
+
+    def show(r):
+        print(f"seed {r['seed']}: " + ", ".join(f"{v} {x['E'] * 1e3:.4f}"
+                                                for v, x in r["sets"].items())
+              + f"; ratio {r['ratio_estimate']['cam']['ratio']:.3f} (pipeline "
+              f"{r['pipeline_ratio']:.3f}); {r['time_s']['total']:.0f} s", flush=True)
+
+    out = run(a.seeds, a.runs, a.variants, progress=show, pool=a.pool, frames=a.frames)
+    print("\n".join(markdown(out)))
     if a.json:
         with open(a.json, "w") as fh:
-            json.dump(res, fh, indent=1)
+            json.dump(out, fh, indent=1)
