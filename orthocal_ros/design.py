@@ -58,6 +58,8 @@ class DesignResult:
     time: float = 0.0
     converged: str = ""
     iterations: int = 0
+    # portfolio: CPU seconds of the member that first held a set within the target, up to then
+    target_cpu: float = float("nan")
 
     @property
     def value(self):

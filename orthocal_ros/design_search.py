@@ -50,19 +50,25 @@ def _lmin_bound(criterion, thr, b, n):
     return np.where(ok, np.maximum(a, 0.0), 0.0)
 
 
-def _positive_definite(A):
-    """Which of the symmetric matrices A (..., p, p) are positive definite (LDL^T pivots > 0);
-    A is overwritten."""
+def _positive_definite(A, shift=None):
+    """Which of the symmetric matrices A - shift I (A (..., p, p), shift (...) or None) are
+    positive definite (LDL^T pivots > 0). The sweep runs on a copy with the batch as the last
+    axis, so that each step is one operation over contiguous rows (2x faster than batch-first
+    for p = 6)."""
     p = A.shape[-1]
-    ok = np.ones(A.shape[:-2], bool)
+    B = np.ascontiguousarray(np.moveaxis(A.reshape(-1, p, p), 0, -1))     # (p, p, K)
+    if shift is not None:
+        B[np.arange(p), np.arange(p)] -= np.broadcast_to(shift, A.shape[:-2]).reshape(-1)
+    ok = np.ones(B.shape[-1], bool)
     for k in range(p):
-        d = A[..., k, k]
-        ok &= d > 0
+        d = B[k, k]
+        pos = d > 0
+        ok &= pos
         if k + 1 < p:
-            with np.errstate(all="ignore"):
-                col = A[..., k + 1:, k] / np.where(d > 0, d, 1.0)[..., None]
-            A[..., k + 1:, k + 1:] -= col[..., :, None] * A[..., k, None, k + 1:]
-    return ok
+            # a failed pivot divides by 1 instead (its matrix is already rejected): no warnings
+            col = B[k + 1:, k] / np.where(pos, d, 1.0)
+            B[k + 1:, k + 1:] -= col[:, None] * B[k, k + 1:][None]
+    return ok.reshape(A.shape[:-2])
 
 
 class Tempering:
@@ -73,7 +79,13 @@ class Tempering:
         self.ev, self.n, self.rng = ev, int(n), rng
         self.crit = ev.criterion
         self.R, self.B = int(replicas), max(int(batch), 1)
-        self.T = np.geomspace(t_min, t_max, self.R) if self.R > 1 else np.array([t_min])
+        # the ladder, coldest first; replicas stay in their slots and exchange temperatures
+        # (cheaper than moving their states): rank[slot] is a slot's place on the ladder,
+        # slot[rank] the slot at that place, T[slot] its temperature
+        self.ladder = np.geomspace(t_min, t_max, self.R) if self.R > 1 else np.array([t_min])
+        self._dbeta = 1.0 / self.ladder[:-1] - 1.0 / self.ladder[1:]
+        self.rank, self.slot = np.arange(self.R), np.arange(self.R)
+        self.T = self.ladder.copy()
         self.near_power = float(near_power)
         self.nb, self.p_global = neighbours, float(p_global) if neighbours is not None else 1.0
         self.rows = ev.rows                                        # (M, c, p)
@@ -125,13 +137,14 @@ class Tempering:
     def step(self):
         R, B, n, M, rng = self.R, self.B, self.n, self.ev.M, self.rng
         ar = self._ar
-        pos = rng.integers(n, size=(R, B))
+        U = rng.random((5, R, B))                  # one draw per step: the uniforms it needs
+        pos = (n * U[0]).astype(int)
         old = self.S[ar, pos]
-        new = rng.integers(M, size=(R, B))
+        new = (M * U[1]).astype(int)
         if self.nb is not None:
-            near = rng.random((R, B)) >= self.p_global
+            near = U[2] >= self.p_global
             K = self.nb.shape[1]
-            k = (K * rng.random((R, B)) ** self.near_power).astype(int)          # nearer ones more often
+            k = (K * U[3] ** self.near_power).astype(int)          # nearer ones more often
             new = np.where(near, self.nb[old, k], new)
         free = ~self.inS[ar, new]
         # duplicate targets within one replica's batch are fine: the first accepted one ends it
@@ -140,17 +153,14 @@ class Tempering:
               + rn[..., :, None] * rn[..., None, :])               # (R, B, c, p, p)
         N2 = self.N[:, None] - self.nsq[old] + self.nsq[new]
         with np.errstate(divide="ignore"):
-            thr = self.cost[:, None] * np.exp(-self.T[:, None] * np.log(rng.random((R, B))))
+            thr = self.cost[:, None] * np.exp(-self.T[:, None] * np.log(U[4]))
         if self.crit in _LMIN_BOUND:
             # lower bounds on lambda_max of the swapped set: u^T G u (Rayleigh) and trace / p,
             # each updated by the swap's rank-one terms (per chain; the largest chain's)
             ray = (self.uGu[:, None] - self.ru2[old] + self.ru2[new]).max(-1)
             tr = (self.trG[:, None] - self.rr[old] + self.rr[new]).max(-1) / G2.shape[-1]
             a = _lmin_bound(self.crit, thr, np.maximum(ray, tr), N2)
-            p = G2.shape[-1]
-            A = G2.copy()
-            A[..., np.arange(p), np.arange(p)] -= a[..., None, None]
-            survive = free & _positive_definite(A).all(-1)
+            survive = free & _positive_definite(G2, a[..., None]).all(-1)
         else:
             survive = free
         has = survive.any(1)
@@ -162,7 +172,11 @@ class Tempering:
         self.evaluated += rr.size
         Gs, Ns = G2[rr, bb], N2[rr, bb]
         lam = np.linalg.eigvalsh(Gs)
-        c = criteria.costs_from_spectrum(lam, Ns, n * self.rows.shape[1], self.crit)
+        if self.crit in criteria.EXTREME_CRITERIA:     # the same cost, from two eigenvalues
+            c = criteria.costs_from_extremes(lam[..., 0].min(-1), lam[..., -1].max(-1), Ns,
+                                             self.crit)
+        else:
+            c = criteria.costs_from_spectrum(lam, Ns, n * self.rows.shape[1], self.crit)
         acc = c < thr[rr, bb]
         a_r, a_b = rr[acc], bb[acc]
         if a_r.size:
@@ -176,19 +190,25 @@ class Tempering:
             self._note_best(a_r)
 
     def exchange(self):
-        """Replica exchange between neighbouring temperatures (alternating pairs)."""
+        """Replica exchange between neighbouring temperatures (alternating pairs of places on
+        the ladder): the two slots swap temperatures."""
         if self.R < 2:
             return
         i = np.arange(self.steps % 2, self.R - 1, 2)
-        with np.errstate(all="ignore"):
-            lc = np.log(np.where(np.isfinite(self.cost), self.cost, np.inf))
-            d = (1.0 / self.T[i] - 1.0 / self.T[i + 1]) * (lc[i] - lc[i + 1])
-        d = np.nan_to_num(d, nan=-np.inf, posinf=np.inf)
-        sw = i[np.log(self.rng.random(i.size)) < d]
-        if sw.size:
-            for name in ("S", "inS", "G", "N", "cost", "uGu", "trG"):
-                arr = getattr(self, name)
-                arr[sw], arr[sw + 1] = arr[sw + 1].copy(), arr[sw].copy()
+        s1, s2 = self.slot[i], self.slot[i + 1]
+        with np.errstate(all="ignore"):             # inf - inf (two rank-deficient sets): nan
+            d = self._dbeta[i] * (np.log(self.cost[s1]) - np.log(self.cost[s2]))
+        ok = np.log(self.rng.random(i.size)) < np.where(np.isnan(d), -np.inf, d)
+        if ok.any():
+            i, s1, s2 = i[ok], s1[ok], s2[ok]
+            self.slot[i], self.slot[i + 1] = s2, s1
+            self.rank[s1], self.rank[s2] = i + 1, i
+            self.T[s1], self.T[s2] = self.ladder[i + 1], self.ladder[i]
+
+    @property
+    def coldest(self):
+        """The slot at the bottom of the ladder."""
+        return int(self.slot[0])
 
     def run(self, target=None, time_limit=None, cpu_limit=None, max_steps=None, refresh=100,
             on_best=None, t0=None, c0=None, stop=None):
@@ -253,9 +273,10 @@ def anneal(data, n_poses, criterion="C3", seed=0, steps=3000, replicas=24, t_min
         S, c, _, _ = _exchange(ev, tp.best_idx, tp.best_cost)
         if c < tp.best_cost:
             tp.best_idx, tp.best_cost = np.sort(S), float(c)
-            tp.S[0] = tp.best_idx                   # the coldest replica continues from it
-            tp.inS[0] = False
-            tp.inS[0, tp.best_idx] = True
+            c = tp.coldest                          # the coldest replica continues from it
+            tp.S[c] = tp.best_idx
+            tp.inS[c] = False
+            tp.inS[c, tp.best_idx] = True
             tp._refresh()
             note(tp.best_cost)
 
@@ -365,6 +386,9 @@ def portfolio(data, n_poses, criterion="C3", seed=0, steps=3000, rounds=300, tar
         import multiprocessing as mp
 
         ctx = mp.get_context("forkserver")
+        # the server imports the search once; each member then starts without importing numpy
+        ctx.set_forkserver_preload(["orthocal_ros.design_search", "orthocal_ros.design",
+                                    "scipy.spatial"])
         ev, out = ctx.Event(), ctx.Queue()
         procs = [ctx.Process(target=_member, args=(kind, data, n, criterion, s, b, limits, t0, ev,
                                                    out), daemon=True) for kind, s, b in plan]
@@ -379,10 +403,13 @@ def portfolio(data, n_poses, criterion="C3", seed=0, steps=3000, rounds=300, tar
     kind, best, _ = min(results, key=lambda r: r[1].cost)
     notes = "; ".join(f"{k} {r.cost:.6g} ({cpu:.2f} s CPU, {r.converged})"
                       for k, r, cpu in results)
+    hits = [r for _, r, _ in results if target is not None and r.cost <= target]
+    first = min(hits, key=lambda r: r.restart_times[-1]) if hits else None
     return DesignResult(best.indices, best.cost, criterion, f"portfolio ({best.method})",
                         restart_costs=best.restart_costs, restart_times=best.restart_times,
                         restart_cpu=best.restart_cpu,
                         evaluations=sum(r.evaluations for _, r, _ in results),
                         exact_evaluations=sum(r.exact_evaluations for _, r, _ in results),
                         time=time.perf_counter() - t0, converged=notes,
-                        iterations=sum(r.iterations for _, r, _ in results))
+                        iterations=sum(r.iterations for _, r, _ in results),
+                        target_cpu=float(first.restart_cpu[-1]) if first else float("nan"))

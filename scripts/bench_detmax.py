@@ -17,13 +17,18 @@ For 7 poses on the x-axis chain, in configuration 1 (cube grid) and 2 (singulari
   configuration 1's C2- and C3-optimal 7-sets are identical (paper sec. 4.2, Table 1);
 * side by side (`--compare` runs only this): time to within 1 % of the best C3 ever found
   (BEST_EVER) for today's iterated restarts and for iterated restarts with local kicks
-  (`detmax(local_kick=K)`), parallel tempering (`design.anneal`) and the two-process portfolio
-  of tempering and local-kick restarts (`design_search.portfolio`), per seed, with CPU and wall
+  (`detmax(local_kick=K)`), parallel tempering (`design.anneal`), the two-process portfolio
+  of tempering and local-kick restarts (`design_search.portfolio`) and two independent
+  tempering walks in two processes (`portfolio(members=("tempering", "tempering"))`, the first
+  to the target stops the other), per seed, with CPU and wall
   seconds and the load average; runs are cut by CPU time (per process), not wall time, so that
-  a loaded machine does not shorten them. The portfolio's CPU seconds are its winning process's
-  (the other ran alongside); its wall seconds count from the call, process start included.
+  a loaded machine does not shorten them. Wall seconds are the call's, until it returned a set
+  within the target (process start and the final polish included); CPU seconds are the
+  search's up to the improvement that reached the target, for the portfolios that of the member
+  that got there first (the other ran alongside).
 
-    .venv/bin/python scripts/bench_detmax.py [--quick] [--compare] [--json FILE]
+    .venv/bin/python scripts/bench_detmax.py [--quick] [--compare [--seeds N] [--methods M ...]]
+        [--json FILE]
 """
 import argparse
 import json
@@ -113,8 +118,9 @@ def time_to_target(data, criterion, target, method, seeds, budget):
                 median_restarts=med("restarts"), cpu_per_restart_ms=med("cpu_per_restart_ms"))
 
 
-def compare(seeds, cpu_budget):
-    """Time to within TOL of BEST_EVER, per configuration, method and seed (CPU-limited runs)."""
+def compare(seeds, cpu_budget, methods=None):
+    """Time to within TOL of BEST_EVER, per configuration, method and seed (CPU-limited runs);
+    methods: names of COMPARE to run (default all)."""
     out = {}
     print(f"time to within {TOL:.0%} of the best C3 ever found; {len(seeds)} seeds; runs cut at "
           f"{cpu_budget:g} s CPU; load = 1-min load average at the end of each run (2 cores)")
@@ -125,6 +131,8 @@ def compare(seeds, cpu_budget):
         target = BEST_EVER[name] * (1 + TOL)
         out[name] = dict(M=data.size, best_ever=BEST_EVER[name], target=target, methods={})
         for method, (fn, kw) in COMPARE.items():
+            if methods is not None and method not in methods:
+                continue
             runs = []
             for s in seeds:
                 res = fn(data, N_POSES, "C3", seed=1000 + s, target=target, cpu_limit=cpu_budget,
@@ -134,8 +142,9 @@ def compare(seeds, cpu_budget):
                 runs.append(dict(seed=s, reached=hit, best=float(res.cost),
                                  indices=[int(i) for i in res.indices],
                                  restarts=int(res.restart_costs.size),
-                                 cpu_s=float(res.restart_cpu[-1]) if hit else inf,
-                                 wall_s=float(res.restart_times[-1]) if hit else inf,
+                                 cpu_s=(float(res.restart_cpu[-1]) if np.isnan(res.target_cpu)
+                                        else float(res.target_cpu)) if hit else inf,
+                                 wall_s=float(res.time) if hit else inf,
                                  load=os.getloadavg()[0]))
             col = lambda k: np.array([r[k] for r in runs], float)  # noqa: E731
             row = dict(runs=runs, reached=int(sum(r["reached"] for r in runs)),
@@ -301,10 +310,15 @@ def main(argv=None):
     ap.add_argument("--json", default=None, help="save the numbers to this file")
     ap.add_argument("--budget", type=float, default=None,
                     help="--compare: CPU seconds per run (default 30, --quick 8)")
+    ap.add_argument("--seeds", type=int, default=None,
+                    help="--compare: number of seeds (default 5, --quick 3)")
+    ap.add_argument("--methods", nargs="+", default=None, choices=list(COMPARE),
+                    help="--compare: only these methods (default all)")
     args = ap.parse_args(argv)
     if args.compare:
         budget = args.budget if args.budget else (8.0 if args.quick else 30.0)
-        out = compare(list(range(3 if args.quick else 5)), budget)
+        n = args.seeds if args.seeds else (3 if args.quick else 5)
+        out = compare(list(range(n)), budget, args.methods)
     else:
         out = run(quick=args.quick)
         out["compare"] = compare(out["seeds"], 3.0 * out["budget_s"])

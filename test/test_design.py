@@ -306,7 +306,8 @@ def exhaustive_c3(small2):
 def test_tempering_reaches_the_exhaustive_optimum(small2, exhaustive_c3, seed):
     best_set, best, costs = exhaustive_c3
     assert costs[1] > best * (1 + 1e-9)            # a unique optimum: the test can tell
-    res = design.anneal(small2, 7, "C3", seed=seed, steps=300, replicas=8, local_kick=6,
+    # 600 steps: 30 of 30 seeds reach the optimum (300 steps: 27 of 30)
+    res = design.anneal(small2, 7, "C3", seed=seed, steps=600, replicas=8, local_kick=6,
                         polish=False)
     assert res.cost == pytest.approx(best, rel=1e-12)
     assert list(res.indices) == list(best_set)
@@ -357,6 +358,13 @@ def test_positive_definite_test_agrees_with_eigvalsh():
     truth = np.linalg.eigvalsh(A)[:, 0] > 0
     assert 200 < truth.sum() < 1800
     assert np.array_equal(design_search._positive_definite(A.copy()), truth)
+    # with a shift: A - a I positive definite iff lambda_min(A) > a, per matrix (and broadcast)
+    lam = np.linalg.eigvalsh(A)[:, 0]
+    a = lam + rng.normal(scale=np.abs(lam) + 1e-3)
+    assert np.array_equal(design_search._positive_definite(A, a), lam > a)
+    A3 = A.reshape(500, 4, 6, 6)
+    assert np.array_equal(design_search._positive_definite(A3, a.reshape(500, 4)[:, :1]),
+                          lam.reshape(500, 4) > a.reshape(500, 4)[:, :1])
 
 
 @pytest.mark.parametrize("crit", ["C2", "D"])

@@ -57,3 +57,26 @@ def test_paper_claims_table1():
     assert two["C3_reduction"] >= 0.15
     assert two["E_reduction"] >= 0.25
     assert two["C3"]["mean_camera_distance_mm"] < two["C2"]["mean_camera_distance_mm"]
+
+
+# The claim of the README's vision section, on campaigns the README's 20 did not include
+# (seeds 100-104): C3 with the qualified camera model picks 7-pose sets whose E is on average
+# lower than C2's (measured over campaigns 0-19: -12.7 %, 95 % t interval -20.2 .. -5.3 %).
+# Asserted: the mean relative difference over these 5 campaigns is below +3 %. False-failure
+# probability, by resampling the 20 measured campaigns' relative differences in fives: 0.4 %.
+VISION_CLAIM_MAX_REL = 0.03
+
+
+@pytest.mark.slow
+def test_vision_claim_c3_lowers_E_against_c2(tmp_path):
+    assert cli.main(["--quick", "--out", str(tmp_path), "--vision-seeds", "5",
+                     "--vision-first-seed", "100", "--vision-variants", "C2", "C3_rep"]) == 0
+    study = json.loads((tmp_path / "study.json").read_text())
+    v = study["vision"]
+    assert [r["seed"] for r in v["seeds"]] == [100, 101, 102, 103, 104]
+    p = v["paired"]["C3_rep-C2"]
+    assert p["n"] == 5 and len(p["per_seed"]) == 5
+    assert p["rel_mean"] < VISION_CLAIM_MAX_REL, p
+    report = (tmp_path / "report.md").read_text()
+    assert "over independent campaigns" in report and "| C3_rep-C2 |" in report
+    assert (tmp_path / "vision_sigma.png").stat().st_size > 10_000

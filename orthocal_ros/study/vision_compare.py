@@ -343,7 +343,7 @@ def markdown(result):
           "/ same set |", "|---|---|---|---|---|---|"]
     for key, p in result["paired"].items():
         L.append(f"| {key} | {p['rel_mean'] * 100:+.1f} % | {p['rel_low'] * 100:+.1f} .. "
-                 f"{p['rel_high'] * 100:+.1f} % | {p['wilcoxon_p']:.2f} | {p['wins']}/{p['n']} "
+                 f"{p['rel_high'] * 100:+.1f} % | {p['wilcoxon_p']:.2g} | {p['wins']}/{p['n']} "
                  f"| {p['significant_lower']} / {p['significant_higher']} / {p['same_set']} |")
     L += ["", "Weighted identification (GLS with board_pose's covariance and the encoder sigma) "
           "against unweighted, on the same runs: mean relative change of E (95 % t interval), "
