@@ -21,14 +21,15 @@ def load_camera_noise(path):
 
 def plan_poses(model, candidates_base, camera_noise, encoder_noise, chains, n_poses,
                criterion="C3", scaling=None, restarts=10, seed=0, polish=True, rounds=0,
-               tempering_steps=0, frames=1):
+               tempering_steps=0, frames=1, tempering_walks=1):
     """(positions (N, 3) base, candidate indices (N,), criteria report) of the best N-pose set.
 
     frames: board poses averaged per pose (criteria.pose_data: the camera's random bound over
     sqrt(frames), its systematic part not averaged).
 
     polish: design.optimize (DETMAX restarts, Fedorov-exchange polish, `rounds` iterated
-    local-search rounds, `tempering_steps` steps of parallel tempering); else plain
+    local-search rounds, `tempering_steps` steps of parallel tempering in `tempering_walks`
+    walks, one process each); else plain
     design.detmax. scaling None: extremal scaling over the
     candidates (scaling.py).
     """
@@ -41,7 +42,8 @@ def plan_poses(model, candidates_base, camera_noise, encoder_noise, chains, n_po
                      frames=frames)
     if polish:
         res = optimize(data, int(n_poses), criterion, restarts=int(restarts), seed=int(seed),
-                       rounds=int(rounds), tempering_steps=int(tempering_steps))
+                       rounds=int(rounds), tempering_steps=int(tempering_steps),
+                       tempering_walks=int(tempering_walks))
     else:
         res = detmax(data, int(n_poses), criterion, restarts=int(restarts), seed=int(seed))
     idx = np.asarray(res.indices, int)
@@ -123,5 +125,6 @@ def plan(p):
                            restarts=int(p["restarts"]), seed=int(p["seed"]),
                            polish=p.get("polish", True), rounds=int(p.get("rounds", 0)),
                            tempering_steps=int(p.get("tempering_steps", 0)),
+                           tempering_walks=int(p.get("tempering_walks", 1)),
                            frames=frames_for(noise, p))
     return X, rep

@@ -412,3 +412,16 @@ def test_portfolio_of_two_tempering_walks(small2, exhaustive_c3):
     assert one.converged.count("tempering") == 2
     with pytest.raises(ValueError, match="members"):
         design_search.portfolio(small2, 7, "C3", members=("tempering", "genetic"))
+
+
+def test_optimize_with_two_tempering_walks(small2, exhaustive_c3):
+    """tempering_walks=2: two walks in two processes, deterministic for a seed, kept if better."""
+    a = design.optimize(small2, 7, "C3", restarts=1, seed=4, tempering_steps=150,
+                        tempering_walks=2)
+    b = design.optimize(small2, 7, "C3", restarts=1, seed=4, tempering_steps=150,
+                        tempering_walks=2)
+    assert list(a.indices) == list(b.indices) and a.cost == b.cost
+    assert "150 tempering steps x 2 walks" in a.converged
+    assert a.cost == pytest.approx(exhaustive_c3[1], rel=1e-12)
+    with pytest.raises(ValueError, match="tempering_walks"):
+        design.optimize(small2, 7, "C3", restarts=1, tempering_steps=10, tempering_walks=3)

@@ -6,6 +6,7 @@ identify == live, replay into a fresh calibrator == live, refusals; the last tes
 calibrator midway and reads what it left.
 """
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -297,6 +298,22 @@ def test_no_plan_and_topic_timeout_give_clear_refusal_and_error(tmp_path):
         r = client.call("identify", timeout=30)
         assert not r.success
         assert client.call("plan_poses", timeout=60).success
+        # two tempering walks, one process each, from the planner node: a 7-pose plan in
+        # configuration 2 no worse than its restarts alone, the same for the same seed
+        base = {"num_poses": 7, "chains": [0], "configuration": 2}
+        assert all(r.successful for r in client.set_params("planner", base))
+        c3 = _c3(client.call("plan_poses", timeout=60))
+        assert all(r.successful for r in client.set_params(
+            "planner", {"tempering_steps": 300, "tempering_walks": 2}))
+        r = client.call("plan_poses", timeout=120)
+        assert "300 tempering steps x 2 walks" in r.message, r.message
+        assert _c3(r) <= c3 and _c3(client.call("plan_poses", timeout=120)) == _c3(r)
+        (bad,) = client.set_params("planner", {"tempering_walks": 3})
+        assert not bad.successful and "tempering_walks" in bad.reason
+        assert all(r.successful for r in client.set_params(
+            "planner", {"tempering_steps": 0, "num_poses": 18, "chains": [0, 1, 2],
+                        "configuration": 1}))
+        assert client.call("plan_poses", timeout=60).success
         st = client.calibrate_until_done(timeout=30)
         assert st.values["state"] == "error" and st.level == 2
         assert "joint_states" in st.values["reason"] and "encoder_sim" in st.values["reason"]
@@ -309,6 +326,12 @@ def test_no_plan_and_topic_timeout_give_clear_refusal_and_error(tmp_path):
             proc.wait(10)
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
+
+
+def _c3(response):
+    """C3 [m] of a successful plan_poses response."""
+    assert response.success, response.message
+    return float(re.search(r"C3=([0-9.eE+-]+)", response.message).group(1))
 
 
 def test_killed_calibrator_leaves_a_readable_bag(suite, live):

@@ -11,7 +11,8 @@ chains (integer array, distinct among 0 1 2), configuration (1 or 2: the candida
 the noise model of eq. 14), restarts (>= 1), seed (>= 0), polish (bool: Fedorov-exchange polish
 of DETMAX's best set, design.optimize; random-restart DETMAX alone stalls on C3 in
 configuration 2), rounds (iterated-local-search rounds after the polish), tempering_steps
-(parallel tempering after them, design_search.py; used only with polish), noise_model_file (path of a camera noise-model YAML, vision.qualify format,
+(parallel tempering after them, design_search.py; used only with polish), tempering_walks
+(1 or 2 walks of tempering_steps, one process each), noise_model_file (path of a camera noise-model YAML, vision.qualify format,
 e.g. written by the calibrator's `qualify_noise`; when set, C3's noise term (eq. 14) uses that
 qualified per-axis model instead of the configuration's assumed one; a file that does not load
 is rejected at set time; empty: the configuration's model; it must resolve inside data_root,
@@ -70,6 +71,10 @@ PARAMS = {
                          "0 = none)", low=0),
     "tempering_steps": integer(0, "parallel-tempering steps after the polish and rounds "
                                   "(design.optimize; 0 = none)", low=0),
+    "tempering_walks": integer(1, "independent tempering walks of tempering_steps each, one "
+                                  "process each (2 on a 2-core machine: the better of two "
+                                  "walks is much nearer the optimum in the same wall time)",
+                               low=1, high=2),
     "samples_per_pose": integer(10, "board poses the calibrator averages per pose (its "
                                     "samples_per_pose): with a noise model that has a "
                                     "systematic part, C3's random camera bound is divided by "
@@ -166,7 +171,9 @@ class Planner(Node):
                             f"{vals} (noise model "
                             f"{p['noise_model_file'] or 'configuration ' + str(p['configuration'])}, "
                             f"restarts {p['restarts']}, seed {p['seed']}, "
-                            f"{time.perf_counter() - t0:.1f} s)")
+                            + (f"{p['tempering_steps']} tempering steps x "
+                               f"{p['tempering_walks']} walks, " if p["tempering_steps"] else "")
+                            + f"{time.perf_counter() - t0:.1f} s)")
         self.get_logger().info(response.message)
         return response
 
