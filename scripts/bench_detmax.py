@@ -312,13 +312,15 @@ def main(argv=None):
                     help="--compare: CPU seconds per run (default 30, --quick 8)")
     ap.add_argument("--seeds", type=int, default=None,
                     help="--compare: number of seeds (default 5, --quick 3)")
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="--compare: the first seed (runs use 1000 + seed; default 0)")
     ap.add_argument("--methods", nargs="+", default=None, choices=list(COMPARE),
                     help="--compare: only these methods (default all)")
     args = ap.parse_args(argv)
     if args.compare:
         budget = args.budget if args.budget else (8.0 if args.quick else 30.0)
         n = args.seeds if args.seeds else (3 if args.quick else 5)
-        out = compare(list(range(n)), budget, args.methods)
+        out = compare(list(range(args.first_seed, args.first_seed + n)), budget, args.methods)
     else:
         out = run(quick=args.quick)
         out["compare"] = compare(out["seeds"], 3.0 * out["budget_s"])
