@@ -103,7 +103,8 @@ def main(argv=None):
     ap.add_argument("--n-sim", type=int, default=None, help="Monte Carlo simulations per set")
     ap.add_argument("--vision-seeds", type=int, default=None,
                     help="independent campaigns (seeds 0..N-1) of the comparison through the "
-                         "camera pipeline, ~45 s each (default 10, 0 with --quick)")
+                         "camera pipeline, ~45 s each (default 20, as the README's claim; "
+                         "0 with --quick)")
     ap.add_argument("--vision-runs", type=int, default=1000,
                     help="simulated calibrations per pose set in that comparison (default 1000)")
     ap.add_argument("--vision-first-seed", type=int, default=0,
@@ -116,7 +117,7 @@ def main(argv=None):
     for field, value in (("seed", args.seed), ("restarts", args.restarts), ("n_sim", args.n_sim)):
         if value is not None:
             setattr(settings, field, value)
-    vision_seeds = args.vision_seeds if args.vision_seeds is not None else (0 if args.quick else 10)
+    vision_seeds = args.vision_seeds if args.vision_seeds is not None else (0 if args.quick else 20)
     if vision_seeds < 0 or args.vision_runs < 2:
         ap.error("--vision-seeds must be >= 0 and --vision-runs >= 2")
     if args.vision_variants:
