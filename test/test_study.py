@@ -61,7 +61,8 @@ def test_paper_claims_table1():
 
 # The claim of the README's vision section, on campaigns the README's 20 did not include
 # (seeds 100-104): C3 with the qualified camera model picks 7-pose sets whose E is on average
-# lower than C2's (measured over campaigns 0-19: -12.7 %, 95 % t interval -20.2 .. -5.3 %).
+# lower than the best C2 set's (measured over campaigns 0-19: -11.3 %, 95 % t interval
+# -15.8 .. -6.7 %, lower in 19 of 20).
 # Asserted: the mean relative difference over these 5 campaigns is below +3 %. False-failure
 # probability, by resampling the 20 measured campaigns' relative differences in fives: 0.4 %.
 VISION_CLAIM_MAX_REL = 0.03

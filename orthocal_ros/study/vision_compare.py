@@ -14,7 +14,8 @@ one independent user campaign, everything through render -> detect -> PnP:
      residuals in excess of each pose's in-situ repeatability (systematic.estimate; no truth);
   3. 7-pose x-chain sets (as the paper's Table 1) by each variant of VARIANTS, each optimized
      by two DETMAX + exchange + 150-round iterated local searches; the best set under each
-     variant's own criterion among all sets found (by every variant) is kept;
+     variant's own criterion among all sets found (by every variant), and the best known C2
+     set (BEST_KNOWN_C2), is kept;
   4. E = mean ||(xi_id - xi_true) s|| over `n_runs` simulated calibrations per set (paper sec.
      4.2): each pose's measurement is the mean of `frames` frames drawn with replacement from a
      pool of `pool` pipeline frames of that pose (its bias is the pipeline's own: render,
@@ -44,6 +45,11 @@ from ..vision.pipeline import measure_static
 from ..vision.qualify import qualify
 
 TRUTH_SEED = 2024
+# The best C2 7-set for the x chain on configuration 1 (C2 = 351.164, extremal scaling) known
+# from the 20 campaigns' searches (found in 4 of them) and from optimize(restarts=200,
+# rounds=2000) and 12 further searches (which ended at 352.8-360.5): the C2 optimum as far as
+# it is known.
+BEST_KNOWN_C2 = (49, 59, 726, 1209, 1220, 1270, 1320)
 CHAIN = 0
 N_POSES = 7
 # name -> (model key, criterion, averaged frames in the bound?, label)
@@ -156,6 +162,11 @@ def run_seed(seed, n_runs=1000, pool=40, frames=10, qual_poses=8, qual_samples=2
         data[v] = (pose_data(cfg.model, cfg.candidates_base, models[key], cfg.encoder_noise,
                              (CHAIN,), s, frames=frames if avg else 1), crit)
     found = [idx for v in variants for idx in _best(*data[v], seed, starts)]
+    # converged for every criterion: C2 does not depend on the campaign's camera model, and its
+    # best set is rarely reached by one campaign's searches (most end at 357.7-360.5 against
+    # 351.16), so the best C2 set known from all campaigns and longer searches is a candidate
+    # in every campaign, for every variant (each still keeps the best under its own criterion)
+    found.append(np.array(BEST_KNOWN_C2, int))
     sets = {v: min(found, key=lambda idx, v=v: evaluate(data[v][0], idx, data[v][1]))
             for v in variants}
     t_plan = time.perf_counter() - t0 - t_campaign
