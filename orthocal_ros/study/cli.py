@@ -102,9 +102,9 @@ def main(argv=None):
     ap.add_argument("--restarts", type=int, default=None, help="DETMAX restarts per optimization")
     ap.add_argument("--n-sim", type=int, default=None, help="Monte Carlo simulations per set")
     ap.add_argument("--vision-seeds", type=int, default=None,
-                    help="independent campaigns (seeds 0..N-1) of the comparison through the "
-                         "camera pipeline, ~45 s each (default 20, as the README's claim; "
-                         "0 with --quick)")
+                    help="independent campaigns (seeds K..K+N-1, K = --vision-first-seed) of "
+                         "the comparison through the camera pipeline, ~45 s each (default 20, "
+                         "as the README's claim; 0 with --quick)")
     ap.add_argument("--vision-runs", type=int, default=1000,
                     help="simulated calibrations per pose set in that comparison (default 1000)")
     ap.add_argument("--vision-first-seed", type=int, default=0,

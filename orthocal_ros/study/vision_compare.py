@@ -55,7 +55,7 @@ N_POSES = 7
 # name -> (model key, criterion, averaged frames in the bound?, label)
 VARIANTS = {
     "C2": ("cam", "C2", False, "C2"),
-    "C3_rep": ("cam", "C3", False, "C3, repeatability (per axis, camera frame; today's)"),
+    "C3_rep": ("cam", "C3", False, "C3, repeatability (per axis, camera frame; the planner's default)"),
     "C3_rep_avg": ("cam", "C3", True, "C3, repeatability averaged over the frames"),
     "C3_sys": ("cam_sys", "C3", True, "C3, repeatability averaged + systematic"),
     "C3_sys_true": ("cam_sys_true", "C3", True, "C3, repeatability averaged + systematic "
@@ -102,7 +102,7 @@ def _campaign(seed, cfg, truth, camera, board, settings, qual_poses, qual_sample
     poses = [(f[np.isfinite(f[:, 0])].mean(0), f[np.isfinite(f[:, 0])]) for f in qframes]
     q_cam = qualify(poses, source=f"systematic_compare seed {seed}")
     q_los = qualify(poses, source=f"systematic_compare seed {seed}", frame="line_of_sight")
-    # the calibration run: 18 poses, 3 chains, C3 with the qualified model (today's planner)
+    # the calibration run: 18 poses, 3 chains, C3 with the qualified model (the planner's default)
     s3 = extremal_scaling(cfg.model, cfg.candidates_cam, (0, 1, 2))
     d3 = pose_data(cfg.model, cfg.candidates_base, q_cam.model, cfg.encoder_noise, (0, 1, 2), s3)
     cal = detmax(d3, cal_poses, "C3", restarts=5, seed=[seed, 52], polish=True).indices
