@@ -46,9 +46,7 @@ def run(out_dir, settings, progress=True, vision_seeds=0, vision_runs=1000, visi
 
         def said(r):
             if progress:
-                print(f"vision campaign {r['seed']}: " + ", ".join(
-                    f"{v} {x['E'] * 1e3:.4f}" for v, x in r["sets"].items())
-                    + f" (E x1e3; {r['time_s']['total']:.0f} s)", flush=True)
+                print("vision campaign " + vision_compare.progress_line(r), flush=True)
         first = int(vision_first_seed)
         vision = vision_compare.run(range(first, first + int(vision_seeds)), int(vision_runs),
                                     vision_variants or vision_compare.DEFAULT_VARIANTS,

@@ -133,16 +133,21 @@ def _campaign(seed, cfg, truth, camera, board, settings, qual_poses, qual_sample
     return models, est, q_cam, q_los, len(X), true_ratio
 
 
-def _true_ratio(X_true, frames, model):
-    """Per camera axis |bias| / sigma of the pipeline at the qualification poses, from truth:
-    sqrt(mean over poses of (bias^2 - var / n) / sigma^2), clipped at 0. Only a simulation can
-    know it; it tells whether a *right* magnitude would help C3 (the oracle variant)."""
+def _bias_ratio_sq(X_true, frames, model):
+    """(poses, 3) unbiased estimates of (|bias| / sigma)^2 per camera axis from truth:
+    (bias^2 - var / n) / sigma^2 of each pose's frames. Only a simulation can know it."""
     r = []
     for X, f in zip(X_true, frames):
         f = f[np.isfinite(f[:, 0])]
         b, var = f.mean(0) - X, f.var(0, ddof=1)
         r.append((b ** 2 - var / len(f)) / model.sigma(X) ** 2)
-    return np.sqrt(np.clip(np.mean(r, axis=0), 0.0, None))
+    return np.array(r)
+
+
+def _true_ratio(X_true, frames, model):
+    """Per camera axis |bias| / sigma of the pipeline at the qualification poses, clipped at 0:
+    it tells whether a *right* magnitude would help C3 (the oracle variant)."""
+    return np.sqrt(np.clip(_bias_ratio_sq(X_true, frames, model).mean(axis=0), 0.0, None))
 
 
 def run_seed(seed, n_runs=1000, pool=40, frames=10, qual_poses=8, qual_samples=20,
@@ -186,12 +191,8 @@ def run_seed(seed, n_runs=1000, pool=40, frames=10, qual_poses=8, qual_samples=2
                                     "ratio_std": float(e.ratio_std[0]),
                                     "z_no_bias": float(e.z_no_bias), "poses": n_est}
     # the pipeline's own bias / sigma over the pooled poses (truth; to judge the estimate)
-    rb = []
-    for i, X in zip(poses, X_true):
-        f = pools[i][np.isfinite(pools[i][:, 0])]
-        b, sd = f.mean(0) - X, f.std(0, ddof=1)
-        rb.append(((b ** 2 - sd ** 2 / len(f)) / q_cam.model.sigma(X) ** 2))
-    out["pipeline_ratio"] = float(np.sqrt(max(np.mean(rb), 0.0)))
+    rb = _bias_ratio_sq(X_true, [pools[i] for i in poses], q_cam.model)
+    out["pipeline_ratio"] = float(np.sqrt(max(rb.mean(), 0.0)))
     q_true = truth.inverse(X_true, (CHAIN,))[..., 0]
     pos = {i: k for k, i in enumerate(poses)}
     for v, idx in sets.items():
@@ -271,6 +272,21 @@ def run(seeds=(0, 1, 2, 3, 4), n_runs=1000, variants=DEFAULT_VARIANTS, progress=
             "time_s": time.perf_counter() - t0}
 
 
+def _t_half(x):
+    """Half-width of the 95 % t interval of the mean of x (nan for fewer than 2 values)."""
+    from scipy import stats
+    n = len(x)
+    return stats.t.ppf(0.975, n - 1) * np.std(x, ddof=1) / np.sqrt(n) if n > 1 else np.nan
+
+
+def progress_line(r):
+    """One line per finished campaign (run's progress), E x1e3 per variant."""
+    return (f"seed {r['seed']}: " + ", ".join(f"{v} {x['E'] * 1e3:.4f}"
+                                              for v, x in r["sets"].items())
+            + f"; ratio {r['ratio_estimate']['cam']['ratio']:.3f} (pipeline "
+            f"{r['pipeline_ratio']:.3f}); {r['time_s']['total']:.0f} s")
+
+
 def seed_test(r, a, b):
     """Within one campaign: E_a - E_b, its z and two-sided p. The runs are paired (common
     random numbers): the s.e. is that of the run-by-run differences where both converged;
@@ -298,16 +314,13 @@ def paired(results, a, b):
     d = np.array([r["sets"][a]["E"] - r["sets"][b]["E"] for r in results])
     rel = np.array([r["sets"][a]["E"] / r["sets"][b]["E"] - 1.0 for r in results])
     n = len(d)
-
-    def half(x):
-        return stats.t.ppf(0.975, n - 1) * x.std(ddof=1) / np.sqrt(n) if n > 1 else np.nan
-
     nz = d[d != 0]
     wil = float(stats.wilcoxon(nz).pvalue) if len(nz) >= 1 and n > 1 else float("nan")
     per = [seed_test(r, a, b) for r in results]
-    return {"mean": float(d.mean()), "low": float(d.mean() - half(d)),
-            "high": float(d.mean() + half(d)), "rel_mean": float(rel.mean()),
-            "rel_low": float(rel.mean() - half(rel)), "rel_high": float(rel.mean() + half(rel)),
+    return {"mean": float(d.mean()), "low": float(d.mean() - _t_half(d)),
+            "high": float(d.mean() + _t_half(d)), "rel_mean": float(rel.mean()),
+            "rel_low": float(rel.mean() - _t_half(rel)),
+            "rel_high": float(rel.mean() + _t_half(rel)),
             "rel_sd": float(rel.std(ddof=1)) if n > 1 else float("nan"),
             "wilcoxon_p": wil, "wins": int(np.sum(d < 0)), "n": n,
             "significant_lower": int(sum(t["p"] < 0.05 and t["diff"] < 0 for t in per)),
@@ -317,14 +330,13 @@ def paired(results, a, b):
 
 def weighting(results):
     """Weighted minus unweighted E, per variant over seeds (paired on the same runs)."""
-    from scipy import stats
     out = {}
     for v in results[0]["sets"] if results else ():
         rel = np.array([r["sets"][v]["E_weighted"] / r["sets"][v]["E"] - 1.0 for r in results])
-        n = len(rel)
-        h = stats.t.ppf(0.975, n - 1) * rel.std(ddof=1) / np.sqrt(n) if n > 1 else np.nan
+        h = _t_half(rel)
         out[v] = {"rel_mean": float(rel.mean()), "rel_low": float(rel.mean() - h),
-                  "rel_high": float(rel.mean() + h), "lower": int(np.sum(rel < 0)), "n": n}
+                  "rel_high": float(rel.mean() + h), "lower": int(np.sum(rel < 0)),
+                  "n": len(rel)}
     return out
 
 
@@ -382,13 +394,8 @@ if __name__ == "__main__":
     ap.add_argument("--json")
     a = ap.parse_args()
 
-    def show(r):
-        print(f"seed {r['seed']}: " + ", ".join(f"{v} {x['E'] * 1e3:.4f}"
-                                                for v, x in r["sets"].items())
-              + f"; ratio {r['ratio_estimate']['cam']['ratio']:.3f} (pipeline "
-              f"{r['pipeline_ratio']:.3f}); {r['time_s']['total']:.0f} s", flush=True)
-
-    out = run(a.seeds, a.runs, a.variants, progress=show, pool=a.pool, frames=a.frames)
+    out = run(a.seeds, a.runs, a.variants, progress=lambda r: print(progress_line(r), flush=True),
+              pool=a.pool, frames=a.frames)
     print("\n".join(markdown(out)))
     if a.json:
         with open(a.json, "w") as fh:
