@@ -81,11 +81,10 @@ class Tempering:
         self.R, self.B = int(replicas), max(int(batch), 1)
         # the ladder, coldest first; replicas stay in their slots and exchange temperatures
         # (cheaper than moving their states): rank[slot] is a slot's place on the ladder,
-        # slot[rank] the slot at that place, T[slot] its temperature
+        # slot[rank] the slot at that place
         self.ladder = np.geomspace(t_min, t_max, self.R) if self.R > 1 else np.array([t_min])
         self._dbeta = 1.0 / self.ladder[:-1] - 1.0 / self.ladder[1:]
         self.rank, self.slot = np.arange(self.R), np.arange(self.R)
-        self.T = self.ladder.copy()
         self.near_power = float(near_power)
         self.nb, self.p_global = neighbours, float(p_global) if neighbours is not None else 1.0
         self.rows = ev.rows                                        # (M, c, p)
@@ -153,7 +152,7 @@ class Tempering:
               + rn[..., :, None] * rn[..., None, :])               # (R, B, c, p, p)
         N2 = self.N[:, None] - self.nsq[old] + self.nsq[new]
         with np.errstate(divide="ignore"):
-            thr = self.cost[:, None] * np.exp(-self.T[:, None] * np.log(U[4]))
+            thr = self.cost[:, None] * np.exp(-self.ladder[self.rank][:, None] * np.log(U[4]))
         if self.crit in _LMIN_BOUND:
             # lower bounds on lambda_max of the swapped set: u^T G u (Rayleigh) and trace / p,
             # each updated by the swap's rank-one terms (per chain; the largest chain's)
@@ -203,7 +202,6 @@ class Tempering:
             i, s1, s2 = i[ok], s1[ok], s2[ok]
             self.slot[i], self.slot[i + 1] = s2, s1
             self.rank[s1], self.rank[s2] = i + 1, i
-            self.T[s1], self.T[s2] = self.ladder[i + 1], self.ladder[i]
 
     @property
     def coldest(self):
