@@ -72,19 +72,16 @@ def publisher_main(seconds, joint_hz, pose_hz, wait=30.0):
     from sensor_msgs.msg import JointState
 
     from msg_bridge import convert
-    from orthocal_ros.nodes.common import TOPICS
+    from orthocal_ros.nodes.common import TOPICS, wait_subscribed
 
     rclpy.init()
     node = Node("load_publisher")
     qos = TOPICS["joint_states"][1]
     pj = node.create_publisher(JointState, NS + "/joint_states", qos)
     pp = node.create_publisher(PoseWithCovarianceStamped, NS + "/board_pose", qos)
-    deadline = time.monotonic() + wait
-    while pj.get_subscription_count() < 1 or pp.get_subscription_count() < 1:
-        if time.monotonic() > deadline:
-            print(json.dumps({"error": "the calibrator did not subscribe"}), flush=True)
-            return 2
-        time.sleep(0.01)
+    if not wait_subscribed((pj, pp), wait):
+        print(json.dumps({"error": "the calibrator did not subscribe"}), flush=True)
+        return 2
     sentinel = 12345.6789
     joint, j_stamp, j_num = _template(convert.joint_state_to_msg(0, [sentinel, 0.01, -0.02]),
                                       sentinel)

@@ -57,17 +57,15 @@ def publisher_main(seconds, joint_hz=JOINT_HZ, pose_hz=POSE_HZ, wait=15.0):
     from sensor_msgs.msg import JointState
 
     from msg_bridge import convert
+    from orthocal_ros.nodes.common import wait_subscribed
 
     rclpy.init()
     node = Node("bench_publisher")
     pj = node.create_publisher(JointState, JOINT_TOPIC, _qos(PUB_DEPTH))
     pp = node.create_publisher(PoseWithCovarianceStamped, POSE_TOPIC, _qos(PUB_DEPTH))
-    deadline = time.monotonic() + wait
-    while pj.get_subscription_count() < 1 or pp.get_subscription_count() < 1:
-        if time.monotonic() > deadline:
-            print(json.dumps({"error": "no recorder subscription"}), flush=True)
-            return 2
-        time.sleep(0.01)
+    if not wait_subscribed((pj, pp), wait):
+        print(json.dumps({"error": "no recorder subscription"}), flush=True)
+        return 2
     cov = np.diag([1e-8, 1e-8, 4e-8, 1e6, 1e6, 1e6])
     clock = node.get_clock()
     cpu0, t0 = time.process_time(), time.monotonic()

@@ -144,6 +144,18 @@ class PolledGroup(CallbackGroup):
         pass
 
 
+def wait_subscribed(publishers, timeout):
+    """True once every publisher has a subscriber, False after `timeout` seconds (no spinning:
+    discovery runs in the middleware's own threads)."""
+    import time
+    deadline = time.monotonic() + float(timeout)
+    while any(p.get_subscription_count() < 1 for p in publishers):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 def take_all(sub, handle, limit=5000):
     """Take up to `limit` waiting messages of `sub` (raw or decoded, as created), calling
     handle(msg, info) for each (info: rclpy's MessageInfo dict: source/received timestamps,
