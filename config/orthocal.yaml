@@ -1,21 +1,23 @@
 # Default parameters of the orthocal nodes (standard ros__parameters layout, namespace /orthocal).
 #   orthocal bringup --params config/orthocal.yaml          (all nodes, one process each)
 #   orthocal run calibrator --ros-args --params-file config/orthocal.yaml
-# Units SI (m, rad, s). Keep `configuration` and `chains` equal across nodes.
+# Units SI (m, rad, s). Keep `mechanism`, `configuration` and `chains` equal across nodes.
 /orthocal/encoder_sim:
   ros__parameters:
+    mechanism: orthoglide    # orthoglide, delta, linear_delta or a mechanism file (read only)
     seed: 0                 # true geometry + encoder noise
     perturbation: 1.0       # x (2 mm on L and MB', 1 deg on psi/theta), 1 sigma per parameter
     rate_hz: 100.0          # joint_states and sim/true_pose
     max_speed: 0.1          # m/s, peak Cartesian speed of a move
     encoder_sigma: 1.0e-5   # m
     trajectory_topic: joint_trajectory_controller/joint_trajectory   # joint command (read only)
-    joint_names: [x_axis, y_axis, z_axis]
+    # joint_names: [x_axis, y_axis, z_axis]   # default: the mechanism's joints
     model_file: ""          # the controller's model for Cartesian targets: a result YAML; "" = a-priori
     drift_leg_m: [0.0, 0.0, 0.0]   # m, true leg length change per chain (x, y, z), applied when set
     drift_rate_leg_m_s: [0.0, 0.0, 0.0]   # m/s, true leg length ramp per chain from when set (held at +-5 mm total)
 /orthocal/camera_sim:
   ros__parameters:
+    mechanism: orthoglide    # orthoglide, delta, linear_delta or a mechanism file (read only)
     configuration: 1        # 1: cube, sigma_xy 0.13-0.23 mm; 2: singularity-bounded, 5x slope
     rate_hz: 30.0           # board_pose
     seed: 0
@@ -46,6 +48,7 @@
     record_every: 10        # image_recorded (what the calibrator records): every 10th frame
 /orthocal/planner:
   ros__parameters:
+    mechanism: orthoglide    # orthoglide, delta, linear_delta or a mechanism file (read only)
     criterion: C3           # C1, C2, C3 or D
     num_poses: 18
     chains: [0, 1, 2]
@@ -64,6 +67,7 @@
     next_pose_criterion: accuracy   # next_pose: accuracy (predicted workspace RMS) or C1, C2, C3, D
 /orthocal/calibrator:
   ros__parameters:
+    mechanism: orthoglide    # orthoglide, delta, linear_delta or a mechanism file (read only)
     configuration: 1
     chains: [0, 1, 2]
     samples_per_pose: 10
@@ -86,7 +90,7 @@
     record_images: true     # record image_raw/camera_info/camera_status when published
     base_frame: base        # frame of target / planned_poses
     camera_frame: camera    # board_pose in another frame is refused (set this to its frame)
-    joint_names: [x_axis, y_axis, z_axis]   # the controller's joints, chain order
+    # joint_names: [x_axis, y_axis, z_axis]   # default: the mechanism's joints
     trajectory_topic: joint_trajectory_controller/joint_trajectory   # JointTrajectory command (read only)
     move_duration: 1.0      # s, time_from_start of each commanded pose
     model_file: ""          # the model in use: a calibration result YAML; "" = a-priori model

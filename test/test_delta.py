@@ -8,7 +8,7 @@ from orthocal_ros.errors import InfeasiblePoseError
 from orthocal_ros.estimate.identify import IdentificationProblem, solve
 from orthocal_ros.model import load_mechanism, rank
 from orthocal_ros.model.delta_kinematics import chain_inverse_unchecked, chain_vectors
-from orthocal_ros.model.orthoglide import cube_grid
+from orthocal_ros.model.workspace import cube_grid
 from orthocal_ros.model.scaling import extremal_scaling
 
 N_POSES = 300

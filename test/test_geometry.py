@@ -13,7 +13,7 @@ from orthocal_ros.errors import InvalidInputError
 from orthocal_ros.estimate.identify import IdentificationProblem, solve
 from orthocal_ros.model import Delta, Orthoglide, load_mechanism, rank
 from orthocal_ros.model.geometry import MECHANISM_DIR, SHIPPED, mechanism_from_dict
-from orthocal_ros.model.orthoglide import cube_grid
+from orthocal_ros.model.workspace import cube_grid
 from orthocal_ros.model.scaling import extremal_scaling
 
 

@@ -12,6 +12,7 @@ from orthocal_ros.estimate.identify import (BatchIdentificationProblem, Identifi
                                             default_scaling, solve, solve_batch)
 from orthocal_ros.estimate.lm import STATUS_MAXITER, STATUS_MESSAGES, TOL
 from orthocal_ros.estimate.result import IdentificationResult
+from orthocal_ros.model.orthoglide import CUBE_HIGH, CUBE_LOW
 from orthocal_ros.model import CHAIN_PARAMS, CHAINS, Orthoglide, chain_jacobians, cube_grid
 from orthocal_ros.model.scaling import extremal_scaling
 
@@ -40,7 +41,7 @@ def s(nominal):
 
 @pytest.fixture(scope="module")
 def grid_cam(nominal):
-    return nominal.base_to_camera(cube_grid(11))
+    return nominal.base_to_camera(cube_grid(11, CUBE_LOW, CUBE_HIGH))
 
 
 def pose_subset(grid_cam, n, seed):
@@ -252,7 +253,7 @@ def test_too_few_poses(nominal, truth, s, grid_cam):
 
 @pytest.mark.parametrize("kind", ["repeated", "line"])
 def test_rank_deficient_pose_set(nominal, truth, kind):
-    g = cube_grid(5)
+    g = cube_grid(5, CUBE_LOW, CUBE_HIGH)
     if kind == "repeated":
         Xb = np.repeat(g[[7, 30]], 4, axis=0)                  # two distinct poses, 8 samples
     else:

@@ -12,7 +12,8 @@ from orthocal_ros.estimate.identify import (BatchIdentificationProblem, Identifi
                                             solve, solve_batch)
 from orthocal_ros.noise.measurement import CameraNoiseModel, EncoderNoiseModel
 from orthocal_ros.model.mechanism import Mechanism, newton_direct, parameter_names
-from orthocal_ros.model.orthoglide import Orthoglide, camera_rotation, cube_grid
+from orthocal_ros.model.orthoglide import Orthoglide, camera_rotation
+from orthocal_ros.model.workspace import cube_grid
 from orthocal_ros.design.planning import plan_poses
 from orthocal_ros.model.scaling import extremal_scaling
 from orthocal_ros.estimate.identifiability import identifiability, min_samples_online

@@ -93,7 +93,7 @@ def test_nominal_is_identity_at_the_isotropic_point(nominal):
 
 
 def test_frames_round_trip(nominal):
-    Xb = cube_grid(5)
+    Xb = cube_grid(5, CUBE_LOW, CUBE_HIGH)
     np.testing.assert_allclose(nominal.camera_to_base(nominal.base_to_camera(Xb)), Xb,
                                rtol=0, atol=1e-15)
 
@@ -103,7 +103,7 @@ def test_direct_model_inverts_the_inverse_model_over_the_cube(nominal, perturb):
     m = nominal
     if perturb:
         m = nominal.with_params(perturbed_params(nominal, np.random.default_rng(11)))
-    X = m.base_to_camera(cube_grid(11))
+    X = m.base_to_camera(cube_grid(11, CUBE_LOW, CUBE_HIGH))
     X_back = m.direct(m.inverse(X))
     np.testing.assert_allclose(X_back, X, rtol=0, atol=1e-9)
 
@@ -130,7 +130,7 @@ def test_actuator_along_optical_axis_is_refused(nominal, theta):
 
 def test_cube_velocity_transmission_between_half_and_two(nominal):
     """Singular values of dq/dX_base over the prototype cube lie in [1/2, 2] and reach both."""
-    Xb = cube_grid(11)
+    Xb = cube_grid(11, CUBE_LOW, CUBE_HIGH)
     _, _, J_cam = nominal.jacobians(nominal.base_to_camera(Xb))
     sv = np.linalg.svd(J_cam @ nominal.R_bc.T, compute_uv=False)
     assert sv.min() >= 0.5 - 1e-2 and sv.max() <= 2.0 + 1e-2

@@ -23,10 +23,14 @@ def test_config_file_holds_every_nodes_declared_defaults():
         cfg = yaml.safe_load(f)
     mods = _node_modules()
     assert set(cfg) == {f"/orthocal/{n}" for n in mods}
+    from orthocal_ros.nodes.common import FOLLOW_MECHANISM
     for name, mod in mods.items():
         values = cfg[f"/orthocal/{name}"]["ros__parameters"]
-        assert set(values) == set(mod.PARAMS), name
+        # a default that follows the mechanism is the mechanism's: the file leaves it out
+        assert set(values) == set(mod.PARAMS) - set(FOLLOW_MECHANISM), name
         for k, spec in mod.PARAMS.items():
+            if k in FOLLOW_MECHANISM:
+                continue
             assert values[k] == spec.default and type(values[k]) is type(spec.default), (name, k)
 
 

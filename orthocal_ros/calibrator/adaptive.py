@@ -33,22 +33,22 @@ INITIAL_RESTARTS = 10            # DETMAX restarts of the initial set
 
 # ------------------------------------------------------------------------ shared inputs
 @lru_cache(maxsize=None)
-def workspace_space(configuration):
+def workspace_space(configuration, mechanism=configurations.DEFAULT_MECHANISM):
     """(reachable candidates (M, 3) base, workspace sample (W, 3) camera frame): the poses a
     run may visit and the points its accuracy is predicted over (seeded, a-priori model)."""
-    cfg, _ = configurations.context(configuration, ALL_CHAINS)
+    cfg, _ = configurations.context(configuration, ALL_CHAINS, mechanism)
     cand = cfg.candidates_base[configurations.reachable_candidates(cfg)]
     rng = np.random.default_rng([int(configuration), 9])
     W = cand[rng.choice(len(cand), min(WORKSPACE_POINTS, len(cand)), replace=False)]
     return cand, cfg.model.base_to_camera(W)
 
 
-def inputs(configuration, samples_per_pose):
+def inputs(configuration, samples_per_pose, mechanism=configurations.DEFAULT_MECHANISM):
     """(a-priori model, candidates base, workspace camera frame, camera noise, encoder noise,
     scaling) of the online modes: the calibrator and the planner's query share them, so both
     choose the same pose from the same samples."""
-    cfg, s = configurations.context(configuration, ALL_CHAINS)
-    cand, W = workspace_space(int(configuration))
+    cfg, s = configurations.context(configuration, ALL_CHAINS, mechanism)
+    cand, W = workspace_space(int(configuration), str(mechanism))
     cam, enc = averaged(cfg.camera_noise, cfg.encoder_noise, samples_per_pose)
     return cfg.model, cand, W, cam, enc, s
 
@@ -68,7 +68,8 @@ class AdaptiveCalibrationRun(CalibrationRun):
 
     def __init__(self, name, settings, now, target, max_poses, seed=0, **kw):
         super().__init__(name, settings, None, now, **kw)
-        model, cand, W, cam, enc, s = inputs(settings.configuration, settings.samples_per_pose)
+        model, cand, W, cam, enc, s = inputs(settings.configuration, settings.samples_per_pose,
+                                             settings.mechanism)
         self.rule = online.StoppingRule(float(target), int(max_poses))
         self.online = online.AdaptiveRun(model, cand, cam, enc, s, self.rule, W, seed=seed,
                                          initial_restarts=INITIAL_RESTARTS)
@@ -180,14 +181,15 @@ class AdaptiveCalibrationRun(CalibrationRun):
 # ------------------------------------------------------------------- the planner's query
 def samples_of(path):
     """(X_cam (n, 3), q (n, 3), identified params, configuration, samples_per_pose, targets
-    base (n, 3)) of a calibration result YAML or a run bag folder (identified offline)."""
+    base (n, 3), mechanism) of a calibration result YAML or a run bag folder (identified
+    offline)."""
     path = Path(path)
     if path.is_dir():
         store, settings, *_ = samples_from_bag(path)
         params = results.identify_samples(store, settings).params
         targets = [s.target_base for s in store.samples]
         return (store.X_cam, store.q, params, settings.configuration,
-                settings.samples_per_pose, np.array(targets).reshape(-1, 3))
+                settings.samples_per_pose, np.array(targets).reshape(-1, 3), settings.mechanism)
     try:
         res = results.load_result(path)
         smp = res["pose_set"]["samples"]
@@ -195,7 +197,7 @@ def samples_of(path):
         q = np.array([s["q"] for s in smp], float).reshape(-1, 3)
         P = np.array([s["target_base"] for s in smp], float).reshape(-1, 3)
         return (X, q, results.parameters_array(res), int(res["configuration"]),
-                int(res["settings"]["samples_per_pose"]), P)
+                int(res["settings"]["samples_per_pose"]), P, results.result_mechanism(res))
     except OSError as err:
         raise InvalidInputError(f"cannot read {path}: {err}") from None
     except (KeyError, TypeError, ValueError, AttributeError) as err:
@@ -203,16 +205,20 @@ def samples_of(path):
                                 ) from None
 
 
-def next_pose_query(path, configuration, criterion=online.ACCURACY):
+def next_pose_query(path, configuration, criterion=online.ACCURACY,
+                    mechanism=configurations.DEFAULT_MECHANISM):
     """The next best pose after the samples of `path` (a result YAML or a run bag): a dict with
     the pose (base, m), its candidate index, the predicted accuracy now (Accuracy) and the
     criterion with it, the choice's CPU time. The candidates already measured are excluded.
     The same inputs as an adaptive run (`inputs`), so the same choice."""
-    X, q, params, config, n, P = samples_of(path)
+    X, q, params, config, n, P, mech = samples_of(path)
     if int(config) != int(configuration):
         raise InvalidInputError(f"{path} is from configuration {config}, the planner's is "
                                 f"{configuration}; set the planner's configuration")
-    model, cand, W, cam, enc, s = inputs(config, n)
+    if mech != str(mechanism):
+        raise InvalidInputError(f"{path} is of the mechanism {mech!r}, the planner's is "
+                                f"{str(mechanism)!r}")
+    model, cand, W, cam, enc, s = inputs(config, n, mech)
     if len(X) <= model.n_params:
         raise InvalidInputError(f"{path} has {len(X)} samples; the accuracy needs at least "
                                 f"{model.n_params + 1}")

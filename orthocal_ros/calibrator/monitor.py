@@ -36,7 +36,8 @@ def calibration_covariance(result, model):
     try:
         X = np.array([s["X_cam"] for s in result["pose_set"]["samples"]], float).reshape(-1, 3)
         n = int(result["settings"]["samples_per_pose"])
-        cfg, _ = configurations.context(int(result["configuration"]), ALL_CHAINS)
+        cfg, _ = configurations.context(int(result["configuration"]), ALL_CHAINS,
+                                        results.result_mechanism(result))
     except (KeyError, TypeError, ValueError) as err:
         raise InvalidInputError(f"the result lacks its samples or settings ({err!r})") from None
     cam, enc = averaged(cfg.camera_noise, cfg.encoder_noise, n)
@@ -56,7 +57,8 @@ class MonitorRun(CalibrationRun):
     def __init__(self, name, settings, now, model, model_label, covariance, window, alpha,
                  poses_limit=0, seed=0, **kw):
         super().__init__(name, settings, None, now, **kw)
-        _, cand, W, cam, enc, _ = inputs(settings.configuration, settings.samples_per_pose)
+        _, cand, W, cam, enc, _ = inputs(settings.configuration, settings.samples_per_pose,
+                                         settings.mechanism)
         self.model, self.model_label = model, str(model_label)
         self.monitor = drift.DriftMonitor(model, covariance, cam, enc, window=int(window),
                                           alpha=float(alpha), workspace_cam=W)
@@ -185,11 +187,11 @@ class MonitorRun(CalibrationRun):
 
 
 @lru_cache(maxsize=None)
-def workspace_tree(configuration):
+def workspace_tree(configuration, mechanism=configurations.DEFAULT_MECHANISM):
     """(KD-tree of the reachable candidates (base), their grid step [m]): a point farther than
     one grid step from every candidate lies outside the workspace the calibration and the
     monitor's predictions are about."""
-    cand, _ = workspace_space(int(configuration))
+    cand, _ = workspace_space(int(configuration), mechanism)
     tree = cKDTree(cand)
     return tree, float(np.median(tree.query(cand, 2)[0][:, 1]))
 
@@ -213,7 +215,7 @@ class WatchRun(MonitorRun):
                          samples_limit, **kw)
         self.sampler = still.StillSampler(settings, move_threshold)
         self.unmonitored = {r: [] for r in self.REASONS}      # reason -> sample indices
-        self._tree, self._step = workspace_tree(settings.configuration)
+        self._tree, self._step = workspace_tree(settings.configuration, settings.mechanism)
 
     @property
     def n_planned(self):

@@ -38,7 +38,7 @@ class CalibrationRun:
         self.name, self.settings, self.follow = name, settings, bool(follow)
         # the model in use's inverse (the joints each pose is commanded and judged settled at)
         self.q_cmd_of = q_cmd_of or (lambda P: configurations.commanded_joints(
-            settings.configuration, P))
+            settings.configuration, P, settings.mechanism))
         self.refused = {}                # topic -> why its latest message was refused
         self.info = dict(info or {})     # str values the status carries (frames, joint names)
         self.planned = None if planned is None else np.array(planned, float).reshape(-1, 3)
@@ -55,8 +55,7 @@ class CalibrationRun:
         self.last_rx = {t: now for t in STREAM_SOURCES}
         self.ident, self.last_sample, self.active = None, None, True
         self.pending = []                # follow mode: received targets not begun yet (t_ns, P)
-        self.wrote_result = False
-        self.result_on_disk = False      # a result file this run wrote (state in it: any)
+        self.wrote_result = self.result_on_disk = False   # on disk: a result this run wrote
         self.bag_lost = False            # the bag failed: it holds what was written before
         self.lost = LossLedger(STREAM_SOURCES)   # messages sent to us and never processed
         self._scan, self._scan_key = None, None   # the pending pose's SettleScan
@@ -131,8 +130,9 @@ class CalibrationRun:
 
     def identify(self):
         """(IdentificationResult, None) once the samples identify every chain, else (None, why)."""
-        cfg, s = configurations.context(self.settings.configuration, self.settings.chains)
-        why = identifiability(cfg.model, self.store.X_cam, self.settings.chains, s)
+        st = self.settings
+        cfg, s = configurations.context(st.configuration, st.chains, st.mechanism)
+        why = identifiability(cfg.model, self.store.X_cam, st.chains, s)
         if why is not None:
             return None, why
         try:

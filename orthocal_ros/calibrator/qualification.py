@@ -173,9 +173,9 @@ class QualificationRun:
                 self.status()]
 
 
-def qualification_poses(configuration, count):
+def qualification_poses(configuration, count, mechanism=configurations.DEFAULT_MECHANISM):
     """`count` static poses spread over the configuration's reachable candidates (spread_poses:
     farthest-point sampling, so near and far poses are both visited)."""
-    cfg, _ = configurations.context(configuration, (0, 1, 2))
+    cfg, _ = configurations.context(configuration, (0, 1, 2), mechanism)
     cand = cfg.candidates_base[configurations.reachable_candidates(cfg)]
     return cand[spread_poses(cand, min(count, len(cand)))]

@@ -85,11 +85,10 @@ class CalibratorServices:
     # -- the model in use --------------------------------------------------------------
     def load_model(self, p):
         """The model in use from the parameters (already checked)."""
-        self.configuration = p["configuration"]
-        base = configurations.context(p["configuration"], ALL_CHAINS)[0].model
-        self.model_path = resolve_paths(p)["model_file"]          # inside the data root
-        self.model = (results.model_from_result(self.model_path, base) if self.model_path
-                      else base)
+        base = configurations.context(p["configuration"], ALL_CHAINS, p["mechanism"])[0].model
+        self.a_priori, self.model_path = base, resolve_paths(p)["model_file"]   # in data root
+        self.model = (results.model_from_result(self.model_path, base, p["mechanism"])
+                      if self.model_path else base)
         self.model_label = p["model_file"]
 
     def camera_frame(self, params=None):
@@ -97,7 +96,7 @@ class CalibratorServices:
         where the actuators of the model in use (or of `params`, an identification) put the
         base frame (Mechanism.base_frame)."""
         model = self.model if params is None else self.model.with_params(params)
-        return model.base_frame(configurations.context(self.configuration, ALL_CHAINS)[0].model)
+        return model.base_frame(self.a_priori)
 
     def q_cmd_of(self, P):
         """The joints the model in use commands for P (base): its inverse model."""
@@ -183,7 +182,7 @@ class CalibratorServices:
         paths = resolve_paths(p)
         if kind == "qualification":
             self.qual = QualificationRun(
-                qualification_poses(p["configuration"], p["qualify_count"]),
+                qualification_poses(p["configuration"], p["qualify_count"], p["mechanism"]),
                 p["qualify_samples"], paths["noise_model_file"], p["configuration"],
                 p["settle_time"], p["settle_tolerance"], p["move_timeout"],
                 q_cmd_of=self.q_cmd_of)
@@ -225,7 +224,7 @@ class CalibratorServices:
     def validate_poses(self, p):
         """validate_count held-out poses of the configuration's reachable candidates, drawn
         with validate_seed, none within VALIDATE_MIN_DISTANCE of a planned pose."""
-        cfg, _ = configurations.context(p["configuration"], ALL_CHAINS)
+        cfg, _ = configurations.context(p["configuration"], ALL_CHAINS, p["mechanism"])
         cand = cfg.candidates_base[configurations.reachable_candidates(cfg)]
         plan = () if self.plan is None else self.plan
         return held_out_poses(cand, p["validate_count"], p["validate_seed"], plan,

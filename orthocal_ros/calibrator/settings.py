@@ -11,12 +11,15 @@ from ..noise import configurations
 from ..parameters import (Spec, chain_list, check_values, choice, flag, integer, non_empty, real,
                           text)
 from ..records import results
-from ..estimate.identifiability import MIN_SAMPLES_ONLINE
+from ..estimate.identifiability import MIN_SAMPLES_ONLINE, min_samples_online
+from ..model.geometry import MECHANISM_PARAM
 from ..samples.settings import check_settings, RunSettings
 
 TRAJECTORY_TOPIC = "joint_trajectory_controller/joint_trajectory"
-JOINT_NAMES = tuple(configurations.MECHANISM.chain_names)   # the mechanism's, in chain order
-ALL_CHAINS = tuple(range(len(JOINT_NAMES)))
+# joint_names' default is the mechanism's joints (nodes/common.declare_for_mechanism); the
+# default mechanism's here
+JOINT_NAMES = tuple(configurations.nominal().chain_names)
+ALL_CHAINS = (0, 1, 2)                 # every mechanism has three chains
 RUN_MODES = ("planned", "adaptive", "monitor", "watch")
 
 
@@ -74,13 +77,14 @@ def _names(default, description, count):
     return Spec([str(n) for n in default], description, check)
 
 
-def model_file_check(name, v):
-    """A result YAML the model in use can be built from (checked when set), or ""."""
+def model_file_check(name, v, mechanism=configurations.DEFAULT_MECHANISM):
+    """A result YAML of `mechanism` the model in use can be built from (checked when set),
+    or ""."""
     if not isinstance(v, str):
         return f"{name} must be a path, not {v!r}"
     if v:
         try:
-            results.model_from_result(v, configurations.MECHANISM.nominal())
+            results.model_from_result(v, configurations.nominal(mechanism), mechanism)
         except OrthocalError as err:
             return f"{name}: {err}"
     return None
@@ -94,9 +98,11 @@ def _path(name, v):
 
 S = RunSettings                   # the run settings' defaults are RunSettings' own
 PARAMS = {
+    "mechanism": MECHANISM_PARAM,
     "configuration": choice(S.configuration, "measurement configuration (1 or 2): a-priori "
                                              "model and scaling", (1, 2)),
-    "chains": chain_list(S.chains, "chains to identify (0 x_axis, 1 y_axis, 2 z_axis)"),
+    "chains": chain_list(S.chains, "chains to identify (0, 1, 2: the mechanism's joints in "
+                                   "order, the Orthoglide's x_axis, y_axis, z_axis)"),
     "samples_per_pose": integer(S.samples_per_pose, "board_pose samples averaged per pose",
                                 low=1),
     "settle_time": real(S.settle_time, "joints within settle_tolerance of the command for "
@@ -137,8 +143,8 @@ PARAMS = {
     "base_frame": text("base", "frame of target, planned_poses and the trajectory's poses",
                        _frame),
     "camera_frame": text("camera", "frame board_pose must be in (others are refused)", _frame),
-    "joint_names": _names(JOINT_NAMES, "the controller's joints, in chain order (x, y, z)",
-                          len(JOINT_NAMES)),
+    "joint_names": _names(JOINT_NAMES, "the controller's joints, in chain order (default: the "
+                                       "mechanism's)", len(JOINT_NAMES)),
     "trajectory_topic": text(TRAJECTORY_TOPIC, "JointTrajectory command topic (relative to the "
                                                "namespace), as joint_trajectory_controller "
                                                "takes it", non_empty, read_only=True),
@@ -198,7 +204,7 @@ def check_params(p, changed=None):
     except OrthocalError as err:
         return str(err)
     if changed is None or set(changed) & MODEL_CHECKED:
-        why = model_file_check("model_file", str(paths["model_file"] or ""))
+        why = model_file_check("model_file", str(paths["model_file"] or ""), p["mechanism"])
         if why:
             return why
     if changed is None or set(changed) & NOISE_CHECKED:
@@ -209,6 +215,10 @@ def check_params(p, changed=None):
         check_settings(settings_from(p))
     except (OrthocalError, TypeError, ValueError) as err:
         return str(err)
+    need = min_samples_online(configurations.nominal(p["mechanism"]).n_params)
+    if p["max_poses"] < need:
+        return (f"max_poses must be at least {need} for the mechanism {p['mechanism']} (its "
+                f"parameters per chain plus one redundant pose), not {p['max_poses']}")
     return None
 
 

@@ -15,7 +15,7 @@ from .detmax import detmax
 from .search import optimize
 from ..errors import InvalidInputError, OrthocalError
 from ..files import data_root, inside
-from ..noise.configurations import context, reachable_candidates
+from ..noise.configurations import DEFAULT_MECHANISM, context, reachable_candidates
 from ..noise.qualify import load_noise_model
 
 
@@ -91,9 +91,9 @@ def plan_poses(model, candidates_base, camera_noise, encoder_noise, chains, n_po
 
 
 @lru_cache(maxsize=None)
-def _reachable(configuration):
+def _reachable(configuration, mechanism=DEFAULT_MECHANISM):
     """Indices of a configuration's candidates the robot reaches from home (cached: pure)."""
-    return reachable_candidates(context(configuration, (0, 1, 2))[0])
+    return reachable_candidates(context(configuration, (0, 1, 2), mechanism)[0])
 
 
 def _checked_inputs(p):
@@ -101,8 +101,8 @@ def _checked_inputs(p):
     parameters p: more poses than reachable candidates, a noise_model_file outside the data root
     (p["data_root"], empty: the working directory; files.inside), or a camera noise model whose
     sigma is not a positive finite length over the candidate workspace, cannot give a plan."""
-    cfg, _ = context(p["configuration"], (0, 1, 2))
-    keep = _reachable(int(p["configuration"]))
+    cfg, _ = context(p["configuration"], (0, 1, 2), p["mechanism"])
+    keep = _reachable(int(p["configuration"]), p["mechanism"])
     if p["num_poses"] > len(keep):
         return (f"num_poses {p['num_poses']} exceeds the {len(keep)} candidates of "
                 f"configuration {p['configuration']} the robot reaches"), keep, None
@@ -154,7 +154,7 @@ def plan(p):
     if why:
         raise InvalidInputError(why)
     chains = tuple(int(c) for c in p["chains"])
-    cfg, s = context(p["configuration"], chains)
+    cfg, s = context(p["configuration"], chains, p["mechanism"])
     cand = cfg.candidates_base[keep]
     if int(p["num_poses"]) > len(cand):
         raise InvalidInputError(f"num_poses {p['num_poses']} exceeds the {len(cand)} candidates")

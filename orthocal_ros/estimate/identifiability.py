@@ -8,7 +8,7 @@ three cannot disagree.
 import numpy as np
 
 from ..model.rank import deficient_chains, scaled_rows
-from ..noise.configurations import MECHANISM
+from ..model.geometry import FEWEST_PARAMS
 
 
 def min_samples_online(n_params):
@@ -17,8 +17,9 @@ def min_samples_online(n_params):
     return int(n_params) + 1
 
 
-# For the product's mechanism (configurations.MECHANISM, the Orthoglide: 6 + 1 = 7).
-MIN_SAMPLES_ONLINE = min_samples_online(MECHANISM.n_params)
+# The fewest any family needs (6 + 1 = 7: the Orthoglide, the linear Delta; the rotary Delta
+# needs 8 + 1 = 9): the pose-count parameters' static bound, a mechanism's own checked with it.
+MIN_SAMPLES_ONLINE = min_samples_online(FEWEST_PARAMS)
 
 
 def identifiability(model, X_cam, chains, scaling=None):

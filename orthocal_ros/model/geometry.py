@@ -25,8 +25,10 @@ import numpy as np
 import yaml
 
 from ..errors import DegenerateParameterizationError, InvalidInputError
+from ..parameters import text
 from .delta import Delta
-from .orthoglide import Orthoglide, cube_grid
+from .orthoglide import Orthoglide
+from .workspace import cube_grid
 
 MECHANISM_DIR = Path(__file__).resolve().parents[1] / "data" / "mechanisms"
 SHIPPED = ("orthoglide", "delta", "linear_delta")
@@ -34,6 +36,10 @@ DEFAULT = "orthoglide"
 MIN_SERIAL_MARGIN = 0.05        # leg_cosines anywhere in the box
 MIN_PARALLEL_RATIO = 0.02       # smallest singular value of dq/dX in the box / at home
 BOX_POINTS = 5                  # per axis, the grid the box is checked on
+CLASSES = {"orthoglide": Orthoglide, "delta": Delta}
+# the fewest parameters a chain of any family has (6: the Orthoglide's, the linear Delta's):
+# the static bound of the pose-count parameters; a mechanism's own is checked when it is known
+FEWEST_PARAMS = min(cls.n_params for cls in CLASSES.values())
 # per family: required geometry fields, those that are lengths (> 0), and the limits read
 FAMILIES = {
     "orthoglide": (("leg_length",), ("leg_length",), ("actuator_range", "max_leg_angle_deg")),
@@ -116,7 +122,7 @@ def mechanism_from_dict(doc, source="<dict>"):
     geometry.update(camera_centre=centre, look_at=look, home=home,
                     workspace_box=(float(box[0]), float(box[1])),
                     joint_names=tuple(str(n) for n in names), **limits)
-    cls = Orthoglide if family == "orthoglide" else Delta
+    cls = CLASSES[family]
     try:
         model = cls.from_geometry(geometry)
     except DegenerateParameterizationError as exc:
@@ -179,3 +185,21 @@ def _check_workspace(model, source):
             f"mechanism file {source}: field 'workspace.box' reaches a parallel singularity at "
             f"{np.round(pts[i], 4).tolist()} (smallest singular value of dq/dX {sv[i]:.3g}, "
             f"{sv[i] / sv_home:.3g} of home's < {MIN_PARALLEL_RATIO})")
+
+
+def _mechanism_check(name, v):
+    if not v:
+        return f"{name} must be a shipped mechanism ({', '.join(SHIPPED)}) or a mechanism file"
+    try:
+        load_mechanism(v)
+    except InvalidInputError as err:
+        return f"{name}: {err}"
+    return None
+
+
+# Every node's `mechanism` parameter: read-only, since the joint names, frames, candidates and
+# noise configurations of a running node follow it.
+MECHANISM_PARAM = text(DEFAULT, "the mechanism: a shipped name (orthoglide, delta, "
+                                "linear_delta) or a mechanism file (YAML, see the README); "
+                                "joint names, frames, candidates and noise configurations "
+                                "follow it", _mechanism_check, read_only=True)

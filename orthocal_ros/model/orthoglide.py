@@ -19,7 +19,6 @@ expressed in the camera frame).
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
 
 from ..errors import DegenerateParameterizationError, InvalidInputError, require_finite
 from .kinematics import (CHAIN_PARAMS, N_CHAIN_PARAMS, actuator_direction, angles_from_direction,
@@ -234,42 +233,3 @@ class Orthoglide:
             P_id = self.params[:, 1:4] - self.params[:, 1:4].mean(0)
             H = H + P_nom.T @ P_id / np.sum(P_nom ** 2)
         return moved_base_frame(nominal, H, nominal.direct(np.zeros(3)), self.direct(np.zeros(3)))
-
-
-def cube_grid(n_per_axis, low=CUBE_LOW, high=CUBE_HIGH):
-    """Equally spaced n^3 grid of the cube [low, high]^3 (the prototype's), base frame, (n^3, 3)."""
-    if n_per_axis < 2:
-        raise InvalidInputError("a workspace grid needs at least 2 points per axis")
-    g = np.linspace(low, high, n_per_axis)
-    return np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
-
-
-def singularity_bounded_grid(model, n_per_axis, min_leg_cosine, min_direct_transmission=0.0,
-                             extent=None):
-    """Grid of the workspace bounded only by singularities (configuration 2), base frame.
-
-    Keeps the points of an n^3 grid of [-extent, extent]^3 (extent: model.reach) at which every
-    chain's leg/actuator cosine is at least `min_leg_cosine` (the margin to the serial
-    singularities) and the smallest singular value of dq/dX is at least `min_direct_transmission`
-    (the margin to the parallel singularities), evaluated on `model` (the a-priori model: the
-    planner knows nothing better). Of those, only the grid-connected region that holds the isotropic
-    point is kept: pockets beyond a parallel singularity cannot be reached from home.
-    """
-    extent = model.reach if extent is None else extent
-    g = np.linspace(-extent, extent, n_per_axis)
-    pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
-    X = model.base_to_camera(pts)
-    cos = model.leg_cosines(X)
-    keep = np.all(cos >= min_leg_cosine, axis=-1)
-    if min_direct_transmission > 0:
-        _, _, J = model.jacobians(X[keep])
-        sub = keep.copy()
-        sub[keep] = np.linalg.svd(J, compute_uv=False)[:, -1] >= min_direct_transmission
-        keep = sub
-    labels, _ = ndimage.label(keep.reshape((n_per_axis,) * 3))
-    home = np.unravel_index(np.argmin(np.linalg.norm(pts - model.home_base, axis=1)),
-                            labels.shape)
-    if labels[home] == 0:
-        raise InvalidInputError("the home point (the isotropic point) itself violates the "
-                                "singularity margins; lower the margins")
-    return pts[(labels == labels[home]).reshape(-1)]

@@ -38,8 +38,8 @@ from ..calibrator.settings import PARAMS, TRAJECTORY_TOPIC, check_params
 from ..calibrator.sources import Sources
 from ..errors import BridgeError, OrthocalError
 from ..files import data_root
-from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, PolledGroup, declare, log, merged,
-                     run, take_all, validating_callback)
+from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, PolledGroup,
+                     declare_for_mechanism, log, merged, run, take_all, validating_callback)
 
 RECORDED = ("planned_poses", "target", "trajectory", "joint_states", "board_pose",
             "calibration_status", "calibration")
@@ -58,7 +58,7 @@ CLASSES = {"image_raw": Image, "camera_info": CameraInfo, "camera_status": Diagn
 class Calibrator(Node):
     def __init__(self, **kw):
         super().__init__("calibrator", namespace=kw.pop("namespace", NAMESPACE), **kw)
-        self.root = data_root(declare(self, PARAMS)["data_root"])   # "": the working directory
+        self.root = data_root(declare_for_mechanism(self, PARAMS)[0]["data_root"])   # "": cwd
         self.p = p = self._params()
         why = check_params(p)
         if why:

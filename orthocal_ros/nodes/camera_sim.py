@@ -45,13 +45,14 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 
 from msg_bridge import poses, stamps
+from ..model.geometry import MECHANISM_PARAM
 from ..noise.configurations import configuration
 from ..errors import BridgeError, OrthocalError
 from ..parameters import check_values, choice, flag, integer, real, reals
 from ..vision import PinholeCamera as _PinholeCamera
 from ..vision import RenderSettings as _RenderSettings
 
-from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
+from .common import NAMESPACE, TOPICS, declare_for_mechanism, merged, run, validating_callback
 from ..sim.camera import ORIENTATION_SIGMA, CameraSim
 from ..sim.vision_camera import (VisionCamera, camera_from_params, vision_worker_init,
                                  vision_worker_render)
@@ -63,6 +64,7 @@ MOUNTINGS = ("fixed", "line_of_sight")
 VISION_RATE_HZ = 12.0
 
 PARAMS = {
+    "mechanism": MECHANISM_PARAM,
     "mode": choice("model", "model: noise-model board_pose; vision: rendered image_raw + "
                             "camera_info (board_detector measures them)", MODES),
     "configuration": choice(1, "measurement configuration (1 or 2): the camera noise model",
@@ -127,7 +129,7 @@ def image_msg(img, stamp_ns, frame_id=stamps.FRAME_CAMERA):
 class CameraSimNode(Node):
     def __init__(self, **kw):
         super().__init__("camera_sim", namespace=kw.pop("namespace", NAMESPACE), **kw)
-        p = declare(self, PARAMS)
+        p, _ = declare_for_mechanism(self, PARAMS)
         why = self._check(p)
         if why:
             raise ValueError(why)
@@ -164,8 +166,8 @@ class CameraSimNode(Node):
         return None
 
     def _build(self, p, rebuild_vision=True):
-        cfg = configuration(str(p["configuration"]))
-        self.camera = CameraSim(cfg.camera_noise, p["seed"], p["orientation_sigma"])
+        cfg = configuration(str(p["configuration"]), mechanism=p["mechanism"])
+        self.camera = CameraSim(cfg.camera_noise, p["seed"], p["orientation_sigma"], cfg.model)
         self.p = p
         if p["mode"] == "vision":
             if self.pub is not None:

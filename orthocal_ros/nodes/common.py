@@ -2,6 +2,7 @@
 
 The table is DESIGN.md's contract; tests check the running graph against it.
 """
+import dataclasses
 import re
 import sys
 import time
@@ -17,6 +18,8 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from msg_bridge.qos import matching_reliability
+
+from ..noise import configurations
 
 NAMESPACE = "orthocal"
 
@@ -94,6 +97,25 @@ def declare(node, specs):
     for name, spec in specs.items():
         node.declare_parameter(name, spec.default, describe(spec))
     return {name: node.get_parameter(name).value for name in specs}
+
+
+# parameters whose default is the mechanism's (so a parameters file leaves them out)
+FOLLOW_MECHANISM = {"joint_names": lambda model: [str(n) for n in model.chain_names]}
+
+
+def declare_for_mechanism(node, specs):
+    """Declare `mechanism` (read-only) first, then the other specs; those that follow the
+    mechanism take its value as their default (joint_names: its joints), so mechanism:=delta
+    alone sets up a Delta. Returns ({name: value}, the mechanism's a-priori model); a mechanism
+    that does not load raises ValueError naming the parameter (run: one line, status 2)."""
+    name = declare(node, {"mechanism": specs["mechanism"]})["mechanism"]
+    why = specs["mechanism"].reason("mechanism", name)
+    if why:
+        raise ValueError(why)
+    model = configurations.nominal(name)
+    rest = {k: (dataclasses.replace(s, default=FOLLOW_MECHANISM[k](model))
+                if k in FOLLOW_MECHANISM else s) for k, s in specs.items() if k != "mechanism"}
+    return dict(declare(node, rest), mechanism=name), model
 
 
 def validating_callback(node, validate):

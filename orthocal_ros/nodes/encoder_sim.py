@@ -1,4 +1,5 @@
-"""encoder_sim: the simulated Orthoglide (true geometry hidden) and its encoders.
+"""encoder_sim: the simulated robot (true geometry hidden) and its encoders; the mechanism
+parameter picks which (the Orthoglide by default, a rotary or linear Delta, a file).
 
 Subscribes `target` (PointStamped, base); publishes `joint_states` (x_axis, y_axis, z_axis, m,
 with encoder noise) and `sim/true_pose` (PoseStamped, base; ground truth, same stamp) at
@@ -39,12 +40,14 @@ from ..noise.measurement import ENCODER_SIGMA
 from ..calibrator.settings import PARAMS as CALIBRATOR_PARAMS
 from ..calibrator.settings import TRAJECTORY_TOPIC, model_file_check
 from ..parameters import check_values, integer, real, reals, text
+from ..model.geometry import MECHANISM_PARAM
 from ..records.results import model_from_result
 
-from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
+from .common import NAMESPACE, TOPICS, declare_for_mechanism, merged, run, validating_callback
 from ..sim.robot import LegDrift, RobotSim
 
 PARAMS = {
+    "mechanism": MECHANISM_PARAM,
     "seed": integer(0, "seed of the true geometry and of the encoder noise", low=0),
     "perturbation": real(1.0, "scale of the true geometry's error (1.0: 2 mm, 1 deg per "
                               "parameter)", low=0),
@@ -54,9 +57,10 @@ PARAMS = {
     "trajectory_topic": CALIBRATOR_PARAMS["trajectory_topic"],
     "joint_names": CALIBRATOR_PARAMS["joint_names"],
     "model_file": text("", "the controller's model: a calibration result YAML (orthocal."
-                           "calibration/1); empty: the a-priori model", model_file_check),
-    "drift_leg_m": reals([0.0, 0.0, 0.0], "change of each chain's true leg length L from the "
-                         "seed's truth [m] (x, y, z chain; applied when set)", 3),
+                           "calibration/1) of the mechanism; empty: the a-priori model"),
+    "drift_leg_m": reals([0.0, 0.0, 0.0], "change of each chain's true leg length from the "
+                         "seed's truth [m] (the Orthoglide's L, a Delta's forearm Lb; chains "
+                         "in order; applied when set)", 3),
     "drift_rate_leg_m_s": reals([0.0, 0.0, 0.0], "rate of change of each chain's true leg "
                                 "length from when set [m/s] (a thermal-expansion-like ramp on "
                                 "top of drift_leg_m; held at +-5 mm total)", 3),
@@ -67,11 +71,12 @@ MAX_DRIFT = 5e-3                 # m: a leg change beyond this is no drift but a
 class EncoderSim(Node):
     def __init__(self, **kw):
         super().__init__("encoder_sim", namespace=kw.pop("namespace", NAMESPACE), **kw)
-        p = declare(self, PARAMS)
+        p, a_priori = declare_for_mechanism(self, PARAMS)
         why = self._check(p)
         if why:
             raise ValueError(why)
-        self.robot = RobotSim(p["seed"], p["perturbation"], p["max_speed"], p["encoder_sigma"])
+        self.robot = RobotSim(p["seed"], p["perturbation"], p["max_speed"], p["encoder_sigma"],
+                              a_priori)
         self._set_model(p["model_file"])
         self.legs = LegDrift(MAX_DRIFT)          # drift_leg_m + the ramp: the truth's change
         self.leg_drift = np.zeros(3)             # what the truth holds of it
@@ -91,12 +96,13 @@ class EncoderSim(Node):
         validating_callback(self, self._validate)
         self.add_post_set_parameters_callback(self._apply)
         self.get_logger().info(
-            f"simulated Orthoglide: seed {p['seed']}, perturbation x{p['perturbation']:g}, "
+            f"simulated {p['mechanism']}: seed {p['seed']}, perturbation x{p['perturbation']:g}, "
             f"{p['rate_hz']:g} Hz, max speed {p['max_speed']:g} m/s")
 
     @staticmethod
     def _check(p):
-        why = check_values(PARAMS, p)
+        why = (check_values(PARAMS, p)
+               or model_file_check("model_file", p["model_file"], p["mechanism"]))
         if why is None and max(abs(v) for v in p["drift_leg_m"]) > MAX_DRIFT:
             why = f"drift_leg_m must be within +-{MAX_DRIFT:g} m, not {list(p['drift_leg_m'])}"
         return why
@@ -137,7 +143,8 @@ class EncoderSim(Node):
         the truth cannot stand at the joints with them, it stays (and so does legs.total)."""
         offsets = self.legs.total
         d = np.zeros(np.shape(self.robot.truth.params))
-        d[:, self.robot.truth.param_names.index("L")] = offsets - self.leg_drift
+        names = self.robot.truth.param_names
+        d[:, names.index("L" if "L" in names else "Lb")] = offsets - self.leg_drift
         if not np.any(d):
             return
         try:
@@ -154,8 +161,9 @@ class EncoderSim(Node):
                                       "the seed's truth (drift_leg_m)")
 
     def _set_model(self, path):
-        self.robot.set_controller_model(model_from_result(path, self.robot.a_priori) if path
-                                        else self.robot.a_priori)
+        mechanism = self.get_parameter("mechanism").value
+        self.robot.set_controller_model(model_from_result(path, self.robot.a_priori, mechanism)
+                                        if path else self.robot.a_priori)
         if path:
             self.get_logger().info(f"controller model: {path}")
 

@@ -61,17 +61,21 @@ from ..parameters import chain_list, check_values, choice, flag, integer, real, 
 from ..design.planning import SEARCH_DEFAULTS as SEARCH  # ROS-free planning
 from ..design.planning import plan, plan_refusal, search_summary
 from ..design.portfolio import warm_up
-from ..estimate.identifiability import MIN_SAMPLES_ONLINE
+from ..estimate.identifiability import MIN_SAMPLES_ONLINE, min_samples_online
+from ..model.geometry import MECHANISM_PARAM
+from ..noise.configurations import nominal
 
-from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
+from .common import NAMESPACE, TOPICS, declare_for_mechanism, merged, run, validating_callback
 
 # calibration_status states in which a run, validation or qualification is going on
 CALIBRATOR_BUSY = ("starting", "moving", "qualifying")
 PARAMS = {
+    "mechanism": MECHANISM_PARAM,
     "criterion": choice("C3", "pose-selection criterion: C1, C2, C3 (eq. 9, 10, 13-14) or D",
                         CRITERIA),
-    "num_poses": integer(18, f"number of poses to select (>= {MIN_SAMPLES_ONLINE}: 6 parameters "
-                             "per chain plus one redundant pose)", low=MIN_SAMPLES_ONLINE),
+    "num_poses": integer(18, "number of poses to select (at least the mechanism's parameters per "
+                             f"chain plus one redundant pose: {MIN_SAMPLES_ONLINE} for the "
+                             "Orthoglide, 9 for the rotary Delta)", low=MIN_SAMPLES_ONLINE),
     "chains": chain_list([0, 1, 2], "chains the poses must identify (0 x_axis, 1 y_axis, "
                                     "2 z_axis)"),
     "configuration": choice(1, "candidate workspace and noise model: 1 (cube) or 2 "
@@ -128,6 +132,11 @@ def check_plan_params(p):
     why = check_values(PARAMS, p)
     if why:
         return why
+    n_params = nominal(p["mechanism"]).n_params
+    if p["num_poses"] < min_samples_online(n_params):
+        return (f"num_poses must be at least {min_samples_online(n_params)} for the mechanism "
+                f"{p['mechanism']} ({n_params} parameters per chain plus one redundant pose), "
+                f"not {p['num_poses']}")
     if p.get("next_pose_from"):
         _, why = inside(data_root(p["data_root"]), "next_pose_from", p["next_pose_from"])
         if why:
@@ -138,7 +147,7 @@ def check_plan_params(p):
 class Planner(Node):
     def __init__(self, **kw):
         super().__init__("planner", namespace=kw.pop("namespace", NAMESPACE), **kw)
-        p = declare(self, PARAMS)
+        p, _ = declare_for_mechanism(self, PARAMS)
         self.root = data_root(p["data_root"])      # "" = the working directory at start
         why = check_plan_params(self._params())
         if why:
@@ -210,7 +219,8 @@ class Planner(Node):
             response.message = f"refused: {why}"
             return response
         try:
-            a = next_pose_query(str(source), p["configuration"], p["next_pose_criterion"])
+            a = next_pose_query(str(source), p["configuration"], p["next_pose_criterion"],
+                                p["mechanism"])
         except (OrthocalError, BridgeError) as err:
             response.message = f"next_pose failed: {err}"
             self.get_logger().error(response.message)

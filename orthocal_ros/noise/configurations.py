@@ -1,5 +1,9 @@
 """The paper's two measurement configurations (sec. 4.2 and 4.3) as ready-made objects.
 
+Both are built for any mechanism (a shipped name or a mechanism file, model/geometry.py; the
+Orthoglide by default), from its nominal geometry: its prototype's workspace box, its camera
+placement, its reach and singularity margins. The figures below are the Orthoglide's.
+
 Configuration 1: the prototype's workspace cube [-126.79, 73.21]^3 mm (an 11^3 grid of
 candidates), camera sigma_xy 0.13 mm at the cube point nearest the camera and 0.23 mm at the
 farthest (457 mm and 795 mm away).
@@ -7,7 +11,8 @@ farthest (457 mm and 795 mm away).
 Configuration 2: a workspace bounded only by the serial singularities, with a margin: every
 chain's leg makes at most SERIAL_MARGIN_DEG with its actuator axis (|dq_j/dX| <= 1/cos 75 deg
 = 3.9). Points beyond the parallel singularities that lie along the (-,-,-) diagonal are left
-out too (smallest singular value of dq/dX at least MIN_DIRECT_TRANSMISSION), and so is every
+out too (smallest singular value of dq/dX at least MIN_DIRECT_TRANSMISSION times its value at
+home, model/workspace.py; the Orthoglide's is 1 there), and so is every
 pocket not connected to the isotropic point through the grid: the robot cannot cross a
 parallel singularity from its assembly mode, and the direct model used in the validation
 needs them excluded. Candidates: a 25 mm grid of that volume (several thousand points). The distance
@@ -21,12 +26,9 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from .measurement import CameraNoiseModel, EncoderNoiseModel
+from ..model.geometry import DEFAULT as DEFAULT_MECHANISM, load_mechanism
 from ..model.scaling import extremal_scaling
-from ..model.orthoglide import Orthoglide, cube_grid, singularity_bounded_grid
-
-# The mechanism the configurations (and so the nodes) are built on: the one place that binds
-# the product to the Orthoglide. The core below works with any model.mechanism.Mechanism.
-MECHANISM = Orthoglide
+from ..model.workspace import cube_grid, home_transmission, singularity_bounded_grid, transmission
 
 SERIAL_MARGIN_DEG = 75.0
 MIN_DIRECT_TRANSMISSION = 0.2
@@ -65,8 +67,20 @@ def _cube_corner_distances(model):
     return d.min(), d.max()
 
 
-def configuration_1(points_per_axis=CONFIG1_POINTS_PER_AXIS, model=None):
-    model = MECHANISM.nominal() if model is None else model
+_NOMINAL = {}
+
+
+def nominal(mechanism=DEFAULT_MECHANISM):
+    """The a-priori model of a mechanism (shipped name or file), loaded once per process."""
+    key = str(mechanism)
+    if key not in _NOMINAL:
+        _NOMINAL[key] = load_mechanism(key)
+    return _NOMINAL[key]
+
+
+def configuration_1(points_per_axis=CONFIG1_POINTS_PER_AXIS, model=None,
+                    mechanism=DEFAULT_MECHANISM):
+    model = nominal(mechanism) if model is None else model
     d_near, d_far = _cube_corner_distances(model)
     noise = CameraNoiseModel.through(d_near, 0.13e-3, d_far, 0.23e-3)
     return Configuration("1", model, cube_grid(points_per_axis, *model.workspace_box), noise,
@@ -74,8 +88,9 @@ def configuration_1(points_per_axis=CONFIG1_POINTS_PER_AXIS, model=None):
 
 
 def configuration_2(spacing=CONFIG2_SPACING, serial_margin_deg=SERIAL_MARGIN_DEG,
-                    min_direct_transmission=MIN_DIRECT_TRANSMISSION, model=None):
-    model = MECHANISM.nominal() if model is None else model
+                    min_direct_transmission=MIN_DIRECT_TRANSMISSION, model=None,
+                    mechanism=DEFAULT_MECHANISM):
+    model = nominal(mechanism) if model is None else model
     n = int(round(2 * model.reach / spacing)) + 1
     pts = singularity_bounded_grid(model, n, np.cos(np.radians(serial_margin_deg)),
                                    min_direct_transmission)
@@ -102,33 +117,34 @@ def configuration(name, **kwargs):
 _CONFIG_CACHE = {}
 
 
-def context(config, chains):
-    """(Configuration, scaling (c, 6)) for a configuration and chains, cached (pure)."""
-    key = (int(config), tuple(chains))
+def context(config, chains, mechanism=DEFAULT_MECHANISM):
+    """(Configuration, scaling (c, p)) for a configuration, chains and mechanism, cached (pure)."""
+    key = (str(mechanism), int(config), tuple(chains))
     if key not in _CONFIG_CACHE:
-        cfg = configuration(str(int(config)))
+        cfg = configuration(str(int(config)), mechanism=mechanism)
         s = extremal_scaling(cfg.model, cfg.candidates_cam, tuple(chains))
         _CONFIG_CACHE[key] = (cfg, s)
     return _CONFIG_CACHE[key]
 
 
-def commanded_joints(config, P_base):
+def commanded_joints(config, P_base, mechanism=DEFAULT_MECHANISM):
     """q_cmd: what the robot's (nominal-model) controller drives the joints to for P_base."""
-    cfg, _ = context(config, (0, 1, 2))
+    cfg, _ = context(config, (0, 1, 2), mechanism)
     return cfg.model.inverse(cfg.model.base_to_camera(np.asarray(P_base, float)))
 
 
 def reachable_candidates(cfg, steps=24, min_transmission=0.1):
-    """Indices of candidates the robot reaches from its home (the isotropic point) along a
-    straight line that crosses no singularity (a-priori model). Configuration 2's grid is
+    """Indices of candidates the robot reaches from its home (the Orthoglide's: the isotropic
+    point) along a straight line that crosses no singularity (a-priori model; transmission at
+    least `min_transmission` times home's, model/workspace.py). Configuration 2's grid is
     already the region connected to home, but the simulator moves along straight Cartesian
     lines, which may still cross a singular region between two connected points; the
     planner must not select a pose the simulator would refuse."""
+    home = cfg.model.home_base
     s = np.linspace(0.0, 1.0, steps)[:, None, None]
-    pts = s * cfg.candidates_base[None]                                  # (steps, M, 3)
-    X = cfg.model.base_to_camera(pts)
-    _, _, J = cfg.model.jacobians(X)
+    pts = home + s * (cfg.candidates_base[None] - home)                  # (steps, M, 3)
+    sv = transmission(cfg.model, cfg.model.base_to_camera(pts))
     with np.errstate(invalid="ignore"):
-        sv = np.linalg.svd(J, compute_uv=False)[..., -1]
-    ok = np.all(np.isfinite(sv) & (sv >= min_transmission), axis=0)
+        ok = np.all(np.isfinite(sv) & (sv >= min_transmission * home_transmission(cfg.model)),
+                    axis=0)
     return np.flatnonzero(ok)

@@ -35,7 +35,7 @@ from msg_bridge.poses import (point_stamped_from_msg, pose_array_from_msg,
 
 from ..errors import BagError, BridgeError, InvalidInputError, OrthocalError
 from ..estimate.validation import build_validation_result, report_from_samples, report_text
-from ..noise.configurations import commanded_joints, context
+from ..noise.configurations import commanded_joints, context, nominal
 from ..samples.settings import RunSettings
 from ..samples.still import still_samples
 from ..samples.store import SampleStore, extract_samples
@@ -86,9 +86,9 @@ def read_run(bag_path, warnings=None, lost_ranges=None):
         raise BagError(f"{bag_path} has no calibration_status message with the run settings; "
                        "is it a bag recorded by the calibrator?")
     last = runs[-1]
+    settings = RunSettings.from_strings(last)
     names = (tuple(n for n in last.get("joint_names", "").split(",") if n)   # older bags: none
-             or context(RunSettings.from_strings(last).configuration, (0, 1, 2))[0]
-             .model.chain_names)
+             or nominal(settings.mechanism).chain_names)
     joints, boards = Stream(3), Stream(BOARD_WIDTH)
     targets, planned, commanded, any_trajectory = [], None, {}, False
     for m in messages:
@@ -109,7 +109,6 @@ def read_run(bag_path, warnings=None, lost_ranges=None):
             g = joint_trajectory_from_msg(m.msg, names)
             commanded[g.stamp_ns] = g.positions[-1]
             any_trajectory = True
-    settings = RunSettings.from_strings(last)
     skipped = [int(i) for i in last.get("skipped", "").split(",") if i]
     if planned is None:
         planned = np.array([P for _, _, P in targets]).reshape(-1, 3)
@@ -119,7 +118,7 @@ def read_run(bag_path, warnings=None, lost_ranges=None):
 
     def q_cmd_of(P):
         if not any_trajectory:
-            return commanded_joints(settings.configuration, P)
+            return commanded_joints(settings.configuration, P, settings.mechanism)
         q = by_point.get(np.asarray(P, float).tobytes())
         if q is None:                    # the model in use had no inverse: nothing was sent
             raise InvalidInputError(f"no joint trajectory was recorded for target {P.tolist()}")
@@ -239,7 +238,7 @@ def validate_bag(bag_path):
     if len(store) == 0:
         raise BagError(f"{bag_path} holds no measured held-out pose")
     label = last.get("validate.model", "")
-    cfg, _ = context(settings.configuration, settings.chains)
+    cfg, _ = context(settings.configuration, settings.chains, settings.mechanism)
     model = cfg.model
     if last.get("validate.model_params"):
         p = np.array([float(v) for v in last["validate.model_params"].split(",")])

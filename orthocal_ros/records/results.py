@@ -34,7 +34,7 @@ from ..design.criteria import pose_data, report
 from ..errors import InvalidInputError, OrthocalError
 from ..estimate.identify import IdentificationProblem, solve
 from ..files import write_atomic
-from ..noise.configurations import context
+from ..noise.configurations import DEFAULT_MECHANISM, context
 from ..samples.store import Sample, SampleStore
 
 SCHEMA = "orthocal.calibration/1"
@@ -44,7 +44,7 @@ def identify_samples(store, settings):
     settings.weighted_identification by generalized least squares on the samples' X_cov
     (covariances of their means) and the sigma of their mean joints, encoder_sigma (one
     reading's) / sqrt(samples_per_pose) (InvalidInputError when a sample has no X_cov)."""
-    cfg, s = context(settings.configuration, settings.chains)
+    cfg, s = context(settings.configuration, settings.chains, settings.mechanism)
     if settings.weighted_identification:
         sigma_q = settings.encoder_sigma / np.sqrt(settings.samples_per_pose)
         return solve(IdentificationProblem(cfg.model, store.X_cam, store.q,
@@ -67,7 +67,7 @@ def sample_store(result):
 
 
 def criterion_values(settings, X_base):
-    cfg, s = context(settings.configuration, settings.chains)
+    cfg, s = context(settings.configuration, settings.chains, settings.mechanism)
     X_base = np.asarray(X_base, float).reshape(-1, 3)
     if len(X_base) < cfg.model.n_params:
         return {}
@@ -84,6 +84,7 @@ def build_result(ident, store, settings, planned_base, name="", state="done", re
     return {
         "schema": SCHEMA,
         "run": {"name": str(name), "state": str(state), "reason": str(reason), "bag": str(bag)},
+        "mechanism": str(settings.mechanism),
         "configuration": int(settings.configuration),
         "settings": settings.as_dict(),
         "units": {"length": "m", "angle": "rad"},
@@ -120,16 +121,27 @@ def load_result(path):
         return yaml.safe_load(f)
 
 
-def model_from_result(path, base):
-    """The model in use from a result YAML: `base` (the a-priori model: its frames) with the
-    identified parameters. Raises InvalidInputError saying what is wrong with the file, so a
-    parameter naming it can be refused at set time."""
+def result_mechanism(result):
+    """The mechanism a result dict was identified for (results before the field: the
+    Orthoglide, the only one there was)."""
+    return str(result.get("mechanism") or (result.get("settings") or {}).get("mechanism")
+               or DEFAULT_MECHANISM)
+
+
+def model_from_result(path, base, mechanism=DEFAULT_MECHANISM):
+    """The model in use from a result YAML: `base` (the a-priori model of `mechanism`: its
+    frames) with the identified parameters. Raises InvalidInputError saying what is wrong with
+    the file (a result of another mechanism included), so a parameter naming it can be refused
+    at set time."""
     try:
         res = load_result(path)
     except (OSError, yaml.YAMLError) as err:
         raise InvalidInputError(f"cannot read the result {path}: {err}") from None
     if not isinstance(res, dict) or res.get("schema") != SCHEMA:
         raise InvalidInputError(f"{path} is not an orthocal result (schema {SCHEMA} expected)")
+    if result_mechanism(res) != str(mechanism):
+        raise InvalidInputError(f"{path} is a calibration of the mechanism "
+                                f"{result_mechanism(res)!r}, not of {str(mechanism)!r}")
     try:
         params = parameters_array(res)
         return base.with_params(params)
@@ -162,7 +174,7 @@ def scaled_error(params, truth, settings):
 
     The paper's E (sec. 4.2) is the mean of this norm over runs.
     """
-    _, s = context(settings.configuration, settings.chains)
+    _, s = context(settings.configuration, settings.chains, settings.mechanism)
     ch = list(settings.chains)
     d = (np.asarray(params, float)[ch] - np.asarray(truth, float)[ch]) * s
     return float(np.linalg.norm(d))

@@ -27,7 +27,7 @@ from .offline import read_run, samples_from_bag
 
 def bag_samples(bag_path):
     """(configuration, chains, X_cam (N, 3), q (N, 3), X_cov (N, 3, 3), encoder_var (N,),
-    cov_dof (N,)) of one run's bag."""
+    cov_dof (N,), mechanism) of one run's bag."""
     store, settings, *_ = samples_from_bag(bag_path)
     if len(store) == 0:
         raise InvalidInputError(f"{bag_path}: no sample to estimate from")
@@ -45,19 +45,19 @@ def bag_samples(bag_path):
         dofs.append(dof)
     ev = np.array([float(np.mean(s.q_std ** 2)) / max(s.n, 1) for s in store.samples])
     return (settings.configuration, tuple(settings.chains), store.X_cam, store.q,
-            np.array(covs), ev, np.array(dofs))
+            np.array(covs), ev, np.array(dofs), settings.mechanism)
 
 
 def estimate_from_bags(bags, noise_model, groups="shared"):
     """SystematicEstimate from one or more runs of the same configuration and chains."""
     parts = [bag_samples(b) for b in bags]
-    configs = {(p[0], p[1]) for p in parts}
+    configs = {(p[7], p[0], p[1]) for p in parts}
     if len(configs) != 1:
-        raise InvalidInputError("the bags are runs of different configurations or chains: "
-                                f"{sorted(configs)}; estimate from one kind at a time")
-    configuration, chains = parts[0][0], parts[0][1]
+        raise InvalidInputError("the bags are runs of different mechanisms, configurations or "
+                                f"chains: {sorted(configs)}; estimate from one kind at a time")
+    mechanism, configuration, chains = parts[0][7], parts[0][0], parts[0][1]
     X, q, C, ev, dof = (np.concatenate([p[i] for p in parts]) for i in range(2, 7))
-    cfg, s = context(configuration, chains)
+    cfg, s = context(configuration, chains, mechanism)
     floor = cfg.encoder_noise.sigma ** 2 * 1e-6          # a joint spread of exactly 0
     return estimate(cfg.model, X, q, C, np.maximum(ev, floor), noise_model, chains=chains,
                     scaling=s, groups=groups, cov_dof=dof)

@@ -6,10 +6,15 @@ from typing import get_args, get_origin
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..model.geometry import DEFAULT as DEFAULT_MECHANISM
 
 
 def _as_field(ftype, value):
-    """value as the field type says: bool, int, float, or tuple[int, ...]."""
+    """value as the field type says: bool, int, float, str, or tuple[int, ...]."""
+    if ftype is str:
+        if not isinstance(value, str):
+            raise InvalidInputError(f"expected a text, not {value!r}")
+        return value
     if ftype is bool:
         if not isinstance(value, (bool, np.bool_)):
             raise InvalidInputError(f"expected true or false, not {value!r}")
@@ -38,6 +43,9 @@ class RunSettings:
     The field types drive the conversions (node parameters, status strings), so a new
     setting is one field here plus its node parameter."""
 
+    # the mechanism (a shipped name or a mechanism file, model/geometry.py): its a-priori
+    # model, joint names and configurations
+    mechanism: str = DEFAULT_MECHANISM
     configuration: int = 1
     chains: tuple[int, ...] = (0, 1, 2)
     samples_per_pose: int = 10
@@ -55,7 +63,8 @@ class RunSettings:
     def to_strings(self):
         """Key/value strings for a DiagnosticStatus (floats via repr: exact round trip)."""
         def text(v):
-            return ",".join(map(str, v)) if isinstance(v, tuple) else repr(v)
+            return (",".join(map(str, v)) if isinstance(v, tuple) else
+                    v if isinstance(v, str) else repr(v))
         return {f"setting.{f.name}": text(getattr(self, f.name)) for f in fields(self)}
 
     @classmethod
@@ -74,6 +83,8 @@ class RunSettings:
 
 def check_settings(s):
     """Raise InvalidInputError for settings that cannot work, saying which and why."""
+    if not s.mechanism:
+        raise InvalidInputError("mechanism must be a shipped mechanism name or a mechanism file")
     if s.configuration not in (1, 2):
         raise InvalidInputError(f"configuration must be 1 or 2, not {s.configuration}")
     if (not s.chains or any(c not in (0, 1, 2) for c in s.chains)

@@ -44,7 +44,7 @@ class StillSampler:
         self.settle_ns = int(round(settings.settle_time * NS))
         self.tolerance = float(settings.settle_tolerance)
         self.move_threshold = float(move_threshold)
-        cfg, _ = configurations.context(settings.configuration, settings.chains)
+        cfg, _ = configurations.context(settings.configuration, settings.chains, settings.mechanism)
         self._to_base = cfg.model.camera_to_base
         self.samples = []
         self.moved_in_window = 0         # still periods that ended inside their board window

@@ -2,14 +2,14 @@
 
 The board origin, measured in the `camera` frame with the configuration's anisotropic,
 distance-dependent Gaussian noise (measurement.CameraNoiseModel); the board orientation is
-fixed (the Orthoglide only translates) and measured with ORIENTATION_SIGMA per axis. Vision
-mode (a rendered image instead) is sim.vision_camera.
+fixed (the Orthoglide and the Deltas only translate) and measured with ORIENTATION_SIGMA per
+axis. Vision mode (a rendered image instead) is sim.vision_camera.
 """
 import numpy as np
 
 from msg_bridge.fields import rotation_to_quaternion
 
-from ..model.orthoglide import Orthoglide
+from ..model.geometry import load_mechanism
 
 # Board orientation noise, per rotation axis (small-angle, camera frame). A typical pose-from-
 # target error for a board at 0.5 m; it is published in the covariance but not used in the
@@ -22,7 +22,7 @@ class CameraSim:
 
     def __init__(self, camera_noise, seed=0, orientation_sigma=ORIENTATION_SIGMA, nominal=None):
         self.noise = camera_noise
-        self.nominal = Orthoglide.nominal() if nominal is None else nominal
+        self.nominal = load_mechanism() if nominal is None else nominal
         self.orientation_sigma = float(orientation_sigma)
         self.rng = np.random.default_rng([int(seed), 2])
         # Board axes = base axes (the platform translates only): R_cb = R_bc^T.

@@ -1,4 +1,5 @@
-"""ROS-free core of the simulated Orthoglide: its true geometry, its motion, its encoders.
+"""ROS-free core of the simulated robot (any mechanism; the Orthoglide by default): its true
+geometry, its motion, its encoders.
 
 Robot: the true geometry is `model.perturbation.perturbed_model(nominal, seed, perturbation)`
 (independent Gaussian errors, LENGTH_SIGMA = 2 mm on L and MB' and ANGLE_SIGMA = 1 deg on psi
@@ -16,7 +17,7 @@ end exactly at q_cmd. The simulated camera is sim.camera (sim.vision_camera in v
 import numpy as np
 
 from ..errors import InfeasiblePoseError, InvalidInputError
-from ..model.orthoglide import Orthoglide
+from ..model.geometry import load_mechanism
 from ..model.perturbation import perturbed_model
 from ..noise.measurement import EncoderNoiseModel
 
@@ -27,7 +28,7 @@ MIN_LEG_COSINE = np.cos(np.radians(80.0))
 
 def true_model(seed, perturbation=1.0, nominal=None):
     """The simulator's ground truth: nominal + the seeded error (for the sim and for reports)."""
-    nominal = Orthoglide.nominal() if nominal is None else nominal
+    nominal = load_mechanism() if nominal is None else nominal
     return perturbed_model(nominal, int(seed), float(perturbation))
 
 
@@ -35,14 +36,15 @@ class RobotSim:
     """Joint-space motion of the true robot under a nominal-model controller."""
 
     def __init__(self, seed=0, perturbation=1.0, max_speed=0.1, encoder_sigma=None, nominal=None):
-        self.nominal = Orthoglide.nominal() if nominal is None else nominal
+        self.nominal = load_mechanism() if nominal is None else nominal
         self.a_priori = self.nominal               # the truth is drawn around it
         self.max_speed = float(max_speed)
         self.reseed(seed, perturbation, encoder_sigma)
 
     def reseed(self, seed, perturbation=1.0, encoder_sigma=None):
-        """New ground truth and encoder noise stream; the robot is homed (q = 0, the isotropic
-        point), where every plausible truth can stand."""
+        """New ground truth and encoder noise stream; the robot is homed (the joints of the
+        a-priori model at its home: the Orthoglide's q = 0, the isotropic point), where every
+        plausible truth can stand."""
         self.seed, self.perturbation = int(seed), float(perturbation)
         self.truth = true_model(self.seed, self.perturbation, self.a_priori)
         self.encoder = (EncoderNoiseModel() if encoder_sigma is None
@@ -50,10 +52,16 @@ class RobotSim:
         self.rng = np.random.default_rng([self.seed, 1])
         self._X_true = None
         self._move = None
-        self.q = np.zeros(3)
+        self.q = self.home_joints()
         self._X_nom = self.nominal.direct(self.q)  # nominal Cartesian point of the joints (camera)
         self.P_cmd = self.nominal.camera_to_base(self._X_nom)
         self.true_position_cam()                   # raises if the new truth cannot be here
+
+    def home_joints(self):
+        """The joints at home: the a-priori model's inverse there (the Orthoglide's: 0 to
+        within 1e-16 m)."""
+        a = self.a_priori
+        return a.inverse(a.base_to_camera(a.home_base))
 
     def set_controller_model(self, model):
         """The model the controller commands with (the model in use, e.g. an identified one):
@@ -110,6 +118,9 @@ class RobotSim:
 
     def _check_reachable(self, P, X_nom, q1):
         cos = self.nominal.leg_cosines(X_nom)
+        if not self.nominal.reachable(X_nom):
+            raise InfeasiblePoseError(f"target {np.round(P, 6).tolist()} m is outside the "
+                                      "joint limits (actuator range, parallelogram angles)")
         if not np.all(cos >= MIN_LEG_COSINE):
             raise InfeasiblePoseError(
                 f"target {np.round(P, 6).tolist()} m is within "
@@ -126,7 +137,7 @@ class RobotSim:
         # must stay reachable by the true robot all along, or the target is refused.
         ways = [np.vstack([here, waypoints])]
         if detour:
-            ways.append(np.array([here, np.zeros(3), P]))
+            ways.append(np.array([here, self.a_priori.home_base, P]))
         for path in ways:
             if self._path_ok(path):
                 break

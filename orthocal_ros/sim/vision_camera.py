@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from ..errors import OrthocalError
-from ..model.orthoglide import Orthoglide
+from ..model.geometry import DEFAULT, load_mechanism
 from ..vision import FACING, Chessboard, PinholeCamera, RenderSettings, facing_line_of_sight
 from ..vision.render import render
 
@@ -35,7 +35,8 @@ class VisionCamera:
         self.settings = RenderSettings(blur_sigma_px=float(p["blur_sigma_px"]),
                                        noise_sigma=float(p["pixel_noise"]))
         self.mounting = p["board_mounting"]
-        self.nominal = Orthoglide.nominal() if nominal is None else nominal
+        self.nominal = (load_mechanism(p.get("mechanism", DEFAULT)) if nominal is None
+                        else nominal)
         self.rng = np.random.default_rng([int(p["seed"]), 3])
         self.camera.undistortion_map             # build once now, not on the first frame
 
