@@ -1,24 +1,30 @@
 <?xml version="1.0"?>
 <!-- The simulated calibration cell under namespace /orthocal, one process per node.
        ros2 launch orthocal_ros orthocal.launch.xml [params_file:=FILE] [vision:=true]
+                                                    [mechanism:=delta]
      then: ros2 service call /orthocal/plan_poses std_srvs/srv/Trigger
            ros2 service call /orthocal/calibrate std_srvs/srv/Trigger -->
 <launch>
   <arg name="params_file" default="$(find-pkg-share orthocal_ros)/config/orthocal.yaml"
        description="node parameters (ros__parameters per /orthocal/NODE)"/>
+  <arg name="mechanism" default="orthoglide"
+       description="the mechanism of every node: orthoglide, delta, linear_delta or a mechanism file (YAML)"/>
   <arg name="vision" default="false"
        description="true: camera_sim renders images like a camera driver (mode vision) and board_detector measures the board in them; false: camera_sim publishes noise-model board poses"/>
 
   <node pkg="orthocal_ros" exec="encoder_sim" name="encoder_sim" namespace="orthocal" output="screen">
     <param from="$(var params_file)"/>
+    <param name="mechanism" value="$(var mechanism)"/>
   </node>
   <node pkg="orthocal_ros" exec="camera_sim" name="camera_sim" namespace="orthocal" output="screen"
         unless="$(var vision)">
     <param from="$(var params_file)"/>
+    <param name="mechanism" value="$(var mechanism)"/>
   </node>
   <node pkg="orthocal_ros" exec="camera_sim" name="camera_sim" namespace="orthocal" output="screen"
         if="$(var vision)">
     <param from="$(var params_file)"/>
+    <param name="mechanism" value="$(var mechanism)"/>
     <param name="mode" value="vision"/>
   </node>
   <node pkg="orthocal_ros" exec="board_detector" name="board_detector" namespace="orthocal"
@@ -27,15 +33,18 @@
   </node>
   <node pkg="orthocal_ros" exec="planner" name="planner" namespace="orthocal" output="screen">
     <param from="$(var params_file)"/>
+    <param name="mechanism" value="$(var mechanism)"/>
   </node>
   <node pkg="orthocal_ros" exec="calibrator" name="calibrator" namespace="orthocal" output="screen"
         unless="$(var vision)">
     <param from="$(var params_file)"/>
+    <param name="mechanism" value="$(var mechanism)"/>
   </node>
   <!-- vision: the run bag records board_detector's decimated image_recorded, not image_raw -->
   <node pkg="orthocal_ros" exec="calibrator" name="calibrator" namespace="orthocal" output="screen"
         if="$(var vision)">
     <param from="$(var params_file)"/>
+    <param name="mechanism" value="$(var mechanism)"/>
     <remap from="image_raw" to="image_recorded"/>
   </node>
 </launch>

@@ -18,7 +18,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import yaml
 from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.srv import SetParameters
@@ -27,13 +26,12 @@ from std_srvs.srv import Trigger
 from msg_bridge.diagnostics import diagnostic_status_from_msg
 
 from . import ros_env
-from .design.criteria import PLANNER_CRITERIA, TABLE
-from .model.orthoglide import Orthoglide
-from .noise.measurement import EncoderNoiseModel
+from .design.criteria import PLANNER_CRITERIA
+from .noise.configurations import DEFAULT_MECHANISM
 from .paths import default_params_file
-from .records.results import load_result, model_from_result, parameters_array
-from .sim.robot import true_model
-from .study.flatness import flatness, joint_readings, plane_points
+from .records.results import load_result, parameters_array
+from .study.truth_report import (flatness_report, model_in_use, print_report, print_validation,
+                                 true_positioning_rms, truth_params)
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULTS = default_params_file()
@@ -49,8 +47,10 @@ def load_params(path=DEFAULTS):
 
 def suite_params(base=None, configuration=1, criterion="C3", poses=18, chains=(0, 1, 2),
                  seed=0, perturbation=1.0, speed=None, restarts=None, bag_dir="bags",
-                 output_dir="results", run_name="", fast=False, data_root=None, planner=None):
-    """The parameter YAML (dict) for one suite: `base` with the run's choices on top.
+                 output_dir="results", run_name="", fast=False, data_root=None, planner=None,
+                 mechanism=DEFAULT_MECHANISM):
+    """The parameter YAML (dict) for one suite of `mechanism`: `base` with the run's choices
+    on top.
 
     data_root (calibrator and planner: every file they read or write is inside it): None
     gives the folder holding both bag_dir and output_dir when they are absolute paths (a
@@ -69,6 +69,8 @@ def suite_params(base=None, configuration=1, criterion="C3", poses=18, chains=(0
         return p.setdefault(NODE_KEYS[n], {"ros__parameters": {}})["ros__parameters"]
 
     enc, cam, pla, cal = (node(n) for n in NODE_KEYS)
+    for n in (enc, cam, pla, cal):
+        n["mechanism"] = str(mechanism)
     enc.update(seed=int(seed), perturbation=float(perturbation))
     cam.update(configuration=int(configuration), seed=int(seed))
     pla.update(configuration=int(configuration), criterion=criterion, num_poses=int(poses),
@@ -238,85 +240,10 @@ class Client:
         self.node.destroy_node()
 
 
-def truth_params(seed, perturbation):
-    return true_model(seed, perturbation).params
-
-
-def flatness_report(identified, seed, perturbation):
-    """Flatness [m] of the a-priori and identified models on the simulated plane (sec. 5.3)."""
-    nominal = Orthoglide.nominal()
-    truth = true_model(seed, perturbation, nominal)
-    q = joint_readings(truth, plane_points(), EncoderNoiseModel(), np.random.default_rng([seed, 5]))
-    return {"a_priori": flatness(nominal, q),
-            "identified": flatness(nominal.with_params(identified), q),
-            "true_model": flatness(truth, q)}
-
-
-def true_positioning_rms(seed, perturbation, samples, model):
-    """RMS [m] of the simulator's true positioning error at the validation's poses when they
-    are commanded with `model` (the report's check, never seen by the calibrator)."""
-    nominal = Orthoglide.nominal()
-    truth = true_model(seed, perturbation, nominal)
-    P = np.array([s["target_base"] for s in samples]).reshape(-1, 3)
-    q = model.inverse(model.base_to_camera(P))
-    e = nominal.camera_to_base(truth.direct(q, X0_cam=nominal.base_to_camera(P))) - P
-    return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
-
-
-def print_validation(columns, out=sys.stdout):
-    """Positioning error side by side: columns [(title, validation result, true RMS [m])]."""
-    w, mm = out.write, 1e3
-    rows = [("RMS", lambda r: f"{r['rms_m'] * mm:.4f}"),
-            ("max", lambda r: f"{r['max_m'] * mm:.4f}")]
-    rows += [(f"RMS {a}", lambda r, i=i: f"{r['rms_axis_m'][i] * mm:.4f}")
-             for i, a in enumerate("xyz")]
-    rows += [("camera share", lambda r: f"{r['camera_rms_m'] * mm:.4f}"),
-             ("RMS w/o camera", lambda r: f"{r['rms_corrected_m'] * mm:.4f}"),
-             ("  95 % interval", lambda r: "{:.4f}-{:.4f}".format(
-                 *(v * mm for v in r["rms_corrected_95_m"])))]
-    w(f"\npositioning error on {columns[0][1]['report']['n_poses']} held-out poses "
-      "(measured by the camera, mm)\n")
-    w(f"{'':<16}" + "".join(f"{t:>22}" for t, _, _ in columns) + "\n")
-    for name, f in rows:
-        w(f"{name:<16}" + "".join(f"{f(res['report']):>22}" for _, res, _ in columns) + "\n")
-    w(f"{'truth (sim) RMS':<16}" + "".join(f"{t * mm:>22.4f}" for _, _, t in columns) + "\n")
-
-
-def print_report(result, truth, flat, out=sys.stdout):
-    P = parameters_array(result)
-    nominal = Orthoglide.nominal()
-    nom = nominal.params
-    w = out.write
-    w("\nidentified parameters vs the simulator's truth (camera frame; mm and deg)\n")
-    w(f"{'parameter':<14}{'a priori':>12}{'identified':>12}{'truth':>12}{'error':>10}{'std':>9}"
-      f"{'a-priori err':>14}\n")
-    for j, c in enumerate(nominal.chain_names):
-        std = result["std"].get(c, {})
-        for i, p in enumerate(nominal.param_names):
-            f = 1e3 if i < 4 else np.degrees(1.0)
-            s = std.get(p, float("nan"))
-            w(f"{c + '.' + p:<14}{nom[j, i] * f:12.4f}{P[j, i] * f:12.4f}{truth[j, i] * f:12.4f}"
-              f"{(P[j, i] - truth[j, i]) * f:10.4f}{s * f:9.4f}"
-              f"{(nom[j, i] - truth[j, i]) * f:14.4f}\n")
-    w(f"\nresidual RMS: {result['residual_rms_m'] * 1e3:.4f} mm over "
-      f"{len(result['pose_set']['samples'])} poses "
-      f"(skipped: {result['pose_set']['skipped'] or 'none'})\n")
-    w(f"flatness (sec. 5.3): a priori {flat['a_priori'] * 1e3:.4f} mm -> identified "
-      f"{flat['identified'] * 1e3:.4f} mm (true model {flat['true_model'] * 1e3:.4f} mm)\n")
-    c = result.get("criteria", {})
-    if c:
-        w("criteria of the measured pose set: " + ", ".join(
-            f"{k}={c[k] * 1e3:.4g} mm" if TABLE[k].unit == "m" else f"{k}={c[k]:.4g}"
-            for k in PLANNER_CRITERIA if k in c) + "\n")
-
-
-def _model_in_use(model_file):
-    nominal = Orthoglide.nominal()
-    return model_from_result(model_file, nominal) if model_file else nominal
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="orthocal demo", description=__doc__.splitlines()[0])
+    ap.add_argument("--mechanism", default=DEFAULT_MECHANISM,
+                    help="orthoglide (default), delta, linear_delta, or a mechanism file (YAML)")
     ap.add_argument("--configuration", type=int, default=1, choices=(1, 2))
     ap.add_argument("--criterion", default="C3", choices=PLANNER_CRITERIA)
     ap.add_argument("--poses", type=int, default=18)
@@ -334,9 +261,10 @@ def main(argv=None):
                           seed=a.seed, perturbation=a.perturbation, speed=a.speed,
                           bag_dir=os.path.abspath(a.bag_dir),
                           output_dir=os.path.abspath(a.output_dir),
-                          fast=a.fast)
+                          fast=a.fast, mechanism=a.mechanism)
     print(f"orthocal demo: ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} (loopback), "
-          f"configuration {a.configuration}, {a.criterion}, {a.poses} poses, seed {a.seed}")
+          f"{a.mechanism}, configuration {a.configuration}, {a.criterion}, {a.poses} poses, "
+          f"seed {a.seed}")
     suite = Suite(params)
     client = None
     t0 = time.monotonic()
@@ -357,9 +285,9 @@ def main(argv=None):
             print(f"run ended in {status.values.get('state')}: {status.values.get('reason')}")
             return 1
         result = load_result(status.values["result"])
-        truth = truth_params(a.seed, a.perturbation)
-        flat = flatness_report(parameters_array(result), a.seed, a.perturbation)
-        print_report(result, truth, flat)
+        truth = truth_params(a.seed, a.perturbation, a.mechanism)
+        flat = flatness_report(parameters_array(result), a.seed, a.perturbation, a.mechanism)
+        print_report(result, truth, flat, mechanism=a.mechanism)
         cal = status.values["result"]
         columns = []
         for title, model_file in (("a-priori model", ""), ("calibrated model", cal)):
@@ -374,9 +302,9 @@ def main(argv=None):
                 print(f"validation ended in {st.values.get('state')}: {st.values.get('reason')}")
                 return 1
             val = load_result(st.values["result"])
-            model = _model_in_use(model_file)
+            model = model_in_use(model_file, a.mechanism)
             columns.append((title, val, true_positioning_rms(a.seed, a.perturbation,
-                                                             val["samples"], model)))
+                                                             val["samples"], model, a.mechanism)))
         print_validation(columns)
         print(f"result: {cal}\nbag:    {status.values['bag']}\n"
               f"replay: orthocal replay {status.values['bag']}\n"

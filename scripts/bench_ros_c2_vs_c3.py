@@ -47,7 +47,8 @@ from scipy import stats
 
 from msg_bridge.poses import pose_array_from_msg
 from orthocal_ros import ros_env
-from orthocal_ros.demo import Client, Suite, suite_params, truth_params
+from orthocal_ros.demo import Client, Suite, suite_params
+from orthocal_ros.study.truth_report import truth_params
 from orthocal_ros.model.perturbation import perturbed_model
 from orthocal_ros.noise.configurations import context
 from orthocal_ros.noise.measurement import CameraNoiseModel, EncoderNoiseModel

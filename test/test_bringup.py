@@ -285,7 +285,8 @@ def test_camera_killed_mid_run_never_gives_a_bad_done(tmp_path, topic_timeout, f
     import numpy as np
 
     from bench_bringup import StreamMonitor, start_bringup, wait_streams
-    from orthocal_ros.demo import Client, truth_params
+    from orthocal_ros.demo import Client
+    from orthocal_ros.study.truth_report import truth_params
     from orthocal_ros.records.results import load_result, parameters_array
     params = _params(tmp_path, restarts=2)
     params["/orthocal/calibrator"]["ros__parameters"]["topic_timeout"] = topic_timeout

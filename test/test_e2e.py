@@ -92,7 +92,7 @@ def test_plan_poses_during_a_run_is_refused_and_the_bag_holds_one_plan(live):
 
 
 def test_identified_parameters_within_covariance_bounds(live):
-    from orthocal_ros.demo import truth_params
+    from orthocal_ros.study.truth_report import truth_params
     from orthocal_ros.model.kinematics import CHAIN_PARAMS
     from orthocal_ros.model.orthoglide import CHAINS
     from orthocal_ros.records.results import parameters_array

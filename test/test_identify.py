@@ -214,7 +214,7 @@ def test_to_dict_is_plain_yaml_with_named_si_parameters(nominal, truth, grid_cam
     res = solve(IdentificationProblem(nominal, X, q, chains=(0, 2)))
     assert isinstance(res, IdentificationResult)
     d = yaml.safe_load(yaml.safe_dump(res.to_dict()))
-    assert d["units"] == {"length": "m", "angle": "rad"}
+    assert d["units"] == {"length": "m", "angle": "rad", "joint": "m"}
     assert d["identified_chains"] == ["x_axis", "z_axis"] and d["n_poses"] == 9
     assert set(d["parameters"]) == set(CHAINS) and set(d["chains"]) == {"x_axis", "z_axis"}
     for j, name in enumerate(CHAINS):

@@ -28,6 +28,7 @@ class FixedAxisGlide:
     chain_names = ("a", "b", "c")
     param_names = ("L", "mb_x", "mb_y", "mb_z")
     n_params = 4
+    joint_unit = "m"
 
     def __init__(self, params, u_cam, camera_centre, R_bc, home_base, workspace_box, reach):
         self.params = np.asarray(params, float).reshape(3, 4).copy()

@@ -161,7 +161,7 @@ def test_orthocal_run_accepts_every_node_setup_py_installs(setup_kwargs, capsys)
 @pytest.mark.parametrize("vision", ["false", "true"])
 def test_launch_starts_each_node_once_with_the_params_file(launch, installed, vision):
     args = arg_defaults(launch)
-    assert set(args) == {"params_file", "vision"}
+    assert set(args) == {"params_file", "vision", "mechanism"}
     args["vision"] = vision
     nodes = started_nodes(launch, args)
     expected = LAUNCHED_VISION if vision == "true" else LAUNCHED
@@ -177,6 +177,9 @@ def test_launch_starts_each_node_once_with_the_params_file(launch, installed, vi
     camera = next(n for n in nodes if n.get("exec") == "camera_sim")
     modes = [p.get("value") for p in camera.findall("param") if p.get("name") == "mode"]
     assert modes == (["vision"] if vision == "true" else [])
+    for node in nodes:                 # the mechanism argument reaches every node that has it
+        values = [p.get("value") for p in node.findall("param") if p.get("name") == "mechanism"]
+        assert values == ([] if node.get("exec") == "board_detector" else ["$(var mechanism)"])
     calibrator = next(n for n in nodes if n.get("exec") == "calibrator")
     remaps = {r.get("from"): r.get("to") for r in calibrator.findall("remap")}
     assert remaps == ({"image_raw": "image_recorded"} if vision == "true" else {})

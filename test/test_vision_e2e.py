@@ -95,7 +95,7 @@ def live(suite, qualified):
 
 
 def test_vision_run_identifies_within_covariance_bounds(live):
-    from orthocal_ros.demo import truth_params
+    from orthocal_ros.study.truth_report import truth_params
     from orthocal_ros.model.orthoglide import CHAINS
     from orthocal_ros.records.results import parameters_array
     from scipy.stats import f as f_dist

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..estimate.result import joint_text, residual_rms_of
 from ..records import results
 
 OK, WARN, ERROR = 0, 1, 2          # diagnostic_msgs/DiagnosticStatus levels
@@ -128,7 +129,7 @@ def estimate_of(run_name, ident, final):
     vals = results.status_values(ident)
     vals.update({"run": run_name, "final": bool(final)})
     text = (f"{'final' if final else 'online'} estimate from {ident.n_poses} poses, "
-            f"residual RMS {vals['residual_rms_m'] * 1e3:.4f} mm"
+            f"residual RMS {joint_text(*residual_rms_of(vals))}"
             + (", weighted: reduced chi-square " + ", ".join(
                 f"{r:.3g}" for r in ident.reduced_chi2) if ident.weighted else ""))
     return Estimate(OK if ident.success else WARN, text, vals, run_name, bool(final))

@@ -7,6 +7,7 @@ import numpy as np
 
 from ..errors import OrthocalError
 from ..estimate.identifiability import identifiability
+from ..estimate.result import joint_text, residual_rms_of
 from ..noise import configurations
 from ..records import results
 from ..samples.settle import SettleScan
@@ -23,12 +24,12 @@ class CalibrationRun:
 
     Live, pose by pose: publish target k; wait until store.try_extract decides sample k
     (settle test on the joints, then samples_per_pose time-aligned board/joint samples
-    averaged); store it; once the samples identify every chain (identifiability: 6
-    parameters per chain + one redundant pose, full rank) publish the running estimate. A
-    pose not settled within move_timeout is skipped (WARN; the robot refused or cannot reach
-    it). Follow: poses are decided in target order from the stamps alone, as offline does
-    (`_follow`). No joint reading or board pose for topic_timeout ends the run with ERROR and
-    the reason; the bag keeps what was collected."""
+    averaged); store it; once the samples identify every chain (identifiability: p + 1
+    poses, full rank) publish the running estimate. A pose not settled within move_timeout
+    is skipped (WARN; the robot refused or cannot reach it). Follow: poses are decided in
+    target order from the stamps alone, as offline does (`_follow`). No joint reading or
+    board pose for topic_timeout ends the run with ERROR and the reason; the bag keeps what
+    was collected."""
     identifies = True       # a done run's identified frame goes on /tf_static (a monitor: no)
     uses_plan = True        # its bag records the planned poses (adaptive, monitor: no)
 
@@ -55,8 +56,7 @@ class CalibrationRun:
         self.last_rx = {t: now for t in STREAM_SOURCES}
         self.ident, self.last_sample, self.active = None, None, True
         self.pending = []                # follow mode: received targets not begun yet (t_ns, P)
-        self.wrote_result = self.result_on_disk = False   # on disk: a result this run wrote
-        self.bag_lost = False            # the bag failed: it holds what was written before
+        self.wrote_result = self.result_on_disk = self.bag_lost = False   # written, ours, failed
         self.lost = LossLedger(STREAM_SOURCES)   # messages sent to us and never processed
         self._scan, self._scan_key = None, None   # the pending pose's SettleScan
 
@@ -149,7 +149,7 @@ class CalibrationRun:
             return False, f"refused: {why}", []
         est = self.estimate(ident, final=not self.active and self.state == "done")
         return True, (f"identified from {ident.n_poses} samples: residual RMS "
-                      f"{est.values['residual_rms_m'] * 1e3:.4f} mm, converged "
+                      f"{joint_text(*residual_rms_of(est.values))}, converged "
                       f"{ident.success}"), [est]
 
     def messages_lost(self, gap, now):

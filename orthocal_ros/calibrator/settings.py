@@ -46,7 +46,7 @@ RUN_MODE_PARAMS = {
                                 "session ends (0: until cancel)", low=0),
     "monitor_seed": integer(0, "monitor: seed of the visited workspace poses", low=0),
     "watch_move_threshold": real(1.0e-3, "watch: a new sample only once some joint moved more "
-                                         "than this from the last sample's [m]",
+                                         "than this from the last sample's [m; rad]",
                                  low=0, open_low=True),
 }
 
@@ -107,12 +107,12 @@ PARAMS = {
                                 low=1),
     "settle_time": real(S.settle_time, "joints within settle_tolerance of the command for "
                                        "this long [s]", low=0),
-    "settle_tolerance": real(S.settle_tolerance, "settle tolerance per joint [m]", low=0,
+    "settle_tolerance": real(S.settle_tolerance, "settle tolerance per joint [m; rad]", low=0,
                              open_low=True),
     "weighted_identification": flag(S.weighted_identification, "identify by generalized "
                                     "least squares with each sample's camera covariance "
                                     "(board_pose) and encoder_sigma"),
-    "encoder_sigma": real(S.encoder_sigma, "encoder noise of one reading, 1 sigma [m], in "
+    "encoder_sigma": real(S.encoder_sigma, "encoder noise of one reading, 1 sigma [m; rad], in "
                                            "the weights of weighted_identification", low=0),
     "move_timeout": real(15.0, "a pose not settled after this long is skipped [s]", low=0,
                          open_low=True),

@@ -276,7 +276,8 @@ def solve(problem, raise_on_failure=True):
                                 chain_names=tuple(model.chain_names),
                                 param_names=tuple(model.param_names), weighted=weighted,
                                 covariance_scaled=cov_scaled,
-                                reduced_chi2=red_chi2 if weighted else None)
+                                reduced_chi2=red_chi2 if weighted else None,
+                                joint_unit=model.joint_unit)
 
 
 def solve_batch(problem, raise_on_failure=False):

@@ -10,6 +10,23 @@ import numpy as np
 from ..model.mechanism import parameter_names
 from .lm import STATUS_MESSAGES
 
+# how joint-space values (residuals) are shown: the joint unit's milli-unit
+JOINT_DISPLAY = {"m": ("mm", 1e3), "rad": ("mrad", 1e3)}
+
+
+def joint_text(value, unit):
+    """A joint-space value [unit] as text: '0.1234 mm' (linear joints) or '0.1234 mrad'."""
+    name, factor = JOINT_DISPLAY[unit]
+    return f"{value * factor:.4f} {name}"
+
+
+def residual_rms_of(values):
+    """(RMS, joint unit) of a result or status dict's `residual_rms_<unit>` entry."""
+    for unit in JOINT_DISPLAY:
+        if f"residual_rms_{unit}" in values:
+            return values[f"residual_rms_{unit}"], unit
+    raise KeyError("residual_rms_m / residual_rms_rad")
+
 
 @dataclass
 class IdentificationResult:
@@ -18,8 +35,9 @@ class IdentificationResult:
     params (n_chains, p) SI, rows per chain in the order of `param_names` (the Orthoglide's
     [L, mb_x, mb_y, mb_z, psi, theta]); chains that were not identified keep the model's
     values. covariance (c, p, p) and std (c, p) are SI (m, rad); sigma2 (c,) is the residual
-    variance estimate [m^2] (NaN when N == p); residuals (N, c)
-    are eps of eq. 1 at the solution [m]; rms (c,) their RMS [m]; cond (c,) the condition
+    variance estimate [joint_unit^2] (NaN when N == p); residuals (N, c)
+    are eps of eq. 1 at the solution [joint_unit: m for linear joints, rad for revolute
+    ones]; rms (c,) their RMS; cond (c,) the condition
     number of the scaled Jacobian (eq. 6, 9) at the solution. Weighted (X_cov given):
     covariance is (J_xi^T W J_xi)^-1 from the given variances, covariance_scaled that times
     reduced_chi2, cond that of the whitened Jacobian D J; unweighted, covariance_scaled is
@@ -45,6 +63,7 @@ class IdentificationResult:
     param_names: tuple = ()         # the mechanism's, one chain
     weighted: bool = False          # generalized least squares (X_cov given)
     covariance_scaled: np.ndarray = None   # (c, p, p): covariance x reduced_chi2 when weighted
+    joint_unit: str = "m"           # the mechanism's: of residuals, rms and sigma2
     reduced_chi2: np.ndarray = None        # (c,) eps_w^T eps_w / (N - p) when weighted
 
     @property
@@ -71,7 +90,7 @@ class IdentificationResult:
         """Plain-Python, YAML-safe summary (floats, ints, bools, str, lists, dicts only).
 
         Keys:
-          units             {"length": "m", "angle": "rad"}
+          units             {"length": "m", "angle": "rad", "joint": joint_unit}
           parameter_order   the per-chain parameter names (L, mb_x, mb_y, mb_z, psi, theta)
           parameters        {chain: {name: value}} for every chain (SI, camera frame)
           parameter_names   flat "chain.name" list in the order of `params` rows
@@ -83,15 +102,16 @@ class IdentificationResult:
               scaling       {name: s} extremal scaling (m/m or m/rad)
               sigma2_m2     residual variance estimate eps^T eps / (N - p), .nan if N == p
               residual_rms_m, residuals_m (list of N)
+                            (revolute joints: sigma2_rad2, residual_rms_rad, residuals_rad)
               cond_scaled_jacobian, iterations, converged, message
         """
-        names = self.chain_names
+        names, u = self.chain_names, self.joint_unit
 
         def named(row):
             return {n: float(v) for n, v in zip(self.param_names, row)}
 
         out = {
-            "units": {"length": "m", "angle": "rad"},
+            "units": {"length": "m", "angle": "rad", "joint": self.joint_unit},
             "parameter_order": list(self.param_names),
             "parameters": {names[j]: named(self.params[j]) for j in range(len(names))},
             "parameter_names": parameter_names(self),
@@ -106,9 +126,9 @@ class IdentificationResult:
                 "std": named(self.std[k]),
                 "covariance": [[float(v) for v in row] for row in self.covariance[k]],
                 "scaling": named(self.scaling[k]),
-                "sigma2_m2": float(self.sigma2[k]),
-                "residual_rms_m": float(self.rms[k]),
-                "residuals_m": [float(v) for v in self.residuals[:, k]],
+                f"sigma2_{u}2": float(self.sigma2[k]),
+                f"residual_rms_{u}": float(self.rms[k]),
+                f"residuals_{u}": [float(v) for v in self.residuals[:, k]],
                 "cond_scaled_jacobian": float(self.cond[k]),
                 "iterations": int(self.iterations[k]),
                 "converged": bool(self.chain_success[k]),

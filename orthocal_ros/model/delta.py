@@ -85,6 +85,7 @@ class Delta:
     elbow_range: tuple = (np.radians(20.0), np.radians(170.0))
     param_names = CHAIN_PARAMS
     n_params = N_CHAIN_PARAMS
+    joint_unit = "rad"                # revolute actuators
 
     def __post_init__(self):
         self.params = require_finite("kinematic parameters", self.params).reshape(3, 8).copy()

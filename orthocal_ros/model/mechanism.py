@@ -9,6 +9,8 @@ core computes is per chain. A mechanism is:
   chain_names   one name per chain, also the name of that chain's actuated joint
   param_names   the names of one chain's parameters, in the order of a row of `params`
   n_params      len(param_names): the only parameter count the core uses
+  joint_unit    "m" (linear actuators) or "rad" (revolute ones): the unit of q, so of the
+                residuals eps = q - q_c (eq. 1) and of everything said about them
   params        (n_chains, n_params), SI, expressed in the measurement (camera) frame
   with_params   the same mechanism (frame, geometry conventions) with other parameters
   camera_centre, R_bc, base_to_camera, camera_to_base
@@ -55,6 +57,7 @@ class Mechanism(Protocol):
     chain_names: tuple
     param_names: tuple
     n_params: int
+    joint_unit: str
     params: np.ndarray
     camera_centre: np.ndarray
     R_bc: np.ndarray

@@ -83,6 +83,7 @@ class Orthoglide:
 
     param_names = CHAIN_PARAMS
     n_params = N_CHAIN_PARAMS
+    joint_unit = "m"                  # linear actuators
 
     def __post_init__(self):
         self.params = require_finite("kinematic parameters", self.params).reshape(3, 6).copy()

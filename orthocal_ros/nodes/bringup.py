@@ -1,6 +1,6 @@
 """bringup: every orthocal node at once, one process each (as a launch file would start them).
 
-    orthocal bringup [--params FILE] [--nodes a,b,...] [--single-process]
+    orthocal bringup [--params FILE] [--mechanism NAME] [--nodes a,b,...] [--single-process]
                      [--respawn-delay S] [--max-restarts N] [--restart-window S] [--ros-args ...]
 
 Default: one child process per node, running the node's own main() (as `ros2 run` does) with
@@ -88,6 +88,8 @@ def parse(argv):
         argv, ros = argv[:i], argv[i:]
     ap = argparse.ArgumentParser(prog="orthocal bringup", description=__doc__.splitlines()[0])
     ap.add_argument("--params", help="parameters YAML (ros__parameters layout)")
+    ap.add_argument("--mechanism", help="every node's `mechanism` parameter (orthoglide, delta, "
+                                        "linear_delta or a mechanism file), over --params")
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--single-process", action="store_true",
                       help="all nodes in this process on one MultiThreadedExecutor. They share "
@@ -120,6 +122,8 @@ def parse(argv):
         ap.error(f"unknown node(s) {bad}; choose from {', '.join(NODES)}")
     if "board_detector" in a.nodes and "calibrator" in a.nodes:
         ros = ros + RECORD_DECIMATED
+    if a.mechanism:
+        ros = ros + ["-p", f"mechanism:={a.mechanism}"]
     return a, ros
 
 

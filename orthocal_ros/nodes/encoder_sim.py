@@ -53,7 +53,7 @@ PARAMS = {
                               "parameter)", low=0),
     "rate_hz": real(100.0, "joint_states / sim/true_pose rate [Hz]", low=0, open_low=True),
     "max_speed": real(0.1, "peak Cartesian speed of a move [m/s]", low=0, open_low=True),
-    "encoder_sigma": real(ENCODER_SIGMA, "encoder noise, 1 sigma [m]", low=0),
+    "encoder_sigma": real(ENCODER_SIGMA, "encoder noise, 1 sigma [m; rad]", low=0),
     "trajectory_topic": CALIBRATOR_PARAMS["trajectory_topic"],
     "joint_names": CALIBRATOR_PARAMS["joint_names"],
     "model_file": text("", "the controller's model: a calibration result YAML (orthocal."

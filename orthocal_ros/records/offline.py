@@ -34,6 +34,7 @@ from msg_bridge.poses import (point_stamped_from_msg, pose_array_from_msg,
                               pose_with_covariance_from_msg, position_covariance)
 
 from ..errors import BagError, BridgeError, InvalidInputError, OrthocalError
+from ..estimate.result import joint_text, residual_rms_of
 from ..estimate.validation import build_validation_result, report_from_samples, report_text
 from ..noise.configurations import commanded_joints, context, nominal
 from ..samples.settings import RunSettings
@@ -272,7 +273,7 @@ def main(argv=None):
     for w in res.get("warnings", []):
         print(f"orthocal identify: warning: {w}", file=sys.stderr)
     print(f"{a.bag}: {len(res['pose_set']['samples'])} samples, residual RMS "
-          f"{res['residual_rms_m'] * 1e3:.4f} mm"
+          f"{joint_text(*residual_rms_of(res))}"
           + (", weighted (encoder_sigma {:g} m): reduced chi-square ".format(
               res["settings"]["encoder_sigma"]) + ", ".join(
               f"{c} {v:.3g}" for c, v in res["reduced_chi2"].items()) if res["weighted"] else ""))

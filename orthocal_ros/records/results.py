@@ -11,14 +11,16 @@ Schema `orthocal.calibration/1` (every length in m, every angle in rad, stamps i
                     each sample's X_cov and encoder_sigma
     reduced_chi2:   {chain: eps_w^T eps_w / (N - p)} (weighted only; 1 expected when the
                     covariances are right)
-    units:          {length: m, angle: rad}
+    mechanism:      the mechanism's name or file (settings.mechanism)
+    units:          {length: m, angle: rad, joint: m or rad (revolute actuators)}
     identification: IdentificationResult.to_dict() (estimate/result.py): parameters
                     {chain: {L, mb_x, mb_y, mb_z, psi, theta}} (camera frame, SI), per
                     identified chain:
                     parameters, std, covariance (6x6), scaling, residuals_m, residual_rms_m, ...
     parameters:     {chain: {name: value}}   (copy of identification.parameters, all 3 chains)
     std:            {chain: {name: value}}   identified chains only
-    residual_rms_m: RMS of all residuals (every identified chain, every pose)
+    residual_rms_m: RMS of all residuals (every identified chain, every pose); a mechanism
+                    with revolute joints: residual_rms_rad (and _rad in identification)
     criteria:       every criterion of the *measured* pose set (criteria.report: C1, C2, C3, D,
                     A, E, O1..O5, noise_bound [m], sigma_max, sigma_min), a-priori model,
                     configuration scaling
@@ -87,10 +89,10 @@ def build_result(ident, store, settings, planned_base, name="", state="done", re
         "mechanism": str(settings.mechanism),
         "configuration": int(settings.configuration),
         "settings": settings.as_dict(),
-        "units": {"length": "m", "angle": "rad"},
+        "units": {"length": "m", "angle": "rad", "joint": ident.joint_unit},
         "parameters": d["parameters"],
         "std": {c: v["std"] for c, v in d["chains"].items()},
-        "residual_rms_m": float(np.sqrt(np.mean(res ** 2))),
+        f"residual_rms_{ident.joint_unit}": float(np.sqrt(np.mean(res ** 2))),
         "weighted": bool(ident.weighted),
         **({"reduced_chi2": {c: v["reduced_chi2"] for c, v in d["chains"].items()}}
            if ident.weighted else {}),
@@ -159,10 +161,11 @@ def status_values(ident):
         for i, p in enumerate(ident.param_names):
             v[f"{c}.{p}"] = float(ident.params[j, i])
             v[f"{c}.{p}.std"] = float(ident.std[k, i])
-        v[f"{c}.rms_m"] = float(ident.rms[k])
+        v[f"{c}.rms_{ident.joint_unit}"] = float(ident.rms[k])
         if ident.weighted:
             v[f"{c}.reduced_chi2"] = float(ident.reduced_chi2[k])
-    v["residual_rms_m"] = float(np.sqrt(np.mean(np.asarray(ident.residuals) ** 2)))
+    v[f"residual_rms_{ident.joint_unit}"] = float(np.sqrt(np.mean(np.asarray(ident.residuals)
+                                                                   ** 2)))
     v["n_poses"] = int(ident.n_poses)
     v["converged"] = bool(ident.success)
     v["weighted"] = bool(ident.weighted)
