@@ -52,6 +52,11 @@ import numpy as np
 from ..errors import InfeasiblePoseError, InvalidInputError, require_finite
 
 
+# the parameter names that are angles [rad], in every family (the others are lengths [m]):
+# the actuator axis' psi and theta, a rotary Delta's encoder zero q0
+ANGLES = ("psi", "theta", "q0")
+
+
 @runtime_checkable
 class Mechanism(Protocol):
     chain_names: tuple

@@ -9,9 +9,10 @@ before calibration.
 """
 import numpy as np
 
+from .mechanism import ANGLES
+
 LENGTH_SIGMA = 2.0e-3            # m
 ANGLE_SIGMA = np.radians(1.0)    # rad
-ANGLES = ("psi", "theta", "q0")  # the parameter names that are angles, in every family
 
 
 def parameter_error(seed, scale=1.0, length_sigma=LENGTH_SIGMA, angle_sigma=ANGLE_SIGMA,

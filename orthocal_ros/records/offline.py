@@ -35,6 +35,7 @@ from msg_bridge.poses import (point_stamped_from_msg, pose_array_from_msg,
 
 from ..errors import BagError, BridgeError, InvalidInputError, OrthocalError
 from ..estimate.result import joint_text, residual_rms_of
+from ..model.mechanism import ANGLES
 from ..estimate.validation import build_validation_result, report_from_samples, report_text
 from ..noise.configurations import commanded_joints, context, nominal
 from ..samples.settings import RunSettings
@@ -274,12 +275,12 @@ def main(argv=None):
         print(f"orthocal identify: warning: {w}", file=sys.stderr)
     print(f"{a.bag}: {len(res['pose_set']['samples'])} samples, residual RMS "
           f"{joint_text(*residual_rms_of(res))}"
-          + (", weighted (encoder_sigma {:g} m): reduced chi-square ".format(
+          + (", weighted (encoder_sigma {:g}): reduced chi-square ".format(
               res["settings"]["encoder_sigma"]) + ", ".join(
               f"{c} {v:.3g}" for c, v in res["reduced_chi2"].items()) if res["weighted"] else ""))
 
     def unit(k):                                  # lengths in mm, angles in degrees
-        return 1e3 if k in ("L", "mb_x", "mb_y", "mb_z") else np.degrees(1)
+        return np.degrees(1) if k in ANGLES else 1e3
 
     for c, vals in res["parameters"].items():
         std = res["std"].get(c, {})

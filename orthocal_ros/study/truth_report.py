@@ -7,7 +7,7 @@ import numpy as np
 
 from ..design.criteria import PLANNER_CRITERIA, TABLE
 from ..estimate.result import joint_text, residual_rms_of
-from ..model.perturbation import ANGLES
+from ..model.mechanism import ANGLES
 from ..noise.configurations import DEFAULT_MECHANISM, nominal as nominal_model
 from ..noise.measurement import EncoderNoiseModel
 from ..records.results import model_from_result, parameters_array
