@@ -133,3 +133,115 @@ def test_a_bad_mechanism_file_is_refused_at_start_with_one_line(tmp_path):
         assert r.returncode == 2 and len(lines) == 1, r.stderr
         assert lines[0].startswith(f"orthocal {node}: bad parameter mechanism: mechanism file")
         assert "'geometry.arm_length' must be a positive length" in lines[0]
+
+
+def values(client):
+    return {} if client.status is None else client.status.values
+
+
+@pytest.fixture(scope="module")
+def adaptive(suite, live):
+    from orthocal_ros.records.results import load_result
+    s, client, d = suite
+    for node in ("calibrator", "encoder_sim"):
+        assert all(r.successful for r in client.set_params(node, {"model_file": ""}))
+    res = client.set_params("calibrator", {"run_mode": "adaptive", "target_accuracy": 0.5e-3,
+                                           "max_poses": 40, "run_name": "adaptive"})
+    assert all(r.successful for r in res), res
+    st = client.calibrate_until_done(timeout=300)
+    return {"status": st, "result": load_result(st.values["result"]), "bag": st.values["bag"],
+            "path": st.values["result"]}
+
+
+def test_adaptive_delta_run_reaches_its_target_and_the_planner_answers_next_pose(suite,
+                                                                                adaptive):
+    from orthocal_ros.calibrator.adaptive import next_pose_query
+    from orthocal_ros.records.offline import identify_bag
+    from orthocal_ros.records.results import parameters_array
+    s, client, d = suite
+    v = adaptive["status"].values
+    assert v["state"] == "done" and v["kind"] == "adaptive" and v["adaptive.reached"] == "true"
+    assert 9 <= int(v["adaptive.poses_used"]) < 40
+    assert float(v["adaptive.predicted_bound_m"]) <= 0.5e-3
+    off = identify_bag(adaptive["bag"])
+    assert np.max(np.abs(parameters_array(off) - parameters_array(adaptive["result"]))) <= 1e-9
+    assert all(r.successful for r in client.set_params(
+        "planner", {"next_pose_from": adaptive["path"]}))
+    ans = client.call("next_pose")
+    assert ans.success, ans.message
+    local = next_pose_query(adaptive["path"], 1, mechanism=MECHANISM)
+    assert f"(candidate {local['index']}," in ans.message
+
+
+def test_monitor_detects_a_forearm_change_on_the_delta(suite, live):
+    """A 0.5 mm longer arm_2 forearm (Lb) is flagged within the monitor's own predicted 99 %
+    delay and arm_2 is suspected first. False failure: a false alarm in the first window
+    (alpha 1e-4) or an alarm later than the 99 % delay (1e-2), under the linear-Gaussian
+    model."""
+    from drift_check import end_undrifted
+    from orthocal_ros.calibrator.monitor import MonitorRun, calibration_covariance
+    from orthocal_ros.noise import configurations
+    from orthocal_ros.records import results
+    from orthocal_ros.samples.settings import RunSettings
+    s, client, d = suite
+    path, window, drift = live["result_path"], 10, 0.5e-3
+    for node in ("calibrator", "encoder_sim"):
+        assert all(r.successful for r in client.set_params(node, {"model_file": path}))
+    assert all(r.successful for r in client.set_params("calibrator", {
+        "run_mode": "monitor", "monitor_window": window, "monitor_poses": 0,
+        "run_name": "monitor"}))
+    r = client.call("calibrate")
+    assert r.success, r.message
+    run = r.message.split()[2].rstrip(":")
+    client.wait_for(lambda: values(client).get("run") == run and int(
+        values(client).get("monitor.observations", 0)) >= window, 90, "one window")
+    assert values(client)["monitor.drifting"] == "false"
+    assert all(r.successful for r in client.set_params(
+        "encoder_sim", {"drift_leg_m": [0.0, drift, 0.0]}))
+    at = int(values(client)["monitor.observations"])
+    cfg, _ = configurations.context(1, (0, 1, 2), MECHANISM)
+    model = cfg.model.with_params(results.parameters_array(live["result"]))
+    C = calibration_covariance(live["result"], model)
+    local = MonitorRun("p", RunSettings(mechanism=MECHANISM, samples_per_pose=6), 0.0, model,
+                       "", C, window, 1e-4)
+    dp = np.zeros((3, model.n_params))
+    dp[1, model.param_names.index("Lb")] = drift
+    predicted = local.predicted_delay(dp, 0.99)
+    try:
+        client.wait_for(lambda: values(client).get("monitor.drifting") == "true", 180,
+                        "the drift alarm")
+        v = dict(values(client))
+    finally:
+        assert end_undrifted(client).success
+    assert int(v["monitor.first_alarm_observation"]) - at <= predicted, (at, predicted, v)
+    assert v["monitor.suspects"].split(",")[0].startswith("arm_2"), v["monitor.suspects"]
+
+
+def test_watch_takes_the_delta_samples_a_program_stops_at(suite, live):
+    """Passive: this test moves the robot with JointTrajectory commands (arm_1..3), the
+    calibrator only watches; every stop is a sample, none is a target it published."""
+    from orthocal_ros.calibrator.adaptive import workspace_space
+    from orthocal_ros.noise import configurations
+    from orthocal_ros.records import results
+    from test_watch_e2e import Program
+    s, client, d = suite
+    model = configurations.nominal(MECHANISM).with_params(
+        results.parameters_array(live["result"]))
+    prog = Program(client, model)
+    assert all(r.successful for r in client.set_params("calibrator", {
+        "run_mode": "watch", "model_file": live["result_path"], "monitor_window": 5,
+        "monitor_poses": 8, "run_name": "watch"}))
+    r = client.call("calibrate")
+    assert r.success, r.message
+    seen = prog.targets_seen
+    cand, _ = workspace_space(1, MECHANISM)
+    for P in cand[np.random.default_rng(3).choice(len(cand), 10, replace=False)]:
+        if values(client).get("state") in ("done", "error", "cancelled"):
+            break
+        prog.go(P)
+    client.wait_for(lambda: values(client).get("state") in ("done", "error", "cancelled"), 60,
+                    "the watch session's end")
+    v = values(client)
+    assert v["state"] == "done", v.get("reason")
+    assert int(v["samples_collected"]) == 8 and prog.targets_seen == seen
+    assert v["monitor.drifting"] == "false"
