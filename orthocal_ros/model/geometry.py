@@ -35,7 +35,7 @@ SHIPPED = ("orthoglide", "delta", "linear_delta")
 DEFAULT = "orthoglide"
 MIN_SERIAL_MARGIN = 0.05        # leg_cosines anywhere in the box
 MIN_PARALLEL_RATIO = 0.02       # smallest singular value of dq/dX in the box / at home
-BOX_POINTS = 5                  # per axis, the grid the box is checked on
+BOX_POINTS = 9                  # per axis, the grid the box is checked on (729 points)
 CLASSES = {"orthoglide": Orthoglide, "delta": Delta}
 # the fewest parameters a chain of any family has (6: the Orthoglide's, the linear Delta's):
 # the static bound of the pose-count parameters; a mechanism's own is checked when it is known
