@@ -13,7 +13,8 @@ from orthocal_ros.errors import InvalidInputError
 from orthocal_ros.estimate.identify import IdentificationProblem, solve
 from orthocal_ros.model import Delta, Orthoglide, load_mechanism, rank
 from orthocal_ros.model.geometry import MECHANISM_DIR, SHIPPED, mechanism_from_dict
-from orthocal_ros.model.workspace import cube_grid
+from orthocal_ros.model.hexapod import Hexapod
+from orthocal_ros.model.workspace import box_poses, cube_grid
 from orthocal_ros.model.scaling import extremal_scaling
 
 
@@ -34,11 +35,12 @@ def test_shipped_files_load_by_name_and_path(name):
     m = load_mechanism(name)
     m2 = load_mechanism(MECHANISM_DIR / f"{name}.yaml")
     np.testing.assert_array_equal(m.params, m2.params)
-    assert isinstance(m, Delta if name == "delta" else Orthoglide)
-    assert np.all(m.reachable(m.base_to_camera(cube_grid(5, *m.workspace_box))))
-    # each file opens with where its nominal geometry comes from (a paper or a firmware's)
+    assert isinstance(m, {"delta": Delta, "hexapod": Hexapod}.get(name, Orthoglide))
+    assert np.all(m.reachable(m.base_to_camera(box_poses(m, 5))))
+    # each file opens with where its nominal geometry comes from (a paper, a firmware, a
+    # machine simulator's configuration)
     header = (MECHANISM_DIR / f"{name}.yaml").read_text().split("\nfamily:")[0]
-    assert header.startswith("#") and re.search(r"the paper.s|firmware", header, re.I), header
+    assert header.startswith("#") and re.search(r"the paper.s|firmware|simulator", header, re.I), header
 
 
 def test_setup_ships_the_mechanism_files():
@@ -89,7 +91,7 @@ BAD = [  # (file, field, value, the field the one-line message must name)
     ("linear_delta", "workspace.home", [0.0, 0.0, "a"], "workspace.home"),
     ("delta", "joints.actuator_range", [10.0, -10.0], "joints.actuator_range"),
     ("delta", "joints.max_skew_deg", -5.0, "joints.max_skew_deg"),
-    ("delta", "family", "hexapod", "family"),
+    ("delta", "family", "gantry", "family"),
     ("delta", "workspace.box", [-0.12, 0.12], "workspace.box"),     # beyond the joint limits
     ("orthoglide", "workspace.box", [-0.30, 0.20], "workspace.box"),   # beyond the legs' reach
 ]

@@ -72,8 +72,8 @@ def test_mechanism_parameter_refuses_a_bad_name_or_file_with_one_line(tmp_path):
     for name in SHIPPED:
         assert MECHANISM_PARAM.reason("mechanism", name) is None
     assert MECHANISM_PARAM.reason("mechanism", str(MECHANISM_DIR / "delta.yaml")) is None
-    why = MECHANISM_PARAM.reason("mechanism", "hexapod")
-    assert why.startswith("mechanism: mechanism 'hexapod': neither a shipped name")
+    why = MECHANISM_PARAM.reason("mechanism", "scara")
+    assert why.startswith("mechanism: mechanism 'scara': neither a shipped name")
     bad = tmp_path / "bad.yaml"
     bad.write_text((MECHANISM_DIR / "delta.yaml").read_text()
                    .replace("forearm_length: 0.305", "forearm_length: -0.305"))

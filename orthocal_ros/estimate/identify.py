@@ -35,6 +35,7 @@ import numpy as np
 from ..errors import IdentificationError, InvalidInputError, require_finite
 from ..model.mechanism import check_chains
 from ..model.scaling import extremal_scaling
+from ..model.workspace import measurement_dim
 from ..noise.configurations import configuration_1
 from .lm import (GTOL, STATUS_MESSAGES, TOL, Chain, WeightedChain, check_count,
                  check_joint_rank, check_start, evaluate, lm_core, whiten)
@@ -76,7 +77,9 @@ class IdentificationProblem:
 
     model    a-priori mechanism (model/mechanism.py; its params are the default start point,
              eq. 2 from nominal); n chains of p parameters
-    X_cam    measured board positions (N, 3), camera frame, m
+    X_cam    measured board positions (N, 3), camera frame, m; for a mechanism whose
+             measurement_dim is 6 (the hexapod), board poses (N, 6): position and rotation
+             vector (model/hexapod_kinematics.py)
     q        measured joint values (N, n) of all joints, or (N, c) in the order of `chains`
              (c < n)
     chains   chain indices; None -> all
@@ -85,7 +88,7 @@ class IdentificationProblem:
              default over configuration 1's cube grid (`default_scaling`)
     x0       start parameters, (n, p) like model.params or (c, p) in chains order, SI;
              None -> model.params
-    X_cov    None (eq. 2, unweighted), or per-sample camera-frame covariances (N, 3, 3), m^2,
+    X_cov    None (eq. 2, unweighted), or per-sample camera-frame covariances (N, d, d), m^2,
              for generalized least squares (eq. 3-4, weights from `residual_variance` at x0)
     encoder_sigma  sigma_q (m) of the joint readings; required with X_cov
     max_iter, tol, gtol  the LM's options: at most max_iter iterations; stop when the step
@@ -113,7 +116,8 @@ class BatchIdentificationProblem:
 
     model    the mechanism (its chain `chain`'s inverse model; model.params[chain] is the
              default start point)
-    X_cam    measured poses (B, N, 3) (or (N, 3) shared), camera frame, m
+    X_cam    measured poses (B, N, d) (or (N, d) shared), camera frame, m (d: 3, or 6 for a
+             mechanism measured in position and orientation)
     q        measured joint values of this chain (B, N), m
     scaling  extremal scaling (p,) of this chain (or (B, p))
     chain    chain index
@@ -189,8 +193,11 @@ def solve(problem, raise_on_failure=True):
     n_ch, p = np.shape(model.params)
     chains = check_chains(model, range(n_ch) if chains is None else chains)
     X = require_finite("measured poses X_cam", problem.X_cam)
-    if X.ndim != 2 or X.shape[1] != 3:
-        raise InvalidInputError(f"X_cam has shape {X.shape}; give (N, 3) positions in metres")
+    d = measurement_dim(model)
+    if X.ndim != 2 or X.shape[1] != d:
+        raise InvalidInputError(f"X_cam has shape {X.shape}; give (N, {d}) "
+                                + ("positions in metres" if d == 3 else
+                                   "poses: position [m] and rotation vector [rad]"))
     N = X.shape[0]
     qc = _joint_columns(require_finite("measured joint values q", problem.q), chains, N, n_ch)
     check_count(N, p)
@@ -296,17 +303,18 @@ def solve_batch(problem, raise_on_failure=False):
         raise InvalidInputError(f"q has shape {q.shape}; give (B, N) joint values of one chain")
     B, N = q.shape
     X = require_finite("measured poses X_cam", X_cam)
-    if X.shape[-1:] != (3,) or X.ndim not in (2, 3):
-        raise InvalidInputError(f"X_cam has shape {X.shape}; give (B, N, 3) or (N, 3)")
+    d = measurement_dim(model)
+    if X.shape[-1:] != (d,) or X.ndim not in (2, 3):
+        raise InvalidInputError(f"X_cam has shape {X.shape}; give (B, N, {d}) or (N, {d})")
     xi = require_finite("x0", model.params[chain] if xi0 is None else xi0)
     s = require_finite("scaling", scaling)
     try:
-        X = np.broadcast_to(X, (B, N, 3))
+        X = np.broadcast_to(X, (B, N, d))
         xi = np.broadcast_to(xi, (B, p))
         s = np.broadcast_to(s, (B, p))
     except ValueError as exc:
         raise InvalidInputError(
-            f"shapes do not match: q {q.shape} (B, N), X_cam {np.shape(X_cam)} (B, N, 3), "
+            f"shapes do not match: q {q.shape} (B, N), X_cam {np.shape(X_cam)} (B, N, {d}), "
             f"x0 {np.shape(xi0)} ({p},) or (B, {p}), scaling {np.shape(scaling)} ({p},)") from exc
     check_count(N, p)
     _check_scaling(s)
@@ -317,10 +325,10 @@ def solve_batch(problem, raise_on_failure=False):
             raise InvalidInputError("weighted identification needs encoder_sigma (m) with X_cov")
         C = require_finite("X_cov", X_cov)
         try:
-            C = np.broadcast_to(C, (B, N, 3, 3))
+            C = np.broadcast_to(C, (B, N, d, d))
         except ValueError as exc:
-            raise InvalidInputError(f"X_cov has shape {C.shape}; give (B, N, 3, 3) or "
-                                    f"(N, 3, 3) for q {q.shape}") from exc
+            raise InvalidInputError(f"X_cov has shape {C.shape}; give (B, N, {d}, {d}) or "
+                                    f"(N, {d}, {d}) for q {q.shape}") from exc
         ch = WeightedChain(model, chain)
         X, q = whiten(X, q, residual_variance(model, chain, X, C, encoder_sigma, xi))
     start = check_start(ch, eta0, s, X, q, lambda b: f"chain {ch.name}, sample {b}")

@@ -74,26 +74,26 @@ class Chain:
     def rounding(self, xi0, X, q):
         """Per problem, the length the rounding of chi^2 scales with (see _lm_loop)."""
         return np.sqrt(q.shape[1]) * (self.mech.rounding_scale(self.j, xi0)
-                                      + np.max(np.linalg.norm(X, axis=-1), axis=-1)
+                                      + np.max(np.linalg.norm(X[..., :3], axis=-1), axis=-1)
                                       + np.max(np.abs(q), axis=-1))
 
 
 class WeightedChain(Chain):
     """The chain with whitened residuals D eps (eq. 4).
 
-    The square-root weights travel as a 4th column of X (B, N, 4) and q is passed as D q, so
+    The square-root weights travel as a last column of X (B, N, d + 1) and q is passed as D q, so
     the LM's working-set compression keeps weights, poses and joints aligned without a change
     of the core: D q - D q_c = D eps, d(D eps)/d eta = D J.
     """
 
     def jacobians(self, xi, X):
-        w = X[..., 3]
-        qc, dq_dxi, dq_dX = self.mech.chain_jacobians(self.j, xi, X[..., :3])
+        w = X[..., -1]
+        qc, dq_dxi, dq_dX = self.mech.chain_jacobians(self.j, xi, X[..., :-1])
         return w * qc, w[..., None] * dq_dxi, dq_dX
 
     def rounding(self, xi0, X, q):
-        w = X[..., 3]
-        return np.max(w, axis=-1) * super().rounding(xi0, X[..., :3], q / w)
+        w = X[..., -1]
+        return np.max(w, axis=-1) * super().rounding(xi0, X[..., :-1], q / w)
 
 
 def evaluate(chain, eta, s, X, q):
@@ -329,7 +329,7 @@ def check_count(N, p):
 
 
 def whiten(X, q, var):
-    """(X with the square-root weights as a 4th column, D q) for WeightedChain."""
+    """(X with the square-root weights as a last column, D q) for WeightedChain."""
     w = 1.0 / np.sqrt(var)
     return np.concatenate([X, w[..., None]], axis=-1), q * w
 

@@ -15,15 +15,17 @@ from ..errors import InvalidInputError, require_finite
 def residual_variance(model, chain, X_cam, X_cov, encoder_sigma, xi=None):
     """var_i = sigma_q^2 + g_i^T Sigma_X,i g_i of eps_i (eq. 1), first order in eq. 12.
 
-    X_cam (..., N, 3) and X_cov (..., N, 3, 3) camera frame (m, m^2), encoder_sigma (m);
+    X_cam (..., N, d) and X_cov (..., N, d, d) camera frame (m, m^2; d = 6: the orientation
+    part in rad, rad^2, as a small rotation in the camera frame), encoder_sigma (m);
     g_i = dq_c,j/dX at (X_i, xi), xi (..., p) defaulting to model.params[chain].
     Returns (..., N) in m^2.
     """
     X = require_finite("measured poses X_cam", X_cam)
     C = require_finite("X_cov", X_cov)
-    if X.shape[-1:] != (3,) or C.shape != X.shape + (3,):
-        raise InvalidInputError(f"X_cov has shape {C.shape}; give one 3 x 3 camera-frame "
-                                f"covariance per pose of X_cam {X.shape}, i.e. {X.shape + (3,)}")
+    d = X.shape[-1]
+    if d not in (3, 6) or C.shape != X.shape + (d,):
+        raise InvalidInputError(f"X_cov has shape {C.shape}; give one {d} x {d} camera-frame "
+                                f"covariance per pose of X_cam {X.shape}, i.e. {X.shape + (d,)}")
     if not np.all(np.linalg.eigvalsh(0.5 * (C + np.swapaxes(C, -1, -2))) >= 0):
         raise InvalidInputError("X_cov must be symmetric positive semi-definite")
     sq = float(require_finite("encoder_sigma", encoder_sigma))

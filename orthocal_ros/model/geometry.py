@@ -28,15 +28,16 @@ from ..errors import DegenerateParameterizationError, InvalidInputError
 from ..parameters import text
 from .delta import Delta
 from .orthoglide import Orthoglide
-from .workspace import cube_grid
+from .hexapod import Hexapod
+from .workspace import box_poses
 
 MECHANISM_DIR = Path(__file__).resolve().parents[1] / "data" / "mechanisms"
-SHIPPED = ("orthoglide", "delta", "linear_delta")
+SHIPPED = ("orthoglide", "delta", "linear_delta", "hexapod")
 DEFAULT = "orthoglide"
 MIN_SERIAL_MARGIN = 0.05        # leg_cosines anywhere in the box
 MIN_PARALLEL_RATIO = 0.02       # smallest singular value of dq/dX in the box / at home
 BOX_POINTS = 9                  # per axis, the grid the box is checked on (729 points)
-CLASSES = {"orthoglide": Orthoglide, "delta": Delta}
+CLASSES = {"orthoglide": Orthoglide, "delta": Delta, "hexapod": Hexapod}
 # the fewest parameters a chain of any family has (6: the Orthoglide's, the linear Delta's):
 # the static bound of the pose-count parameters; a mechanism's own is checked when it is known
 FEWEST_PARAMS = min(cls.n_params for cls in CLASSES.values())
@@ -46,6 +47,8 @@ FAMILIES = {
     "delta": (("arm_length", "forearm_length", "base_radius", "platform_radius",
                "actuator_height"), ("arm_length", "forearm_length", "base_radius"),
               ("actuator_range", "max_skew_deg", "elbow_range_deg")),
+    "hexapod": (("base_joints", "platform_joints", "home_height"), ("home_height",),
+                ("actuator_range", "max_joint_angle_deg")),
 }
 
 
@@ -111,18 +114,18 @@ def mechanism_from_dict(doc, source="<dict>"):
     if not box[0] < box[1]:
         raise InvalidInputError(f"mechanism file {source}: field 'workspace.box' must be "
                                 f"[low, high] with low < high (got {box.tolist()})")
-    home = _vector(doc, "workspace.home", source, 3)
+    cls = CLASSES[family]
+    home = _vector(doc, "workspace.home", source, int(getattr(cls, "measurement_dim", 3)))
     centre = _vector(doc, "camera.centre", source, 3)
     look = _vector(doc, "camera.look_at", source, 3, np.full(3, 0.5 * (box[0] + box[1])))
-    names = _get(doc, "joints.names", source)
-    if not (isinstance(names, list) and len(names) == 3 and len(set(map(str, names))) == 3):
-        raise InvalidInputError(f"mechanism file {source}: field 'joints.names' must be three "
+    names, n = _get(doc, "joints.names", source), len(cls.chain_names)   # the family's chains
+    if not (isinstance(names, list) and len(names) == n and len(set(map(str, names))) == n):
+        raise InvalidInputError(f"mechanism file {source}: field 'joints.names' must be {n} "
                                 f"distinct joint names (got {names!r})")
     limits = _limits(_get(doc, "joints", source), family, limit_keys, source)
     geometry.update(camera_centre=centre, look_at=look, home=home,
                     workspace_box=(float(box[0]), float(box[1])),
                     joint_names=tuple(str(n) for n in names), **limits)
-    cls = CLASSES[family]
     try:
         model = cls.from_geometry(geometry)
     except DegenerateParameterizationError as exc:
@@ -164,7 +167,7 @@ def _check_workspace(model, source):
                                     f"{model.home_base.tolist()} is not reachable within the "
                                     "joint limits by this geometry")
         sv_home = np.linalg.svd(model.jacobians(home)[2], compute_uv=False)[-1]
-        pts = cube_grid(BOX_POINTS, *model.workspace_box)
+        pts = box_poses(model, BOX_POINTS)
         X = model.base_to_camera(pts)
         bad = ~model.reachable(X)
         if np.any(bad):

@@ -20,6 +20,27 @@ def cube_grid(n_per_axis, low, high):
     return np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
 
 
+def measurement_dim(model):
+    """How many numbers a measured pose has: 3 (a position: the translational families) or
+    6 (position and orientation: the hexapod)."""
+    return int(getattr(model, "measurement_dim", 3))
+
+
+def box_poses(model, n_per_axis):
+    """Poses (base frame) sampling the prototype's workspace: the n^3 grid of its position box,
+    and, for a 6-D mechanism, at each point the home orientation and the +-orientation_range
+    tilts about each base axis ((7 n^3, 6): rotation vectors)."""
+    pts = cube_grid(n_per_axis, *model.workspace_box)
+    if measurement_dim(model) == 3:
+        return pts
+    a = float(model.orientation_range)
+    tilts = np.vstack([np.zeros(3), a * np.eye(3), -a * np.eye(3)])
+    home = np.asarray(model.home_base, float)
+    P = np.repeat(pts + home[:3], len(tilts), axis=0)
+    R = np.tile(tilts + home[3:6], (len(pts), 1))
+    return np.concatenate([P, R], axis=1)
+
+
 def transmission(model, X_cam):
     """(...,) the smallest singular value of dq/dX: 0 at a parallel singularity."""
     _, _, J = model.jacobians(np.asarray(X_cam, float))
@@ -30,6 +51,39 @@ def transmission(model, X_cam):
 def home_transmission(model):
     """transmission at the mechanism's home: the unit the parallel margins are counted in."""
     return float(transmission(model, model.base_to_camera(model.home_base)))
+
+
+def pose_region_grid(model, spacing, scale=2.0, min_direct_transmission=0.0):
+    """Poses (base) of a 6-D mechanism's workspace beyond the prototype's (configuration 2):
+    positions on a grid of `spacing` over the box scaled by `scale` about home, each with the
+    home orientation and tilts of +-scale * orientation_range about each base axis; kept where
+    the model reaches them within its joint limits with the smallest singular value of dq/dX
+    at least `min_direct_transmission` times home's, at positions whose home-orientation pose
+    is grid-connected to home (the platform cannot cross a singularity to get elsewhere)."""
+    lo, hi = model.workspace_box
+    half = 0.5 * scale * (hi - lo)
+    n = int(round(2 * half / spacing)) + 1
+    home = np.asarray(model.home_base, float)
+    g = np.linspace(-half, half, n)
+    pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) + home[:3]
+    a = scale * float(model.orientation_range)
+    tilts = np.vstack([np.zeros(3), a * np.eye(3), -a * np.eye(3)]) + home[3:6]
+    poses = np.concatenate([np.repeat(pts, len(tilts), 0), np.tile(tilts, (len(pts), 1))], 1)
+    X = model.base_to_camera(poses)
+    with np.errstate(invalid="ignore"):
+        keep = model.reachable(X)
+        if min_direct_transmission > 0:
+            sub = keep.copy()
+            sub[keep] = (transmission(model, X[keep])
+                         >= min_direct_transmission * home_transmission(model))
+            keep = sub
+    keep = keep.reshape(len(pts), len(tilts))
+    labels, _ = ndimage.label(keep[:, 0].reshape((n,) * 3))
+    centre = np.unravel_index(np.argmin(np.linalg.norm(pts - home[:3], axis=1)), labels.shape)
+    if labels[centre] == 0:
+        raise InvalidInputError("the home pose itself violates the workspace margins")
+    connected = (labels == labels[centre]).reshape(-1)
+    return poses[(keep & connected[:, None]).reshape(-1)]
 
 
 def singularity_bounded_grid(model, n_per_axis, min_leg_cosine, min_direct_transmission=0.0,

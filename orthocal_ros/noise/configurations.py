@@ -28,12 +28,19 @@ from ..errors import InvalidInputError
 from .measurement import CameraNoiseModel, EncoderNoiseModel
 from ..model.geometry import DEFAULT as DEFAULT_MECHANISM, load_mechanism
 from ..model.scaling import extremal_scaling
-from ..model.workspace import cube_grid, home_transmission, singularity_bounded_grid, transmission
+from ..model.workspace import (box_poses, home_transmission, measurement_dim, pose_region_grid,
+                               singularity_bounded_grid, transmission)
+from .pose_noise import PoseNoiseModel, RotationNoiseModel
 
 SERIAL_MARGIN_DEG = 75.0
 MIN_DIRECT_TRANSMISSION = 0.2
 CONFIG2_SPACING = 0.025      # m
 CONFIG1_POINTS_PER_AXIS = 11
+# a 6-D mechanism (the hexapod): configuration 1's orientation noise, dtheta_xy, at the box
+# point nearest / farthest from the camera (chosen as the positions' 0.13 -> 0.23 mm: a PnP
+# tilt error of the order of sim/camera's ORIENTATION_SIGMA), and configuration 2's grid
+CONFIG1_ROTATION_SIGMA = (np.radians(0.05), np.radians(0.09))
+CONFIG2_POSE_SPACING = 0.02  # m
 
 
 @dataclass
@@ -53,7 +60,7 @@ class Configuration:
 
     def camera_distances(self, X_base=None):
         X = self.candidates_base if X_base is None else np.asarray(X_base, float)
-        return np.linalg.norm(X - self.model.camera_centre, axis=-1)
+        return np.linalg.norm(X[..., :3] - self.model.camera_centre, axis=-1)
 
     def sigma_range_xy(self):
         s = self.camera_noise.sigma(self.candidates_cam)[:, 0]
@@ -83,7 +90,10 @@ def configuration_1(points_per_axis=CONFIG1_POINTS_PER_AXIS, model=None,
     model = nominal(mechanism) if model is None else model
     d_near, d_far = _cube_corner_distances(model)
     noise = CameraNoiseModel.through(d_near, 0.13e-3, d_far, 0.23e-3)
-    return Configuration("1", model, cube_grid(points_per_axis, *model.workspace_box), noise,
+    if measurement_dim(model) == 6:
+        noise = PoseNoiseModel(noise, RotationNoiseModel.through(d_near, CONFIG1_ROTATION_SIGMA[0],
+                                                                 d_far, CONFIG1_ROTATION_SIGMA[1]))
+    return Configuration("1", model, box_poses(model, points_per_axis), noise,
                          description="prototype workspace cube, sigma_xy 0.13-0.23 mm")
 
 
@@ -91,6 +101,8 @@ def configuration_2(spacing=CONFIG2_SPACING, serial_margin_deg=SERIAL_MARGIN_DEG
                     min_direct_transmission=MIN_DIRECT_TRANSMISSION, model=None,
                     mechanism=DEFAULT_MECHANISM):
     model = nominal(mechanism) if model is None else model
+    if measurement_dim(model) == 6:
+        return _pose_configuration_2(model, min_direct_transmission)
     n = int(round(2 * model.reach / spacing)) + 1
     pts = singularity_bounded_grid(model, n, np.cos(np.radians(serial_margin_deg)),
                                    min_direct_transmission)
@@ -101,6 +113,24 @@ def configuration_2(spacing=CONFIG2_SPACING, serial_margin_deg=SERIAL_MARGIN_DEG
         "2", model, pts, noise,
         description=("singularity-bounded workspace (leg/actuator angle <= "
                      f"{serial_margin_deg:g} deg), 5x distance slope from 0.18 mm"))
+
+
+def _pose_configuration_2(model, min_direct_transmission):
+    """Configuration 2 of a 6-D mechanism: twice the prototype's box and orientation range,
+    bounded by the joint limits and the parallel margin (workspace.pose_region_grid); the
+    noise 5x configuration 1's distance slope from 0.18 mm (positions) and from 0.18 / 0.13 of
+    configuration 1's nearest orientation sigma (rotations), as for positions."""
+    pts = pose_region_grid(model, CONFIG2_POSE_SPACING, 2.0, min_direct_transmission)
+    c1 = configuration_1(model=model).camera_noise
+    d = np.linalg.norm(pts[:, :3] - model.camera_centre, axis=1)
+    pos = CameraNoiseModel.through(d.min(), 0.18e-3, slope=5.0 * c1.position.slope)
+    r1 = c1.rotation
+    s_near = (r1.intercept + r1.slope * d.min()) * 0.18 / 0.13
+    rot = RotationNoiseModel(s_near - 5.0 * r1.slope * d.min(), 5.0 * r1.slope,
+                             r1.inplane_ratio)
+    return Configuration("2", model, pts, PoseNoiseModel(pos, rot),
+                         description="twice the prototype's box and tilts, bounded by the joint "
+                                     "limits and the parallel margin, 5x distance slope")
 
 
 def configuration(name, **kwargs):
