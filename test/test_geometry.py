@@ -40,7 +40,8 @@ def test_shipped_files_load_by_name_and_path(name):
     # each file opens with where its nominal geometry comes from (a paper, a firmware, a
     # machine simulator's configuration)
     header = (MECHANISM_DIR / f"{name}.yaml").read_text().split("\nfamily:")[0]
-    assert header.startswith("#") and re.search(r"the paper.s|firmware|simulator", header, re.I), header
+    assert header.startswith("#"), header
+    assert re.search(r"the paper.s|firmware|simulator", header, re.I), header
 
 
 def test_setup_ships_the_mechanism_files():
