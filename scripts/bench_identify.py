@@ -3,10 +3,13 @@
 
 The paper's Monte Carlo (sec. 4.2): 1000 identifications of the x-axis chain from 7 poses of
 configuration 1's cube, each with fresh camera and encoder noise (configuration 1's models),
-true parameters = nominal + one seeded perturbation (~1 mm, ~0.5 deg), start = nominal, scaled
-parameters eta = s xi with the extremal scaling over the cube grid. Both solvers minimize the
-same eq. 2 in eta with the same analytic Jacobian (chain_jacobians); the report gives both
-wall times, ms per identification, the speed-up and both E = mean ||eta_id - eta_true|| (mm).
+true parameters = nominal + one seeded perturbation (~1 mm on the lengths, ~0.5 deg on the
+angles), start = nominal, scaled parameters eta = s xi with the extremal scaling over the cube
+grid. Both solvers minimize the same eq. 2 in eta with the same analytic Jacobian (the
+mechanism's chain_jacobians); the report gives both wall times, ms per identification, the
+speed-up and both E = mean ||eta_id - eta_true|| (mm). `--mechanism delta` (or linear_delta)
+runs the same on another mechanism, from p + 1 poses (p its parameters per chain: 7 for the
+Orthoglide's 6, as the paper, 9 for the rotary Delta's 8); the Orthoglide's run is unchanged.
 
 The scipy loop is timed with scipy's default tolerances (the plain loop, the speed-up's
 baseline) and once with its tightest ones (1e-15). Even then MINPACK stops where the change of
@@ -17,6 +20,7 @@ max_k |J_k . eps| / (||J_k|| ||eps||) over the samples (0 at an exact least-squa
 
 Not a test: timings depend on the machine. Run standalone
     .venv/bin/python scripts/bench_identify.py [--sims 1000] [--seed 7] [--repeat 3]
+        [--mechanism orthoglide|delta|linear_delta|FILE]
 or from scripts/benchmark.py:  `from bench_identify import run; numbers = run(print)`.
 """
 import argparse
@@ -33,10 +37,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from orthocal_ros.noise.configurations import configuration_1  # noqa: E402
 from orthocal_ros.estimate.identify import BatchIdentificationProblem, solve_batch  # noqa: E402
 from orthocal_ros.estimate.identify import default_scaling  # noqa: E402
-from orthocal_ros.model.kinematics import chain_inverse_unchecked, chain_jacobians  # noqa: E402
+from orthocal_ros.model.perturbation import ANGLES  # noqa: E402
 
 CHAIN = 0          # x-axis chain, as in the paper
-N_POSES = 7        # paper sec. 4.1: seven poses for six parameters
+N_POSES = 7        # paper sec. 4.1: seven poses for six parameters (p + 1 for p parameters)
 
 
 def choose_poses(X_cam, scaling, n_poses=N_POSES, chain=CHAIN, model=None, draws=4000, seed=0):
@@ -54,21 +58,27 @@ def choose_poses(X_cam, scaling, n_poses=N_POSES, chain=CHAIN, model=None, draws
     return np.sort(idx[np.argmin(c2)])
 
 
-def simulate(n_sims=1000, seed=7, indices=None, perturbation=(1e-3, np.radians(0.5))):
-    """The Monte Carlo problem set: dict with true params, measured X (B, N, 3), q (B, N), ..."""
-    cfg = configuration_1()
+def simulate(n_sims=1000, seed=7, indices=None, perturbation=(1e-3, np.radians(0.5)),
+             mechanism="orthoglide"):
+    """The Monte Carlo problem set: dict with true params, measured X (B, N, 3), q (B, N), ...
+
+    The perturbation draws one normal per parameter in the order of the mechanism's
+    param_names (lengths perturbation[0], angles perturbation[1]): for the Orthoglide (lengths
+    first) the same draws as before the option existed."""
+    cfg = configuration_1(mechanism=mechanism)
     model = cfg.model
     s = default_scaling(model)[CHAIN]
     X_all = cfg.candidates_cam
     if indices is None:
-        indices = choose_poses(X_all, s, model=model)
+        indices = choose_poses(X_all, s, n_poses=model.n_params + 1, model=model)
     indices = np.asarray(indices)
     rng = np.random.default_rng(seed)
     xi_nom = model.params[CHAIN].copy()
-    dxi = np.concatenate([rng.normal(0, perturbation[0], 4), rng.normal(0, perturbation[1], 2)])
-    xi_true = xi_nom + dxi
+    sig = np.array([perturbation[1] if n in ANGLES else perturbation[0]
+                    for n in model.param_names])
+    xi_true = xi_nom + rng.normal(0, sig)
     X_true = X_all[indices]
-    q_true, _ = chain_inverse_unchecked(xi_true, X_true)
+    q_true = model.chain_jacobians(CHAIN, xi_true, X_true)[0]
     X_meas = cfg.camera_noise.sample(np.broadcast_to(X_true, (n_sims,) + X_true.shape), rng)
     q_meas = cfg.encoder_noise.sample(np.broadcast_to(q_true, (n_sims, len(indices))), rng)
     return dict(model=model, xi_nom=xi_nom, xi_true=xi_true, s=s, X=X_meas, q=q_meas,
@@ -78,18 +88,18 @@ def simulate(n_sims=1000, seed=7, indices=None, perturbation=(1e-3, np.radians(0
 
 def scipy_loop(prob, **tols):
     """The plain loop: one least_squares(method='lm') per simulation, in scaled parameters."""
-    s, X_all, q_all = prob["s"], prob["X"], prob["q"]
+    s, X_all, q_all, model = prob["s"], prob["X"], prob["q"], prob["model"]
     eta0 = prob["xi_nom"] * s
-    out = np.empty((len(q_all), 6))
+    out = np.empty((len(q_all), model.n_params))
     nfev = 0
     for b in range(len(q_all)):
         X, q = X_all[b], q_all[b]
 
         def fun(eta):                                   # eq. 1 residuals
-            return q - chain_inverse_unchecked(eta / s, X)[0]
+            return q - model.chain_jacobians(CHAIN, eta / s, X)[0]
 
         def jac(eta):                                   # eq. 6, scaled
-            return -chain_jacobians(eta / s, X)[1] / s
+            return -model.chain_jacobians(CHAIN, eta / s, X)[1] / s
 
         res = least_squares(fun, eta0, jac=jac, method="lm", **tols)
         out[b] = res.x / s
@@ -104,7 +114,7 @@ def E_mm(params, prob):
 
 def optimality(params, prob):
     """Worst MINPACK gradient measure max_k |J_k . eps| / (||J_k|| ||eps||) over the samples."""
-    q, dq, _ = chain_jacobians(params[:, None, :], prob["X"])
+    q, dq, _ = prob["model"].chain_jacobians(CHAIN, params[:, None, :], prob["X"])
     r = prob["q"] - q
     g = np.einsum("bnk,bn->bk", dq, r)
     den = np.linalg.norm(dq, axis=1) * np.linalg.norm(r, axis=1)[:, None]
@@ -117,13 +127,13 @@ def _timed(fn):
     return time.perf_counter() - t, out
 
 
-def run(report=print, n_sims=1000, seed=7, indices=None, repeat=3):
+def run(report=print, n_sims=1000, seed=7, indices=None, repeat=3, mechanism="orthoglide"):
     """Run the benchmark; `report` gets human-readable lines; returns the numbers as a dict.
 
     Timings are interleaved (each round: one scipy loop, then the batch five times) and the
     best of `repeat` rounds is kept for each, so a busy machine disturbs both alike.
     """
-    prob = simulate(n_sims, seed, indices)
+    prob = simulate(n_sims, seed, indices, mechanism=mechanism)
     B = n_sims
     problem = BatchIdentificationProblem(prob["model"], prob["X"], prob["q"], prob["s"], CHAIN,
                                          prob["xi_nom"])
@@ -145,7 +155,8 @@ def run(report=print, n_sims=1000, seed=7, indices=None, repeat=3):
            (("batch", res.params), ("reference", ref.params), ("scipy", p_sp),
             ("scipy_tight", p_spt))}
     out = {
-        "n_sims": B, "n_poses": int(len(prob["indices"])), "chain": "x_axis", "seed": seed,
+        "mechanism": str(mechanism), "n_params": int(prob["model"].n_params),
+        "n_sims": B, "n_poses": int(len(prob["indices"])), "chain": CHAIN, "seed": seed,
         "pose_indices": [int(i) for i in prob["indices"]],
         "batch_s": t_batch, "batch_ms_per_id": 1e3 * t_batch / B,
         "batch_converged": int(np.count_nonzero(res.success)),
@@ -162,8 +173,8 @@ def run(report=print, n_sims=1000, seed=7, indices=None, repeat=3):
         "E_rel_diff_scipy_tight_vs_reference": abs(E_spt - E_ref) / E_ref,
         "optimality": opt,
     }
-    report(f"solve_batch vs scipy least_squares(method='lm'): {B} identifications, "
-           f"x-axis chain, {out['n_poses']} poses of configuration 1 "
+    report(f"solve_batch vs scipy least_squares(method='lm'): {mechanism}, {B} identifications"
+           f", chain {CHAIN}, {out['n_poses']} poses of configuration 1 "
            f"(indices {out['pose_indices']})")
     report(f"  solve_batch         {t_batch * 1e3:8.1f} ms  {out['batch_ms_per_id']:.4f} ms/id  "
            f"({out['batch_converged']}/{B} converged, iterations mean "
@@ -189,8 +200,10 @@ def main(argv=None):
     ap.add_argument("--sims", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--repeat", type=int, default=3, help="timing rounds (best is kept)")
+    ap.add_argument("--mechanism", default="orthoglide",
+                    help="shipped name (orthoglide, delta, linear_delta) or mechanism file")
     a = ap.parse_args(argv)
-    run(print, a.sims, a.seed, repeat=a.repeat)
+    run(print, a.sims, a.seed, repeat=a.repeat, mechanism=a.mechanism)
 
 
 if __name__ == "__main__":
