@@ -7,7 +7,8 @@ import pytest
 from orthocal_ros.errors import InfeasiblePoseError
 from orthocal_ros.estimate.identify import IdentificationProblem, solve
 from orthocal_ros.model import load_mechanism, rank
-from orthocal_ros.model.delta_kinematics import chain_inverse_unchecked, chain_vectors
+from orthocal_ros.model.delta_kinematics import (axis_frame, chain_inverse_unchecked,
+                                                chain_vectors, wrap)
 from orthocal_ros.model.workspace import cube_grid
 from orthocal_ros.model.scaling import extremal_scaling
 
@@ -54,6 +55,23 @@ def test_jacobians_match_central_differences(delta):
     qm, dm, dXm = delta.jacobians(X[:, 0])
     np.testing.assert_array_equal(qm, delta.inverse(X[:, 0]))
     assert dm.shape == (N_POSES, 3, 8) and dXm.shape == (N_POSES, 3, 3)
+
+
+def test_the_trigonometry_free_solution_is_the_textbook_one(delta):
+    """q from cos/sin phi in closed form (delta_kinematics._solve) equals the module
+    docstring's phi = atan2(v2, v1) - acos(G / rho) minus q0 to 1e-12 rad, perturbed
+    parameters, 300 box points."""
+    rng = np.random.default_rng(11)
+    xi = delta.params + rng.standard_normal((N_POSES, 3, 8)) * SIGMA
+    X = box_poses(delta, rng, N_POSES)[:, None, :]
+    _, e1, e2 = axis_frame(xi[..., 5], xi[..., 6])
+    v = X - xi[..., 2:5]
+    v1, v2 = np.sum(e1 * v, -1), np.sum(e2 * v, -1)
+    La, Lb = xi[..., 0], xi[..., 1]
+    G = (np.sum(v * v, -1) + La ** 2 - Lb ** 2) / (2 * La)
+    ref = wrap(np.arctan2(v2, v1) - np.arccos(G / np.hypot(v1, v2)) - xi[..., 7])
+    q, _ = chain_inverse_unchecked(xi, X)
+    np.testing.assert_allclose(q, ref, rtol=0, atol=1e-12)
 
 
 def test_the_working_assembly_is_elbow_out(delta):

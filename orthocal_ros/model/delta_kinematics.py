@@ -50,41 +50,57 @@ def wrap(angle):
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def _dot(a, b):
+    return np.einsum("...k,...k->...", a, b)
+
+
 def _solve(xi, X):
-    """phi and the pieces the Jacobians reuse; phi is NaN where the chain cannot reach X."""
+    """The loop equation's solution, without trigonometry: cos phi, sin phi, and the pieces
+    the Jacobians reuse; NaN where the chain cannot reach X (disc < 0).
+
+    With v in the arm plane's frame (v1, v2) = rho (cos beta, sin beta) and G = rho cos gamma,
+    sqrt(disc) = rho sin gamma (gamma in [0, pi]), phi = beta + ELBOW gamma has
+        cos phi = (v1 G - ELBOW v2 sqrt(disc)) / rho^2,  sin phi = (v2 G + ELBOW v1 sqrt(disc))
+    / rho^2, the same angle as atan2(v2, v1) + ELBOW acos(G / rho) without the three
+    transcendental calls (and better conditioned near the reach, where acos is not)."""
     xi, X = np.asarray(xi, float), np.asarray(X, float)
     La, Lb, D = xi[..., 0], xi[..., 1], xi[..., 2:5]
     w, e1, e2 = axis_frame(xi[..., 5], xi[..., 6])
     v = X - D
-    v1, v2 = np.einsum("...k,...k->...", e1, v), np.einsum("...k,...k->...", e2, v)
+    v1, v2 = _dot(e1, v), _dot(e2, v)
     rho2 = v1 ** 2 + v2 ** 2
-    G = (np.einsum("...k,...k->...", v, v) + La ** 2 - Lb ** 2) / (2.0 * La)
+    G = (_dot(v, v) + La ** 2 - Lb ** 2) / (2.0 * La)
     disc = rho2 - G ** 2
     with np.errstate(invalid="ignore", divide="ignore"):
-        gamma = np.arccos(np.clip(G / np.sqrt(rho2), -1.0, 1.0))
-    gamma = np.where(disc >= 0.0, gamma, np.nan)
-    phi = np.arctan2(v2, v1) + ELBOW * gamma
-    return La, Lb, w, e1, e2, v, phi, disc
+        root = np.sqrt(disc)                                     # NaN where disc < 0
+        c = (v1 * G - ELBOW * v2 * root) / rho2
+        s = (v2 * G + ELBOW * v1 * root) / rho2
+    return La, Lb, w, e1, e2, v, G, root, c, s, disc
+
+
+def _joint(xi, c, s):
+    """q = phi - q0 in [-pi, pi) from cos phi, sin phi."""
+    return wrap(np.arctan2(s, c) - xi[..., 7])
 
 
 def chain_inverse_unchecked(xi, X):
     """q (working assembly, in [-pi, pi)) and the discriminant rho^2 - G^2; q NaN where < 0."""
     xi = np.asarray(xi, float)
-    *_, phi, disc = _solve(xi, X)
-    return wrap(phi - xi[..., 7]), disc
+    *_, c, s, disc = _solve(xi, X)
+    return _joint(xi, c, s), disc
 
 
-def _arm(La, e1, e2, v, phi):
+def _arm(La, e1, e2, v, c, s):
     """Arm direction a, its tangent a' = w x a and the forearm l = v - La a at phi."""
-    c, s = np.cos(phi)[..., None], np.sin(phi)[..., None]
+    c, s = c[..., None], s[..., None]
     a, da = c * e1 + s * e2, -s * e1 + c * e2
     return a, da, v - La[..., None] * a
 
 
 def chain_vectors(xi, X):
     """Arm direction a, its tangent a' = w x a, the forearm l = C - B, and w, each (..., 3)."""
-    La, _, w, e1, e2, v, phi, _ = _solve(xi, X)
-    return (*_arm(La, e1, e2, v, phi), w)
+    La, _, w, e1, e2, v, _, _, c, s, _ = _solve(xi, X)
+    return (*_arm(La, e1, e2, v, c, s), w)
 
 
 def chain_jacobians(xi, X):
@@ -94,21 +110,25 @@ def chain_jacobians(xi, X):
       dPhi/dX = 2 l,  dPhi/dD = -2 l,  dPhi/dLa = -2 (l.a),  dPhi/dLb = -2 Lb,
       dPhi/dpsi = -2 La l.da/dpsi,  da/dpsi = cos th a' - sin th sin phi w,
       dPhi/dtheta = -2 La l.da/dtheta,  da/dtheta = -cos phi w,  dq/dq0 = -1,
-    and dq/dy = -(dPhi/dy) / (dPhi/dq).
+    and dq/dy = -(dPhi/dy) / (dPhi/dq). The three projections of l are closed forms of the
+    solution (_solve): l.a = G - La, l.a' = -ELBOW sqrt(disc), l.w = v.w (a, a' are normal to
+    w), so no 3-vector but l itself (dq/dX, dq/dD) is formed.
     """
     xi = np.asarray(xi, float)
-    La, Lb, w, e1, e2, v, phi, _ = _solve(xi, X)
-    c, s = np.cos(phi), np.sin(phi)
-    a, da, l_vec = _arm(La, e1, e2, v, phi)
-    la, lda, lw = (np.einsum("...k,...k->...", l_vec, u) for u in (a, da, w))
+    La, Lb, w, e1, e2, v, G, root, c, s, _ = _solve(xi, X)
+    lda = -ELBOW * root
+    lw = _dot(v, w)
     theta = xi[..., 6]
-    l_dpsi = np.cos(theta) * lda - np.sin(theta) * s * lw
-    l_dtheta = -c * lw
+    l_vec = v - (La * c)[..., None] * e1 - (La * s)[..., None] * e2
     with np.errstate(divide="ignore", invalid="ignore"):
-        k = 1.0 / (La * lda)                             # -2 / (dPhi/dq)
+        inv = 1.0 / lda
+        k = inv / La                                     # -2 / (dPhi/dq)
         dq_dX = l_vec * k[..., None]
-        cols = [-la * k, -Lb * k]
-        ang = [-l_dpsi / lda, -l_dtheta / lda]
-    dq_dxi = np.concatenate([np.stack(cols, -1), -dq_dX, np.stack(ang, -1),
-                             np.broadcast_to(-1.0, la.shape)[..., None]], axis=-1)
-    return wrap(phi - xi[..., 7]), dq_dxi, dq_dX
+        dq_dxi = np.empty(lda.shape + (N_CHAIN_PARAMS,))
+        dq_dxi[..., 0] = (La - G) * k
+        dq_dxi[..., 1] = -Lb * k
+        dq_dxi[..., 2:5] = -dq_dX
+        dq_dxi[..., 5] = np.sin(theta) * s * lw * inv - np.cos(theta)
+        dq_dxi[..., 6] = c * lw * inv
+        dq_dxi[..., 7] = -1.0
+    return _joint(xi, c, s), dq_dxi, dq_dX
