@@ -27,8 +27,13 @@ For 7 poses on the x-axis chain, in configuration 1 (cube grid) and 2 (singulari
   search's up to the improvement that reached the target, for the portfolios that of the member
   that got there first (the other ran alongside).
 
+`--mechanism delta` (or linear_delta, or a file) runs the same on another mechanism's
+configurations with p + 1 poses (p its parameters per chain: 7 for the Orthoglide's 6, 9 for
+the rotary Delta's 8); BEST_EVER is the Orthoglide's, so `--compare` on another mechanism
+aims at its brief reference (best of 200 restarts + polish) instead, and says so.
+
     .venv/bin/python scripts/bench_detmax.py [--quick] [--compare [--seeds N] [--methods M ...]]
-        [--json FILE]
+        [--mechanism NAME] [--json FILE]
 """
 import argparse
 import json
@@ -44,7 +49,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from orthocal_ros.design import criteria, detmax, evaluator, portfolio, search, tempering  # noqa: E402,E501
 from orthocal_ros.noise.configurations import configuration_1, configuration_2  # noqa: E402
 
-N_POSES = 7
+N_POSES = 7          # the paper's 7 poses for the Orthoglide's 6 parameters: p + 1 in general
 CHAINS = (0,)
 REF_SEED = 20240601
 TOL = 0.01
@@ -70,19 +75,26 @@ COMPARE = {
 }
 
 
-def pose_data(name, grid=None):
+def pose_data(name, grid=None, mechanism="orthoglide"):
     if name == "1":
-        cfg = configuration_1() if grid is None else configuration_1(points_per_axis=grid)
+        kw = {} if grid is None else dict(points_per_axis=grid)
+        cfg = configuration_1(mechanism=mechanism, **kw)
     else:
-        cfg = configuration_2() if grid is None else configuration_2(spacing=grid)
+        kw = {} if grid is None else dict(spacing=grid)
+        cfg = configuration_2(mechanism=mechanism, **kw)
     return criteria.pose_data(cfg.model, cfg.candidates_base, cfg.camera_noise,
                               cfg.encoder_noise, chains=CHAINS)
+
+
+def n_poses(data):
+    """p + 1 poses: N_POSES (7) for the Orthoglide, 9 for the rotary Delta."""
+    return data.n_params + 1
 
 
 def reference(data, criterion, restarts=200, seed=REF_SEED, **kw):
     """The brief's best known optimum: best of `restarts` DETMAX restarts + exchange polish."""
     c0 = time.process_time()
-    res = search.optimize(data, N_POSES, criterion, restarts=restarts, seed=seed, **kw)
+    res = search.optimize(data, n_poses(data), criterion, restarts=restarts, seed=seed, **kw)
     return dict(cost=res.cost, indices=[int(i) for i in res.indices],
                 cpu_s=time.process_time() - c0)
 
@@ -103,7 +115,7 @@ def time_to_target(data, criterion, target, method, seeds, budget):
     """Per seed: restarts and seconds until the best-so-far <= target (inf if not in budget)."""
     runs = []
     for s in seeds:
-        res = detmax.detmax(data, N_POSES, criterion, restarts=10 ** 6, seed=1000 + s,
+        res = detmax.detmax(data, n_poses(data), criterion, restarts=10 ** 6, seed=1000 + s,
                             target=target, time_limit=budget, **METHODS[method])
         hit = bool(res.cost <= target)
         n = int(res.restart_costs.size)
@@ -118,25 +130,32 @@ def time_to_target(data, criterion, target, method, seeds, budget):
                 median_restarts=med("restarts"), cpu_per_restart_ms=med("cpu_per_restart_ms"))
 
 
-def compare(seeds, cpu_budget, methods=None):
+def compare(seeds, cpu_budget, methods=None, mechanism="orthoglide"):
     """Time to within TOL of BEST_EVER, per configuration, method and seed (CPU-limited runs);
-    methods: names of COMPARE to run (default all)."""
+    methods: names of COMPARE to run (default all). BEST_EVER is the Orthoglide's: another
+    mechanism aims at its brief reference (`reference`, best of 200 restarts + polish)."""
     out = {}
     print(f"time to within {TOL:.0%} of the best C3 ever found; {len(seeds)} seeds; runs cut at "
           f"{cpu_budget:g} s CPU; load = 1-min load average at the end of each run (2 cores)")
     print(f"{'config':>6} {'method':>22} {'reached':>8} {'CPU s median [range]':>26} "
           f"{'wall s median [range]':>26} {'load':>10} {'restarts':>8}")
     for name in ("1", "2"):
-        data = pose_data(name)
-        target = BEST_EVER[name] * (1 + TOL)
-        out[name] = dict(M=data.size, best_ever=BEST_EVER[name], target=target, methods={})
+        data = pose_data(name, mechanism=mechanism)
+        if mechanism == "orthoglide":
+            best_ever = BEST_EVER[name]
+        else:
+            best_ever = reference(data, "C3")["cost"]
+            print(f"{mechanism} configuration {name}: no best-ever set known; the target is "
+                  f"within {TOL:.0%} of the brief reference C3 = {best_ever:.6g}", flush=True)
+        target = best_ever * (1 + TOL)
+        out[name] = dict(M=data.size, best_ever=best_ever, target=target, methods={})
         for method, (fn, kw) in COMPARE.items():
             if methods is not None and method not in methods:
                 continue
             runs = []
             for s in seeds:
-                res = fn(data, N_POSES, "C3", seed=1000 + s, target=target, cpu_limit=cpu_budget,
-                         **kw)
+                res = fn(data, n_poses(data), "C3", seed=1000 + s, target=target,
+                         cpu_limit=cpu_budget, **kw)
                 hit = bool(res.cost <= target)
                 inf = float("inf")
                 runs.append(dict(seed=s, reached=hit, best=float(res.cost),
@@ -163,7 +182,7 @@ def compare(seeds, cpu_budget, methods=None):
                   f"{rng('wall_s'):>26} {col('load').min():4.1f}-{col('load').max():<4.1f} "
                   f"{np.median(col('restarts')):>8.0f}", flush=True)
             best = min(runs, key=lambda r: r["best"])
-            if best["best"] < BEST_EVER[name] * (1 - 1e-9):
+            if best["best"] < best_ever * (1 - 1e-9):
                 print(f"       new best C3 {best['best']:.10g}: {best['indices']}")
     return out
 
@@ -172,7 +191,7 @@ def addition_step_ms(data, criterion="C3", reps=100, seed=0):
     """CPU ms of one bound-pruned best addition to a random 8-pose set (the DETMAX hot spot)."""
     ev = evaluator.Evaluator(data, criterion)
     rng = np.random.default_rng(seed)
-    sets = [evaluator.random_start(ev, rng, N_POSES + 1)[0] for _ in range(10)]
+    sets = [evaluator.random_start(ev, rng, n_poses(data) + 1)[0] for _ in range(10)]
     ev.best_addition(sets[0])
     c0 = time.process_time()
     for i in range(reps):
@@ -196,24 +215,25 @@ def _fmt_n(x):
     return "      -" if not np.isfinite(x) else f"{x:7.0f}"
 
 
-def run(quick=False, seeds=None, budget=None):
+def run(quick=False, seeds=None, budget=None, mechanism="orthoglide"):
     """Run the benchmark, print its tables; returns a dict of all numbers (JSON-serializable)."""
     seeds = list(range(2 if quick else 5)) if seeds is None else list(seeds)
     budget = (3.0 if quick else 10.0) if budget is None else float(budget)
     ref_restarts = 200
     rounds = 150 if quick else 1000
     t_start = time.perf_counter()
-    out = dict(n_poses=N_POSES, chains=list(CHAINS), tolerance=TOL, seeds=seeds,
-               budget_s=budget, reference_restarts=ref_restarts, strong_rounds=rounds,
-               configs={}, growth={}, best_known={})
-    print(f"DETMAX benchmark: {N_POSES} poses, x-axis chain, criterion C3; target = within "
+    n = n_poses(pose_data("1", GRIDS["1"][0], mechanism))
+    out = dict(mechanism=str(mechanism), n_poses=n, chains=list(CHAINS), tolerance=TOL,
+               seeds=seeds, budget_s=budget, reference_restarts=ref_restarts,
+               strong_rounds=rounds, configs={}, growth={}, best_known={})
+    print(f"DETMAX benchmark, {mechanism}: {n} poses, x-axis chain, criterion C3; target = within "
           f"{TOL:.0%} of a reference; {len(seeds)} seeds, budget {budget:g} s CPU-ish per seed "
           "(wall limit)", flush=True)
 
     # 1. time-to-target in both configurations ----------------------------------------------
     refs = {}
     for name in ("1", "2"):
-        data = pose_data(name)
+        data = pose_data(name, mechanism=mechanism)
         brief = reference(data, "C3", restarts=ref_restarts)
         strong = strong_reference(data, "C3", brief, ref_restarts, rounds,
                                   seeds=(REF_SEED,) if quick else (REF_SEED, REF_SEED + 1))
@@ -249,7 +269,7 @@ def run(quick=False, seeds=None, budget=None):
     for name, sizes in grids.items():
         rows = []
         for g in sizes:
-            data = pose_data(name, g)
+            data = pose_data(name, g, mechanism)
             ref = reference(data, "C3", restarts=ref_restarts)
             target = ref["cost"] * (1 + TOL)
             row = dict(grid=g, M=data.size, reference=ref["cost"],
@@ -273,7 +293,7 @@ def run(quick=False, seeds=None, budget=None):
             f"{k} {v:.2f}" for k, v in fits.items()), flush=True)
 
     # 3. best known C2 / C3 optima, and C2 vs C3 sets in configuration 1 ----------------------
-    print(f"\nbest known optima (7 poses, x-axis chain): brief reference / + {rounds} iterated "
+    print(f"\nbest known optima ({n} poses, x-axis chain): brief reference / + {rounds} iterated "
           "rounds")
     print(f"{'config':>6} {'crit':>4} {'brief':>12} {'best known':>12} {'lower':>7}  "
           "indices (best known)")
@@ -296,7 +316,7 @@ def run(quick=False, seeds=None, budget=None):
     for key in ("brief", "best"):
         same = sorted(bk["1-C2"][f"{key}_indices"]) == sorted(bk["1-C3"][f"{key}_indices"])
         out[f"config1_C2_C3_sets_identical_{key}"] = same
-        print(f"configuration 1, {key} optima: C2- and C3-optimal 7-sets identical: {same}")
+        print(f"configuration 1, {key} optima: C2- and C3-optimal {n}-sets identical: {same}")
     for name in ("1", "2"):
         s2, s3 = bk[f"{name}-C2"]["best_set"], bk[f"{name}-C3"]["best_set"]
         print(f"configuration {name} (best known sets): C2-optimal set C2 = {s2['C2']:.4g}, "
@@ -322,14 +342,17 @@ def main(argv=None):
                     help="--compare: the first seed (runs use 1000 + seed; default 0)")
     ap.add_argument("--methods", nargs="+", default=None, choices=list(COMPARE),
                     help="--compare: only these methods (default all)")
+    ap.add_argument("--mechanism", default="orthoglide",
+                    help="shipped name (orthoglide, delta, linear_delta) or mechanism file")
     args = ap.parse_args(argv)
     if args.compare:
         budget = args.budget if args.budget else (8.0 if args.quick else 30.0)
         n = args.seeds if args.seeds else (3 if args.quick else 5)
-        out = compare(list(range(args.first_seed, args.first_seed + n)), budget, args.methods)
+        out = compare(list(range(args.first_seed, args.first_seed + n)), budget, args.methods,
+                      args.mechanism)
     else:
-        out = run(quick=args.quick)
-        out["compare"] = compare(out["seeds"], 3.0 * out["budget_s"])
+        out = run(quick=args.quick, mechanism=args.mechanism)
+        out["compare"] = compare(out["seeds"], 3.0 * out["budget_s"], mechanism=args.mechanism)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2, default=float))
     return 0

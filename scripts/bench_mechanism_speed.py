@@ -2,7 +2,8 @@
 chain) as fast per parameter as the Orthoglide (p = 6)? Issue 18, item 5.
 
 Per mechanism (`--mechanism`, several at once; the first is the reference of the ratios), the
-median and range over `--repeat` repetitions (wall seconds, perf_counter) of:
+median and range over `--repeat` rounds (CPU seconds of this process, process_time; each round
+runs every mechanism once in turn, so that the load of other jobs falls on all alike) of:
 
   pose_data    criteria.pose_data on configuration 1's and 2's candidates, the three chains,
                the extremal scaling included (what plan_poses builds), and the mechanism's
@@ -11,12 +12,15 @@ median and range over `--repeat` repetitions (wall seconds, perf_counter) of:
   detmax       one DETMAX restart (detmax(restarts=1), x chain, p + 1 poses, C3) per seed,
                CPU s, and its criterion evaluations per CPU second (an addition step scores
                every candidate); normalized per evaluation / p^2 (scoring a candidate rotates
-               its row into the Gram block's eigenbasis, z = V^T r: p^2 a chain)
+               its row into the Gram block's eigenbasis, z = V^T r: p^2 a chain). A step
+               also has a fixed cost, which per evaluation shrinks like 1/M, so "2m" is
+               configuration 2 regridded to the first mechanism's number of candidates M
   tempering    200 steps of parallel tempering (design.tempering.anneal, same case), CPU per
                proposal; normalized / p^3 (each proposal is an LDL^T test of a p x p block)
   plan         the planner's default search (planning.plan, its node defaults: 3 chains,
                18 poses, C3, 10 restarts + polish + two tempering walks until 2 s), wall s,
-               evaluations per wall second (two processes), normalized / p^2 as detmax
+               evaluations per wall second (two processes: the load of other jobs shows),
+               normalized / p^2 as detmax
   solve_batch  the Monte Carlo of bench_identify (1000 fits of chain 0 from p + 1 poses of
                configuration 1): fits per second; and one LM iteration over the full batch
                (solve_batch with tol = gtol = 0, max_iter 11 minus max_iter 1, over 10):
@@ -54,7 +58,8 @@ from orthocal_ros.design.portfolio import warm_up  # noqa: E402
 from orthocal_ros.estimate.identify import (BatchIdentificationProblem,  # noqa: E402
                                             IdentificationProblem, solve, solve_batch)
 from orthocal_ros.model.perturbation import perturbed_model  # noqa: E402
-from orthocal_ros.noise.configurations import configuration, context  # noqa: E402
+from orthocal_ros.noise.configurations import (CONFIG2_SPACING, configuration,  # noqa: E402
+                                               configuration_2, context)
 from orthocal_ros.nodes.planner import PARAMS  # noqa: E402
 from orthocal_ros.parameters import defaults  # noqa: E402
 
@@ -68,104 +73,139 @@ def stats(xs):
     return dict(median=float(np.median(xs)), min=float(xs.min()), max=float(xs.max()), n=len(xs))
 
 
-def timed(fn, repeat, clock=time.perf_counter):
-    """Seconds of `repeat` calls of fn (one warm-up call first)."""
-    fn()
-    out = []
-    for _ in range(repeat):
-        t = clock()
+def rounds(tasks, repeat):
+    """{key: [(CPU s, wall s, return value), ...]} of `repeat` rounds over `tasks` ((key, fn)
+    pairs), each round calling every task once in turn: the mechanisms alternate, so a change
+    of the machine's load between them disturbs all alike. One warm-up call of each first."""
+    for _, fn in tasks:
         fn()
-        out.append(clock() - t)
+    out = {k: [] for k, _ in tasks}
+    for _ in range(repeat):
+        for k, fn in tasks:
+            c, t = time.process_time(), time.perf_counter()
+            ret = fn()
+            out[k].append((time.process_time() - c, time.perf_counter() - t, ret))
     return out
 
 
-def bench_pose_data(mech, repeat):
-    out = {}
-    for name in ("1", "2"):
-        cfg = configuration(name, mechanism=mech)
-        m, X = cfg.model, cfg.candidates_cam
-        M, p = len(X), m.n_params
-        full = timed(lambda: criteria.pose_data(m, cfg.candidates_base, cfg.camera_noise,
-                                                cfg.encoder_noise, CHAINS), repeat)
-        jac = timed(lambda: m.jacobians(X, CHAINS), repeat)
+def cpu(runs):
+    return np.array([r[0] for r in runs])
+
+
+def bench_pose_data(mechs, repeat):
+    tasks, meta = [], {}
+    for mech in mechs:
+        for name in ("1", "2"):
+            cfg = configuration(name, mechanism=mech)
+            m, X = cfg.model, cfg.candidates_cam
+            meta[mech, name] = len(X), m.n_params
+            tasks += [((mech, name, "full"), lambda m=m, cfg=cfg: criteria.pose_data(
+                m, cfg.candidates_base, cfg.camera_noise, cfg.encoder_noise, CHAINS)),
+                      ((mech, name, "jac"), lambda m=m, X=X: m.jacobians(X, CHAINS))]
+    t = rounds(tasks, repeat)
+    out = {mech: {} for mech in mechs}
+    for (mech, name), (M, p) in meta.items():
+        full, jac = cpu(t[mech, name, "full"]), cpu(t[mech, name, "jac"])
         entries = M * len(CHAINS) * p
-        out[name] = dict(M=M, p=p, pose_data_s=stats(full), jacobians_s=stats(jac),
-                         pose_data_ns_per_entry=stats(np.array(full) / entries * 1e9),
-                         jacobians_ns_per_entry=stats(np.array(jac) / entries * 1e9))
+        out[mech][name] = dict(M=M, p=p, pose_data_s=stats(full), jacobians_s=stats(jac),
+                               pose_data_ns_per_entry=stats(full / entries * 1e9),
+                               jacobians_ns_per_entry=stats(jac / entries * 1e9))
     return out
 
 
-def x_chain_data(mech, name):
-    cfg, s = context(name, (0,), mech)
+def x_chain_data(mech, name, spacing=None):
+    """Pose data of chain 0; configuration 2 regridded at `spacing` [m] if given."""
+    if spacing is None:
+        cfg, s = context(name, (0,), mech)
+    else:
+        cfg, s = configuration_2(spacing=spacing, mechanism=mech), None
     return criteria.pose_data(cfg.model, cfg.candidates_base, cfg.camera_noise,
                               cfg.encoder_noise, (0,), scaling=s)
 
 
-def bench_search(mech, seeds, part):
-    """One DETMAX restart or 200 tempering steps per seed, x chain, p + 1 poses, C3."""
-    out = {}
-    for name in ("1", "2"):
-        data = x_chain_data(mech, name)
-        p, n = data.n_params, data.n_params + 1
-        cpu, rate = [], []
-        for s in seeds:
-            c0 = time.process_time()
-            if part == "detmax":
-                res = detmax.detmax(data, n, "C3", restarts=1, seed=1000 + s)
-            else:
-                res = tempering.anneal(data, n, "C3", seed=1000 + s, steps=200)
-            dt = time.process_time() - c0
-            cpu.append(dt)
-            rate.append(res.evaluations / dt)
-        per = 1e9 / np.array(rate)                          # ns per evaluation
-        k = 2 if part == "detmax" else 3
-        out[name] = dict(M=data.size, p=p, n_poses=n, cpu_s=stats(cpu),
-                         evaluations_per_s=stats(rate), ns_per_evaluation=stats(per),
-                         **{f"ns_per_evaluation_per_p{k}": stats(per / p ** k)})
+def matched_spacing(mech, ref):
+    """Configuration 2's spacing for `mech` that gives about as many candidates as `ref`'s
+    (the number of candidates scales like spacing^-3): per-evaluation figures carry a fixed
+    cost per addition step over M, so they compare at equal M."""
+    m, m_ref = (len(configuration("2", mechanism=k).candidates_base) for k in (mech, ref))
+    return CONFIG2_SPACING * (m / m_ref) ** (1 / 3)
+
+
+def bench_search(mechs, seeds, part):
+    """One DETMAX restart or 200 tempering steps per seed, x chain, p + 1 poses, C3; the seeds
+    are the rounds (each a different start)."""
+    tasks, meta = [], {}
+    for mech in mechs:
+        for name in ("1", "2", "2m"):
+            data = (x_chain_data(mech, "2", matched_spacing(mech, mechs[0])) if name == "2m"
+                    else x_chain_data(mech, name))
+            meta[mech, name] = data.size, data.n_params
+            seed = iter([1000] + [1000 + s for s in seeds])           # the warm-up's first
+            tasks.append(((mech, name), lambda d=data, it=seed: (
+                detmax.detmax(d, d.n_params + 1, "C3", restarts=1, seed=next(it))
+                if part == "detmax" else
+                tempering.anneal(d, d.n_params + 1, "C3", seed=next(it), steps=200))))
+    t = rounds(tasks, len(seeds))
+    k = 2 if part == "detmax" else 3
+    out = {mech: {} for mech in mechs}
+    for (mech, name), (M, p) in meta.items():
+        c = cpu(t[mech, name])
+        rate = np.array([r[2].evaluations for r in t[mech, name]]) / c
+        per = 1e9 / rate                                   # ns per evaluation
+        out[mech][name] = dict(M=M, p=p, n_poses=p + 1, cpu_s=stats(c),
+                               evaluations_per_s=stats(rate), ns_per_evaluation=stats(per),
+                               **{f"ns_per_evaluation_per_p{k}": stats(per / p ** k)})
     return out
 
 
-def bench_plan(mech, seeds):
+def bench_plan(mechs, seeds):
+    """The planner's plan() with its defaults; wall time (two processes), per seed."""
     base = defaults(PARAMS)
-    out = {}
-    for name in (1, 2):
-        wall, rate, n = [], [], None
-        for s in seeds:
-            q = {**base, "mechanism": mech, "configuration": name, "seed": s}
-            t = time.perf_counter()
-            _, _, res = plan(q)
-            wall.append(time.perf_counter() - t)
-            rate.append(res.evaluations / res.time)
-        p = configuration(str(name), mechanism=mech).model.n_params
-        per = 1e9 / np.array(rate)
-        n = base["num_poses"]
-        out[str(name)] = dict(p=p, n_poses=n, wall_s=stats(wall), evaluations_per_s=stats(rate),
-                              ns_per_evaluation=stats(per),
-                              ns_per_evaluation_per_p2=stats(per / p ** 2))
+    tasks = []
+    for mech in mechs:
+        for name in (1, 2):
+            seed = iter([0] + list(seeds))
+            tasks.append(((mech, str(name)), lambda mech=mech, name=name, it=seed: plan(
+                {**base, "mechanism": mech, "configuration": name, "seed": next(it)})[2]))
+    t = rounds(tasks, len(seeds))
+    out = {mech: {} for mech in mechs}
+    for (mech, name), runs in t.items():
+        p = configuration(name, mechanism=mech).model.n_params
+        rate = np.array([r[2].evaluations / r[2].time for r in runs])
+        per = 1e9 / rate
+        out[mech][name] = dict(p=p, n_poses=base["num_poses"],
+                               wall_s=stats([r[1] for r in runs]),
+                               evaluations_per_s=stats(rate), ns_per_evaluation=stats(per),
+                               ns_per_evaluation_per_p2=stats(per / p ** 2))
     return out
 
 
-def bench_solve_batch(mech, repeat):
-    prob = simulate(1000, 7, mechanism=mech)
-    p, N = prob["model"].n_params, len(prob["indices"])
-    pr = BatchIdentificationProblem(prob["model"], prob["X"], prob["q"], prob["s"], 0,
-                                    prob["xi_nom"])
-    res = solve_batch(pr)
-    full = timed(lambda: solve_batch(pr), repeat)
-    fixed = {k: timed(lambda k=k: solve_batch(dataclasses.replace(pr, max_iter=k, tol=0.0,
-                                                                   gtol=0.0)), repeat)
-             for k in (1, 11)}
-    it = (np.array(fixed[11]) - np.array(fixed[1])) / 10 / 1000        # s per fit-iteration
-    B = 1000
-    return dict(p=p, n_poses=N, fits=B, converged=int(res.success.sum()),
-                iterations_mean=float(res.iterations.mean()),
-                iterations_max=int(res.iterations.max()),
-                batch_s=stats(full), fits_per_s=stats(B / np.array(full)),
-                us_per_fit=stats(np.array(full) / B * 1e6),
-                us_per_fit_per_p=stats(np.array(full) / B / p * 1e6),
-                ns_per_fit_iteration=stats(it * 1e9),
-                ns_per_fit_iteration_per_p=stats(it / p * 1e9),
-                ns_per_fit_iteration_per_Np=stats(it / (N * p) * 1e9))
+def bench_solve_batch(mechs, repeat, B=1000):
+    tasks, meta = [], {}
+    for mech in mechs:
+        prob = simulate(B, 7, mechanism=mech)
+        pr = BatchIdentificationProblem(prob["model"], prob["X"], prob["q"], prob["s"], 0,
+                                        prob["xi_nom"])
+        meta[mech] = prob["model"].n_params, len(prob["indices"]), solve_batch(pr)
+        tasks.append(((mech, "mc"), lambda pr=pr: solve_batch(pr)))
+        for k in (1, 11):
+            fixed = dataclasses.replace(pr, max_iter=k, tol=0.0, gtol=0.0)
+            tasks.append(((mech, k), lambda pr=fixed: solve_batch(pr)))
+    t = rounds(tasks, repeat)
+    out = {}
+    for mech, (p, N, res) in meta.items():
+        full = cpu(t[mech, "mc"])
+        it = (cpu(t[mech, 11]) - cpu(t[mech, 1])) / 10 / B        # s per fit-iteration
+        out[mech] = dict(p=p, n_poses=N, fits=B, converged=int(res.success.sum()),
+                         iterations_mean=float(res.iterations.mean()),
+                         iterations_max=int(res.iterations.max()),
+                         batch_s=stats(full), fits_per_s=stats(B / full),
+                         us_per_fit=stats(full / B * 1e6),
+                         us_per_fit_per_p=stats(full / B / p * 1e6),
+                         ns_per_fit_iteration=stats(it * 1e9),
+                         ns_per_fit_iteration_per_p=stats(it / p * 1e9),
+                         ns_per_fit_iteration_per_Np=stats(it / (N * p) * 1e9))
+    return out
 
 
 def single_problem(mech, seed=3, draws=500):
@@ -186,40 +226,45 @@ def single_problem(mech, seed=3, draws=500):
     return IdentificationProblem(model, X, q, scaling=s), model.n_params
 
 
-def bench_solve(mech, repeat):
-    prob, p = single_problem(mech)
-    res = solve(prob, raise_on_failure=False)
-    t = np.array(timed(lambda: solve(prob, raise_on_failure=False), 4 * repeat))
-    n = len(CHAINS) * p
-    iters = int(np.sum(res.iterations))
-    return dict(p=p, n_poses=len(prob.X_cam), parameters=n, iterations=iters,
-                status=[int(v) for v in res.chain_status], ms=stats(t * 1e3),
-                us_per_parameter=stats(t / n * 1e6),
-                us_per_iteration_per_p=stats(t / iters / p * 1e6))
+def bench_solve(mechs, repeat):
+    tasks, meta = [], {}
+    for mech in mechs:
+        prob, p = single_problem(mech)
+        meta[mech] = prob, p, solve(prob, raise_on_failure=False)
+        tasks.append((mech, lambda prob=prob: solve(prob, raise_on_failure=False)))
+    t = rounds(tasks, 4 * repeat)
+    out = {}
+    for mech, (prob, p, res) in meta.items():
+        c = cpu(t[mech])
+        n = len(CHAINS) * p
+        iters = int(np.sum(res.iterations))
+        out[mech] = dict(p=p, n_poses=len(prob.X_cam), parameters=n, iterations=iters,
+                         status=[int(v) for v in res.chain_status], ms=stats(c * 1e3),
+                         us_per_parameter=stats(c / n * 1e6),
+                         us_per_iteration_per_p=stats(c / iters / p * 1e6))
+    return out
 
 
 def run(mechanisms, repeat=7, seeds=5, parts=PARTS):
-    seeds = list(range(seeds))
-    out = dict(load_start=os.getloadavg(), repeat=repeat, seeds=seeds, mechanisms={})
+    seeds = list(range(1, seeds + 1))
+    out = dict(load_start=os.getloadavg(), repeat=repeat, seeds=seeds, parts={})
     if "plan" in parts:
         warm_up()
-    for mech in mechanisms:
-        r = {}
-        for part in parts:
-            t0 = time.perf_counter()
-            if part == "pose_data":
-                r[part] = bench_pose_data(mech, repeat)
-            elif part in ("detmax", "tempering"):
-                r[part] = bench_search(mech, seeds, part)
-            elif part == "plan":
-                r[part] = bench_plan(mech, seeds[:3])
-            elif part == "solve_batch":
-                r[part] = bench_solve_batch(mech, repeat)
-            else:
-                r[part] = bench_solve(mech, repeat)
-            print(f"{mech}: {part} done in {time.perf_counter() - t0:.1f} s, load "
-                  f"{os.getloadavg()[0]:.1f}", flush=True)
-        out["mechanisms"][mech] = r
+    for part in parts:
+        t0 = time.perf_counter()
+        if part == "pose_data":
+            r = bench_pose_data(mechanisms, repeat)
+        elif part in ("detmax", "tempering"):
+            r = bench_search(mechanisms, seeds, part)
+        elif part == "plan":
+            r = bench_plan(mechanisms, seeds[:3])
+        elif part == "solve_batch":
+            r = bench_solve_batch(mechanisms, repeat)
+        else:
+            r = bench_solve(mechanisms, repeat)
+        out["parts"][part] = r
+        print(f"{part} done in {time.perf_counter() - t0:.1f} s, load "
+              f"{os.getloadavg()[0]:.1f}", flush=True)
     out["load_end"] = os.getloadavg()
     report(out, mechanisms, parts)
     return out
@@ -256,14 +301,15 @@ def _fmt(s, scale=1.0):
 
 def report(out, mechanisms, parts):
     ref = mechanisms[0]
-    print(f"\nmedian [min, max]; load average {out['load_start'][0]:.1f} at the start, "
-          f"{out['load_end'][0]:.1f} at the end; ratios: median over {ref}'s median")
+    print(f"\nmedian [min, max] (CPU s; plan: wall s); load average "
+          f"{out['load_start'][0]:.1f} at the start, {out['load_end'][0]:.1f} at the end; "
+          f"ratios: median over {ref}'s median")
     for part in parts:
         print(f"\n== {part}")
-        base = _rows(out["mechanisms"][ref][part], part)
+        base = _rows(out["parts"][part][ref], part)
         for mech in mechanisms:
             for (label, raw, norm, unit, sc), (_, braw, bnorm, _, _) in zip(
-                    _rows(out["mechanisms"][mech][part], part), base):
+                    _rows(out["parts"][part][mech], part), base):
                 print(f"{mech:>12} {label:<44} {_fmt(raw, sc):>28} {_fmt(norm):>28}  {unit}"
                       f"  x{raw['median'] / braw['median']:.2f} raw, "
                       f"x{norm['median'] / bnorm['median']:.2f} normalized")
