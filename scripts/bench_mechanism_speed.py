@@ -245,7 +245,7 @@ def bench_solve(mechs, repeat):
     return out
 
 
-def run(mechanisms, repeat=7, seeds=5, parts=PARTS):
+def run(mechanisms=("orthoglide", "delta"), repeat=7, seeds=5, parts=PARTS):
     seeds = list(range(1, seeds + 1))
     out = dict(load_start=os.getloadavg(), repeat=repeat, seeds=seeds, parts={})
     if "plan" in parts:

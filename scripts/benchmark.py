@@ -1,10 +1,10 @@
 #!/usr/bin/env python3
 """All benchmarks in one run (not timed tests): DETMAX time-to-1 %, batched Monte Carlo vs a
-plain scipy loop, recorder load, vision pipeline, a recording calibrator at 2 kHz. Prints
-each table; `--json FILE` saves all.
+plain scipy loop, speed per parameter on the Orthoglide and the Delta, recorder load, vision
+pipeline, a recording calibrator at 2 kHz. Prints each table; `--json FILE` saves all.
 
     .venv/bin/python scripts/benchmark.py [--quick]
-        [--only detmax,identify,recorder,vision,calibrator]
+        [--only detmax,identify,mechanisms,recorder,vision,calibrator]
 """
 import argparse
 import importlib
@@ -19,6 +19,7 @@ sys.path.insert(0, str(HERE))
 from orthocal_ros import ros_env
 
 SUITES = {"detmax": "bench_detmax", "identify": "bench_identify",
+          "mechanisms": "bench_mechanism_speed",
           "recorder": "bench_recorder", "vision": "bench_vision",
           "calibrator": "bench_calibrator_load"}
 
