@@ -170,3 +170,56 @@ def test_a_bad_hexapod_file_is_refused_with_one_line():
     doc["geometry"]["orientation_range_deg"] = 40.0
     with pytest.raises(InvalidInputError, match="not reachable within the joint limits"):
         mechanism_from_dict(doc, "h.yaml")
+
+
+def test_adaptive_run_and_drift_monitor_on_board_poses(hexapod):
+    """The online modes on 6-D measurements: an adaptive run from its 8-pose start set to a
+    0.3 mm predicted positioning bound (the position part only), its next-best choice under
+    100 ms (x5 for a loaded machine); the drift monitor at the result flags a 1 mm change of
+    leg_3's l0 in a few windows and names it. The truth is seeded and the noise the configuration's (the 99 % delay is the
+    monitor's own prediction, so a false failure here has probability about 1e-2)."""
+    import time
+    from orthocal_ros.estimate import drift, online
+    from orthocal_ros.noise.measurement import averaged
+    cfg, s = configurations.context(1, tuple(range(6)), "hexapod")
+    cam, enc = averaged(cfg.camera_noise, cfg.encoder_noise, 10)
+    rng = np.random.default_rng(11)
+    truth = perturbed(hexapod, 12)
+    W = cfg.candidates_cam[rng.choice(len(cfg.candidates_cam), 200, replace=False)]
+    run = online.AdaptiveRun(hexapod, cfg.candidates_base, cam, enc, s,
+                             online.StoppingRule(0.3e-3, 60), W, initial_restarts=2)
+
+    def measure(i):
+        X = truth.base_to_camera(cfg.candidates_base[i])   # the true board pose there
+        return cam.sample(X, rng), enc.sample(truth.inverse(X), rng)
+
+    for i in run.initial():
+        run.record(i, *measure(i))
+    assert len(run.X) == 8                                 # 7 parameters + 1 per leg
+    stop, _, acc = run.update()
+    while not stop:
+        t0 = time.perf_counter()
+        i = run.next()
+        assert time.perf_counter() - t0 < 0.1 * 5          # 100 ms on a quiet machine
+        run.record(i, *measure(i))
+        stop, why, acc = run.update()
+    assert acc.bound <= 0.3e-3 and len(run.X) < 60, why
+    est = run.estimate
+    e = truth.direct(est.inverse(W), X0_cam=W) - W        # where the commanded robot goes
+    assert np.sqrt(np.mean(np.sum(e[:, :3] ** 2, 1))) < 0.3e-3       # the true position error
+    X = np.array(run.X)
+    C = online.parameter_covariance(est, X, cam, enc)
+    mon = drift.DriftMonitor(est, C, cam, enc, window=10, alpha=1e-4, workspace_cam=W)
+    leg = 2
+    params = truth.params.copy()
+    params[leg, 6] += 1e-3                                  # leg_3's encoder zero moves 1 mm
+    drifted = truth.with_params(params)
+    status = None
+    for k in range(60):
+        i = rng.integers(len(cfg.candidates_base))
+        Xk = drifted.base_to_camera(cfg.candidates_base[i])
+        status = mon.observe(cam.sample(Xk, rng), enc.sample(drifted.inverse(Xk), rng)) or status
+        if status is not None and status.drifting:
+            break
+    assert status is not None and status.drifting, status
+    assert status.suspects[0][0].startswith("leg_3"), status.suspects[:3]

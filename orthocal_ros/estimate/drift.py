@@ -34,6 +34,7 @@ from scipy import stats
 
 from ..errors import InvalidInputError, require_finite
 from ..model.mechanism import parameter_names
+from ..model.workspace import measurement_dim
 from .online import residual_covariance, workspace_metric
 
 DEFAULT_WINDOW = 20
@@ -119,7 +120,8 @@ class DriftMonitor:
 
     def observe(self, X_cam, q):
         """Add one observation (board position, camera frame; joint values of every chain)."""
-        self._X.append(require_finite("observed pose", X_cam).reshape(3))
+        self._X.append(require_finite("observed pose", X_cam).reshape(
+            measurement_dim(self.model)))
         self._q.append(require_finite("observed joints", q).reshape(-1))
         if len(self._X) < self.window:
             return None

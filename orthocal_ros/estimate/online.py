@@ -45,6 +45,7 @@ from ..design.evaluator import Evaluator
 from ..errors import DegeneratePoseSetError, InvalidInputError, require_finite
 from ..noise.measurement import CONFIDENCE
 from ..model.rank import scaled_rows
+from ..model.workspace import measurement_dim
 from .identifiability import min_samples_online
 from .identify import IdentificationProblem, solve
 
@@ -115,7 +116,7 @@ def next_best(model, candidates_base, collected_cam, camera_noise, encoder_noise
     t0, c0 = time.perf_counter(), time.process_time()
     chains = tuple(int(c) for c in chains)
     cand = np.atleast_2d(require_finite("candidate poses", candidates_base))
-    Xc = np.asarray(collected_cam, float).reshape(-1, 3)
+    Xc = np.asarray(collected_cam, float).reshape(-1, measurement_dim(model))
     if criterion == ACCURACY:
         if workspace_cam is None:
             raise InvalidInputError("the accuracy criterion needs workspace_cam, the workspace "
@@ -257,8 +258,10 @@ class Accuracy:
 
 
 def workspace_metric(model, workspace_cam):
-    """M = mean_w G_w^T G_w (c p, c p): e_RMS^2 = d^T M d for a parameter error d."""
-    G = positioning_jacobian(model, workspace_cam)
+    """M = mean_w G_w^T G_w (c p, c p): e_RMS^2 = d^T M d for a parameter error d. The error
+    is the position's (m): for a 6-D mechanism the orientation rows of dX/dxi are left out, so
+    the accuracy stays a length (its orientation error is another number, not added to it)."""
+    G = positioning_jacobian(model, workspace_cam)[:, :3]
     if not np.all(np.isfinite(G)):
         raise InvalidInputError("a workspace point is singular or unreachable for the model; "
                                 "sample the workspace inside the reachable region")
@@ -341,7 +344,8 @@ class AdaptiveRun:
 
     def record(self, index, X_cam, q):
         self.used.append(int(index))
-        self.X.append(require_finite("measured pose", X_cam).reshape(3))
+        self.X.append(require_finite("measured pose", X_cam).reshape(
+            measurement_dim(self.apriori)))
         self.q.append(require_finite("measured joints", q).reshape(-1))
 
     def fail(self, index):

@@ -211,5 +211,6 @@ def averaged(camera_noise, encoder_noise, n):
     """(camera, encoder) noise models of an n-measurement average (sample noise)."""
     if int(n) < 1:
         raise InvalidInputError(f"an average needs at least 1 measurement, not {n!r}")
-    return (AveragedNoise(camera_noise, int(n)),
-            EncoderNoiseModel(encoder_noise.sigma / np.sqrt(int(n))))
+    cam = (camera_noise.averaged(int(n)) if hasattr(camera_noise, "averaged")  # a pose model
+           else AveragedNoise(camera_noise, int(n)))
+    return cam, EncoderNoiseModel(encoder_noise.sigma / np.sqrt(int(n)))

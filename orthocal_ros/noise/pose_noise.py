@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..model.hexapod_kinematics import rotation_matrix, rotation_vector
-from .measurement import CONFIDENCE
+from .measurement import CONFIDENCE, AveragedNoise
 
 INPLANE_RATIO = 0.3        # sigma_theta_z / sigma_theta_xy (chosen; PnP's in-plane rotation)
 
@@ -94,6 +94,12 @@ class PoseNoiseModel:
         pos = self.position.projected_bound(X[..., :3], G[..., :3], confidence, frames)
         rot = np.einsum("mck,mk->mc", np.abs(G[..., 3:]), confidence * self.rotation.sigma(X))
         return pos + rot / np.sqrt(frames)
+
+    def averaged(self, n):
+        """The noise of the mean of n independent poses: both parts' sigma / sqrt(n)."""
+        r, k = self.rotation, np.sqrt(int(n))
+        return PoseNoiseModel(AveragedNoise(self.position, int(n)),
+                              RotationNoiseModel(r.intercept / k, r.slope / k, r.inplane_ratio))
 
     def as_dict(self):
         return {"position": self.position.as_dict(), "rotation": self.rotation.as_dict()}
