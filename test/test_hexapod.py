@@ -176,8 +176,8 @@ def test_adaptive_run_and_drift_monitor_on_board_poses(hexapod):
     """The online modes on 6-D measurements: an adaptive run from its 8-pose start set to a
     0.3 mm predicted positioning bound (the position part only), its next-best choice under
     100 ms (x5 for a loaded machine); the drift monitor at the result flags a 1 mm change of
-    leg_3's l0 in a few windows and names it. The truth is seeded and the noise the configuration's (the 99 % delay is the
-    monitor's own prediction, so a false failure here has probability about 1e-2)."""
+    leg_3's l0 and names it. Seeded truth and noise; the change is 100 encoder sigmas, so a
+    window that misses it is not a realistic failure (the monitor's delay: test_drift)."""
     import time
     from orthocal_ros.estimate import drift, online
     from orthocal_ros.noise.measurement import averaged
