@@ -142,7 +142,8 @@ def test_pose_noise_draws_have_the_models_covariance(hexapod):
 
 def test_c3_over_six_components_and_a_plan(hexapod):
     """C3's camera term has the orientation part (the same pose set with orientation noise
-    off gives a smaller bound), and DETMAX plans a 8-pose set for one leg from 6-D candidates."""
+    off gives a smaller bound), and DETMAX (and tempering after it) plans an 8-pose set for one
+    leg from 6-D candidates."""
     cfg, s = configurations.context(1, (0,), "hexapod")
     enc = EncoderNoiseModel()
     data = pose_data(hexapod, cfg.candidates_base, cfg.camera_noise, enc, (0,), s)
@@ -154,6 +155,11 @@ def test_c3_over_six_components_and_a_plan(hexapod):
                              "C3", s, restarts=2, seed=0)
     assert X.shape == (8, 6) and len(set(idx.tolist())) == 8
     assert np.isfinite(rep["C3"]) and rep["C3"] == pytest.approx(report(data, idx)["C3"])
+    # tempering walks over 6-D candidates from the same restarts never end worse
+    _, _, rep_t = plan_poses(hexapod, cfg.candidates_base, cfg.camera_noise, enc, (0,), 8,
+                             "C3", s, restarts=2, seed=0, tempering_steps=100,
+                             tempering_walks=1)
+    assert rep_t["C3"] <= rep["C3"] * (1 + 1e-12)
 
 
 def test_a_bad_hexapod_file_is_refused_with_one_line():
