@@ -139,11 +139,11 @@ class Client:
         import rclpy  # rclpy: only for a client; the rest runs without ROS
         from rclpy.node import Node  # rclpy: only for a client; the rest runs without ROS
 
-        from .nodes.common import NAMESPACE, TOPICS  # rclpy (nodes): only for a client
+        from .nodes.common import NAMESPACE, QOS_SERVICE, TOPICS  # rclpy (nodes): a client
 
         if not rclpy.ok():
             rclpy.init()
-        self.rclpy = rclpy
+        self.rclpy, self.service_qos = rclpy, QOS_SERVICE
         self.ns = NAMESPACE if namespace is None else namespace.strip("/")
         self.node = Node(name, namespace=self.ns)
         self.status = None
@@ -173,7 +173,7 @@ class Client:
         raise TimeoutError(f"timed out after {timeout:g} s waiting for {what}")
 
     def call(self, service, timeout=60.0):
-        cli = self.node.create_client(Trigger, service)
+        cli = self.node.create_client(Trigger, service, qos_profile=self.service_qos)
         try:
             end = time.monotonic() + timeout
             while not cli.wait_for_service(timeout_sec=0.2):

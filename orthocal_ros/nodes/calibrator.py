@@ -16,7 +16,6 @@ from geometry_msgs.msg import PointStamped, PoseArray, PoseWithCovarianceStamped
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import CameraInfo, Image, JointState
-from std_srvs.srv import Trigger
 from tf2_msgs.msg import TFMessage
 from trajectory_msgs.msg import JointTrajectory
 
@@ -39,7 +38,8 @@ from ..calibrator.sources import Sources
 from ..errors import BridgeError, OrthocalError
 from ..files import data_root
 from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, PolledGroup,
-                     declare_for_mechanism, log, merged, run, take_all, validating_callback)
+                     declare_for_mechanism, log, merged, run, take_all, trigger_service,
+                     validating_callback)
 
 RECORDED = ("planned_poses", "target", "trajectory", "joint_states", "board_pose",
             "calibration_status", "calibration")
@@ -93,7 +93,7 @@ class Calibrator(Node):
                             ("validate", lambda: self.sv.validate(self.p, self._view())),
                             ("qualify_noise", lambda: self.sv.qualify_noise(self.p, self._view())),
                             ("identify", self.sv.identify), ("cancel", self.sv.cancel)):
-            self.create_service(Trigger, name, lambda _, res, f=serve: self._serve(f(), res))
+            trigger_service(self, name, lambda _, res, f=serve: self._serve(f(), res))
         self.timer = self.create_timer(1.0 / p["tick_hz"], self._tick)
         self.qos_timer = self.create_timer(1.0, self._match_qos)
         self.poll_timer = self.create_timer(POLL_S, lambda: [self._take(n, self.subs[n])

@@ -16,6 +16,7 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
                               ParameterException)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
 
 from msg_bridge.qos import matching_reliability
 
@@ -31,6 +32,12 @@ QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 QOS_COMMAND = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+# Services: a request queue deep enough for every client a cell can have at once. rclpy's
+# default (services_default: keep last 10) drops the 11th request of a burst unanswered, and
+# its client then waits forever (50 concurrent calls lost 13 of them).
+QOS_SERVICE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 # Latched: a late joiner gets the latest value.
@@ -116,6 +123,11 @@ def declare_for_mechanism(node, specs):
     rest = {k: (dataclasses.replace(s, default=FOLLOW_MECHANISM[k](model))
                 if k in FOLLOW_MECHANISM else s) for k, s in specs.items() if k != "mechanism"}
     return dict(declare(node, rest), mechanism=name), model
+
+
+def trigger_service(node, name, callback):
+    """A std_srvs/Trigger service with QOS_SERVICE's queue (every request of a burst kept)."""
+    return node.create_service(Trigger, name, callback, qos_profile=QOS_SERVICE)
 
 
 def validating_callback(node, validate):

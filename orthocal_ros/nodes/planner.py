@@ -49,7 +49,6 @@ or more poses after a planned run), without starting a calibrator run.
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped, PoseArray
 from rclpy.node import Node
-from std_srvs.srv import Trigger
 
 from msg_bridge import diagnostics, poses, stamps
 from ..design.criteria import PLANNER_CRITERIA as CRITERIA
@@ -65,7 +64,8 @@ from ..estimate.identifiability import MIN_SAMPLES_ONLINE, min_samples_online
 from ..model.geometry import MECHANISM_PARAM
 from ..noise.configurations import nominal
 
-from .common import NAMESPACE, TOPICS, declare_for_mechanism, merged, run, validating_callback
+from .common import (NAMESPACE, TOPICS, declare_for_mechanism, merged, run, trigger_service,
+                     validating_callback)
 
 # calibration_status states in which a run, validation or qualification is going on
 CALIBRATOR_BUSY = ("starting", "moving", "qualifying")
@@ -157,8 +157,8 @@ class Planner(Node):
         self.calibrator_state = {}        # the calibrator's latest status values (latched topic)
         self.create_subscription(DiagnosticStatus, "calibration_status", self._on_status,
                                  TOPICS["calibration_status"][1])
-        self.create_service(Trigger, "plan_poses", self._on_plan)
-        self.create_service(Trigger, "next_pose", self._on_next_pose)
+        trigger_service(self, "plan_poses", self._on_plan)
+        trigger_service(self, "next_pose", self._on_next_pose)
         validating_callback(self, lambda new: check_plan_params(self._params(new)))
         if p["tempering_walks"] == 2:
             warm_up()                     # the walks' worker server imports while the node waits
