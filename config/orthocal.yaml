@@ -93,7 +93,8 @@
     # joint_names: [x_axis, y_axis, z_axis]   # default: the mechanism's joints
     trajectory_topic: joint_trajectory_controller/joint_trajectory   # JointTrajectory command (read only)
     move_duration: 1.0      # s, time_from_start of each commanded pose
-    model_file: ""          # the model in use: a calibration result YAML; "" = a-priori model
+    model_file: ""          # the model in use: a calibration result YAML; history:last = robot_id's last done calibration; "" = a-priori model
+    robot_id: robot         # each result also gets a row in data_root/orthocal.db under this name (read only); "" = no history
     validate_count: 10      # validate: held-out poses
     validate_seed: 0        # validate: seed of their draw
     run_mode: planned       # calibrate runs: planned (planner's poses), adaptive, monitor, watch

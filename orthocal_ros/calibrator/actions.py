@@ -135,10 +135,12 @@ def estimate_of(run_name, ident, final):
     return Estimate(OK if ident.success else WARN, text, vals, run_name, bool(final))
 
 
-def carry_out(run, actions, do):
+def carry_out(run, actions, do, after=None):
     """Carry out `actions` in order: Then, WriteFile and RemoveFile here, every other one by
     `do(action)` (the node's: publish, record, log, finish). When one raises OSError, `run`
-    says what to do instead of the rest (run.io_error)."""
+    says what to do instead of the rest (run.io_error). `after(action, rest)`: what to do
+    instead of the rest once a WriteFile or RemoveFile succeeded (history_hook: the file
+    first, then its history row)."""
     todo = list(actions)
     while todo:
         a = todo.pop(0)
@@ -153,3 +155,6 @@ def carry_out(run, actions, do):
                 do(a)
         except OSError as err:
             todo = run.io_error(a, err, todo)
+            continue
+        if after is not None and isinstance(a, (WriteFile, RemoveFile)):
+            todo = after(a, todo)

@@ -24,8 +24,8 @@ from .planned import CalibrationRun
 from .qualification import QualificationRun, qualification_poses
 from .readings import Prebuffer, feed
 from .settings import (ALL_CHAINS, QUALIFY_FIXED, RUN_FIXED, VALIDATE_MIN_DISTANCE, check_params,
-                       frame_refusal, resolve_paths, run_mode_refusal, settings_from,
-                       unique_name)
+                       frame_refusal, model_label, resolve_paths, run_mode_refusal,
+                       settings_from, unique_name)
 from .sources import refusal
 from .validation_run import ValidationRun
 
@@ -89,7 +89,7 @@ class CalibratorServices:
         self.a_priori, self.model_path = base, resolve_paths(p)["model_file"]   # in data root
         self.model = (results.model_from_result(self.model_path, base, p["mechanism"])
                       if self.model_path else base)
-        self.model_label = p["model_file"]
+        self.model_label = model_label(p, self.model_path)      # history:last: its file
 
     def camera_frame(self, params=None):
         """(camera_centre (3,), R_bc (3, 3)) of the base -> camera transform /tf_static carries:
@@ -179,7 +179,7 @@ class CalibratorServices:
         every run's settings, paths (resolved inside the data root) and model in use come from
         here. `poses`: a validation's held-out poses. Raises OrthocalError (an unusable model
         in use, a path outside the data root) or OSError."""
-        paths = resolve_paths(p)
+        paths = resolve_paths(p, model=False)          # the model in use is loaded
         if kind == "qualification":
             self.qual = QualificationRun(
                 qualification_poses(p["configuration"], p["qualify_count"], p["mechanism"]),
@@ -235,7 +235,7 @@ class CalibratorServices:
         OSError); the folders exist afterwards (inside the data root: checked again now, a
         symlink may have changed since the parameter was set)."""
         poses = self.validate_poses(p) if validation else None
-        paths = resolve_paths(p)
+        paths = resolve_paths(p, model=False)
         name = unique_name(paths, p["run_name"] or default_name,
                            "_validation" if validation else "")
         bag_path = paths["bag_dir"] / name
@@ -301,7 +301,7 @@ class CalibratorServices:
         if why or reasons:
             return Answer(False, f"refused: {why}" if why else self.start_refusal(reasons))
         try:
-            path = resolve_paths(p)["noise_model_file"]
+            path = resolve_paths(p, model=False)["noise_model_file"]
             why = files.overwrite_refusal(path, files.NOISE_MODEL_MARKER)
             if why:
                 raise InvalidInputError(f"noise_model_file: {why}")

@@ -10,7 +10,7 @@ from ..errors import InvalidInputError, OrthocalError
 from ..noise import configurations
 from ..parameters import (Spec, chain_list, check_values, choice, flag, integer, non_empty, real,
                           text)
-from ..records import results
+from ..records import history, results
 from ..estimate.identifiability import MIN_SAMPLES_ONLINE, min_samples_online
 from ..model.geometry import MECHANISM_PARAM
 from ..samples.settings import check_settings, RunSettings
@@ -151,7 +151,12 @@ PARAMS = {
     "move_duration": real(1.0, "time_from_start of each commanded pose [s] (the controller's "
                                "minimum move time)", low=0, open_low=True),
     "model_file": text("", "the model in use: a calibration result YAML (orthocal.calibration"
-                           "/1, inside data_root); empty: the a-priori model", _path),
+                           "/1, inside data_root); history:last: robot_id's last done "
+                           "calibration in data_root/orthocal.db; empty: the a-priori model",
+                       _path),
+    "robot_id": text("robot", "the robot calibrated: each calibration, validation and "
+                              "monitoring result gets a row in data_root/orthocal.db under "
+                              "this name; empty: no history", _plain_name, read_only=True),
     "validate_count": integer(10, "validate: held-out poses visited", low=2),
     "validate_seed": integer(0, "validate: seed of the held-out pose draw", low=0),
 }
@@ -174,17 +179,23 @@ def settings_from(p):
     return RunSettings(**{k: p[k] for k in SETTING_NAMES})
 
 
-def resolve_paths(p):
+def resolve_paths(p, model=True):
     """The path parameters resolved inside the data root (files.inside): {bag_dir, output_dir,
     noise_model_file (its default: output_dir/noise_model.yaml), model_file (None: a-priori)}.
-    Raises InvalidInputError with the one refusal text for a path outside."""
+    Raises InvalidInputError with the one refusal text for a path outside. model_file
+    history:last is looked up in the robot's history (history.last_result_path) only with
+    `model` (else None: whoever does not load the model does not depend on the database)."""
     root = files.data_root(p.get("data_root", ""))
     out = {}
     for name in ("bag_dir", "output_dir", "noise_model_file", "model_file"):
-        if not p[name]:
+        value = p[name]
+        if value == history.LAST and name == "model_file":
+            value = model and history.last_result_path(root.real, p.get("robot_id", ""),
+                                                       p["mechanism"])
+        if not value:
             out[name] = None
             continue
-        out[name], why = files.inside(root, name, p[name])
+        out[name], why = files.inside(root, name, value)
         if why:
             raise InvalidInputError(why)
     if out["noise_model_file"] is None and out["output_dir"] is not None:
@@ -199,11 +210,12 @@ def check_params(p, changed=None):
     why = check_values(PARAMS, p)
     if why:
         return why
+    model = changed is None or bool(set(changed) & MODEL_CHECKED)
     try:
-        paths = resolve_paths(p)
+        paths = resolve_paths(p, model)
     except OrthocalError as err:
         return str(err)
-    if changed is None or set(changed) & MODEL_CHECKED:
+    if model:
         why = model_file_check("model_file", str(paths["model_file"] or ""), p["mechanism"])
         if why:
             return why
@@ -220,6 +232,12 @@ def check_params(p, changed=None):
         return (f"max_poses must be at least {need} for the mechanism {p['mechanism']} (its "
                 f"parameters per chain plus one redundant pose), not {p['max_poses']}")
     return None
+
+
+def model_label(p, path):
+    """What names the model in use in statuses and results: model_file as set, or the file
+    history:last resolved to (`path`)."""
+    return str(path) if p["model_file"] == history.LAST else p["model_file"]
 
 
 def run_mode_refusal(p, model_label):

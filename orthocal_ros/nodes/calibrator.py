@@ -31,6 +31,7 @@ from msg_bridge.qos import tf_static_qos, to_rclpy_qos
 from msg_bridge.tf import TF_MESSAGE_TYPE, TF_STATIC_TOPIC, camera_tf_static
 from ..calibrator.actions import (Estimate, Finish, Log, Record, RecordPlan, Status, Target,
                                   carry_out)
+from ..calibrator.history_hook import HistoryHook
 from ..calibrator.readings import Message
 from ..calibrator.recording import RunBag
 from ..calibrator.services import CalibratorServices, NodeView
@@ -169,7 +170,7 @@ class Calibrator(Node):
         self.p = self._params()
         self.sv.apply(self.p, names)
         if names & {"model_file", "configuration", "base_frame", "camera_frame"}:
-            self.get_logger().info(f"model in use: {self.p['model_file'] or 'a-priori'}")
+            self.get_logger().info(f"model in use: {self.sv.model_label or 'a-priori'}")
             self._publish_frame()
         if "follow_targets" in names:       # our own targets were in the tracker
             self.sources.trackers["target"].reset()
@@ -254,8 +255,8 @@ class Calibrator(Node):
         response.success, response.message = answer.outcome()
         return response
 
-    def _carry_out(self, r, actions):
-        carry_out(r, actions, self._do)
+    def _carry_out(self, r, actions):     # a result written: its row in the robot's history
+        carry_out(r, actions, self._do, HistoryHook(self.root.real, self.p["robot_id"]))
 
     def _do(self, a):
         """One action that needs ROS (actions.carry_out does the rest)."""
@@ -282,8 +283,7 @@ class Calibrator(Node):
             raise TypeError(f"unknown run action {a!r}")
 
     def _finish(self, a):
-        """A run's end: its bag finalised with a done run's frame and the final status last, only
-        then published (whoever reacts finds a complete bag); nothing if the bag fails."""
+        """A run's end, as actions.Finish says: the bag finalised, only then the status out."""
         msg = self._status_msg(a.status)
         frame = None if a.frame is None else self._frame_msg(a.frame)
         last = [] if frame is None else [(self._topic("tf_static"), *frame[1])]
