@@ -314,6 +314,11 @@ def test_history_last_is_the_robots_last_done_calibration_of_its_mechanism(tmp_p
     sv = CalibratorServices(p)
     assert sv.model_path == new.resolve() and sv.model_label == str(new.resolve())
     assert sv.model.params[0][0] == pytest.approx(0.32)
+    newest = write(tmp_path, "newest", calibration("newest", L=0.33))
+    history.record(db, "cell_a", results.load_result(newest), newest)
+    assert sv.model_path == new.resolve()              # looked up when set, not behind one's back
+    sv.apply(p, {"model_file"})                        # set again: the newer one
+    assert sv.model_path == newest.resolve() and sv.model.params[0][0] == pytest.approx(0.33)
     assert "no done calibration of robot 'cell_c'" in cst.check_params({**p, "robot_id": "cell_c"})
     assert "needs a robot_id" in cst.check_params({**p, "robot_id": ""})
     # a database gone bad later refuses a new model_file, not an unrelated change
