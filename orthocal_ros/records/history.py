@@ -38,7 +38,7 @@ CREATE TABLE IF NOT EXISTS runs (
     time_s REAL NOT NULL,            -- unix time the row was written [s]
     mechanism TEXT NOT NULL,
     configuration INTEGER,
-    result_path TEXT NOT NULL,       -- absolute; the result file is the record
+    result_path TEXT NOT NULL,       -- absolute: the result file is the record
     n_samples INTEGER,
     residual_rms REAL,               -- calibration: RMS of the residuals [residual_unit]
     residual_unit TEXT,              -- m, or rad for revolute actuators
@@ -131,12 +131,19 @@ def _check(con, path):
                            "does not touch it (move it, or choose another data_root)")
     if version > VERSION:
         raise HistoryError(f"{path} was written by a newer orthocal (schema {version})")
-    if not tables:
-        con.execute("PRAGMA journal_mode = WAL")         # persistent: readers never block
-        con.execute(f"PRAGMA application_id = {APPLICATION_ID}")
-        con.execute(f"PRAGMA user_version = {VERSION}")
     if not con.execute("SELECT count(*) FROM sqlite_master WHERE name = 'runs'").fetchone()[0]:
-        con.executescript(SCHEMA_SQL)
+        con.execute("PRAGMA journal_mode = WAL")         # persistent: readers never block
+        con.execute("BEGIN IMMEDIATE")                   # a reader sees all of it or nothing
+        try:
+            con.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+            con.execute(f"PRAGMA user_version = {VERSION}")
+            for statement in filter(str.strip, SCHEMA_SQL.split(";")):
+                con.execute(statement)                   # IF NOT EXISTS: a second creator
+            con.execute("COMMIT")
+        except BaseException:
+            if con.in_transaction:
+                con.execute("ROLLBACK")
+            raise
 
 
 @contextmanager
