@@ -323,10 +323,10 @@ def run_in_process(nodes, args):
         ExternalShutdownException, MultiThreadedExecutor)
 
     from .common import (  # rclpy: never in the supervisor
-        BAD_PARAMETERS, init_args, node_label, startup_error)
+        BAD_PARAMETERS, init_args, node_label, release, startup_error)
 
     rclpy.init(args=init_args(args))
-    made = []
+    made, ex = [], None
     try:
         facts = _factories()
         for n in nodes:
@@ -349,11 +349,7 @@ def run_in_process(nodes, args):
         if not _shut_down_under(err):
             raise
     finally:
-        for n in made:
-            close = getattr(n, "close", None)
-            if close:
-                close()
-            n.destroy_node()
+        release(ex, made)
         rclpy.try_shutdown()
     return 0
 

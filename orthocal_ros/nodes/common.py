@@ -251,6 +251,7 @@ def init_args(argv):
 
 
 BAD_PARAMETERS = 2          # exit status of a node started with bad parameters
+CALLBACKS_GRACE_S = 5.0     # release(): how long a stop waits for callbacks in flight
 
 
 def _typed(text):
@@ -307,7 +308,7 @@ def run(node_factory, argv=None, specs=None):
     Bad parameters at start end the process with status 2 and one line (startup_error),
     `specs` being the node's parameters.Spec table (default: its module's PARAMS)."""
     rclpy.init(args=init_args(argv))
-    node = None
+    node = executor = None
     if specs is None:
         specs = getattr(sys.modules.get(node_factory.__module__), "PARAMS", {})
     try:
@@ -325,11 +326,24 @@ def run(node_factory, argv=None, specs=None):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
-            close = getattr(node, "close", None)
-            if close:
-                close()
-            node.destroy_node()
+        release(executor, [node] if node is not None else [])
         if rclpy.ok():
             rclpy.try_shutdown()
     return 0
+
+
+def release(executor, nodes):
+    """Shut `executor` down, then close and destroy `nodes` (rclpy.spin's order: the executor
+    lets go of the node before it is destroyed). Executor.shutdown drops its wait generator,
+    which, left suspended at a waitable (every publisher and subscription has QoS event
+    handlers), holds every entity handle of the node: destroy_node would then only defer their
+    destruction to the generator's garbage collection. A stop that still hangs in destroy_node
+    is Fast DDS's (bringup's docstring). Callbacks still running in other threads (a
+    MultiThreadedExecutor) get CALLBACKS_GRACE_S to finish."""
+    if executor is not None:
+        executor.shutdown(timeout_sec=CALLBACKS_GRACE_S)
+    for node in nodes:
+        close = getattr(node, "close", None)
+        if close:
+            close()
+        node.destroy_node()
