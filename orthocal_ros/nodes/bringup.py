@@ -7,10 +7,18 @@ Default: one child process per node, running the node's own main() (as `ros2 run
 `--ros-args --params-file FILE ...`, so the planner's DETMAX and the calibrator's
 identification never hold the simulators' interpreter lock. A child whose callback meets the
 context already shut down by the stop signal (a publish racing the shutdown) counts as
-stopped, not failed. On SIGINT, SIGTERM or SIGHUP every child gets one SIGTERM
-(rclpy shuts a node down on it as on Ctrl-C; a child still importing just exits quietly). Each
-child has its own process group, so a terminal's Ctrl-C reaches it only through bringup, and it
-gets SIGTERM if bringup itself dies. bringup waits for them and exits 0.
+stopped, not failed. On SIGINT, SIGTERM or SIGHUP the children are stopped one at a time, last
+started first: each gets SIGTERM (rclpy shuts a node down on it as on Ctrl-C; a child still
+importing just exits quietly) and has exited before the next one gets its own. Stopped all at
+once, a child deleting its DDS participant while a discovery callback ran (a sibling's
+endpoints or participant going away) could hang for good: Fast DDS 2.14 waits for the
+callback in DomainParticipant::set_listener(nullptr) with time_point::max(), which this build's
+libstdc++ (manylinux, no pthread_cond_clockwait) turns into a busy loop that keeps the mutex
+from the callback thread (gdb: main thread in set_listener -> steady_clock::now, a dds.udp
+thread in onParticipantDiscovery -> pthread_mutex_lock; once in 60 stops of all four nodes,
+killed after 10 s). Each child has its own process group, so a terminal's Ctrl-C reaches it
+only through bringup, and it gets SIGTERM if bringup itself dies. bringup waits for them and
+exits 0.
 
 A child that exits on its own is named on stderr with its exit code and restarted with the
 same arguments after --respawn-delay s (launch's respawn / respawn_delay); the other nodes
@@ -243,27 +251,10 @@ def run_processes(nodes, args, policy=None):
             if not died:
                 time.sleep(0.1)
     finally:
-        t0 = time.monotonic()
-        for c in children.values():
-            if c.poll() is None:
-                c.send_signal(signal.SIGTERM)
-        # rclpy once left a planner (no timers) blocked in its executor's wait after SIGTERM,
-        # its context shut down; a second signal may wake it (rclpy keeps its handler)
-        for n in _running(children, t0 + STOP_NUDGE_S):
-            _say(f"node {n} still running {STOP_NUDGE_S:g} s after SIGTERM; sending another")
-            children[n].send_signal(signal.SIGTERM)
-        for n in _running(children, t0 + STOP_GRACE_S):
-            c = children[n]
-            _say(f"node {n} still running {STOP_GRACE_S:g} s after SIGTERM; its threads, "
-                 "then SIGKILL:")
-            c.send_signal(signal.SIGUSR1)
-            try:
-                c.wait(1.0)
-            except subprocess.TimeoutExpired:
-                pass
-            c.kill()
-            c.wait()
-            unclean.append(n)
+        # one at a time, last started first (see the module docstring: Fast DDS)
+        for n in reversed(list(children)):
+            if not _stop_child(n, children[n]):
+                unclean.append(n)
         for s, h in old.items():
             signal.signal(s, h)
     if died:
@@ -280,14 +271,36 @@ def run_processes(nodes, args, policy=None):
     return 1 if unclean else 0
 
 
-def _running(children, deadline):
-    """Names of the children still running at `deadline` (waiting for them until then)."""
-    for c in children.values():
-        try:
-            c.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            pass
-    return [n for n, c in children.items() if c.poll() is None]
+def _stop_child(n, c):
+    """SIGTERM to child `n` and wait for it: another SIGTERM after STOP_NUDGE_S, its threads
+    and SIGKILL after STOP_GRACE_S. False when it had to be killed."""
+    if c.poll() is not None:
+        return True
+    t0 = time.monotonic()
+    c.send_signal(signal.SIGTERM)
+    # rclpy once left a planner (no timers) blocked in its executor's wait after SIGTERM,
+    # its context shut down; a second signal may wake it (rclpy keeps its handler)
+    if _exited(c, t0 + STOP_NUDGE_S):
+        return True
+    _say(f"node {n} still running {STOP_NUDGE_S:g} s after SIGTERM; sending another")
+    c.send_signal(signal.SIGTERM)
+    if _exited(c, t0 + STOP_GRACE_S):
+        return True
+    _say(f"node {n} still running {STOP_GRACE_S:g} s after SIGTERM; its threads, then SIGKILL:")
+    c.send_signal(signal.SIGUSR1)
+    _exited(c, time.monotonic() + 1.0)
+    c.kill()
+    c.wait()
+    return False
+
+
+def _exited(c, deadline):
+    """True once child `c` has exited, False if it still runs at `deadline`."""
+    try:
+        c.wait(max(0.0, deadline - time.monotonic()))
+    except subprocess.TimeoutExpired:
+        return False
+    return True
 
 
 def run_child(module, args):
