@@ -116,7 +116,7 @@ class Suite:
         if self.proc.poll() is None:
             try:
                 os.killpg(self.proc.pid, signal.SIGINT)
-                self.proc.wait(8)
+                self.proc.wait(45)     # bringup stops its nodes one at a time, 10 s each at most
             except subprocess.TimeoutExpired:
                 os.killpg(self.proc.pid, signal.SIGKILL)
                 self.proc.wait()
