@@ -245,3 +245,14 @@ def test_watch_takes_the_delta_samples_a_program_stops_at(suite, live):
     assert v["state"] == "done", v.get("reason")
     assert int(v["samples_collected"]) == 8 and prog.targets_seen == seen
     assert v["monitor.drifting"] == "false"
+
+
+def test_the_hexapod_is_refused_by_the_nodes_with_one_line():
+    """The hexapod loads (the ROS-free core calibrates it) but the nodes carry three-chain,
+    position-only streams: a node started with it stops at once and says so."""
+    r = subprocess.run([sys.executable, "-m", "orthocal_ros.nodes.planner", "--ros-args",
+                        "-p", "mechanism:=hexapod"], capture_output=True, text=True, timeout=60)
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert lines[0].startswith("orthocal planner: bad parameter mechanism: 'hexapod' is "
+                               "measured in 6-D with 6 chains"), lines[0]

@@ -20,6 +20,7 @@ from std_srvs.srv import Trigger
 
 from msg_bridge.qos import matching_reliability
 
+from ..model.workspace import measurement_dim
 from ..noise import configurations
 
 NAMESPACE = "orthocal"
@@ -120,6 +121,11 @@ def declare_for_mechanism(node, specs):
     if why:
         raise ValueError(why)
     model = configurations.nominal(name)
+    if measurement_dim(model) != 3 or len(model.chain_names) != 3:
+        raise ValueError(f"mechanism: {name!r} is measured in {measurement_dim(model)}-D with "
+                         f"{len(model.chain_names)} chains; the nodes take three-chain "
+                         "mechanisms measured by the board's position (the hexapod runs in the "
+                         "ROS-free core: model, design, estimate)")
     rest = {k: (dataclasses.replace(s, default=FOLLOW_MECHANISM[k](model))
                 if k in FOLLOW_MECHANISM else s) for k, s in specs.items() if k != "mechanism"}
     return dict(declare(node, rest), mechanism=name), model
