@@ -10,6 +10,7 @@
     orthocal validate --bag BAG                a validation run's positioning error, offline
     orthocal systematic --bag BAG --noise-model FILE   the camera's systematic error, into the model
     orthocal recover BAG [--out DIR]           rewrite a killed, cut or damaged bag
+    orthocal report RESULT_OR_BAG [--out DIR]  one HTML page (images embedded) and its PNGs
 
 Each subcommand's module is imported only when used, so `orthocal study` never loads rclpy.
 """
@@ -32,6 +33,8 @@ COMMANDS = {
     "systematic": ("orthocal_ros.records.systematic_bag", "main",
                    "the camera's systematic error from run bags, into the noise model"),
     "recover": ("msg_bridge.bag.recovery", "main", "rewrite a killed, cut or damaged bag"),
+    "report": ("orthocal_ros.records.report_html", "main",
+               "an HTML report of a result, validation, monitoring report or bag"),
 }
 
 
