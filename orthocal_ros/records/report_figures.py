@@ -5,6 +5,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402,F401  (drift_figure's integer window axis)
 import numpy as np  # noqa: E402
 
 
@@ -77,6 +78,7 @@ def drift_figure(statistics, thresholds, alarms):
     ax.plot(x[a], T[a], "o", color="tab:red", label="window, alarm")
     if np.all(T > 0) and np.all(thr > 0):
         ax.set_yscale("log")
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
     ax.set_xlabel("window")
     ax.set_ylabel("statistic T")
     ax.set_title("Drift test per window")

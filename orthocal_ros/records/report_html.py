@@ -41,7 +41,8 @@ def load_document(path):
         with open(path) as f:
             doc = yaml.safe_load(f)
     except (OSError, yaml.YAMLError) as err:
-        raise InvalidInputError(f"cannot read {path}: {err}") from None
+        why = " ".join(str(err).split())            # YAML errors span lines: one line
+        raise InvalidInputError(f"cannot read {path}: {why}") from None
     schema = doc.get("schema") if isinstance(doc, dict) else None
     if schema not in KINDS:
         raise InvalidInputError(f"{path} is not an orthocal result, validation or monitoring "
@@ -183,7 +184,7 @@ def main(argv=None):
     try:
         path, info = write_report(a.source, a.out)
     except (OrthocalError, BridgeError, BagError, OSError) as err:
-        print(f"orthocal report: {err}", file=sys.stderr)
+        print("orthocal report: " + " ".join(str(err).split()), file=sys.stderr)
         return 1
     if info is not None and (info["truncated"] or info["warnings"]):
         print(f"orthocal report: warning: the bag is damaged; reported from what is readable "

@@ -176,7 +176,7 @@ def validation_sections(doc):
     parts += ["<h2>Positioning error on held-out poses</h2>", paragraph(
         f"Model in use: {label}. e = X - P (measured minus commanded, base frame), mm; the "
         "interval of each component is +-1.96 sigma of its averaged camera measurement (the "
-        "window's spread / sqrt(n), per camera axis).")]
+        "window's spread / sqrt(n) per camera axis, carried into the base frame).")]
     rows = [("RMS", _f(rep["rms_m"] * 1e3)), ("max", _f(rep["max_m"] * 1e3))]
     rows += [(f"RMS {a}", _f(r * 1e3)) for a, r in zip("xyz", rep["rms_axis_m"])]
     rows += [(f"mean {a}", _f(r * 1e3)) for a, r in zip("xyz", rep["mean_m"])]
@@ -224,6 +224,9 @@ def monitoring_sections(doc):
                      _f(x.get("size_m", np.nan) * 1e3), sus or "-"))
     parts.append(table(("window", "alarm", "T", "threshold", "dof", "observations",
                         "drift size (mm)", "suspects: size (z)"), rows, text_columns=2))
+    parts.append(paragraph("Suspects: each parameter alone fitted to the innovation, ranked by "
+                           "|z| (drift.py); the drift size is the top suspect's workspace RMS "
+                           "positioning change."))
     watch = doc.get("watch")
     if watch:
         un = {r: len(v) for r, v in (watch.get("unmonitored") or {}).items()}
