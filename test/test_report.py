@@ -14,13 +14,14 @@ import yaml
 from PIL import Image
 
 from orthocal_ros import cli
-from orthocal_ros.calibrator.actions import WriteFile
+from msg_bridge.diagnostics import status_value
+from orthocal_ros.calibrator.actions import Finish, Status, WriteFile
 from orthocal_ros.calibrator.monitor import MonitorRun, calibration_covariance
 from orthocal_ros.estimate.validation import held_out_poses
 from orthocal_ros.noise import configurations
 from orthocal_ros.records import results
 from orthocal_ros.records.html_page import markdown_page
-from orthocal_ros.records.report_html import write_report
+from orthocal_ros.records.report_html import monitoring_from_statuses, write_report
 
 from test_runs import CORNERS, SETTINGS, Cell, validation_run
 
@@ -71,7 +72,7 @@ def validation_doc():
 
 
 @pytest.fixture(scope="module")
-def monitoring_doc(sample_result):
+def monitoring(sample_result):
     """A monitoring session of the sample's robot (seed 7) with its calibrated model; a 0.5 mm
     longer y_axis leg after 10 samples, windows of 10."""
     cfg, _ = configurations.context(1, (0, 1, 2))
@@ -88,7 +89,10 @@ def monitoring_doc(sample_result):
     cell.robot.drift(d)
     cell.advance(limit_s=120)
     (w,) = cell.of(WriteFile)
-    return w.content
+    statuses = [a.values if isinstance(a, Status) else a.status.values
+                for a in cell.actions if isinstance(a, (Status, Finish))]
+    # as the bag holds them: every value a string (msg_bridge.diagnostics.status_value)
+    return w.content, [{k: status_value(k, v) for k, v in st.items()} for st in statuses]
 
 
 def test_report_of_a_calibration_result(tmp_path, sample_result):
@@ -117,7 +121,8 @@ def test_report_of_a_validation(tmp_path, validation_doc):
     assert len(re.findall(r"<td>[-0-9.]+ \+- [0-9.]+</td>", page)) == 3 * rep["n_poses"]
 
 
-def test_report_of_a_monitoring_session_names_the_drift(tmp_path, monitoring_doc):
+def test_report_of_a_monitoring_session_names_the_drift(tmp_path, monitoring):
+    monitoring_doc, _ = monitoring
     assert monitoring_doc["drifting"], "the 0.5 mm leg change must raise an alarm"
     src = results.write_result(tmp_path / "m.yaml", monitoring_doc)
     page, pngs = report(tmp_path, src, "mon")
@@ -126,6 +131,19 @@ def test_report_of_a_monitoring_session_names_the_drift(tmp_path, monitoring_doc
     assert page.count(">ALARM<") == sum(w["alarm"] for w in monitoring_doc["windows"])
     top = next(w for w in monitoring_doc["windows"] if w["alarm"])["suspects"][0][0]
     assert top.startswith("y_axis") and top in page
+
+
+def test_a_monitoring_bag_gives_its_windows_from_the_recorded_statuses(monitoring):
+    doc, statuses = monitoring
+    runs = [v for v in statuses if "setting.configuration" in v]
+    assert len(runs) == len(statuses) > 4
+    again = monitoring_from_statuses(runs, "bags/m")
+
+    def key(w):
+        return (w["alarm"], w["statistic"], w["threshold"], w["dof"], w["suspects"])
+    assert [key(w) for w in again["windows"]] == [key(w) for w in doc["windows"]]
+    assert again["drifting"] and again["first_alarm_observation"] == doc["first_alarm_observation"]
+    assert again["recommendation"] == doc["recommendation"]
 
 
 def test_report_of_a_bag_says_what_its_integrity_check_found(tmp_path):

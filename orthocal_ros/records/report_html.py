@@ -90,6 +90,7 @@ def monitoring_from_statuses(statuses, bag):
                             "size_m": float(v.get("monitor.size_m", "nan"))})
             seen = n
     first = last.get("monitor.first_alarm_observation")
+    first = int(first) if first not in (None, "") else None
     settings = {k[len("setting."):]: v for k, v in last.items() if k.startswith("setting.")}
     return {"schema": MONITOR_SCHEMA,
             "run": {"name": last.get("run", ""), "state": last.get("state", ""),
