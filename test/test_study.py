@@ -28,6 +28,9 @@ def test_quick_study_writes_report_json_and_figures(tmp_path, capsys):
     report = (tmp_path / "report.md").read_text()
     assert "Table 1" in report and "Table 2" in report and "Flatness" in report
     assert "report.md" in capsys.readouterr().out
+    page = (tmp_path / "report.html").read_text()            # the same, figures embedded
+    assert page.count('src="data:image/png;base64,') == len(study["figures"])
+    assert "<td>C3</td>" in page and "<script" not in page
 
 
 def test_plane_rms_is_zero_on_a_plane_and_the_rms_distance_off_it():

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..records.html_page import markdown_page
 from . import vision_compare
 from .figures import flatness_figure, pose_sets_figure, qualification_figure
 from .paper import StudySettings, section5, table1
@@ -89,6 +90,8 @@ def run(out_dir, settings, progress=True, vision_seeds=0, vision_runs=1000, visi
             "Measured camera accuracy vs distance (campaign 0's qualification): "
             "![sigma](vision_sigma.png)", ""]
     write_report(out / "report.md", public, extra)
+    (out / "report.html").write_text(markdown_page((out / "report.md").read_text(), out,
+                                                   "orthocal study"), encoding="utf8")
     return public
 
 
