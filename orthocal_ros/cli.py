@@ -32,7 +32,8 @@ COMMANDS = {
                  "positioning error from a bag, offline"),
     "systematic": ("orthocal_ros.records.systematic_bag", "main",
                    "the camera's systematic error from run bags, into the noise model"),
-    "recover": ("msg_bridge.bag.recovery", "main", "rewrite a killed, cut or damaged bag"),
+    "recover": ("orthocal_ros.records.recover_progress", "main",
+                "rewrite a killed, cut or damaged bag"),
     "report": ("orthocal_ros.records.report_html", "main",
                "an HTML report of a result, validation, monitoring report or bag"),
 }

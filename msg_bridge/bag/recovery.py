@@ -12,14 +12,14 @@ import os
 import shutil
 import sys
 from pathlib import Path
-from typing import NamedTuple
+from typing import Callable, Iterator, NamedTuple
 
 from ..errors import BagError
 
 from .metadata import STATE_KEY
 from .reader import BagReader
 from .typesys import check_msgtype
-from .writer import write_bag
+from .writer import RawMessage, write_bag
 
 RECOVERY_KEY = "orthocal.recovery"       # custom_data: what the damaged bag had lost
 RECOVERY_NOTE_LENGTH = 500
@@ -35,8 +35,8 @@ class Recovery(NamedTuple):
     kept_original: Path | None           # the damaged data file, kept beside the new one
 
 
-def recover(path: str | os.PathLike[str], output: str | os.PathLike[str] | None = None
-            ) -> Recovery:
+def recover(path: str | os.PathLike[str], output: str | os.PathLike[str] | None = None,
+            progress: Callable[[int, int], None] | None = None) -> Recovery:
     """Rewrite a bag killed, cut short or damaged into a complete one; says what was kept.
 
     In place (output None): every readable message is kept, the damaged data file is renamed
@@ -44,6 +44,8 @@ def recover(path: str | os.PathLike[str], output: str | os.PathLike[str] | None 
     and metadata.yaml. With `output`, a new bag folder is written and the original is left
     untouched. A complete bag is left as is (in place) or copied. Failing to write (a full
     disk) raises BagError and leaves neither a partial file nor an empty output folder.
+    progress(done, total), if given, follows the work: each message read, then each written
+    (total: twice the messages).
     """
     reader = BagReader(path)
     try:
@@ -57,7 +59,14 @@ def recover(path: str | os.PathLike[str], output: str | os.PathLike[str] | None 
         if lost is None and reader.metadata is not None and output is None:
             return Recovery(reader.path, {k: v.count for k, v in topics.items()}, None,
                             0, 0, None)
-        messages = [(m.topic, m.log_time_ns, m.data) for m in reader.messages(decode=False)]
+        messages = []
+        total = 2 * reader.message_count
+        for m in reader.messages(decode=False):
+            messages.append((m.topic, m.log_time_ns, m.data))
+            if progress is not None:
+                progress(len(messages), total)
+        if progress is not None:
+            messages = _counted(messages, progress)
         custom = dict((reader.metadata or {}).get("custom_data") or {})
         custom[STATE_KEY] = "recovered" if lost else "complete"
         if lost:
@@ -98,14 +107,25 @@ def recover(path: str | os.PathLike[str], output: str | os.PathLike[str] | None 
     return Recovery(dest, counts, lost, *skipped, kept if target in old_files else None)
 
 
+def _counted(messages: list[RawMessage], progress: Callable[[int, int], None]
+             ) -> Iterator[RawMessage]:
+    """The messages, calling progress as each is taken (the writing half of recover's)."""
+    n = len(messages)
+    for k, m in enumerate(messages, 1):
+        yield m
+        progress(n + k, 2 * n)
+
+
 def recover_bag(path: str | os.PathLike[str], output: str | os.PathLike[str] | None = None
                 ) -> Path:
     """recover()'s bag folder (see there)."""
     return recover(path, output).path
 
 
-def main(argv: list[str] | None = None) -> int:
-    """`orthocal recover BAG [--out DIR]`: exit 0 when a complete bag was written."""
+def main(argv: list[str] | None = None,
+         progress: Callable[[int, int], None] | None = None) -> int:
+    """`orthocal recover BAG [--out DIR]`: exit 0 when a complete bag was written; progress
+    as recover()'s (the orthocal command shows it for a large bag)."""
     ap = argparse.ArgumentParser(prog="orthocal recover",
                                  description="Rewrite a killed, cut or damaged bag into a "
                                              "complete one, keeping every readable message.")
@@ -114,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="write the recovered bag here (default: in place, original kept)")
     a = ap.parse_args(argv)
     try:
-        r = recover(a.bag, a.out)
+        r = recover(a.bag, a.out, progress)
     except BagError as err:
         print(f"orthocal recover: {err}", file=sys.stderr)
         return 1

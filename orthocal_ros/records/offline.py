@@ -24,6 +24,7 @@ its samples, rebuilt the same way.
 import argparse
 import dataclasses
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -34,6 +35,7 @@ from msg_bridge.poses import (point_stamped_from_msg, pose_array_from_msg,
                               pose_with_covariance_from_msg, position_covariance)
 
 from ..errors import BagError, BridgeError, InvalidInputError, OrthocalError
+from ..progress import Progress
 from ..estimate.result import joint_text, residual_rms_of
 from ..model.mechanism import ANGLES
 from ..estimate.validation import build_validation_result, report_from_samples, report_text
@@ -45,6 +47,7 @@ from ..samples.streams import BOARD_WIDTH, Stream, board_row
 from .results import build_result, identify_samples, load_result, parameters_array, write_result
 
 STATUS = "calibration_status"
+LARGE_BAG = 20_000           # messages: a few seconds of reading, so progress is shown
 
 
 def _suffix(topic):
@@ -54,7 +57,7 @@ def _suffix(topic):
 TRAJECTORY_TYPE = "trajectory_msgs/msg/JointTrajectory"
 
 
-def read_run(bag_path, warnings=None, lost_ranges=None):
+def read_run(bag_path, warnings=None, lost_ranges=None, progress=False):
     """(settings, planned (N, 3), targets [(t, k, P)], joints Stream, boards Stream, skipped,
     last status values, run name, q_cmd_of) from a run's bag.
 
@@ -66,10 +69,16 @@ def read_run(bag_path, warnings=None, lost_ranges=None):
     A damaged chunk or a message that does not decode is skipped, not fatal: what was lost
     is appended to `warnings` (a list) so that the caller says the result is from the rest,
     and the log times it covered to `lost_ranges`. Targets are then numbered by the planned
-    pose they name, since a lost target would shift a count.
+    pose they name, since a lost target would shift a count. progress: show the reading of a
+    bag of LARGE_BAG messages or more (progress.py: a bar on a terminal, lines in a log).
     """
     with BagReader(bag_path) as reader:
-        messages = list(reader.messages(skip_undecodable=True))
+        messages = []
+        with Progress(reader.message_count, f"reading {Path(bag_path).name}",
+                      enabled=progress and reader.message_count >= LARGE_BAG) as bar:
+            for m in reader.messages(skip_undecodable=True):
+                messages.append(m)
+                bar.update()
         lost = list(reader.warnings)
         if reader.truncated and not reader.skipped_chunks:
             lost.append(f"bag cut short or damaged: {reader.problem}")
@@ -135,7 +144,7 @@ def _planned_index(planned, P, fallback):
     return int(np.argmin(d)) if d.min() < 1e-9 else fallback
 
 
-def samples_from_bag(bag_path, warnings=None):
+def samples_from_bag(bag_path, warnings=None, progress=False):
     """(SampleStore, settings, planned, skipped, last status, run name) rebuilt from the bag.
 
     From a bag with a hole (a skipped chunk or message) each pose is extracted on its own,
@@ -145,7 +154,7 @@ def samples_from_bag(bag_path, warnings=None):
     """
     ranges = []
     settings, planned, targets, joints, boards, skipped, last, name, q_cmd = read_run(
-        bag_path, warnings, ranges)
+        bag_path, warnings, ranges, progress)
     store = SampleStore()
     if last.get("monitor.watching") == "true":
         return (_watched(store, settings, joints, boards, last, ranges, warnings), settings,
@@ -196,7 +205,7 @@ def _watched(store, settings, joints, boards, last, ranges, warnings):
     return store
 
 
-def identify_bag(bag_path, weighted=None, encoder_sigma=None):
+def identify_bag(bag_path, weighted=None, encoder_sigma=None, progress=False):
     """The result dict (results.py schema) of a recorded run, identified offline.
 
     weighted / encoder_sigma None: as the run was (its recorded settings); else they replace
@@ -205,7 +214,7 @@ def identify_bag(bag_path, weighted=None, encoder_sigma=None):
     lost and run.reason says so.
     """
     lost = []
-    store, settings, planned, skipped, last, name = samples_from_bag(bag_path, lost)
+    store, settings, planned, skipped, last, name = samples_from_bag(bag_path, lost, progress)
     change = {k: v for k, v in (("weighted_identification", weighted),
                                 ("encoder_sigma", encoder_sigma)) if v is not None}
     if change:
@@ -230,10 +239,11 @@ def identify_bag(bag_path, weighted=None, encoder_sigma=None):
     return res
 
 
-def validate_bag(bag_path):
+def validate_bag(bag_path, progress=False):
     """The validation result (validation.py schema orthocal.validation/1) of a recorded
     validation run, recomputed offline: the same samples, the same report."""
-    store, settings, planned, skipped, last, name = samples_from_bag(bag_path)
+    store, settings, planned, skipped, last, name = samples_from_bag(bag_path,
+                                                                     progress=progress)
     if last.get("kind") != "validation":
         raise BagError(f"{bag_path} is not a validation run's bag (calibration_status kind "
                        f"{last.get('kind', 'calibration')!r}); use orthocal identify --bag")
@@ -266,7 +276,7 @@ def main(argv=None):
     ap.add_argument("--compare", help="a live result YAML to compare the parameters with")
     a = ap.parse_args(argv)
     try:
-        res = identify_bag(a.bag, a.weighted, a.encoder_sigma)
+        res = identify_bag(a.bag, a.weighted, a.encoder_sigma, progress=True)
     except (OrthocalError, BridgeError) as err:
         print(f"orthocal identify: {err}", file=sys.stderr)
         return 1
@@ -306,7 +316,7 @@ def validate_main(argv=None):
     ap.add_argument("--compare", help="the live validation YAML to compare the report with")
     a = ap.parse_args(argv)
     try:
-        res = validate_bag(a.bag)
+        res = validate_bag(a.bag, progress=True)
     except (OrthocalError, BridgeError) as err:
         print(f"orthocal validate: {err}", file=sys.stderr)
         return 1

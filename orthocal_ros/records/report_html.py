@@ -112,7 +112,8 @@ def from_bag(path):
     kind = runs[-1].get("kind", "") if runs else ""
     if kind == "monitor":
         return monitoring_from_statuses(runs, path), info
-    return (validate_bag(path) if kind == "validation" else identify_bag(path)), info
+    return (validate_bag(path, progress=True) if kind == "validation"
+            else identify_bag(path, progress=True)), info
 
 
 def build(doc, info=None):
