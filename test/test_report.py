@@ -8,13 +8,13 @@ import re
 import shutil
 from pathlib import Path
 
+import matplotlib.image as mpimg
 import numpy as np
 import pytest
 import yaml
-from PIL import Image
 
-from orthocal_ros import cli
 from msg_bridge.diagnostics import status_value
+from orthocal_ros import cli
 from orthocal_ros.calibrator.actions import Finish, Status, WriteFile
 from orthocal_ros.calibrator.monitor import MonitorRun, calibration_covariance
 from orthocal_ros.estimate.validation import held_out_poses
@@ -30,13 +30,8 @@ IMG = re.compile(r'<img alt="[^"]*" src="data:image/png;base64,([A-Za-z0-9+/=]+)
 
 
 def images(page):
-    """The decoded embedded PNGs of a page (PIL images), each checked to decode."""
-    out = []
-    for data in IMG.findall(page):
-        im = Image.open(io.BytesIO(base64.b64decode(data)))
-        im.load()
-        out.append(im)
-    return out
+    """The embedded PNGs of a page, decoded (H, W, channels arrays)."""
+    return [mpimg.imread(io.BytesIO(base64.b64decode(d)), format="png") for d in IMG.findall(page)]
 
 
 def self_contained(page):
@@ -53,7 +48,7 @@ def report(tmp_path, source, name):
     self_contained(page)
     pngs = sorted(p.name for p in out.glob("*.png"))
     ims = images(page)
-    assert len(ims) == len(pngs) > 0 and all(min(im.size) > 100 for im in ims)
+    assert len(ims) == len(pngs) > 0 and all(min(im.shape[:2]) > 100 for im in ims)
     return page, pngs
 
 
@@ -206,5 +201,5 @@ def test_markdown_page_embeds_the_images_and_escapes_text(tmp_path):
 
 def write_png():
     buf = io.BytesIO()
-    Image.new("RGB", (4, 4), (200, 10, 10)).save(buf, format="PNG")
+    mpimg.imsave(buf, np.full((4, 4, 3), 0.5), format="png")
     return buf.getvalue()

@@ -7,7 +7,8 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from PIL import Image
+import matplotlib.image as mpimg
+import numpy as np
 
 from orthocal_ros.records.report_html import write_report
 
@@ -55,10 +56,9 @@ def screenshot_colours(tmp_path, page):
     """How many colours the screenshot of the page has, and its non-white share."""
     shot = tmp_path / f"{page.stem}.png"
     chromium(tmp_path, page, f"--screenshot={shot}", "--window-size=1200,2400")
-    im = Image.open(shot).convert("RGB")
-    colours = im.getcolors(maxcolors=1 << 24)
-    white = next((n for n, c in colours if c == (255, 255, 255)), 0)
-    return len(colours), 1 - white / (im.size[0] * im.size[1])
+    rgb = (mpimg.imread(shot)[..., :3] * 255).round().astype(np.uint8).reshape(-1, 3)
+    colours = np.unique(rgb, axis=0)
+    return len(colours), float(np.mean(np.any(rgb != 255, axis=1)))
 
 
 def test_the_checks_catch_a_broken_page(tmp_path):
