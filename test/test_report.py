@@ -21,7 +21,7 @@ from orthocal_ros.estimate.validation import held_out_poses
 from orthocal_ros.noise import configurations
 from orthocal_ros.records import results
 from orthocal_ros.records.html_page import markdown_page
-from orthocal_ros.records.report_html import monitoring_from_statuses, write_report
+from orthocal_ros.records.report_html import build, monitoring_from_statuses, write_report
 
 from test_runs import CORNERS, SETTINGS, Cell, validation_run
 
@@ -139,6 +139,9 @@ def test_a_monitoring_bag_gives_its_windows_from_the_recorded_statuses(monitorin
     assert [key(w) for w in again["windows"]] == [key(w) for w in doc["windows"]]
     assert again["drifting"] and again["first_alarm_observation"] == doc["first_alarm_observation"]
     assert again["recommendation"] == doc["recommendation"]
+    assert again["settings"] == doc["settings"] and again["mechanism"] == "orthoglide"
+    page, pngs = build(again)
+    assert list(pngs) == ["drift.png"] and "Noise model" in page and ">ALARM<" in page
 
 
 def test_report_of_a_bag_says_what_its_integrity_check_found(tmp_path):

@@ -25,6 +25,7 @@ from ..errors import BagError, BridgeError, InvalidInputError, OrthocalError
 from ..estimate.validation import SCHEMA as VALIDATION_SCHEMA
 from ..files import MARKER_BYTES, FileRefusedError
 from . import report_sections as sections
+from ..samples.settings import RunSettings
 from .html_page import page, paragraph
 from .offline import STATUS, identify_bag, validate_bag
 from .results import SCHEMA as CALIBRATION_SCHEMA
@@ -91,12 +92,12 @@ def monitoring_from_statuses(statuses, bag):
             seen = n
     first = last.get("monitor.first_alarm_observation")
     first = int(first) if first not in (None, "") else None
-    settings = {k[len("setting."):]: v for k, v in last.items() if k.startswith("setting.")}
+    settings = RunSettings.from_strings(last)
     return {"schema": MONITOR_SCHEMA,
             "run": {"name": last.get("run", ""), "state": last.get("state", ""),
                     "reason": last.get("reason", ""), "bag": str(bag)},
-            "configuration": int(last.get("setting.configuration", 1)),
-            "mechanism": settings.get("mechanism", ""),
+            "configuration": settings.configuration, "mechanism": settings.mechanism,
+            "settings": settings.as_dict(),
             "model_in_use": {"file": last.get("model_file", "")},
             "test": {"window": last.get("monitor.window"),
                      "alpha_per_window": last.get("monitor.alpha")},
