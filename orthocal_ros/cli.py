@@ -11,6 +11,7 @@
     orthocal systematic --bag BAG --noise-model FILE   the camera's systematic error, into the model
     orthocal recover BAG [--out DIR]           rewrite a killed, cut or damaged bag
     orthocal history [--robot ID] [--plot rms --out F.png]   a robot's runs (data_root/orthocal.db)
+    orthocal report RESULT_OR_BAG [--out DIR]  one HTML page (images embedded) and its PNGs
 
 Each subcommand's module is imported only when used, so `orthocal study` never loads rclpy.
 """
@@ -32,9 +33,12 @@ COMMANDS = {
                  "positioning error from a bag, offline"),
     "systematic": ("orthocal_ros.records.systematic_bag", "main",
                    "the camera's systematic error from run bags, into the noise model"),
-    "recover": ("msg_bridge.bag.recovery", "main", "rewrite a killed, cut or damaged bag"),
     "history": ("orthocal_ros.records.history_cli", "main",
                 "a robot's calibrations, validations and drift alarms (orthocal.db)"),
+    "recover": ("orthocal_ros.records.recover_progress", "main",
+                "rewrite a killed, cut or damaged bag"),
+    "report": ("orthocal_ros.records.report_html", "main",
+               "an HTML report of a result, validation, monitoring report or bag"),
 }
 
 
