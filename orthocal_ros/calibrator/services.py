@@ -172,7 +172,8 @@ class CalibratorServices:
     def run_info(self, p):
         """What the run's status records besides the settings (offline reads it back)."""
         return {"base_frame": p["base_frame"], "camera_frame": p["camera_frame"],
-                "joint_names": ",".join(p["joint_names"]), "model_file": self.model_label}
+                "joint_names": ",".join(p["joint_names"]), "model_file": self.model_label,
+                "model_params": ",".join(repr(float(v)) for v in np.ravel(self.model.params))}
 
     def new_run(self, p, kind, name="", bag="", now=0.0, topics=None, poses=None):
         """The run of `kind` (RUN_KINDS) with parameters p, now the current one of its kind:

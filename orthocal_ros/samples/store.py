@@ -75,10 +75,14 @@ class Sample:
             raise InvalidInputError(f"a sample lacks a field or has a bad one ({err!r})") from None
 
     def window_strings(self):
-        """The window as DiagnosticStatus key/values (published on calibration_status)."""
+        """The window and the sample as DiagnosticStatus key/values (published on
+        calibration_status): its stamps, and its target, X_cam and q (floats via repr), so a
+        viewer draws the sample against the model's prediction (nodes/visualizer)."""
         k = f"sample.{self.index}"
         return {f"{k}.t_settle_ns": str(self.t_settle), f"{k}.t_first_ns": str(self.t_first),
-                f"{k}.t_last_ns": str(self.t_last), f"{k}.n": str(self.n)}
+                f"{k}.t_last_ns": str(self.t_last), f"{k}.n": str(self.n),
+                **{f"{k}.{n}": ",".join(repr(float(x)) for x in np.ravel(v)) for n, v in (
+                    ("target_base", self.target_base), ("X_cam", self.X_cam), ("q", self.q))}}
 
 
 def try_extract(index, t_target, target_base, q_cmd, joints, boards, settings, scan=None):
