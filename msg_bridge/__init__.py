@@ -13,6 +13,7 @@ poses        PoseWithCovarianceStamped, PointStamped, PoseStamped, PoseArray
 joints       JointState, JointTrajectory (joint names passed by the caller)
 diagnostics  DiagnosticStatus <-> (level, name, message, values)
 tf           the camera's TransformStamped, TFMessage, rotation <-> quaternion
+markers      MarkerArray of plain markers (the visualizer's)
 messages     message classes by type name, plain form of any message
 cdr          CDR bytes as rosbags serializes them (to_cdr, from_cdr, JointTrajectory)
 qos          QoS descriptions <-> rosbags Qos <-> rclpy QoSProfile
