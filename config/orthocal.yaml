@@ -104,3 +104,11 @@
     monitor_poses: 0        # monitor: poses, watch: samples, before the session ends (0 = until cancel)
     monitor_seed: 0         # monitor: seed of the visited poses
     watch_move_threshold: 0.001   # m, watch: a new sample once a joint moved this far from the last
+/orthocal/visualizer:       # the live markers (markers/*, MarkerArray, latched, in base_frame)
+  ros__parameters:
+    mechanism: orthoglide    # orthoglide, delta, linear_delta or a mechanism file (read only)
+    configuration: 1        # the candidate workspace shown (as the planner's)
+    base_frame: base        # frame of the markers (the calibrator's base_frame)
+    markers: true           # false: clear every marker and publish none
+    workspace_points: 500   # at most this many candidates on markers/workspace (every n-th)
+    error_scale: 0.0        # error arrows drawn this many times their length; 0 = automatic

@@ -1,7 +1,7 @@
 <?xml version="1.0"?>
 <!-- The simulated calibration cell under namespace /orthocal, one process per node.
        ros2 launch orthocal_ros orthocal.launch.xml [params_file:=FILE] [vision:=true]
-                                                    [mechanism:=delta]
+                                                    [mechanism:=delta] [markers:=false]
      then: ros2 service call /orthocal/plan_poses std_srvs/srv/Trigger
            ros2 service call /orthocal/calibrate std_srvs/srv/Trigger -->
 <launch>
@@ -9,6 +9,8 @@
        description="node parameters (ros__parameters per /orthocal/NODE)"/>
   <arg name="mechanism" default="orthoglide"
        description="the mechanism of every node: orthoglide, delta, linear_delta or a mechanism file (YAML)"/>
+  <arg name="markers" default="true"
+       description="true: the visualizer publishes the live markers (markers/*) for RViz or Foxglove (config/orthocal.rviz, config/orthocal.foxglove.json)"/>
   <arg name="vision" default="false"
        description="true: camera_sim renders images like a camera driver (mode vision) and board_detector measures the board in them; false: camera_sim publishes noise-model board poses"/>
 
@@ -46,5 +48,10 @@
     <param from="$(var params_file)"/>
     <param name="mechanism" value="$(var mechanism)"/>
     <remap from="image_raw" to="image_recorded"/>
+  </node>
+  <node pkg="orthocal_ros" exec="visualizer" name="visualizer" namespace="orthocal" output="screen"
+        if="$(var markers)">
+    <param from="$(var params_file)"/>
+    <param name="mechanism" value="$(var mechanism)"/>
   </node>
 </launch>

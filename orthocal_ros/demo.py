@@ -35,7 +35,8 @@ from .study.truth_report import (flatness_report, model_in_use, print_report, pr
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULTS = default_params_file()
-NODE_KEYS = {n: f"/orthocal/{n}" for n in ("encoder_sim", "camera_sim", "planner", "calibrator")}
+NODE_KEYS = {n: f"/orthocal/{n}" for n in ("encoder_sim", "camera_sim", "planner", "calibrator",
+                                            "visualizer")}
 
 
 def load_params(path=DEFAULTS):
@@ -68,11 +69,12 @@ def suite_params(base=None, configuration=1, criterion="C3", poses=18, chains=(0
     def node(n):
         return p.setdefault(NODE_KEYS[n], {"ros__parameters": {}})["ros__parameters"]
 
-    enc, cam, pla, cal = (node(n) for n in NODE_KEYS)
-    for n in (enc, cam, pla, cal):
+    enc, cam, pla, cal, vis = (node(n) for n in NODE_KEYS)
+    for n in (enc, cam, pla, cal, vis):
         n["mechanism"] = str(mechanism)
     enc.update(seed=int(seed), perturbation=float(perturbation))
     cam.update(configuration=int(configuration), seed=int(seed))
+    vis.update(configuration=int(configuration))
     pla.update(configuration=int(configuration), criterion=criterion, num_poses=int(poses),
                chains=[int(c) for c in chains])
     cal.update(configuration=int(configuration), chains=[int(c) for c in chains],

@@ -200,6 +200,44 @@
       </profiles>
     </enclave>
     <!-- orthocal replay: republishes what a run bag can hold (node bag_replay in /) -->
+    <enclave path="/orthocal/visualizer">
+      <profiles>
+        <profile ns="/orthocal" node="visualizer">
+          <topics publish="ALLOW">
+            <topic>/orthocal/markers/workspace</topic>
+            <topic>/orthocal/markers/poses</topic>
+            <topic>/orthocal/markers/target</topic>
+            <topic>/orthocal/markers/samples</topic>
+            <topic>/orthocal/markers/validation</topic>
+            <topic>/orthocal/markers/drift</topic>
+          </topics>
+          <topics subscribe="ALLOW">
+            <topic>/orthocal/planned_poses</topic>
+            <topic>/orthocal/target</topic>
+            <topic>/orthocal/calibration_status</topic>
+          </topics>
+          <!-- common to every node: logging, time, parameters -->
+          <topics publish="ALLOW">
+            <topic>/rosout</topic>
+          </topics>
+          <topics subscribe="ALLOW">
+            <topic>/clock</topic>
+          </topics>
+          <topics publish="ALLOW" subscribe="ALLOW">
+            <topic>/parameter_events</topic>
+          </topics>
+          <services reply="ALLOW">
+            <service>/orthocal/visualizer/describe_parameters</service>
+            <service>/orthocal/visualizer/get_parameter_types</service>
+            <service>/orthocal/visualizer/get_parameters</service>
+            <service>/orthocal/visualizer/get_type_description</service>
+            <service>/orthocal/visualizer/list_parameters</service>
+            <service>/orthocal/visualizer/set_parameters</service>
+            <service>/orthocal/visualizer/set_parameters_atomically</service>
+          </services>
+        </profile>
+      </profiles>
+    </enclave>
     <enclave path="/orthocal/bag_replay">
       <profiles>
         <profile ns="/" node="bag_replay">

@@ -24,7 +24,8 @@ from orthocal_ros.nodes import NODES
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = ROOT / "launch" / "orthocal.launch.xml"
-LAUNCHED = {"encoder_sim", "camera_sim", "planner", "calibrator"}     # what the launch file starts
+LAUNCHED = {"encoder_sim", "camera_sim", "planner", "calibrator",    # what the launch file starts
+            "visualizer"}
 LAUNCHED_VISION = LAUNCHED | {"board_detector"}                       # ... with vision:=true
 
 # top-level module imported by the code -> the rosdep key package.xml must declare for it
@@ -33,6 +34,7 @@ ROSDEP_KEY = {
     "builtin_interfaces": "builtin_interfaces", "geometry_msgs": "geometry_msgs",
     "sensor_msgs": "sensor_msgs", "std_srvs": "std_srvs", "diagnostic_msgs": "diagnostic_msgs",
     "trajectory_msgs": "trajectory_msgs", "tf2_msgs": "tf2_msgs",
+    "visualization_msgs": "visualization_msgs", "std_msgs": "std_msgs",
     "ament_index_python": "ament_index_python",
     "numpy": "python3-numpy", "scipy": "python3-scipy", "matplotlib": "python3-matplotlib",
     "yaml": "python3-yaml", "ruamel": "python3-ruamel.yaml", "cv2": "python3-opencv",
@@ -161,7 +163,9 @@ def test_orthocal_run_accepts_every_node_setup_py_installs(setup_kwargs, capsys)
 @pytest.mark.parametrize("vision", ["false", "true"])
 def test_launch_starts_each_node_once_with_the_params_file(launch, installed, vision):
     args = arg_defaults(launch)
-    assert set(args) == {"params_file", "vision", "mechanism"}
+    assert set(args) == {"params_file", "vision", "mechanism", "markers"}
+    assert "visualizer" not in {n.get("exec") for n in started_nodes(
+        launch, dict(args, vision=vision, markers="false"))}
     args["vision"] = vision
     nodes = started_nodes(launch, args)
     expected = LAUNCHED_VISION if vision == "true" else LAUNCHED

@@ -19,7 +19,7 @@ pytestmark = pytest.mark.ros
 POLICY = Path(__file__).resolve().parent.parent / "security" / "orthocal.policy.xml"
 NS = "/orthocal"
 ENCLAVES = ("encoder_sim", "camera_sim", "board_detector", "planner", "calibrator",
-            "bag_replay")
+            "visualizer", "bag_replay")
 # policy.xsd: element -> (required attrs, optional attrs {name: allowed values or None},
 #                         allowed children, min children)
 RULE = ("ALLOW", "DENY")

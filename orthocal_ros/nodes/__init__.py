@@ -5,4 +5,4 @@ NODE`) and `orthocal run NODE` accepts exactly these. setup.py reads it without 
 package, so it stays a literal tuple and this file imports nothing.
 """
 NODES = ("camera_sim", "encoder_sim", "planner", "calibrator", "bag_replay", "bringup",
-         "board_detector")
+         "board_detector", "visualizer")

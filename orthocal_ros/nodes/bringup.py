@@ -27,7 +27,8 @@ identification delays the streams: see --help and docs/benchmarks.md for its mea
 Parameters from FILE in the standard `ros__parameters` layout (default: config/orthocal.yaml
 of the source tree, when present). board_detector is started (by default) when FILE puts
 camera_sim in vision mode; with it, the calibrator records its decimated `image_recorded` in
-place of the full-rate image_raw (a remapping).
+place of the full-rate image_raw (a remapping). visualizer (the live markers) is started by
+default; leave it out with --nodes, or set its `markers` parameter false.
 """
 import argparse
 import ctypes
@@ -45,7 +46,7 @@ import yaml
 from .. import ros_env
 from ..paths import default_params_file
 
-NODES = ("encoder_sim", "camera_sim", "board_detector", "planner", "calibrator")
+NODES = ("encoder_sim", "camera_sim", "board_detector", "planner", "calibrator", "visualizer")
 DEFAULT_PARAMS = default_params_file()
 RECORD_DECIMATED = ["-r", "calibrator:image_raw:=image_recorded"]
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -76,8 +77,10 @@ def _factories():
     from .camera_sim import CameraSimNode  # rclpy: never in the supervisor
     from .encoder_sim import EncoderSim  # rclpy: never in the supervisor
     from .planner import Planner  # rclpy: never in the supervisor
+    from .visualizer import Visualizer  # rclpy: never in the supervisor
     return {"encoder_sim": EncoderSim, "camera_sim": CameraSimNode, "planner": Planner,
-            "calibrator": Calibrator, "board_detector": BoardDetectorNode}
+            "calibrator": Calibrator, "board_detector": BoardDetectorNode,
+            "visualizer": Visualizer}
 
 
 def parse(argv):

@@ -66,6 +66,9 @@ TOPICS = {
     # of the `trajectory_topic` parameters, joint_trajectory_controller's own topic
     "joint_trajectory_controller/joint_trajectory": ("trajectory_msgs/msg/JointTrajectory",
                                                      QOS_COMMAND),
+    # visualizer: the live markers, one latched MarkerArray per concern (calibrator/markers.py)
+    **{f"markers/{c}": ("visualization_msgs/msg/MarkerArray", QOS_LATCHED) for c in (
+        "workspace", "poses", "target", "samples", "validation", "drift")},
 }
 SERVICES = {
     "plan_poses": "std_srvs/srv/Trigger",
