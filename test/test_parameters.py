@@ -13,9 +13,10 @@ from orthocal_ros.samples.settings import RunSettings
 
 def _node_modules():
     pytest.importorskip("rclpy")
-    from orthocal_ros.nodes import board_detector, calibrator, camera_sim, encoder_sim, planner
+    from orthocal_ros.nodes import (board_detector, calibrator, camera_sim, encoder_sim, planner,
+                                    visualizer)
     return {"calibrator": calibrator, "camera_sim": camera_sim, "encoder_sim": encoder_sim,
-            "planner": planner, "board_detector": board_detector}
+            "planner": planner, "board_detector": board_detector, "visualizer": visualizer}
 
 
 def test_config_file_holds_every_nodes_declared_defaults():
