@@ -109,7 +109,7 @@ def test_default_bringup_is_one_process_per_node(bringup):
     proc = bringup[0]
     cmds = sorted(c.split("--child orthocal_ros.nodes.")[1].split()[0]
                   for c in _children(proc.pid).values() if "--child" in c)
-    assert cmds == ["calibrator", "camera_sim", "encoder_sim", "planner"]
+    assert cmds == ["calibrator", "camera_sim", "encoder_sim", "planner", "visualizer"]
 
 
 def test_run_from_an_outside_client_ends_done(run):
@@ -131,7 +131,7 @@ def test_sigint_stops_every_node_and_exits_0(bringup, run):
     """Last user of the module's bringup: Ctrl-C as a terminal would send it."""
     proc = bringup[0]
     kids = list(_children(proc.pid))
-    assert len(kids) == 4
+    assert len(kids) == 5
     assert _stop(proc, signal.SIGINT) == 0
     assert not [k for k in kids if _alive(k)]
 
