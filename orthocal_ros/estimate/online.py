@@ -97,7 +97,7 @@ ACCURACY = "accuracy"      # next_best's task criterion: the predicted workspace
 
 
 def next_best(model, candidates_base, collected_cam, camera_noise, encoder_noise, scaling,
-              chains=(0, 1, 2), criterion="C3", exclude=(), confidence=CONFIDENCE,
+              chains=None, criterion="C3", exclude=(), confidence=CONFIDENCE,
               workspace_cam=None):
     """The candidate that most improves the criterion of (collected + candidate).
 
@@ -114,7 +114,7 @@ def next_best(model, candidates_base, collected_cam, camera_noise, encoder_noise
     A candidate unreachable for the estimate costs +inf. Returns NextBest.
     """
     t0, c0 = time.perf_counter(), time.process_time()
-    chains = tuple(int(c) for c in chains)
+    chains = tuple(range(len(model.chain_names)) if chains is None else (int(c) for c in chains))
     cand = np.atleast_2d(require_finite("candidate poses", candidates_base))
     Xc = np.asarray(collected_cam, float).reshape(-1, measurement_dim(model))
     if criterion == ACCURACY:

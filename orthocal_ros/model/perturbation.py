@@ -16,15 +16,15 @@ ANGLE_SIGMA = np.radians(1.0)    # rad
 
 
 def parameter_error(seed, scale=1.0, length_sigma=LENGTH_SIGMA, angle_sigma=ANGLE_SIGMA,
-                    param_names=("L", "mb_x", "mb_y", "mb_z", "psi", "theta")):
-    """The (3, p) error added to the nominal parameters named `param_names` (default: the
-    Orthoglide's), reproducible from `seed`."""
+                    param_names=("L", "mb_x", "mb_y", "mb_z", "psi", "theta"), n_chains=3):
+    """The (n_chains, p) error added to the nominal parameters named `param_names` (default:
+    the Orthoglide's), reproducible from `seed`."""
     rng = np.random.default_rng(seed)
     sig = np.array([angle_sigma if n in ANGLES else length_sigma for n in param_names])
-    return scale * rng.standard_normal((3, len(sig))) * sig
+    return scale * rng.standard_normal((int(n_chains), len(sig))) * sig
 
 
 def perturbed_model(model, seed, scale=1.0):
     """`model` with `parameter_error(seed, scale)` added: the simulator's ground truth."""
-    return model.with_params(model.params + parameter_error(seed, scale,
-                                                            param_names=model.param_names))
+    return model.with_params(model.params + parameter_error(
+        seed, scale, param_names=model.param_names, n_chains=len(model.chain_names)))
