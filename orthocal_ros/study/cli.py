@@ -1,4 +1,7 @@
-"""`orthocal study`: run the paper reproduction and write report.md, study.json and the PNGs."""
+"""`orthocal study`: run the paper reproduction and write report.md, study.json and the PNGs.
+
+`--mechanism NAME` runs the same study on another mechanism (a shipped name or a mechanism
+file); the comparison through the vision pipeline is the Orthoglide's only."""
 import argparse
 import json
 import sys
@@ -10,7 +13,7 @@ import numpy as np
 
 from . import vision_compare
 from .figures import flatness_figure, pose_sets_figure, qualification_figure
-from .paper import StudySettings, section5, table1
+from .paper import DEFAULT_MECHANISM, StudySettings, section5, table1
 from .report import write_report
 
 
@@ -25,6 +28,15 @@ def _public(obj):
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     return obj
+
+
+_WORDS = {7: "seven", 9: "nine"}
+
+
+def default_out(mechanism):
+    """study_out for the Orthoglide (as before), study_out_<name> for another mechanism."""
+    name = Path(str(mechanism)).stem
+    return "study_out" if str(mechanism) == DEFAULT_MECHANISM else f"study_out_{name}"
 
 
 def run(out_dir, settings, progress=True, vision_seeds=0, vision_runs=1000, vision_first_seed=0,
@@ -57,9 +69,11 @@ def run(out_dir, settings, progress=True, vision_seeds=0, vision_runs=1000, visi
     for name, rec in t1.items():
         cfg = rec["_cfg"]
         fname = f"fig{1 + int(name)}_configuration{name}.png"
+        n = rec["n_poses"]
+        chain = "" if settings.mechanism == DEFAULT_MECHANISM else f" ({rec['chain']})"
         pose_sets_figure(
             out / fname,
-            f"Configuration {name}: seven-pose sets optimized with C2 and C3",
+            f"Configuration {name}: {_WORDS.get(n, n)}-pose sets optimized with C2 and C3{chain}",
             {"C2": rec["C2"]["poses_base_mm"], "C3": rec["C3"]["poses_base_mm"]},
             cfg.model.camera_centre * 1e3,
             candidates_mm=cfg.candidates_base * 1e3,
@@ -94,7 +108,16 @@ def run(out_dir, settings, progress=True, vision_seeds=0, vision_runs=1000, visi
 
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="orthocal study", description=__doc__)
-    ap.add_argument("--out", default="study_out", help="output folder (default: study_out)")
+    ap.add_argument("--out", default=None,
+                    help="output folder (default: study_out, study_out_NAME for another "
+                         "mechanism)")
+    ap.add_argument("--mechanism", default=DEFAULT_MECHANISM,
+                    help="a shipped mechanism (orthoglide, delta, linear_delta) or a mechanism "
+                         "file (default: orthoglide, the paper's)")
+    ap.add_argument("--chain", type=int, default=None,
+                    help="Table 1's chain, 0-2 (default 0: the Orthoglide's x, a Delta's arm_1)")
+    ap.add_argument("--n-seeds", type=int, default=None,
+                    help="independent optimizations per criterion (E is reported over them)")
     ap.add_argument("--quick", action="store_true", help="a smaller version (tests, demo)")
     ap.add_argument("--seed", type=int, default=None, help="design and noise seed")
     ap.add_argument("--restarts", type=int, default=None, help="DETMAX restarts per optimization")
@@ -112,30 +135,46 @@ def main(argv=None):
                          "C2 C3_assumed C3_rep C3_rep_avg C3_sys C3_sys_true C3_los_ell)")
     args = ap.parse_args(argv)
     settings = StudySettings.quick() if args.quick else StudySettings()
-    for field, value in (("seed", args.seed), ("restarts", args.restarts), ("n_sim", args.n_sim)):
+    settings.mechanism = args.mechanism
+    for field, value in (("seed", args.seed), ("restarts", args.restarts), ("n_sim", args.n_sim),
+                         ("chain", args.chain), ("n_seeds", args.n_seeds)):
         if value is not None:
             setattr(settings, field, value)
-    vision_seeds = args.vision_seeds if args.vision_seeds is not None else (0 if args.quick else 20)
+    if settings.chain not in (0, 1, 2) or settings.n_seeds < 1:
+        ap.error("--chain must be 0, 1 or 2 and --n-seeds at least 1")
+    paper = args.mechanism == DEFAULT_MECHANISM
+    vision_seeds = (args.vision_seeds if args.vision_seeds is not None
+                    else (0 if args.quick or not paper else 20))
     if vision_seeds < 0 or args.vision_runs < 2:
         ap.error("--vision-seeds must be >= 0 and --vision-runs >= 2")
+    if vision_seeds > 0 and not paper:
+        ap.error("the comparison through the vision pipeline is the Orthoglide's: use "
+                 "--vision-seeds 0 with --mechanism")
+    out = args.out or default_out(args.mechanism)
     if args.vision_variants:
         known = vision_compare.VARIANTS
         bad = [v for v in args.vision_variants if v not in known]
         if bad:
             ap.error(f"unknown --vision-variants {' '.join(bad)}: use some of {' '.join(known)}")
-    study = run(args.out, settings, vision_seeds=vision_seeds, vision_runs=args.vision_runs,
+    study = run(out, settings, vision_seeds=vision_seeds, vision_runs=args.vision_runs,
                 vision_first_seed=args.vision_first_seed, vision_variants=args.vision_variants)
     c = study["configurations"]
     for name in ("1", "2"):
         r = c[name]
+        u = r["unit"]
         print(f"configuration {name}: C3 set vs C2 set: C3 {r['C3']['C3']:.1f} vs "
-              f"{r['C2']['C3']:.1f} mm, E {r['C3']['E']:.2f} vs {r['C2']['E']:.2f} mm "
+              f"{r['C2']['C3']:.1f} {u}, E {r['C3']['E']:.2f} vs {r['C2']['E']:.2f} {u} "
               f"(E {100 * r['E_reduction']:+.0f} % lower with C3)")
+        p = r["seed_stats"]["C3-C2"]
+        if p["n"] > 1:
+            print(f"  over {p['n']} optimizer seeds: E(C3)/E(C2) - 1 = {100 * p['rel_mean']:+.1f} "
+                  f"% (95 % t {100 * p['rel_low']:+.1f} .. {100 * p['rel_high']:+.1f} %), C3 "
+                  f"lower in {p['wins']}")
     f = study["flatness"]
     print(f"flatness: a priori {f['apriori_mm']:.3f} mm -> optimized set "
           f"{f['optimized_mm']:.3f} mm; random 18-sets {f['random_mean_mm']:.3f} +/- "
           f"{f['random_std_mm']:.3f} mm")
-    print(f"report: {Path(args.out) / 'report.md'}")
+    print(f"report: {Path(out) / 'report.md'}")
     return 0
 
 

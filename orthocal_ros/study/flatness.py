@@ -32,6 +32,16 @@ def plane_points(n_side=12, normal=PLANE_NORMAL_BASE, centre=WORKSPACE_CENTRE_BA
     return pts
 
 
+def workspace_plane(model, n_side=12, normal=PLANE_NORMAL_BASE):
+    """plane_points through the centre of `model`'s own workspace box, clipped to that box.
+
+    The box's centre, not home: for the Orthoglide (box [-126.79, 73.21]^3 mm, home at the
+    isotropic point) it is WORKSPACE_CENTRE_BASE, computed the same way, so its plane is the
+    one of plane_points() bit for bit; a rotary Delta's box is centred on its home."""
+    low, high = (float(v) for v in model.workspace_box)
+    return plane_points(n_side, normal, np.full(3, 0.5 * (low + high)), low, high)
+
+
 def plane_rms(points):
     """RMS distance of points (..., n, 3) to their least-squares plane (total least squares)."""
     p = np.asarray(points, float)

@@ -33,17 +33,26 @@ def scaled_errors(nominal, true_model, X_meas, q_meas, chain, scaling):
     return err, r.success & np.isfinite(err)
 
 
-def scaled_error(nominal, true_model, X_base, chain, scaling, camera_noise, encoder_noise,
-                 n_sim, seed):
-    """E and its spread for one chain: the norm of the scaled parameter error, per simulation."""
+def scaled_error_runs(nominal, true_model, X_base, chain, scaling, camera_noise, encoder_noise,
+                      n_sim, seed):
+    """scaled_error's summary and the per-simulation errors (nan where LM did not converge),
+    which paired comparisons on common random numbers need (paired_stats.seed_test)."""
     rng = np.random.default_rng(seed)
     X_meas, q_meas = simulate(true_model, X_base, (chain,), camera_noise, encoder_noise,
                               n_sim, rng)
     err, ok = scaled_errors(nominal, true_model, X_meas, q_meas[..., 0], chain, scaling)
-    return {
+    summary = {
         "E": float(np.mean(err[ok])),
         "E_std": float(np.std(err[ok], ddof=1)) if ok.sum() > 1 else float("nan"),
         "E_median": float(np.median(err[ok])),
         "n_sim": int(n_sim),
         "n_converged": int(ok.sum()),
     }
+    return summary, np.where(ok, err, np.nan)
+
+
+def scaled_error(nominal, true_model, X_base, chain, scaling, camera_noise, encoder_noise,
+                 n_sim, seed):
+    """E and its spread for one chain: the norm of the scaled parameter error, per simulation."""
+    return scaled_error_runs(nominal, true_model, X_base, chain, scaling, camera_noise,
+                             encoder_noise, n_sim, seed)[0]
