@@ -68,10 +68,12 @@ class StudySettings:
                              n_random_sets=20, n_campaigns=3), **kw})
 
 
-def configurations(settings):
-    """The two measurement configurations (sec. 4.2, 4.3) of the settings' mechanism."""
-    return {"1": configuration_1(mechanism=settings.mechanism),
-            "2": configuration_2(spacing=settings.config2_spacing, mechanism=settings.mechanism)}
+def configurations(settings, names=("1", "2")):
+    """The measurement configurations (sec. 4.2: '1', 4.3: '2') of the settings' mechanism."""
+    make = {"1": lambda: configuration_1(mechanism=settings.mechanism),
+            "2": lambda: configuration_2(spacing=settings.config2_spacing,
+                                         mechanism=settings.mechanism)}
+    return {name: make[name]() for name in names}
 
 
 def _pose_set_record(cfg, data, idx, nominal, truth, scaling, settings, seed):
@@ -130,12 +132,12 @@ def _optimize_seeds(data, n_poses, criterion, settings, label, progress):
     return runs
 
 
-def table1(settings, progress=True):
-    """Both configurations: minimal sets (7 poses for the Orthoglide) of settings.chain
-    optimized with C2 and with C3 (Table 1)."""
+def table1(settings, progress=True, names=("1", "2")):
+    """Both configurations (or those named): minimal sets (7 poses for the Orthoglide) of
+    settings.chain optimized with C2 and with C3 (Table 1)."""
     out = {}
     chain = settings.chain
-    for name, cfg in configurations(settings).items():
+    for name, cfg in configurations(settings, names).items():
         nominal = cfg.model
         n_poses = minimal_poses(nominal)
         truth = perturbed_model(nominal, TRUTH_SEED)

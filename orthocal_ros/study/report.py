@@ -123,13 +123,13 @@ def write_report(path, s, extra_sections=()):
           f"the best set is kept. {st['n_sim']} Monte Carlo simulations per pose set, "
           f"configuration-2 grid spacing {1e3 * st['config2_spacing']:.0f} mm. "
           f"Run time {s['elapsed_s']:.0f} s.", ""]
-    said = ("(paper: 0.23 -> 0.08 mm; random 0.10 +/- 0.02 mm). " if paper else "")
+    said = (" (paper: 0.23 -> 0.08 mm; random 0.10 +/- 0.02 mm). " if paper else ". ")
     L += ["## Findings", ""] + (_verdicts(c) if paper else _generic_verdicts(c)) + [
         f"- Flatness (sec. 5.3): a-priori model {f['apriori_mm']:.3f} mm -> calibrated with the "
         f"{n18} "
         f"measured poses closest to the C3 optimum {f['optimized_mm']:.3f} +/- "
         f"{f['optimized_std_mm']:.3f} mm; with random {n18}-sets {f['random_mean_mm']:.3f} +/- "
-        f"{f['random_std_mm']:.3f} mm {said}The "
+        f"{f['random_std_mm']:.3f} mm{said}The "
         f"optimized set gives a better flatness than a random set in "
         f"{100 * f['optimized_better_than_random_fraction']:.0f} % of the (campaign, random set) "
         "pairs.", ""]
