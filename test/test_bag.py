@@ -185,7 +185,9 @@ def test_metadata_yaml_is_jazzy_v9(recorded):
     doc = YAML(typ="safe").load(text)
     info = doc["rosbag2_bagfile_information"]
     check_jazzy_metadata(info, "run_a", counts_of(msgs))
+    run_id = info["custom_data"].pop("orthocal.run_id")     # the recorder's, one per bag
     assert info["custom_data"] == {"orthocal.seed": "7", STATE_KEY: "complete"}
+    assert len(run_id) == 32 and int(run_id, 16) >= 0
     assert info["starting_time"]["nanoseconds_since_epoch"] == T0
     assert info["duration"]["nanoseconds"] == 10**9
     latched = {e["topic_metadata"]["name"] for e in info["topics_with_message_count"]
@@ -223,13 +225,16 @@ def test_mcap_layout_for_ros2_bag_play(recorded):
 def test_metadata_record_is_what_jazzys_mcap_plugin_writes(tmp_path):
     """rosbag2 Jazzy's MCAPStorage::update_metadata writes one metadata record named rosbag2
     with the single key serialized_metadata (the BagMetadata YAML, ros_distro inside); the
-    separate ROS_DISTRO key is Humble's and Iron's, which Jazzy reads only when present."""
+    separate ROS_DISTRO key is Humble's and Iron's, which Jazzy reads only when present. Our
+    own record (orthocal.bag: the file's name and run, first) is one Jazzy's plugin skips."""
     record(tmp_path / "run", sample_messages(20))
     with open(tmp_path / "run" / "run_0.mcap", "rb") as f:
-        metas = list(make_reader(f).iter_metadata())
+        own, *metas = list(make_reader(f).iter_metadata())
     assert [m.name for m in metas] == ["rosbag2"]
+    assert own.name == "orthocal.bag" and own.metadata["file"] == "run_0.mcap"
     assert set(metas[0].metadata) == {"serialized_metadata"}
     embedded = YAML(typ="safe").load(metas[0].metadata["serialized_metadata"])
+    assert own.metadata["orthocal.run_id"] == embedded["custom_data"]["orthocal.run_id"]
     on_disk = YAML(typ="safe").load((tmp_path / "run" / "metadata.yaml").read_text())
     assert embedded == on_disk["rosbag2_bagfile_information"]
     # Jazzy's read_metadata: ros_distro from serialized_metadata, overridden by ROS_DISTRO if any

@@ -12,7 +12,8 @@ Modules, split as rosbags splits its own rosbag2 package:
   writer    the complete, indexed bag (mcap's Writer) swapped in atomically;
   stream    reading MCAP files with integrity: through the index, CRCs checked, or front
             to back when there is no footer;
-  reader    BagReader, read_bag, bag_info;
+  consistency  metadata.yaml against the data file: a swapped or edited file is refused;
+  reader    BagReader, read_bag, bag_info, check_consistency;
   recovery  recover_bag, recover, `orthocal recover`.
 
 Final bags carry chunk, data-section and summary CRCs in ~1 s (32 KiB) chunks. A chunk whose
@@ -25,11 +26,12 @@ damaged file is kept next to it as *.mcap.truncated (cut) or *.mcap.damaged (chu
 Missing, empty, non-MCAP or unreadable bags raise BagError saying what is wrong.
 """
 from .metadata import MCAP_MAGIC, METADATA_VERSION, ROS_DISTRO, STATE_KEY, TopicInfo
-from .reader import BagMessage, BagReader, bag_info, read_bag
+from .consistency import Consistency
+from .reader import BagMessage, BagReader, bag_info, check_consistency, read_bag
 from .recorder import BagRecorder
 from .recovery import recover_bag
 from .typesys import type_hash, typestore
 
 __all__ = ["MCAP_MAGIC", "METADATA_VERSION", "ROS_DISTRO", "STATE_KEY", "BagMessage",
-           "BagReader", "BagRecorder", "TopicInfo", "bag_info", "read_bag", "recover_bag",
-           "type_hash", "typestore"]
+           "BagReader", "BagRecorder", "Consistency", "TopicInfo", "bag_info",
+           "check_consistency", "read_bag", "recover_bag", "type_hash", "typestore"]

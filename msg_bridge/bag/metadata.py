@@ -23,6 +23,10 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROS_DISTRO = "jazzy"
 METADATA_VERSION = 9
 STATE_KEY = "orthocal.bag_state"          # custom_data: recording | complete | recovered
+RUN_KEY = "orthocal.run"                   # custom_data: the run's name (the calibrator's)
+RUN_ID_KEY = "orthocal.run_id"             # custom_data: a random id, one per recorded bag
+IDENTITY_KEYS = (RUN_KEY, RUN_ID_KEY)      # what metadata.yaml and the data file both record
+IDENTITY_RECORD = "orthocal.bag"           # the data file's first MCAP Metadata record
 TOP_KEY = "rosbag2_bagfile_information"
 
 
@@ -47,6 +51,11 @@ def dump_yaml(obj: object) -> str:
     out = StringIO()
     _yaml().dump(obj, out)
     return out.getvalue()
+
+
+def parse_yaml(text: str) -> object:
+    """The data of YAML text (safe types only); raises YAMLError."""
+    return _yaml().load(text)
 
 
 def qos_text(qos: list[Qos]) -> str:
@@ -100,6 +109,14 @@ def bag_information(name: str, topics: Mapping[str, TopicInfo], counts: Mapping[
         "custom_data": dict(custom_data) or None,
         "ros_distro": ROS_DISTRO,
     }
+
+
+def identity_record(file_name: str, custom_data: Mapping[str, str]) -> dict[str, str]:
+    """What a data file records about itself at its start (an MCAP Metadata record, before
+    any message, so a journal or a file cut short keeps it): its own file name and the run
+    name and id that metadata.yaml's custom_data holds too."""
+    return {"file": file_name, **{k: str(custom_data[k]) for k in IDENTITY_KEYS
+                                  if k in custom_data}}
 
 
 def write_metadata(path: Path, information: Mapping[str, Any], *, fsync: bool = False) -> None:

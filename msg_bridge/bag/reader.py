@@ -16,6 +16,7 @@ from rosbags.serde import SerdeError
 
 from ..errors import BagError
 
+from .consistency import Consistency, compare
 from .metadata import STATE_KEY, TopicInfo, load_metadata, metadata_topics
 from .stream import StreamResult, read_mcap
 from .typesys import BagTypes
@@ -42,11 +43,22 @@ class BagReader:
     `warnings`). A type definition stored in the bag that does not parse is listed in
     `warnings`: that topic's messages are then read undecoded only. Anything that is not a
     readable bag raises BagError.
+
+    A bag folder's metadata.yaml and data file(s) must agree (consistency.py: file names,
+    topics, counts, time range, run name and id): else BagError naming every mismatch, or,
+    with trust_data_file=True, the data file is read as it is (its topics, its custom_data)
+    and `disagreement` says what metadata.yaml claimed. `consistency.notes` says what could
+    not be compared.
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, strict: bool = False) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, strict: bool = False,
+                 trust_data_file: bool = False) -> None:
         self.path = Path(path)
         self.strict = strict
+        self.trust_data_file = trust_data_file
+        self.consistency = Consistency((), ("no metadata.yaml: nothing to compare the data "
+                                            "file with",), {})
+        self.disagreement: str | None = None
         self.metadata: dict[str, Any] | None = None
         self.truncated = False
         self.problem: str | None = None
@@ -116,8 +128,11 @@ class BagReader:
                            "Run `orthocal recover BAG` to rewrite what is readable as a "
                            "complete bag")
         self._stream = results
+        if self.metadata is not None:
+            self._check_consistency(results)
         topics = {}
-        stored = metadata_topics(self.metadata) if self.metadata is not None else {}
+        stored = (metadata_topics(self.metadata)
+                  if self.metadata is not None and self.disagreement is None else {})
         for name, (msgtype, qos, digest) in stored.items():
             topics[name] = TopicInfo(name, msgtype, 0, qos, digest)
         for r in results:
@@ -143,7 +158,26 @@ class BagReader:
         self.start_ns = min(times) if times else 0
         self.end_ns = max(times) if times else 0
 
+    def _check_consistency(self, results: list[StreamResult]) -> None:
+        self.consistency = compare(self.metadata, self.files, results)
+        if not self.consistency.mismatches:
+            return
+        text = f"metadata.yaml and the data file disagree: {self.consistency.text()}"
+        if not self.trust_data_file:
+            raise BagError(f"bag {self.path} refused: {text}. Is the data file another bag's? "
+                           "To read the data file as it is: --trust-data-file")
+        self.disagreement = f"{text} (read as the data file says: --trust-data-file)"
+
     # -- queries
+    @property
+    def custom_data(self) -> dict[str, str]:
+        """metadata.yaml's custom_data, or the data file's own when it was trusted over a
+        disagreeing metadata.yaml."""
+        if self.disagreement is not None:
+            return dict(self.consistency.data_custom_data)
+        return {str(k): str(v) for k, v in ((self.metadata or {}).get("custom_data")
+                                             or {}).items()}
+
     @property
     def topics(self) -> dict[str, TopicInfo]:
         """topic -> TopicInfo (name, msgtype, count, qos list, type_hash)."""
@@ -238,9 +272,16 @@ def read_bag(path: str | os.PathLike[str], topics: str | Iterable[str] | None = 
     return gen()
 
 
-def bag_info(path: str | os.PathLike[str]) -> dict[str, Any]:
+def check_consistency(path: str | os.PathLike[str]) -> Consistency:
+    """How a bag folder's metadata.yaml and data file(s) agree (consistency.py), without
+    refusing: `mismatches` empty when they agree."""
+    with BagReader(path, trust_data_file=True) as r:
+        return r.consistency
+
+
+def bag_info(path: str | os.PathLike[str], *, trust_data_file: bool = False) -> dict[str, Any]:
     """Summary like `ros2 bag info`: topics (type, count, qos), counts, times, truncation."""
-    with BagReader(path) as r:
+    with BagReader(path, trust_data_file=trust_data_file) as r:
         return {"path": str(r.path), "files": [str(p) for p in r.files],
                 "message_count": r.message_count, "start_ns": r.start_ns, "end_ns": r.end_ns,
                 "duration_ns": r.duration_ns, "truncated": r.truncated, "problem": r.problem,
@@ -248,4 +289,5 @@ def bag_info(path: str | os.PathLike[str]) -> dict[str, Any]:
                 "skipped_messages": r.skipped_messages, "crc_checked": r.crc_checked,
                 "topics": {k: {"type": v.msgtype, "count": v.count, "type_hash": v.type_hash,
                                "qos": dump_qos_v9(list(v.qos))} for k, v in r.topics.items()},
-                "state": ((r.metadata or {}).get("custom_data") or {}).get(STATE_KEY)}
+                "state": r.custom_data.get(STATE_KEY), "disagreement": r.disagreement,
+                "notes": list(r.consistency.notes)}

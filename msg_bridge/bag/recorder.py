@@ -6,7 +6,10 @@ loses at most the message being written; no fsync, so not a power cut), and meta
 exists from the start (custom_data orthocal.bag_state: recording), refreshed every
 `metadata_interval` seconds, so even a killed bag is listed by `ros2 bag info` with nearly
 right counts. close() rewrites the journal as an indexed, chunked MCAP (writer.write_bag),
-swaps it in atomically and writes the final metadata.yaml (bag_state: complete).
+swaps it in atomically and writes the final metadata.yaml (bag_state: complete). Both files
+record the bag's run id (custom_data orthocal.run_id, random unless given; the data file in
+its first metadata record), so a data file swapped for another bag's is found
+(consistency.py).
 """
 from __future__ import annotations
 
@@ -14,6 +17,7 @@ import itertools
 import os
 import threading
 import time
+import uuid
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -24,8 +28,8 @@ from mcap.writer import Writer as McapWriter
 from ..errors import BagError
 
 from ..qos import to_rosbags_qos
-from .metadata import (STATE_KEY, TOP_KEY, TopicInfo, atomic_write, bag_information, dump_yaml,
-                       qos_text)
+from .metadata import (IDENTITY_RECORD, RUN_ID_KEY, STATE_KEY, TOP_KEY, TopicInfo, atomic_write,
+                       bag_information, dump_yaml, identity_record, qos_text)
 from .stream import read_mcap_stream
 from .typesys import check_msgtype, message_definition, type_hash
 from .writer import write_bag
@@ -53,6 +57,7 @@ class BagRecorder:
         self.mcap_path = self.path / f"{self.name}_0.mcap"
         self.metadata_interval = metadata_interval
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
+        self.custom_data.setdefault(RUN_ID_KEY, uuid.uuid4().hex)  # this bag's, in both files
         self._lock = threading.Lock()
         self._topics: dict[str, TopicInfo] = {}
         self._channels: dict[str, int] = {}
@@ -70,6 +75,8 @@ class BagRecorder:
         self._journal = McapWriter(self._file, use_chunking=False,
                                    compression=CompressionType.NONE)
         self._journal.start(profile="ros2", library=JOURNAL_LIBRARY)
+        self._journal.add_metadata(IDENTITY_RECORD, identity_record(self.mcap_path.name,
+                                                                    self.custom_data))
         with self._lock:
             for topic, spec in topics.items():
                 self._add_topic_locked(topic, *_topic_spec(topic, spec))

@@ -1,9 +1,12 @@
 """Recovery of bags killed, cut short or damaged: `ros2 bag reindex` plus the lost index.
 
-    orthocal recover BAG [--out DIR]
+    orthocal recover BAG [--out DIR] [--trust-data-file]
 
 Everything readable is kept (whole records before a cut, every chunk whose CRC holds around
-a damaged one); what was lost is written into the new bag's custom_data and printed.
+a damaged one); what was lost is written into the new bag's custom_data and printed. A bag
+whose metadata.yaml disagrees with its data file is refused (consistency.py), or with
+--trust-data-file rewritten from the data file alone (its topics, run name and id), the
+disagreeing metadata.yaml kept as metadata.yaml.orig: the result is self-consistent.
 """
 from __future__ import annotations
 
@@ -33,10 +36,11 @@ class Recovery(NamedTuple):
     skipped_chunks: int
     skipped_messages: int
     kept_original: Path | None           # the damaged data file, kept beside the new one
+    disagreement: str | None = None      # what metadata.yaml claimed that the file did not
 
 
-def recover(path: str | os.PathLike[str], output: str | os.PathLike[str] | None = None
-            ) -> Recovery:
+def recover(path: str | os.PathLike[str], output: str | os.PathLike[str] | None = None, *,
+            trust_data_file: bool = False) -> Recovery:
     """Rewrite a bag killed, cut short or damaged into a complete one; says what was kept.
 
     In place (output None): every readable message is kept, the damaged data file is renamed
@@ -44,8 +48,11 @@ def recover(path: str | os.PathLike[str], output: str | os.PathLike[str] | None 
     and metadata.yaml. With `output`, a new bag folder is written and the original is left
     untouched. A complete bag is left as is (in place) or copied. Failing to write (a full
     disk) raises BagError and leaves neither a partial file nor an empty output folder.
+    A metadata.yaml that disagrees with the data file raises BagError, unless
+    trust_data_file: the bag is then rewritten from the data file alone.
     """
-    reader = BagReader(path)
+    reader = BagReader(path, trust_data_file=trust_data_file)
+    disagreement = reader.disagreement
     try:
         if reader.path.is_file():
             raise BagError(f"{reader.path}: recover wants the bag folder, not one file")
@@ -54,11 +61,12 @@ def recover(path: str | os.PathLike[str], output: str | os.PathLike[str] | None 
             check_msgtype(t.msgtype)
         lost = reader.problem if reader.truncated else None
         skipped = (reader.skipped_chunks, reader.skipped_messages)
-        if lost is None and reader.metadata is not None and output is None:
+        if (lost is None and reader.metadata is not None and output is None
+                and disagreement is None):
             return Recovery(reader.path, {k: v.count for k, v in topics.items()}, None,
                             0, 0, None)
         messages = [(m.topic, m.log_time_ns, m.data) for m in reader.messages(decode=False)]
-        custom = dict((reader.metadata or {}).get("custom_data") or {})
+        custom = reader.custom_data      # the data file's own when it was trusted
         custom[STATE_KEY] = "recovered" if lost else "complete"
         if lost:
             custom[RECOVERY_KEY] = lost[:RECOVERY_NOTE_LENGTH]
@@ -78,24 +86,31 @@ def recover(path: str | os.PathLike[str], output: str | os.PathLike[str] | None 
         except BagError:
             shutil.rmtree(dest, ignore_errors=True)
             raise
-        return Recovery(dest, counts, lost, *skipped, None)
+        return Recovery(dest, counts, lost, *skipped, None, disagreement)
     dest = reader.path
     suffix = ".damaged" if skipped[0] else ".truncated" if lost else ".orig"
     target = dest / f"{dest.name}_0.mcap"
     kept = target.with_name(target.name + suffix)
     for p in old_files:                 # keep the originals: copy the one about to be replaced
         if p == target:
-            try:
-                shutil.copy2(p, kept)
-            except OSError as err:
-                kept.unlink(missing_ok=True)
-                raise BagError(f"cannot keep a copy of {p} as {kept.name} before recovering "
-                               f"({err}); free disk space and run recover again") from err
+            _keep(p, kept)
+    if disagreement is not None:        # keep what metadata.yaml claimed, for the record
+        _keep(dest / "metadata.yaml", dest / "metadata.yaml.orig")
     counts = write_bag(dest, topics, messages, custom)
     for p in old_files:
         if p != target:
             os.replace(p, p.with_name(p.name + suffix))
-    return Recovery(dest, counts, lost, *skipped, kept if target in old_files else None)
+    return Recovery(dest, counts, lost, *skipped, kept if target in old_files else None,
+                    disagreement)
+
+
+def _keep(path: Path, copy: Path) -> None:
+    try:
+        shutil.copy2(path, copy)
+    except OSError as err:
+        copy.unlink(missing_ok=True)
+        raise BagError(f"cannot keep a copy of {path} as {copy.name} before recovering ({err}); "
+                       "free disk space and run recover again") from err
 
 
 def recover_bag(path: str | os.PathLike[str], output: str | os.PathLike[str] | None = None
@@ -105,21 +120,29 @@ def recover_bag(path: str | os.PathLike[str], output: str | os.PathLike[str] | N
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`orthocal recover BAG [--out DIR]`: exit 0 when a complete bag was written."""
+    """`orthocal recover BAG [--out DIR] [--trust-data-file]`: exit 0 when a complete,
+    self-consistent bag was written (or was there)."""
     ap = argparse.ArgumentParser(prog="orthocal recover",
                                  description="Rewrite a killed, cut or damaged bag into a "
                                              "complete one, keeping every readable message.")
     ap.add_argument("bag", help="bag folder (metadata.yaml + NAME_0.mcap)")
     ap.add_argument("--out", metavar="DIR",
                     help="write the recovered bag here (default: in place, original kept)")
+    ap.add_argument("--trust-data-file", action="store_true",
+                    help="when metadata.yaml disagrees with the data file, rewrite the bag "
+                         "from the data file (default: refuse)")
     a = ap.parse_args(argv)
     try:
-        r = recover(a.bag, a.out)
+        r = recover(a.bag, a.out, trust_data_file=a.trust_data_file)
     except BagError as err:
         print(f"orthocal recover: {err}", file=sys.stderr)
         return 1
     total = sum(r.counts.values())
-    if r.lost is None and a.out is None:
+    if r.disagreement is not None:
+        print(f"orthocal recover: warning: {r.disagreement}; metadata rewritten from the data "
+              "file" + (" (the old one kept as metadata.yaml.orig)" if a.out is None else ""),
+              file=sys.stderr)
+    if r.lost is None and a.out is None and r.disagreement is None:
         print(f"{r.path}: complete, {total} messages; nothing to recover")
         return 0
     print(f"{r.path}: recovered {total} messages on {len(r.counts)} topics")

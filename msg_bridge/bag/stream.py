@@ -12,22 +12,20 @@ record that is not whole is kept, and the rest is described in `problem`.
 from __future__ import annotations
 
 import os
-import struct
 import zlib
-from collections.abc import Iterator
 from io import BytesIO
 from pathlib import Path
 from typing import BinaryIO, NamedTuple
 
 from mcap.exceptions import McapError
-from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, McapRecord,
-                          Message, MessageIndex, Schema, Statistics)
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message,
+                          MessageIndex, Metadata, MetadataIndex, Schema, Statistics)
 from mcap.stream_reader import StreamReader, breakup_chunk
-from zstandard import ZstdError
 
 from ..errors import BagError
 
 from .metadata import MCAP_MAGIC
+from .records import DAMAGED_RECORD_ERRORS, metadata_at, records_in
 from .writer import LIBRARY as FINAL_LIBRARY
 
 FOOTER_LENGTH = 29 + 8              # footer record (opcode, length, 2 offsets, crc) + magic
@@ -35,11 +33,6 @@ FOOTER_OPCODE = b"\x02"
 DATA_END_LENGTH = 1 + 8 + 4         # data end record: opcode, length, data section crc
 CRC_BLOCK = 1 << 20                 # bytes read at a time while checking the data CRC
 
-# What mcap's StreamReader raises on a record that is cut or damaged: EndOfFile,
-# RecordLengthLimitExceeded, UnsupportedCompressionError (McapError); CRCValidationError and
-# UnicodeDecodeError (ValueError); struct.error on a short field; lz4's RuntimeError and
-# zstandard's ZstdError on a damaged compressed chunk.
-DAMAGED_RECORD_ERRORS = (McapError, ValueError, struct.error, RuntimeError, ZstdError)
 
 
 class StreamResult(NamedTuple):
@@ -54,6 +47,7 @@ class StreamResult(NamedTuple):
     skipped_messages: int = 0       # messages in them (as their message index counts)
     crc_checked: bool = False       # at least one chunk carried a CRC and it was checked
     lost_ranges: tuple[tuple[int, int], ...] = ()   # log times (ns) of the skipped chunks
+    metadata: tuple[tuple[str, dict[str, str]], ...] = ()   # (name, data) Metadata records
 
 
 def read_mcap(path: Path) -> StreamResult:
@@ -130,11 +124,14 @@ def _read_indexed(f: BinaryIO, path: Path, size: int) -> StreamResult | None:
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     chunk_indexes: list[ChunkIndex] = []
+    metadata_indexes: list[MetadataIndex] = []
     stats = None
     f.seek(footer.summary_start)
     try:
         for record in StreamReader(f, skip_magic=True).records:
-            if isinstance(record, Schema):
+            if isinstance(record, MetadataIndex):
+                metadata_indexes.append(record)
+            elif isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Channel):
                 channels[record.id] = record
@@ -183,7 +180,8 @@ def _read_indexed(f: BinaryIO, path: Path, size: int) -> StreamResult | None:
                    f"lost; read {len(messages)}. " + "; ".join(lost))
     topics = {cid: ch.topic for cid, ch in channels.items()}
     return StreamResult(schemas, channels, topics, messages, True, problem, skipped,
-                        skipped_msgs, crc_checked, tuple(ranges))
+                        skipped_msgs, crc_checked, tuple(ranges),
+                        metadata_at(f, metadata_indexes))
 
 
 def _sort_records(records, messages: list, channels: dict, schemas: dict) -> bool:
@@ -216,17 +214,9 @@ def _indexed_count(f: BinaryIO, ci: ChunkIndex) -> int | None:
     f.seek(ci.chunk_start_offset + ci.chunk_length)
     raw = f.read(ci.message_index_length)
     try:
-        return sum(len(r.records) for r in _records(raw) if isinstance(r, MessageIndex))
+        return sum(len(r.records) for r in records_in(raw) if isinstance(r, MessageIndex))
     except DAMAGED_RECORD_ERRORS:
         return None
-
-
-def _records(raw: bytes) -> Iterator[McapRecord]:
-    """The records of a byte range holding whole records only (no magic, no footer)."""
-    stream = BytesIO(raw)
-    records = StreamReader(stream, skip_magic=True).records
-    while stream.tell() < len(raw):
-        yield next(records)
 
 
 def _data_crc_problem(f: BinaryIO, footer: Footer, size: int) -> str | None:
@@ -260,6 +250,7 @@ def _read_stream(f: BinaryIO, path: Path, size: int) -> StreamResult:
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     messages: list[Message] = []
+    metadata: list[tuple[str, dict[str, str]]] = []
     complete, problem = False, None
     skipped = skipped_msgs = 0
     bad_chunks: list[str] = []
@@ -274,6 +265,9 @@ def _read_stream(f: BinaryIO, path: Path, size: int) -> StreamResult:
                 continue
             if isinstance(record, Header):     # our final writer's file: chunked
                 chunked |= record.library == FINAL_LIBRARY
+                continue
+            if isinstance(record, Metadata):
+                metadata.append((record.name, dict(record.metadata)))
                 continue
             if isinstance(record, MessageIndex):
                 if in_bad_chunk:        # the index after a skipped chunk counts its messages
@@ -309,7 +303,7 @@ def _read_stream(f: BinaryIO, path: Path, size: int) -> StreamResult:
                                           *bad_chunks, problem]))
     topics = {cid: ch.topic for cid, ch in channels.items()}
     return StreamResult(schemas, channels, topics, messages, complete, problem, skipped,
-                        skipped_msgs, crc_checked, tuple(ranges))
+                        skipped_msgs, crc_checked, tuple(ranges), tuple(metadata))
 
 
 def _err_text(err: Exception) -> str:

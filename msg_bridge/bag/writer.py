@@ -4,7 +4,9 @@ The data file has rosbag2 Jazzy's layout: profile ros2, one ros2msg schema per t
 channel per topic whose metadata holds offered_qos_profiles and topic_type_hash (where
 Jazzy's mcap plugin reads a topic's QoS and type_description_hash from the data file),
 uncompressed 32 KiB chunks with message indexes, a rosbag2 metadata record, then summary and
-footer. The metadata record is what Jazzy's plugin writes (rosbag2_storage_mcap,
+footer; right after the header an `orthocal.bag` metadata record names the file and its run
+(metadata.identity_record), which a reader compares with metadata.yaml (consistency.py).
+The rosbag2 metadata record is what Jazzy's plugin writes (rosbag2_storage_mcap,
 MCAPStorage::update_metadata): name `rosbag2`, one key `serialized_metadata`, the YAML of the
 bag's metadata (ros_distro jazzy inside). A separate `ROS_DISTRO` key is what Humble and Iron
 wrote; Jazzy reads it only as a fallback for those bags, so it is not written here.
@@ -27,7 +29,8 @@ from mcap.writer import CompressionType, Writer
 
 from ..errors import BagError
 
-from .metadata import TopicInfo, bag_information, dump_yaml, qos_text, write_metadata
+from .metadata import (IDENTITY_RECORD, TopicInfo, bag_information, dump_yaml, identity_record,
+                       qos_text, write_metadata)
 from .typesys import message_definition
 
 CHUNK_SIZE = 32 * 1024     # ~1 s of a run; Jazzy's mcap plugin reads any size (default 768 KiB)
@@ -60,6 +63,7 @@ def write_mcap(stream: BinaryIO, name: str, topics: Mapping[str, TopicInfo],
     writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.NONE,
                     enable_crcs=True, enable_data_crcs=True)
     writer.start(profile="ros2", library=LIBRARY)
+    writer.add_metadata(IDENTITY_RECORD, identity_record(f"{name}_0.mcap", custom_data))
     channels = register_topics(writer, topics)
     counts = {t: 0 for t in topics}
     start, end = 2**63 - 1, 0
