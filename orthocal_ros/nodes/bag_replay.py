@@ -1,6 +1,7 @@
 """bag_replay: republish a recorded bag on its topics, with its timing (what `ros2 bag play` does).
 
     orthocal replay BAG [--rate R] [--topics T ...] [--wait-for-subscribers N] [--wait-timeout S]
+                        [--trust-data-file]
     bag_replay BAG ... [--ros-args -r /orthocal/joint_states:=/other]
 
 Messages go out as the raw CDR bytes stored in the bag (no deserialization), on publishers
@@ -10,7 +11,9 @@ gaps between log times are kept, divided by --rate. With --wait-for-subscribers 
 starts once every replayed topic has N subscriptions, or after --wait-timeout s (a warning).
 At the end it waits (bounded) until reliable subscribers acknowledged everything, then exits.
 A truncated or damaged bag is replayed as far as it reads, with a warning; a replay that
-publishes nothing exits 1 with the reason.
+publishes nothing exits 1 with the reason. A bag whose metadata.yaml disagrees with its data
+file (msg_bridge.bag.consistency) is refused before any node starts (exit 1, every mismatch
+named), or with --trust-data-file replayed as the data file says, with a warning.
 """
 from __future__ import annotations
 
@@ -40,7 +43,8 @@ class BagReplayNode(Node):
     """A node with one raw publisher per replayed topic; play() does the replay."""
 
     def __init__(self, bag, *, rate=1.0, topics=None, wait_for_subscribers=0,
-                 wait_timeout=10.0, ack_timeout=5.0, node_name=NODE_NAME, **node_kwargs):
+                 wait_timeout=10.0, ack_timeout=5.0, node_name=NODE_NAME,
+                 trust_data_file=False, **node_kwargs):
         if not rate > 0:
             raise BagError(f"--rate must be > 0, got {rate}")
         if wait_for_subscribers < 0:
@@ -51,7 +55,12 @@ class BagReplayNode(Node):
         self.wait_timeout = float(wait_timeout)
         self.ack_timeout = float(ack_timeout)
         self._stop = threading.Event()
-        self.reader = BagReader(bag)
+        self.reader = (bag if isinstance(bag, BagReader)
+                       else BagReader(bag, trust_data_file=trust_data_file))
+        if self.reader.disagreement:
+            self.get_logger().warn(self.reader.disagreement)
+        for note in self.reader.consistency.notes:
+            self.get_logger().info(f"bag check: {note}")
         if self.reader.truncated:
             self.get_logger().warn(f"bag is truncated or damaged, replaying what is readable: "
                                    f"{self.reader.problem}")
@@ -158,6 +167,9 @@ def add_arguments(parser: argparse.ArgumentParser):
                         help="longest wait for subscribers, s (then replay anyway)")
     parser.add_argument("--ack-timeout", type=float, default=5.0, metavar="S",
                         help="longest wait at the end for reliable acknowledgements, s")
+    parser.add_argument("--trust-data-file", action="store_true",
+                        help="replay a bag whose metadata.yaml disagrees with its data file as "
+                             "the data file says, with a warning (default: refuse it)")
     return parser
 
 
@@ -168,11 +180,17 @@ def build_parser():
 
 
 def run(args, ros_args=None) -> int:
-    """Replay with parsed `args` (rclpy initialised here with `ros_args`); exit status."""
+    """Replay with parsed `args` (rclpy initialised here with `ros_args`); exit status. The
+    bag is opened (and checked) first: a refused bag starts no node."""
+    try:
+        reader = BagReader(args.bag, trust_data_file=args.trust_data_file)
+    except (OrthocalError, BridgeError) as err:
+        print(f"bag_replay: {err}", file=sys.stderr)
+        return 1
     rclpy.init(args=["bag_replay", *(ros_args or [])])
     node = None
     try:
-        node = BagReplayNode(args.bag, rate=args.rate, topics=args.topics,
+        node = BagReplayNode(reader, rate=args.rate, topics=args.topics,
                              wait_for_subscribers=args.wait_for_subscribers,
                              wait_timeout=args.wait_timeout, ack_timeout=args.ack_timeout)
         stats = node.play()

@@ -8,8 +8,13 @@ and written with results.build_result. Same messages, same code: the parameters 
 run's to the last bit (the tests check 1e-9).
 
     orthocal identify --bag BAG [--weighted | --no-weighted] [--encoder-sigma S]
-                      [--out FILE.yaml] [--compare LIVE.yaml]
-    orthocal validate --bag BAG [--out FILE.yaml] [--compare LIVE.yaml]
+                      [--out FILE.yaml] [--compare LIVE.yaml] [--trust-data-file]
+    orthocal validate --bag BAG [--out FILE.yaml] [--compare LIVE.yaml] [--trust-data-file]
+
+A bag whose metadata.yaml disagrees with its data file (msg_bridge.bag.consistency: another
+run's data file swapped in, edited counts, topics or times) is refused, naming each field
+and both values; --trust-data-file identifies the data file as it is, with a warning (in the
+result's `warnings` too).
 
 The identification is the run's own (its settings weighted_identification and encoder_sigma,
 recorded with the others); `--weighted` / `--no-weighted` and `--encoder-sigma` identify the
@@ -54,7 +59,19 @@ def _suffix(topic):
 TRAJECTORY_TYPE = "trajectory_msgs/msg/JointTrajectory"
 
 
-def read_run(bag_path, warnings=None, lost_ranges=None):
+def open_bag(bag_path, trust_data_file=False, checked=None):
+    """BagReader of a run's bag, refused (BagError) when metadata.yaml and the data file
+    disagree unless trust_data_file; `checked` (a list) gets what the check says: 'warning:
+    ...' for a trusted disagreement, 'note: ...' for what it could not compare."""
+    reader = BagReader(bag_path, trust_data_file=trust_data_file)
+    if checked is not None:
+        if reader.disagreement:
+            checked.append(f"warning: {reader.disagreement}")
+        checked.extend(f"note: {n}" for n in reader.consistency.notes)
+    return reader
+
+
+def read_run(bag_path, warnings=None, lost_ranges=None, trust_data_file=False, checked=None):
     """(settings, planned (N, 3), targets [(t, k, P)], joints Stream, boards Stream, skipped,
     last status values, run name, q_cmd_of) from a run's bag.
 
@@ -66,9 +83,10 @@ def read_run(bag_path, warnings=None, lost_ranges=None):
     A damaged chunk or a message that does not decode is skipped, not fatal: what was lost
     is appended to `warnings` (a list) so that the caller says the result is from the rest,
     and the log times it covered to `lost_ranges`. Targets are then numbered by the planned
-    pose they name, since a lost target would shift a count.
+    pose they name, since a lost target would shift a count. trust_data_file, checked:
+    see open_bag.
     """
-    with BagReader(bag_path) as reader:
+    with open_bag(bag_path, trust_data_file, checked) as reader:
         messages = list(reader.messages(skip_undecodable=True))
         lost = list(reader.warnings)
         if reader.truncated and not reader.skipped_chunks:
@@ -135,7 +153,7 @@ def _planned_index(planned, P, fallback):
     return int(np.argmin(d)) if d.min() < 1e-9 else fallback
 
 
-def samples_from_bag(bag_path, warnings=None):
+def samples_from_bag(bag_path, warnings=None, trust_data_file=False, checked=None):
     """(SampleStore, settings, planned, skipped, last status, run name) rebuilt from the bag.
 
     From a bag with a hole (a skipped chunk or message) each pose is extracted on its own,
@@ -145,7 +163,7 @@ def samples_from_bag(bag_path, warnings=None):
     """
     ranges = []
     settings, planned, targets, joints, boards, skipped, last, name, q_cmd = read_run(
-        bag_path, warnings, ranges)
+        bag_path, warnings, ranges, trust_data_file, checked)
     store = SampleStore()
     if last.get("monitor.watching") == "true":
         return (_watched(store, settings, joints, boards, last, ranges, warnings), settings,
@@ -196,16 +214,19 @@ def _watched(store, settings, joints, boards, last, ranges, warnings):
     return store
 
 
-def identify_bag(bag_path, weighted=None, encoder_sigma=None):
+def identify_bag(bag_path, weighted=None, encoder_sigma=None, trust_data_file=False,
+                 checked=None):
     """The result dict (results.py schema) of a recorded run, identified offline.
 
     weighted / encoder_sigma None: as the run was (its recorded settings); else they replace
     the run's weighted_identification / encoder_sigma (the result's settings say so).
     From a damaged bag it is identified from what is readable: `warnings` lists what was
-    lost and run.reason says so.
+    lost and run.reason says so; from a trusted disagreeing bag (open_bag) `warnings` says
+    what metadata.yaml claimed.
     """
-    lost = []
-    store, settings, planned, skipped, last, name = samples_from_bag(bag_path, lost)
+    lost, checked = [], [] if checked is None else checked
+    store, settings, planned, skipped, last, name = samples_from_bag(bag_path, lost,
+                                                                     trust_data_file, checked)
     change = {k: v for k, v in (("weighted_identification", weighted),
                                 ("encoder_sigma", encoder_sigma)) if v is not None}
     if change:
@@ -225,15 +246,18 @@ def identify_bag(bag_path, weighted=None, encoder_sigma=None):
     res = build_result(ident, store, settings, planned, name=name,
                        state=state if state in ("done", "error", "cancelled") else "partial",
                        reason=reason, bag=str(bag_path), skipped=skipped)
-    if lost:
-        res["warnings"] = lost
+    trusted = [c.removeprefix("warning: ") for c in checked if c.startswith("warning: ")]
+    if lost or trusted:
+        res["warnings"] = trusted + lost
     return res
 
 
-def validate_bag(bag_path):
+def validate_bag(bag_path, trust_data_file=False, checked=None):
     """The validation result (validation.py schema orthocal.validation/1) of a recorded
-    validation run, recomputed offline: the same samples, the same report."""
-    store, settings, planned, skipped, last, name = samples_from_bag(bag_path)
+    validation run, recomputed offline: the same samples, the same report (trust_data_file,
+    checked: see open_bag)."""
+    store, settings, planned, skipped, last, name = samples_from_bag(
+        bag_path, None, trust_data_file, checked)
     if last.get("kind") != "validation":
         raise BagError(f"{bag_path} is not a validation run's bag (calibration_status kind "
                        f"{last.get('kind', 'calibration')!r}); use orthocal identify --bag")
@@ -247,10 +271,24 @@ def validate_bag(bag_path):
         model = model.with_params(p.reshape(np.shape(model.params)))
     state = last.get("state", "")
     rep = report_from_samples(store.samples, model)
-    return build_validation_result(rep, store, settings, planned, model, label, name=name,
-                                   state=state if state in ("validated", "error", "cancelled")
-                                   else "partial", reason=last.get("reason", ""),
-                                   bag=str(bag_path), skipped=skipped)
+    res = build_validation_result(rep, store, settings, planned, model, label, name=name,
+                                  state=state if state in ("validated", "error", "cancelled")
+                                  else "partial", reason=last.get("reason", ""),
+                                  bag=str(bag_path), skipped=skipped)
+    trusted = [c.removeprefix("warning: ") for c in checked or () if c.startswith("warning: ")]
+    if trusted:
+        res["warnings"] = trusted
+    return res
+
+
+TRUST_HELP = ("read a bag whose metadata.yaml disagrees with its data file as the data file "
+              "says, with a warning (default: refuse it)")
+
+
+def print_checked(prog, checked):
+    """What the bag check said (open_bag), on stderr, one line each."""
+    for line in checked:
+        print(f"{prog}: {line}", file=sys.stderr)
 
 
 def main(argv=None):
@@ -264,13 +302,17 @@ def main(argv=None):
                     help="encoder noise, 1 sigma [m], for --weighted; default: the run's "
                          "setting (1e-5 in runs recorded before it existed)")
     ap.add_argument("--compare", help="a live result YAML to compare the parameters with")
+    ap.add_argument("--trust-data-file", action="store_true", help=TRUST_HELP)
     a = ap.parse_args(argv)
+    checked = []
     try:
-        res = identify_bag(a.bag, a.weighted, a.encoder_sigma)
+        res = identify_bag(a.bag, a.weighted, a.encoder_sigma, a.trust_data_file, checked)
     except (OrthocalError, BridgeError) as err:
+        print_checked("orthocal identify", checked)
         print(f"orthocal identify: {err}", file=sys.stderr)
         return 1
     P = parameters_array(res)
+    print_checked("orthocal identify", [c for c in checked if c.startswith("note: ")])
     for w in res.get("warnings", []):
         print(f"orthocal identify: warning: {w}", file=sys.stderr)
     print(f"{a.bag}: {len(res['pose_set']['samples'])} samples, residual RMS "
@@ -304,12 +346,16 @@ def validate_main(argv=None):
     ap.add_argument("--bag", required=True, help="validation run bag folder (rosbag2 MCAP)")
     ap.add_argument("--out", help="write the validation YAML here")
     ap.add_argument("--compare", help="the live validation YAML to compare the report with")
+    ap.add_argument("--trust-data-file", action="store_true", help=TRUST_HELP)
     a = ap.parse_args(argv)
+    checked = []
     try:
-        res = validate_bag(a.bag)
+        res = validate_bag(a.bag, a.trust_data_file, checked)
     except (OrthocalError, BridgeError) as err:
+        print_checked("orthocal validate", checked)
         print(f"orthocal validate: {err}", file=sys.stderr)
         return 1
+    print_checked("orthocal validate", checked)
     model = res["model_in_use"]["file"] or "nominal model"
     print(f"{a.bag} ({model}): {report_text(res['report'])}")
     if a.out:

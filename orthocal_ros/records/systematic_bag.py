@@ -10,8 +10,11 @@ ratio of the systematic error to the qualified single-frame sigma (the noise mod
 
     orthocal systematic --bag BAG [--bag BAG ...] --noise-model noise_model.yaml
                         [--out FILE] [--groups shared|lateral_depth|per_axis]
+                        [--trust-data-file]
 
---out defaults to rewriting --noise-model in place (it must be a noise-model file).
+--out defaults to rewriting --noise-model in place (it must be a noise-model file). A bag
+whose metadata.yaml disagrees with its data file is refused (offline.open_bag), unless
+--trust-data-file.
 """
 import argparse
 import sys
@@ -22,16 +25,16 @@ from ..errors import BridgeError, InvalidInputError, OrthocalError
 from ..estimate.systematic import GROUPS, estimate, in_situ_covariance
 from ..noise.configurations import context
 from ..noise.qualify import load_noise_model, save_noise_model
-from .offline import read_run, samples_from_bag
+from .offline import TRUST_HELP, print_checked, read_run, samples_from_bag
 
 
-def bag_samples(bag_path):
+def bag_samples(bag_path, trust_data_file=False, checked=None):
     """(configuration, chains, X_cam (N, 3), q (N, 3), X_cov (N, 3, 3), encoder_var (N,),
-    cov_dof (N,), mechanism) of one run's bag."""
-    store, settings, *_ = samples_from_bag(bag_path)
+    cov_dof (N,), mechanism) of one run's bag (trust_data_file, checked: offline.open_bag)."""
+    store, settings, *_ = samples_from_bag(bag_path, None, trust_data_file, checked)
     if len(store) == 0:
         raise InvalidInputError(f"{bag_path}: no sample to estimate from")
-    _, _, _, joints, boards, *_ = read_run(bag_path)
+    _, _, _, joints, boards, *_ = read_run(bag_path, trust_data_file=trust_data_file)
     bt, bv = boards.t, boards.v[:, :3]
     covs, dofs = [], []
     for s in store.samples:
@@ -48,9 +51,10 @@ def bag_samples(bag_path):
             np.array(covs), ev, np.array(dofs), settings.mechanism)
 
 
-def estimate_from_bags(bags, noise_model, groups="shared"):
+def estimate_from_bags(bags, noise_model, groups="shared", trust_data_file=False,
+                       checked=None):
     """SystematicEstimate from one or more runs of the same configuration and chains."""
-    parts = [bag_samples(b) for b in bags]
+    parts = [bag_samples(b, trust_data_file, checked) for b in bags]
     configs = {(p[7], p[0], p[1]) for p in parts}
     if len(configs) != 1:
         raise InvalidInputError("the bags are runs of different mechanisms, configurations or "
@@ -72,16 +76,23 @@ def main(argv=None):
     ap.add_argument("--out", help="noise-model file to write (default: --noise-model itself)")
     ap.add_argument("--groups", default="shared", choices=tuple(GROUPS),
                     help="which axes share one ratio (default: all)")
+    ap.add_argument("--trust-data-file", action="store_true", help=TRUST_HELP)
     a = ap.parse_args(argv)
+    checked = []
     try:
         model = load_noise_model(a.noise_model)
-        est = estimate_from_bags(a.bag, model, a.groups)
+        est = estimate_from_bags(a.bag, model, a.groups, a.trust_data_file, checked)
         part = est.part()
         part.estimate["bags"] = [str(b) for b in a.bag]
+        trusted = [c.removeprefix("warning: ") for c in checked if c.startswith("warning: ")]
+        if trusted:
+            part.estimate["warnings"] = trusted
         out = save_noise_model(a.out or a.noise_model, model.with_(systematic=part))
     except (OrthocalError, BridgeError) as err:
+        print_checked("orthocal systematic", checked)
         print(f"orthocal systematic: {err}", file=sys.stderr)
         return 1
+    print_checked("orthocal systematic", checked)
     sd = np.sqrt(np.diag(est.theta_cov))
     print(f"{est.n_residuals} residuals ({est.dof} dof) from {len(a.bag)} run(s): RSS "
           f"{est.rss:.4g} m^2, {est.rss_random:.4g} expected from the repeatability "
