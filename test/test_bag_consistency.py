@@ -194,9 +194,9 @@ def test_edited_metadata_is_named_and_refused(runs, tmp_path, capsys, name, fiel
     bag, expected = edited(runs, tmp_path, field)
     rc = cli.main(command(name, bag, tmp_path))
     err = capsys.readouterr().err.strip().splitlines()
-    if name == "identify":
-        fault(f"metadata.yaml's {field} edited", "one field of metadata.yaml changed",
-              f"exit {rc}: `{err[-1][-90:]}`", wrong_as_good=rc == 0)
+    fault(f"`orthocal {name}` of a bag whose metadata.yaml's {field} was edited",
+          "one field of metadata.yaml changed", f"exit {rc}, naming {expected[0]}",
+          wrong_as_good=rc == 0)
     assert rc == 1 and len(err) == 1 and "refused" in err[0], err
     for phrase in expected:
         assert phrase in err[0], (phrase, err[0])
