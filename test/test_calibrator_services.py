@@ -25,7 +25,8 @@ def params(tmp_path, **kw):
 def identified_result(tmp_path, seed=2):
     """A result YAML whose parameters are a seeded truth (as if identified exactly)."""
     truth = true_model(seed)
-    res = {"schema": results.SCHEMA,
+    res = {"schema": results.SCHEMA, "run": {"name": "cal", "state": "done"},
+           "mechanism": "orthoglide", "configuration": 1,
            "identification": {"parameter_order": ["L", "mb_x", "mb_y", "mb_z", "psi", "theta"]},
            "parameters": {c: dict(zip(["L", "mb_x", "mb_y", "mb_z", "psi", "theta"],
                                       map(float, truth.params[j])))

@@ -91,7 +91,7 @@ def test_model_from_result_loads_the_identified_model_and_refuses_bad_files(tmp_
     np.testing.assert_allclose(model.params, truth.params, atol=1e-9)
     bad = tmp_path / "bad.yaml"
     for text, why in (("[1, 2]", "not an orthocal result"), ("schema: other", "not an orthocal"),
-                      (f"schema: {results.SCHEMA}\nparameters: {{}}", "lacks identified")):
+                      (f"schema: {results.SCHEMA}\nparameters: {{}}", "run.state is missing")):
         bad.write_text(text)
         with pytest.raises(InvalidInputError, match=why):
             results.model_from_result(bad, cfg.model)
@@ -100,5 +100,5 @@ def test_model_from_result_loads_the_identified_model_and_refuses_bad_files(tmp_
     doc = yaml.safe_load(path.read_text())
     doc["parameters"]["x_axis"]["L"] = float("nan")
     bad.write_text(yaml.safe_dump(doc))
-    with pytest.raises(InvalidInputError, match="non-finite"):
+    with pytest.raises(InvalidInputError, match="not a finite number"):
         results.model_from_result(bad, cfg.model)

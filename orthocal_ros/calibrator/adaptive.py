@@ -19,6 +19,7 @@ import numpy as np
 
 from ..errors import InvalidInputError, OrthocalError
 from ..estimate import online
+from ..model.plausible import check_plausible
 from ..noise import configurations
 from ..noise.measurement import averaged
 from ..records import results
@@ -179,30 +180,57 @@ class AdaptiveCalibrationRun(CalibrationRun):
 
 
 # ------------------------------------------------------------------- the planner's query
-def samples_of(path):
-    """(X_cam (n, 3), q (n, 3), identified params, configuration, samples_per_pose, targets
-    base (n, 3), mechanism) of a calibration result YAML or a run bag folder (identified
-    offline)."""
-    path = Path(path)
+# a result of the samples so far: a run cancelled, or whose bag ended early, has samples worth
+# going on from; one that ended in error has not (its error may be in them: a second robot's
+# joint_states, a lost stream)
+SAMPLE_STATES = ("done", "cancelled", "partial")
+
+
+def samples_of(path, configuration, mechanism=configurations.DEFAULT_MECHANISM):
+    """(X_cam (n, 3), q (n, 3), identified model, samples_per_pose, targets base (n, 3)) of a
+    calibration result YAML (checked whole: results.check_result with SAMPLE_STATES, finite
+    samples) or a run bag folder (identified offline) of `configuration` and `mechanism`, the
+    model checked plausible (model.plausible); else InvalidInputError, one line."""
+    path, nominal = Path(path), configurations.nominal(mechanism)
     if path.is_dir():
         store, settings, *_ = samples_from_bag(path)
+        for field, have, want in (("mechanism", str(settings.mechanism), str(mechanism)),
+                                  ("configuration", int(settings.configuration),
+                                   int(configuration))):
+            if have != want:
+                raise InvalidInputError(f"{path} is a run of the {field} {have!r}, the "
+                                        f"planner's is {want!r}")
         params = results.identify_samples(store, settings).params
-        targets = [s.target_base for s in store.samples]
-        return (store.X_cam, store.q, params, settings.configuration,
-                settings.samples_per_pose, np.array(targets).reshape(-1, 3), settings.mechanism)
+        X, q, n = store.X_cam, store.q, settings.samples_per_pose
+        P = np.array([s.target_base for s in store.samples], float).reshape(-1, 3)
+    else:
+        res = results.read_result(path)
+        params = results.check_result(res, mechanism, path, SAMPLE_STATES, configuration)
+        X, q, P, n = _result_samples(res, path)
     try:
-        res = results.load_result(path)
+        return X, q, check_plausible(nominal.with_params(params), nominal), n, P
+    except (OrthocalError, ValueError) as err:
+        raise InvalidInputError(f"{path}: {' '.join(str(err).split())}") from None
+
+
+def _result_samples(res, path):
+    """(X_cam, q, targets base, samples_per_pose) of a result dict: every sample's three
+    vectors of 3 finite numbers, samples_per_pose an integer >= 1."""
+    try:
         smp = res["pose_set"]["samples"]
-        X = np.array([s["X_cam"] for s in smp], float).reshape(-1, 3)
-        q = np.array([s["q"] for s in smp], float).reshape(-1, 3)
-        P = np.array([s["target_base"] for s in smp], float).reshape(-1, 3)
-        return (X, q, results.parameters_array(res), int(res["configuration"]),
-                int(res["settings"]["samples_per_pose"]), P, results.result_mechanism(res))
-    except OSError as err:
-        raise InvalidInputError(f"cannot read {path}: {err}") from None
+        X, q, P = (np.array([s[k] for s in smp], float).reshape(len(smp), 3)
+                   for k in ("X_cam", "q", "target_base"))
+        n = res["settings"]["samples_per_pose"]
     except (KeyError, TypeError, ValueError, AttributeError) as err:
-        raise InvalidInputError(f"{path} is not a calibration result or run bag ({err!r})"
+        raise InvalidInputError(f"{path}: pose_set.samples lacks X_cam, q or target_base "
+                                f"(3 numbers each) or settings.samples_per_pose ({err!r})"
                                 ) from None
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(q)) and np.all(np.isfinite(P))):
+        raise InvalidInputError(f"{path}: a sample of pose_set.samples is not finite")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise InvalidInputError(f"{path}: settings.samples_per_pose is {n!r}, not an integer "
+                                ">= 1")
+    return X, q, P, n
 
 
 def next_pose_query(path, configuration, criterion=online.ACCURACY,
@@ -211,18 +239,11 @@ def next_pose_query(path, configuration, criterion=online.ACCURACY,
     the pose (base, m), its candidate index, the predicted accuracy now (Accuracy) and the
     criterion with it, the choice's CPU time. The candidates already measured are excluded.
     The same inputs as an adaptive run (`inputs`), so the same choice."""
-    X, q, params, config, n, P, mech = samples_of(path)
-    if int(config) != int(configuration):
-        raise InvalidInputError(f"{path} is from configuration {config}, the planner's is "
-                                f"{configuration}; set the planner's configuration")
-    if mech != str(mechanism):
-        raise InvalidInputError(f"{path} is of the mechanism {mech!r}, the planner's is "
-                                f"{str(mechanism)!r}")
-    model, cand, W, cam, enc, s = inputs(config, n, mech)
+    X, q, est, n, P = samples_of(path, configuration, mechanism)
+    model, cand, W, cam, enc, s = inputs(configuration, n, mechanism)
     if len(X) <= model.n_params:
         raise InvalidInputError(f"{path} has {len(X)} samples; the accuracy needs at least "
                                 f"{model.n_params + 1}")
-    est = model.with_params(np.asarray(params, float))
     d = np.linalg.norm(cand[:, None] - P[None], axis=2)
     measured = np.flatnonzero(d.min(axis=1) < 1e-9)
     c0 = time.process_time()

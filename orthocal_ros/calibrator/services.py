@@ -1,10 +1,9 @@
 """The calibrator's service decisions without ROS (nodes/calibrator carries out their actions).
 
 Which run is active (a calibration, a validation or a noise qualification: one at a time),
-what each service refuses and why, the model in use (`model_file`: a result YAML, or the
-a-priori model when empty), the one factory of every run mode (`new_run`) and the actions a
-start, a plan, a target or a stream message asks of the node. The node keeps the ROS side:
-the graph, bags, topics, QoS and frames of the received messages.
+what each service refuses and why, the model in use (model_in_use.py), the one factory of
+every run mode (`new_run`) and the actions a start, a plan, a target or a stream message asks
+of the node. The node keeps the ROS side: the graph, bags, topics, QoS and frames of messages.
 """
 import time
 from dataclasses import dataclass, field
@@ -15,7 +14,7 @@ from .. import files
 from ..errors import BridgeError, InvalidInputError, OrthocalError
 from ..estimate.validation import held_out_poses
 from ..noise import configurations
-from ..records import results
+from . import model_in_use
 from .actions import OK, WARN, Log, Record, RecordPlan, Status, Then
 from .adaptive import AdaptiveCalibrationRun
 from .loss import Gap
@@ -24,8 +23,7 @@ from .planned import CalibrationRun
 from .qualification import QualificationRun, qualification_poses
 from .readings import Prebuffer, feed
 from .settings import (ALL_CHAINS, QUALIFY_FIXED, RUN_FIXED, VALIDATE_MIN_DISTANCE, check_params,
-                       frame_refusal, model_label, resolve_paths, run_mode_refusal,
-                       settings_from, unique_name)
+                       frame_refusal, resolve_paths, run_mode_refusal, settings_from, unique_name)
 from .sources import refusal
 from .validation_run import ValidationRun
 
@@ -74,7 +72,6 @@ class CalibratorServices:
         self.plan = None                     # (N, 3) base
         self.plan_raw = None                 # (raw, t_ns) of the plan's message
         self.run = self.val = self.qual = None    # the current (or last) of each kind
-        self.model = self.model_label = self.model_path = None
         self.load_model(p)
         self.prebuffer = Prebuffer()         # follow mode: recent streams before a run
         self.last_stamp = {}                 # stream -> header stamp of its latest message
@@ -83,13 +80,12 @@ class CalibratorServices:
         #                                      final status does (then it stays latched)
 
     # -- the model in use --------------------------------------------------------------
-    def load_model(self, p):
-        """The model in use from the parameters (already checked)."""
-        base = configurations.context(p["configuration"], ALL_CHAINS, p["mechanism"])[0].model
-        self.a_priori, self.model_path = base, resolve_paths(p)["model_file"]   # in data root
-        self.model = (results.model_from_result(self.model_path, base, p["mechanism"])
-                      if self.model_path else base)
-        self.model_label = model_label(p, self.model_path)      # history:last: its file
+    def load_model(self, p, mu=None, why=None):
+        """The model in use from the parameters (model_in_use.load: the file checked whole),
+        or `mu` with `why` it is not model_file's (starts are refused meanwhile)."""
+        self.mu, self.model_why = mu or model_in_use.load(p), why
+        self.a_priori, self.model, self.model_label, self.model_path = (
+            self.mu.a_priori, self.mu.model, self.mu.label, self.mu.path)
 
     def camera_frame(self, params=None):
         """(camera_centre (3,), R_bc (3, 3)) of the base -> camera transform /tf_static carries:
@@ -103,7 +99,8 @@ class CalibratorServices:
         return self.model.inverse(self.model.base_to_camera(np.asarray(P, float)))
 
     def apply(self, p, names):
-        """Parameters that act at once: the running timeouts and settle test, the model."""
+        """Parameters that act at once: the running timeouts and settle test, the model (a
+        file that no longer loads keeps the previous one: [Log] why, and starts are refused)."""
         for r in (self.run, self.val):
             if r is not None:
                 r.move_timeout, r.topic_timeout = p["move_timeout"], p["topic_timeout"]
@@ -112,7 +109,9 @@ class CalibratorServices:
             q.move_timeout, q.settle_time, q.settle_tolerance = (
                 p["move_timeout"], p["settle_time"], p["settle_tolerance"])
         if set(names) & {"model_file", "configuration"}:
-            self.load_model(p)
+            self.load_model(p, *model_in_use.reload(self.mu, p))
+            return [Log("error", self.model_why)] if self.model_why else []
+        return []
 
     # -- which run -----------------------------------------------------------------------
     def active(self):
@@ -180,6 +179,7 @@ class CalibratorServices:
         here. `poses`: a validation's held-out poses. Raises OrthocalError (an unusable model
         in use, a path outside the data root) or OSError."""
         paths = resolve_paths(p, model=False)          # the model in use is loaded
+        model_in_use.unchanged(self.mu, p["mechanism"], self.model_why)    # and still its file
         if kind == "qualification":
             self.qual = QualificationRun(
                 qualification_poses(p["configuration"], p["qualify_count"], p["mechanism"]),
@@ -201,7 +201,7 @@ class CalibratorServices:
             r = AdaptiveCalibrationRun(name, settings, now, p["target_accuracy"],
                                        p["max_poses"], **kw)
         else:
-            C = calibration_covariance(results.load_result(self.model_path), self.model)
+            C = calibration_covariance(self.mu.result, self.model)
             args = (name, settings, now, self.model, self.model_label, C, p["monitor_window"],
                     p["monitor_alpha"])
             r = (WatchRun(*args, p["watch_move_threshold"], p["monitor_poses"], **kw)

@@ -168,7 +168,7 @@ class Calibrator(Node):
     def _apply(self, params):
         names = {x.name for x in params}
         self.p = self._params()
-        self.sv.apply(self.p, names)
+        self._carry_out(None, self.sv.apply(self.p, names))     # a Log when the file broke
         if names & {"model_file", "configuration", "base_frame", "camera_frame"}:
             self.get_logger().info(f"model in use: {self.sv.model_label or 'a-priori'}")
             self._publish_frame()

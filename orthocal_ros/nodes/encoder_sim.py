@@ -38,7 +38,7 @@ from msg_bridge import joints, poses, stamps
 from ..errors import BridgeError, OrthocalError
 from ..noise.measurement import ENCODER_SIGMA
 from ..calibrator.settings import PARAMS as CALIBRATOR_PARAMS
-from ..calibrator.settings import TRAJECTORY_TOPIC, model_file_check
+from ..calibrator.settings import TRAJECTORY_TOPIC
 from ..parameters import check_values, integer, real, reals, text
 from ..model.geometry import MECHANISM_PARAM
 from ..records.results import model_from_result
@@ -77,7 +77,10 @@ class EncoderSim(Node):
             raise ValueError(why)
         self.robot = RobotSim(p["seed"], p["perturbation"], p["max_speed"], p["encoder_sigma"],
                               a_priori)
-        self._set_model(p["model_file"])
+        why = self._check_model(p["model_file"])
+        if why:
+            raise ValueError(why)
+        self._set_model(*self._checked)
         self.legs = LegDrift(MAX_DRIFT)          # drift_leg_m + the ramp: the truth's change
         self.leg_drift = np.zeros(3)             # what the truth holds of it
         self.legs.set_step(p["drift_leg_m"])
@@ -101,14 +104,31 @@ class EncoderSim(Node):
 
     @staticmethod
     def _check(p):
-        why = (check_values(PARAMS, p)
-               or model_file_check("model_file", p["model_file"], p["mechanism"]))
+        why = check_values(PARAMS, p)
         if why is None and max(abs(v) for v in p["drift_leg_m"]) > MAX_DRIFT:
             why = f"drift_leg_m must be within +-{MAX_DRIFT:g} m, not {list(p['drift_leg_m'])}"
         return why
 
     def _validate(self, new):
-        return self._check(merged(self, PARAMS, new))
+        p = merged(self, PARAMS, new)
+        why = self._check(p)
+        if why is None and "model_file" in new:
+            why = self._check_model(p["model_file"])
+        return why
+
+    def _check_model(self, path):
+        """None, keeping (path, model) for _apply, or why model_file cannot be the controller's
+        model: its file checked whole (results.checked_model), then its direct model at the
+        robot's joints now (set_controller_model starts from there)."""
+        try:
+            model = (model_from_result(path, self.robot.a_priori,
+                                       self.get_parameter("mechanism").value)
+                     if path else self.robot.a_priori)
+            model.direct(self.robot.q)
+        except (OrthocalError, ValueError) as err:
+            return f"model_file: {' '.join(str(err).split())}"
+        self._checked = (path, model)
+        return None
 
     def _apply(self, params):
         names = {p.name for p in params}
@@ -130,7 +150,7 @@ class EncoderSim(Node):
         if names & {"seed", "perturbation", "encoder_sigma", "drift_leg_m"}:
             self._drift(say=True)
         if "model_file" in names:
-            self._set_model(p["model_file"])
+            self._set_model(*self._checked)
         if "max_speed" in names:
             self.robot.max_speed = float(p["max_speed"])
         if "rate_hz" in names:
@@ -160,10 +180,17 @@ class EncoderSim(Node):
             self.get_logger().warning(f"true leg lengths now {self.leg_drift.tolist()} m from "
                                       "the seed's truth (drift_leg_m)")
 
-    def _set_model(self, path):
-        mechanism = self.get_parameter("mechanism").value
-        self.robot.set_controller_model(model_from_result(path, self.robot.a_priori, mechanism)
-                                        if path else self.robot.a_priori)
+    def _set_model(self, path, model):
+        """The controller's model: `model` (of `path`, checked when it was set), or, if the
+        robot moved since to joints where its direct model fails, the previous one stays."""
+        old = self.robot.nominal
+        try:
+            self.robot.set_controller_model(model)
+        except (OrthocalError, ValueError) as err:
+            self.robot.set_controller_model(old)
+            self.get_logger().error(f"controller model {path} not taken, the previous one "
+                                    f"stays: {' '.join(str(err).split())}")
+            return
         if path:
             self.get_logger().info(f"controller model: {path}")
 

@@ -55,7 +55,7 @@ from ..design.criteria import PLANNER_CRITERIA as CRITERIA
 from ..errors import BridgeError, OrthocalError
 from ..files import data_root, inside
 from ..estimate.online import ACCURACY
-from ..calibrator.adaptive import next_pose_query
+from ..calibrator.adaptive import next_pose_query, samples_of
 from ..parameters import chain_list, check_values, choice, flag, integer, real, text
 from ..design.planning import SEARCH_DEFAULTS as SEARCH  # ROS-free planning
 from ..design.planning import plan, plan_refusal, search_summary
@@ -127,8 +127,13 @@ def second_planner(servers, service):
             "lease (5 s)")
 
 
-def check_plan_params(p):
-    """None, or why these planner parameters cannot work."""
+# the parameters whose change re-checks next_pose_from's file (a bag is identified to check it)
+SAMPLES_CHECKED = {"next_pose_from", "configuration"}
+
+
+def check_plan_params(p, changed=None):
+    """None, or why these planner parameters cannot work; `changed` (names) limits the check
+    of next_pose_from's file to the changes that touch it (None: at start)."""
     why = check_values(PARAMS, p)
     if why:
         return why
@@ -138,9 +143,14 @@ def check_plan_params(p):
                 f"{p['mechanism']} ({n_params} parameters per chain plus one redundant pose), "
                 f"not {p['num_poses']}")
     if p.get("next_pose_from"):
-        _, why = inside(data_root(p["data_root"]), "next_pose_from", p["next_pose_from"])
+        path, why = inside(data_root(p["data_root"]), "next_pose_from", p["next_pose_from"])
         if why:
             return why
+        if changed is None or set(changed) & SAMPLES_CHECKED:
+            try:                 # checked whole when set (and again at each next_pose call)
+                samples_of(path, p["configuration"], p["mechanism"])
+            except (OrthocalError, BridgeError, OSError, ValueError) as err:
+                return f"next_pose_from: {' '.join(str(err).split())}"
     return plan_refusal(p)
 
 
@@ -159,7 +169,7 @@ class Planner(Node):
                                  TOPICS["calibration_status"][1])
         trigger_service(self, "plan_poses", self._on_plan)
         trigger_service(self, "next_pose", self._on_next_pose)
-        validating_callback(self, lambda new: check_plan_params(self._params(new)))
+        validating_callback(self, lambda new: check_plan_params(self._params(new), new))
         if p["tempering_walks"] == 2:
             warm_up()                     # the walks' worker server imports while the node waits
 
@@ -189,7 +199,7 @@ class Planner(Node):
         p = self._params()
         try:
             X, rep, res = plan(p)
-        except OrthocalError as err:
+        except (OrthocalError, OSError, ValueError) as err:     # a noise model file gone bad
             response.success, response.message = False, f"planning failed: {err}"
             self.get_logger().error(response.message)
             return response
@@ -221,8 +231,8 @@ class Planner(Node):
         try:
             a = next_pose_query(str(source), p["configuration"], p["next_pose_criterion"],
                                 p["mechanism"])
-        except (OrthocalError, BridgeError) as err:
-            response.message = f"next_pose failed: {err}"
+        except (OrthocalError, BridgeError, OSError, ValueError) as err:    # a file gone bad
+            response.message = f"next_pose failed: {' '.join(str(err).split())}"
             self.get_logger().error(response.message)
             return response
         P, acc = a["pose_base"], a["accuracy"]

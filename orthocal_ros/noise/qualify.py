@@ -52,10 +52,9 @@ from ..errors import InvalidInputError, require_finite
 from ..files import NOISE_MODEL_MARKER, write_atomic
 from .measurement import (FRAMES, RANDOM_BOUNDS, CameraNoiseModel, PerAxisNoise, SystematicPart,
                           line_of_sight_axes)
+from .noise_file import AXES, checked_body
 
-AXES = ("x", "y", "z")
 FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)
 TOP_KEY = NOISE_MODEL_MARKER      # the marker files.write_atomic lets a noise model replace
 
 
@@ -321,60 +320,16 @@ def save_noise_model(path, model, qualification=None):
 
 
 def load_noise_model(path):
-    """QualifiedNoiseModel from a YAML noise-model file (per_axis_linear or xy_depth_ratio)."""
+    """QualifiedNoiseModel from a YAML noise-model file (per_axis_linear or xy_depth_ratio),
+    checked whole (noise_file.checked_body): InvalidInputError, one line naming the field."""
     try:
         with open(path) as f:
             doc = yaml.safe_load(f)
-    except OSError as e:
-        raise InvalidInputError(f"cannot read noise model {path}: {e}") from e
-    if not isinstance(doc, dict) or TOP_KEY not in doc:
-        raise InvalidInputError(f"{path}: not a noise-model file (no top key {TOP_KEY!r})")
-    body = doc[TOP_KEY]
-    version = body.get("format_version")
-    if version not in READABLE_VERSIONS:
-        raise InvalidInputError(f"{path}: format_version {version!r}, this reader knows "
-                                f"{', '.join(map(str, READABLE_VERSIONS))}")
-    frame = body.get("frame", "camera")
-    if frame not in (FRAMES if version >= 2 else ("camera",)):
-        raise InvalidInputError(f"{path}: noise-model frame {frame!r} (version {version} "
-                                f"knows {FRAMES if version >= 2 else ('camera',)})")
-    extra = {"frame": frame}
-    if version >= 2:
-        extra["random_bound"] = body.get("random_bound", "box")
-        if "systematic" in body:
-            extra["systematic"] = _systematic(path, body["systematic"])
-    kind = body.get("kind")
-    valid = body.get("valid_distance_m")
-    src = body.get("source", str(path))
-    try:
-        if kind == "per_axis_linear":
-            ax = body["axes"]
-            return QualifiedNoiseModel(tuple(float(ax[a]["intercept"]) for a in AXES),
-                                       tuple(float(ax[a]["slope"]) for a in AXES),
-                                       tuple(valid) if valid else None, src,
-                                       bool(body.get("extrapolate", False)), **extra)
-        if kind == "xy_depth_ratio":
-            m = CameraNoiseModel(float(body["intercept"]), float(body["slope"]),
-                                 float(body["depth_ratio"]))
-            q = QualifiedNoiseModel.from_camera_noise_model(m, src)
-            return QualifiedNoiseModel(q.intercepts, q.slopes, tuple(valid) if valid else None, src,
-                                       **extra)
-    except (KeyError, TypeError, ValueError) as e:
-        raise InvalidInputError(f"{path}: malformed noise model ({e!r})") from e
-    raise InvalidInputError(f"{path}: unknown noise-model kind {kind!r} "
-                            "(per_axis_linear or xy_depth_ratio)")
-
-
-def _systematic(path, body):
-    """SystematicPart from the YAML `systematic` mapping."""
-    if not isinstance(body, dict) or body.get("kind") != "ratio_to_sigma":
-        raise InvalidInputError(f"{path}: systematic part of unknown kind "
-                                f"{body.get('kind') if isinstance(body, dict) else body!r} "
-                                "(ratio_to_sigma)")
-    try:
-        ratio = tuple(float(body["ratio"][a]) for a in AXES)
-        std = body.get("ratio_std")
-        std = tuple(float(std[a]) for a in AXES) if std is not None else None
-    except (KeyError, TypeError, ValueError) as e:
-        raise InvalidInputError(f"{path}: malformed systematic part ({e!r})") from e
-    return SystematicPart(ratio, std, body.get("estimate"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
+        raise InvalidInputError(f"cannot read noise model {path}: {' '.join(str(e).split())}"
+                                ) from None
+    b = checked_body(path, doc)
+    return QualifiedNoiseModel(b["intercepts"], b["slopes"], b["valid"], b["source"],
+                               b["extrapolate"], frame=b["frame"], random_bound=b["random_bound"],
+                               systematic=None if b["systematic"] is None
+                               else SystematicPart(*b["systematic"]))

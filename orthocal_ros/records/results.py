@@ -36,6 +36,8 @@ from ..design.criteria import pose_data, report
 from ..errors import InvalidInputError, OrthocalError
 from ..estimate.identify import IdentificationProblem, solve
 from ..files import write_atomic
+from ..model.plausible import check_plausible
+from ..noise import configurations
 from ..noise.configurations import DEFAULT_MECHANISM, context
 from ..samples.store import Sample, SampleStore
 
@@ -118,39 +120,118 @@ def write_result(path, result):
                         result["schema"])
 
 
+# libyaml's safe loader where PyYAML has it (the same documents, ~10x faster: a result is read
+# on every model_file / next_pose_from check)
+SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
 def load_result(path):
     with open(path) as f:
-        return yaml.safe_load(f)
+        return yaml.load(f, Loader=SAFE_LOADER)
+
+
+def read_result(path):
+    """load_result, or InvalidInputError (one line) when the file cannot be read as YAML."""
+    try:
+        return load_result(path)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+        raise InvalidInputError(f"cannot read the result {path}: "
+                                f"{' '.join(str(err).split())}") from None
 
 
 def result_mechanism(result):
     """The mechanism a result dict was identified for (results before the field: the
     Orthoglide, the only one there was)."""
-    return str(result.get("mechanism") or (result.get("settings") or {}).get("mechanism")
-               or DEFAULT_MECHANISM)
+    settings = result.get("settings")
+    return str(result.get("mechanism") or (settings.get("mechanism") if isinstance(
+        settings, dict) else None) or DEFAULT_MECHANISM)
+
+
+# a model in use comes from a run that ended done: an error result's parameters are what the
+# run had when it failed, a cancelled or partial one's are of fewer poses than planned
+DONE = ("done",)
+
+
+def check_result(res, mechanism, source, states=DONE, configuration=None):
+    """The identified parameters (n_chains, p) of a result dict, in the mechanism's chain and
+    parameter order, after checking it as a whole; else InvalidInputError, one line naming
+    the field: the schema; run.state one of `states`; the mechanism; the configuration 1 or
+    2, and `configuration` when given (a model_file needs none: both configurations share the
+    mechanism's a-priori model and camera placement, configurations.py, and differ only in
+    candidates and noise); each chain's parameters exactly the mechanism's names, and
+    identification.parameter_order a permutation of them (values are read by name, so a
+    reordered file gives the same model; a name missing, extra or repeated is refused);
+    `parameters` equal to identification.parameters; every value a finite number."""
+    if not isinstance(res, dict) or res.get("schema") != SCHEMA:
+        raise InvalidInputError(f"{source} is not an orthocal result (schema {SCHEMA} expected)")
+    run = res.get("run")
+    state = run.get("state") if isinstance(run, dict) else None
+    if state not in states:
+        why = " ".join(str(run.get("reason") or "").split()) if isinstance(run, dict) else ""
+        have = "missing" if state is None else repr(state)
+        raise InvalidInputError(f"{source}: run.state is {have}, not {' or '.join(states)}: "
+                                f"no model of a run that did not end so"
+                                + (f" (its reason: {why})" if why else ""))
+    if result_mechanism(res) != str(mechanism):
+        raise InvalidInputError(f"{source} is a calibration of the mechanism "
+                                f"{result_mechanism(res)!r}, not of {str(mechanism)!r}")
+    config = res.get("configuration")
+    if isinstance(config, bool) or config not in (1, 2):
+        raise InvalidInputError(f"{source}: configuration is {config!r}, not 1 or 2")
+    if configuration is not None and config != int(configuration):
+        raise InvalidInputError(f"{source} is from configuration {config}, not {configuration}")
+    nominal = configurations.nominal(mechanism)
+    names, chains = list(nominal.param_names), list(nominal.chain_names)
+    ident = res.get("identification")
+    order = ident.get("parameter_order") if isinstance(ident, dict) else None
+    if not isinstance(order, list) or sorted(map(str, order)) != sorted(names):
+        raise InvalidInputError(f"{source}: identification.parameter_order is {order!r}, not "
+                                f"the mechanism's {names} (in any order)")
+    params = res.get("parameters")
+    if not isinstance(params, dict) or sorted(map(str, params)) != sorted(chains):
+        raise InvalidInputError(f"{source}: parameters has the chains "
+                                f"{list(params) if isinstance(params, dict) else params!r}, "
+                                f"not the mechanism's {chains}")
+    if ident.get("parameters", params) != params:
+        raise InvalidInputError(f"{source}: parameters differ from identification.parameters "
+                                "(edited by hand?)")
+    rows = []
+    for chain in chains:
+        vals = params[chain]
+        if not isinstance(vals, dict) or sorted(map(str, vals)) != sorted(names):
+            raise InvalidInputError(f"{source}: parameters.{chain} has "
+                                    f"{list(vals) if isinstance(vals, dict) else vals!r}, not "
+                                    f"the mechanism's {names}")
+        for name in names:
+            v = vals[name]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise InvalidInputError(f"{source}: parameters.{chain}.{name} is {v!r}, not a "
+                                        "finite number")
+        rows.append([float(vals[name]) for name in names])
+    return np.array(rows)
+
+
+def checked_model(path, mechanism=DEFAULT_MECHANISM, base=None, states=DONE,
+                  configuration=None):
+    """(model, result dict) of a result YAML checked as a whole (check_result, then the
+    model: with_params' parameterization checks and model.plausible: positive lengths, home
+    reached, a direct model at home near the nominal home). `base`: the a-priori model whose
+    frames the model takes (default the mechanism's). InvalidInputError, one line, when the
+    file cannot be the model in use, so a parameter naming it is refused at set time."""
+    res = read_result(path)
+    nominal = configurations.nominal(mechanism)
+    params = check_result(res, mechanism, path, states, configuration)
+    try:
+        model = (nominal if base is None else base).with_params(params)
+        return check_plausible(model, nominal), res
+    except (OrthocalError, ValueError) as err:
+        raise InvalidInputError(f"{path}: {' '.join(str(err).split())}") from None
 
 
 def model_from_result(path, base, mechanism=DEFAULT_MECHANISM):
     """The model in use from a result YAML: `base` (the a-priori model of `mechanism`: its
-    frames) with the identified parameters. Raises InvalidInputError saying what is wrong with
-    the file (a result of another mechanism included), so a parameter naming it can be refused
-    at set time."""
-    try:
-        res = load_result(path)
-    except (OSError, yaml.YAMLError) as err:
-        raise InvalidInputError(f"cannot read the result {path}: {err}") from None
-    if not isinstance(res, dict) or res.get("schema") != SCHEMA:
-        raise InvalidInputError(f"{path} is not an orthocal result (schema {SCHEMA} expected)")
-    if result_mechanism(res) != str(mechanism):
-        raise InvalidInputError(f"{path} is a calibration of the mechanism "
-                                f"{result_mechanism(res)!r}, not of {str(mechanism)!r}")
-    try:
-        params = parameters_array(res)
-        return base.with_params(params)
-    except (KeyError, TypeError, ValueError) as err:
-        if isinstance(err, OrthocalError):
-            raise InvalidInputError(f"{path}: {err}") from None
-        raise InvalidInputError(f"{path} lacks identified parameters ({err!r})") from None
+    frames) with the identified parameters, the file checked whole (checked_model)."""
+    return checked_model(path, mechanism, base)[0]
 
 
 def status_values(ident):
