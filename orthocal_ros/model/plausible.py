@@ -20,7 +20,7 @@ LINK_LENGTHS = ("L", "La", "Lb", "l0")
 # m: the farthest the model's direct model may put home from the nominal home. A seeded truth
 # at the simulator's perturbation 1 (2 mm, 1 deg per parameter, 1 sigma) lands at most 10 mm
 # (Orthoglide), 18 mm (Delta), 14 mm (linear Delta) away over 100 seeds, at perturbation 3 at
-# most 30 / 53 / 45 mm (scripts/check_home_offsets.py); 100 mm is a different robot or a unit
+# most 30 / 53 / 45 mm (scripts/home_offsets.py); 100 mm is a different robot or a unit
 # error, not a calibration
 MAX_HOME_OFFSET = 0.1
 
