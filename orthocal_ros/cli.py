@@ -13,11 +13,16 @@
     orthocal history [--robot ID] [--plot rms --out F.png]   a robot's runs (data_root/orthocal.db)
 
 Each subcommand's module is imported only when used, so `orthocal study` never loads rclpy.
+An error a command raises on purpose, or an OSError (a path that cannot be read or written),
+is one line `orthocal COMMAND: ...` on stderr and exit 1, never a traceback.
 """
 import importlib
 import sys
 
-from . import ros_env
+from msg_bridge.errors import BridgeError
+
+from . import files, ros_env
+from .errors import OrthocalError
 from .nodes import NODES
 
 # subcommand -> (module, function, one-line help)
@@ -64,27 +69,42 @@ def node_help(name):
     return 0
 
 
+def one_line(err):
+    """An error as one line: an OSError as `path: reason`, any other as its text."""
+    if isinstance(err, OSError) and err.filename is not None and err.strerror:
+        names = " -> ".join(str(f) for f in (err.filename, err.filename2) if f is not None)
+        return f"{names}: {err.strerror}"
+    return " ".join(str(err).split()) or type(err).__name__
+
+
 def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0
     cmd, rest = argv[0], argv[1:]
+    name = cmd                                    # errors say `orthocal NAME: ...`
     if cmd == "run":
         if not rest or rest[0] not in NODES:
             print(f"orthocal run: name a node: {', '.join(NODES)}", file=sys.stderr)
             return 2
         if rest[1:] in (["-h"], ["--help"]):
             return node_help(rest[0])
-        module, func, rest = f"orthocal_ros.nodes.{rest[0]}", "main", rest[1:]
+        name, module, func, rest = rest[0], f"orthocal_ros.nodes.{rest[0]}", "main", rest[1:]
     elif cmd in COMMANDS:
         module, func, _ = COMMANDS[cmd]
     else:
         print(f"orthocal: unknown command {cmd!r}\n\n{_usage()}", file=sys.stderr)
         return 2
-    if cmd in ("demo", "run", "bringup", "replay"):
-        ros_env.apply()
-    result = getattr(importlib.import_module(module), func)(rest)
+    try:
+        if cmd in ("run", "bringup", "replay"):
+            files.ros_arg_files(rest)
+        if cmd in ("demo", "run", "bringup", "replay"):
+            ros_env.apply()
+        result = getattr(importlib.import_module(module), func)(rest)
+    except (OSError, OrthocalError, BridgeError) as err:
+        print(f"orthocal {name}: {one_line(err)}", file=sys.stderr)
+        return 1
     return int(result or 0)
 
 

@@ -25,8 +25,10 @@ from std_srvs.srv import Trigger
 
 from msg_bridge.diagnostics import diagnostic_status_from_msg
 
-from . import ros_env
+from . import files, ros_env
 from .design.criteria import PLANNER_CRITERIA
+from .errors import OrthocalError
+from .model import load_mechanism
 from .noise.configurations import DEFAULT_MECHANISM
 from .paths import default_params_file
 from .records.results import load_result, parameters_array
@@ -255,6 +257,13 @@ def main(argv=None):
     ap.add_argument("--output-dir", default="results")
     ap.add_argument("--timeout", type=float, default=600.0)
     a = ap.parse_args(argv)
+    try:                        # before the suite starts: its nodes would fail minutes later
+        for opt, folder in (("--bag-dir", a.bag_dir), ("--output-dir", a.output_dir)):
+            files.output_folder(folder, opt)
+        load_mechanism(a.mechanism)
+    except OrthocalError as err:
+        print(f"orthocal demo: {err}", file=sys.stderr)
+        return 1
 
     ros_env.apply()
     params = suite_params(configuration=a.configuration, criterion=a.criterion, poses=a.poses,

@@ -11,9 +11,13 @@ set a node's path parameters, so these rules hold whatever a parameter says).
   `orthocal_noise_model:`, ...); anything else (another file, a folder) is refused, naming it.
 - Atomic writes: a document goes to a hidden temporary file beside the target, is flushed and
   fsynced, then renamed over it, so a full disk leaves the old file or none, never half a file.
+- Command-line paths (input_file, output_file, output_folder): checked before a command does
+  its work, so a missing input or an output that cannot be written is one line naming the
+  option, the path and the problem, not a traceback after minutes of work.
 """
 import os
 import re
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +31,10 @@ _NOISE_LINE = re.compile(rf"{NOISE_MODEL_MARKER}:\s*$")
 
 class FileRefusedError(OrthocalError, PermissionError):
     """A write orthocal refuses (a file it did not write, a folder, outside the data root)."""
+
+
+class PathArgumentError(OrthocalError, ValueError):
+    """A command-line path that cannot serve: missing, the wrong kind, or not writable."""
 
 
 @dataclass(frozen=True)
@@ -143,3 +151,94 @@ def write_atomic(path, text, kind):
             pass
         raise
     return path
+
+
+# ------------------------------------------------------------------ command-line paths
+ROS_ARG_FILES = ("--params-file", "--log-config-file")      # rcl's options that name a file
+
+
+def _in_the_way(path):
+    """The file that stands where a folder on the way to `path` should be, said; else None."""
+    for up in Path(path).parents:
+        if up.is_dir():
+            return None
+        if os.path.lexists(up):
+            return f"{up} is a file, not a folder"
+    return None
+
+
+def _reason(err):
+    return err.strerror or str(err)
+
+
+def input_file(path, what, missing_ok=False):
+    """Path of an existing, readable regular file; PathArgumentError naming `what` (the option)
+    otherwise. missing_ok: a missing path is returned for the caller to explain."""
+    p = Path(path)
+    if p.is_dir():
+        raise PathArgumentError(f"{what} {p} is a folder, not a file")
+    if not p.exists():
+        if missing_ok:
+            return p
+        raise PathArgumentError(f"{what} {p}: {_in_the_way(p) or 'does not exist'}")
+    if not os.access(p, os.R_OK):
+        raise PathArgumentError(f"{what} {p} cannot be read (permission denied)")
+    return p
+
+
+def _writable_in(folder, what, path):
+    """PathArgumentError unless a new file can be made in `folder` (tried, then removed: the
+    permission bits do not tell for root, nor for a read-only mount)."""
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".orthocal-probe-", dir=folder)
+    except OSError as err:
+        raise PathArgumentError(f"{what} {path}: cannot write in {folder}: {_reason(err)}"
+                                ) from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def output_file(path, what, kind=None):
+    """Path of a file a command may write: not a folder, in an existing folder that takes a new
+    file, and (with an orthocal marker `kind`) not a file write_atomic would refuse."""
+    p = Path(path)
+    if p.is_dir():
+        raise PathArgumentError(f"{what} {p} is a folder, not a file")
+    parent = p.parent
+    if not parent.is_dir():
+        why = _in_the_way(p) or f"folder {parent} does not exist"
+        raise PathArgumentError(f"{what} {p}: {why}")
+    why = overwrite_refusal(p, kind) if kind else None
+    if why:
+        raise PathArgumentError(f"{what} {why}")
+    _writable_in(parent, what, p)
+    if kind is None and p.exists() and not os.access(p, os.W_OK):
+        raise PathArgumentError(f"{what} {p} cannot be written (permission denied)")
+    return p
+
+
+def output_folder(path, what):
+    """An output folder, created (with its parents) if missing, that takes new files."""
+    p = Path(path)
+    if os.path.lexists(p) and not p.is_dir():
+        raise PathArgumentError(f"{what} {p} is a file, not a folder")
+    if not p.is_dir():
+        if _in_the_way(p):
+            raise PathArgumentError(f"{what} {p}: {_in_the_way(p)}")
+        try:
+            p.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise PathArgumentError(f"{what} {p} cannot be created: {_reason(err)}") from None
+    _writable_in(p, what, p)
+    return p
+
+
+def ros_arg_files(argv):
+    """Check the files rcl's arguments name (`--ros-args --params-file F`): rcl's own error
+    for a missing one is a traceback from rclpy.init."""
+    if "--ros-args" not in argv:
+        return
+    args = argv[argv.index("--ros-args"):]
+    for opt, value in zip(args, args[1:]):
+        if opt in ROS_ARG_FILES:
+            input_file(value, opt)

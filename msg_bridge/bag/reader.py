@@ -40,8 +40,10 @@ class BagReader:
     was lost, unless strict=True, which raises BagError instead. messages(skip_undecodable=
     True) skips a message that does not decode and counts it in `undecodable` (and
     `warnings`). A type definition stored in the bag that does not parse is listed in
-    `warnings`: that topic's messages are then read undecoded only. Anything that is not a
-    readable bag raises BagError.
+    `warnings`: that topic's messages are then read undecoded only. A data file whose
+    chunks or summary carry no CRC (an older writer's, a recorder's journal) is read, and
+    `unchecked` says that an edit in it cannot be detected. Anything that is not a readable
+    bag raises BagError.
     """
 
     def __init__(self, path: str | os.PathLike[str], *, strict: bool = False) -> None:
@@ -55,6 +57,7 @@ class BagReader:
         self.start_ns = self.end_ns = 0
         self.skipped_chunks = self.skipped_messages = 0
         self.crc_checked = False
+        self.unchecked: str | None = None               # why an edit would go unnoticed
         self.undecodable: dict[str, int] = {}
         self.lost_ranges: list[tuple[int, int]] = []     # log times (ns) of what was skipped
         self._damage: list[str] = []
@@ -106,6 +109,7 @@ class BagReader:
         self.skipped_chunks = sum(r.skipped_chunks for r in results)
         self.skipped_messages = sum(r.skipped_messages for r in results)
         self.crc_checked = any(r.crc_checked for r in results)
+        self.unchecked = _unchecked(self.path, self.files, results)
         self.lost_ranges = sorted(x for r in results for x in r.lost_ranges)
         if self.skipped_chunks:
             self._damage.append(f"{self.skipped_chunks} damaged chunk(s) skipped "
@@ -222,6 +226,20 @@ class BagReader:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _unchecked(bag: Path, files: list[Path], results: list[StreamResult]) -> str | None:
+    """The sentence saying which data files hold messages no CRC covers (None: every one is
+    covered); with no CRC a flipped byte or an edited value reads as data."""
+    parts = []
+    for p, r in zip(files, results):
+        lacks = [w for w, ok in (("chunk", r.crc_checked), ("summary", r.summary_crc)) if not ok]
+        if r.messages and lacks:
+            parts.append(f"{p.name} (no {' or '.join(lacks)} CRC)")
+    if not parts:
+        return None
+    return (f"bag {bag} carries no CRC: {', '.join(parts)}; an edit in it cannot be detected "
+            "(`orthocal recover BAG --out NEW` rewrites it with CRCs)")
 
 
 def read_bag(path: str | os.PathLike[str], topics: str | Iterable[str] | None = None, *,

@@ -8,6 +8,7 @@ a damaged one); what was lost is written into the new bag's custom_data and prin
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import shutil
 import sys
@@ -90,12 +91,19 @@ def recover(path: str | os.PathLike[str], output: str | os.PathLike[str] | None 
             except OSError as err:
                 kept.unlink(missing_ok=True)
                 raise BagError(f"cannot keep a copy of {p} as {kept.name} before recovering "
-                               f"({err}); free disk space and run recover again") from err
+                               f"({err}); {_advice(err)}") from err
     counts = write_bag(dest, topics, messages, custom)
     for p in old_files:
         if p != target:
             os.replace(p, p.with_name(p.name + suffix))
     return Recovery(dest, counts, lost, *skipped, kept if target in old_files else None)
+
+
+def _advice(err: OSError) -> str:
+    """What to do when the bag folder cannot take the recovered files."""
+    if err.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+        return "free disk space and run recover again"
+    return "recover into a new folder instead: orthocal recover BAG --out DIR"
 
 
 def recover_bag(path: str | os.PathLike[str], output: str | os.PathLike[str] | None = None

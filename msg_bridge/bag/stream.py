@@ -54,6 +54,7 @@ class StreamResult(NamedTuple):
     skipped_messages: int = 0       # messages in them (as their message index counts)
     crc_checked: bool = False       # at least one chunk carried a CRC and it was checked
     lost_ranges: tuple[tuple[int, int], ...] = ()   # log times (ns) of the skipped chunks
+    summary_crc: bool = True        # read through an index: its summary carried a CRC
 
 
 def read_mcap(path: Path) -> StreamResult:
@@ -183,7 +184,7 @@ def _read_indexed(f: BinaryIO, path: Path, size: int) -> StreamResult | None:
                    f"lost; read {len(messages)}. " + "; ".join(lost))
     topics = {cid: ch.topic for cid, ch in channels.items()}
     return StreamResult(schemas, channels, topics, messages, True, problem, skipped,
-                        skipped_msgs, crc_checked, tuple(ranges))
+                        skipped_msgs, crc_checked, tuple(ranges), footer.summary_crc != 0)
 
 
 def _sort_records(records, messages: list, channels: dict, schemas: dict) -> bool:

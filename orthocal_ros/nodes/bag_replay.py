@@ -9,8 +9,9 @@ the latched value), reliable where it was reliable, with a deep queue for the st
 gaps between log times are kept, divided by --rate. With --wait-for-subscribers N the replay
 starts once every replayed topic has N subscriptions, or after --wait-timeout s (a warning).
 At the end it waits (bounded) until reliable subscribers acknowledged everything, then exits.
-A truncated or damaged bag is replayed as far as it reads, with a warning; a replay that
-publishes nothing exits 1 with the reason.
+A truncated or damaged bag is replayed as far as it reads, with a warning, and so is a bag
+with no CRC (an edit in it cannot be detected); a replay that publishes nothing exits 1 with
+the reason.
 """
 from __future__ import annotations
 
@@ -55,6 +56,8 @@ class BagReplayNode(Node):
         if self.reader.truncated:
             self.get_logger().warn(f"bag is truncated or damaged, replaying what is readable: "
                                    f"{self.reader.problem}")
+        if self.reader.unchecked:
+            self.get_logger().warn(self.reader.unchecked)
         available = self.reader.topics
         if topics:
             wanted = [t if t.startswith("/") else "/" + t for t in topics]
@@ -180,11 +183,11 @@ def run(args, ros_args=None) -> int:
             why = node.reader.problem or "it holds no messages"
             if args.topics:
                 why = f"no messages on {args.topics}; {why}"
-            print(f"bag_replay: replayed nothing from {args.bag}: {why}", file=sys.stderr)
+            print(f"orthocal replay: replayed nothing from {args.bag}: {why}", file=sys.stderr)
             return 1
         return 0
     except (OrthocalError, BridgeError) as err:
-        print(f"bag_replay: {err}", file=sys.stderr)
+        print(f"orthocal replay: {err}", file=sys.stderr)
         return 1
     except (KeyboardInterrupt, ExternalShutdownException):
         return 130

@@ -46,11 +46,12 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import yaml
 
-from .. import ros_env
+from .. import files, ros_env
+from ..errors import InvalidInputError, OrthocalError
+from ..model import load_mechanism
 from ..paths import default_params_file
 
 NODES = ("encoder_sim", "camera_sim", "board_detector", "planner", "calibrator")
@@ -70,8 +71,13 @@ def camera_mode(params):
     """camera_sim's `mode` in a parameters file (default model)."""
     if params is None:
         return "model"
-    with open(params) as f:
-        doc = yaml.safe_load(f) or {}
+    try:
+        with open(params) as f:
+            doc = yaml.safe_load(f) or {}
+    except yaml.YAMLError as err:
+        raise InvalidInputError(f"--params {params}: not YAML ({type(err).__name__})") from None
+    if not isinstance(doc, dict):
+        raise InvalidInputError(f"--params {params}: not a node: ros__parameters mapping")
     for key, val in doc.items():
         if str(key).strip("/").split("/")[-1] == "camera_sim" and isinstance(val, dict):
             return (val.get("ros__parameters") or {}).get("mode", "model")
@@ -118,8 +124,10 @@ def parse(argv):
     a = ap.parse_args(argv)
     if a.params is None and DEFAULT_PARAMS.exists():
         a.params = str(DEFAULT_PARAMS)
-    if a.params is not None and not Path(a.params).is_file():
-        ap.error(f"parameters file {a.params} does not exist")
+    if a.params is not None:
+        files.input_file(a.params, "--params")
+    if a.mechanism:                   # else each node refuses it on its own line, after start-up
+        load_mechanism(a.mechanism)
     if a.nodes is None:
         vision = camera_mode(a.params) == "vision"
         a.nodes = [n for n in NODES if n != "board_detector" or vision]
@@ -375,7 +383,10 @@ def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["--child"]:
         return run_child(argv[1], argv[2:])
-    a, extra = parse(argv)
+    try:
+        a, extra = parse(argv)
+    except OrthocalError as err:
+        sys.exit(f"orthocal bringup: {err}")      # one line on stderr, exit 1
     args = ros_args(a.params, extra)
     if a.single_process:
         return run_in_process(a.nodes, args)

@@ -15,6 +15,8 @@ from datetime import datetime
 
 import numpy as np
 
+from .. import files
+from ..errors import OrthocalError
 from ..model.mechanism import ANGLES
 from . import history
 from .history import HistoryError
@@ -121,12 +123,15 @@ def main(argv=None):
         print("orthocal history: --plot and --out go together", file=sys.stderr)
         return 2
     try:
+        if a.plot:
+            files.output_file(a.out, "--out")
+        files.input_file(a.db, "--db", missing_ok=True)     # missing: history.rows says why
         rows = history.rows(a.db, a.robot, a.kind)
         if a.plot:
             n = plot(rows, a.plot, a.out)
             print(f"{a.out}: {a.plot} of {n} runs")
             return 0
-    except (HistoryError, OSError) as err:
+    except (HistoryError, OrthocalError, OSError) as err:
         print(f"orthocal history: {err}", file=sys.stderr)
         return 1
     if not rows:

@@ -26,6 +26,7 @@ import dataclasses
 import sys
 
 import numpy as np
+import yaml
 
 from msg_bridge.bag import BagReader
 from msg_bridge.diagnostics import diagnostic_status_from_msg
@@ -33,16 +34,19 @@ from msg_bridge.joints import joint_state_from_msg, joint_trajectory_from_msg
 from msg_bridge.poses import (point_stamped_from_msg, pose_array_from_msg,
                               pose_with_covariance_from_msg, position_covariance)
 
+from .. import files
 from ..errors import BagError, BridgeError, InvalidInputError, OrthocalError
 from ..estimate.result import joint_text, residual_rms_of
 from ..model.mechanism import ANGLES
+from ..estimate.validation import SCHEMA as VALIDATION_SCHEMA
 from ..estimate.validation import build_validation_result, report_from_samples, report_text
 from ..noise.configurations import commanded_joints, context, nominal
 from ..samples.settings import RunSettings
 from ..samples.still import still_samples
 from ..samples.store import SampleStore, extract_samples
 from ..samples.streams import BOARD_WIDTH, Stream, board_row
-from .results import build_result, identify_samples, load_result, parameters_array, write_result
+from .results import (SCHEMA, build_result, identify_samples, load_result, parameters_array,
+                      write_result)
 
 STATUS = "calibration_status"
 
@@ -54,7 +58,7 @@ def _suffix(topic):
 TRAJECTORY_TYPE = "trajectory_msgs/msg/JointTrajectory"
 
 
-def read_run(bag_path, warnings=None, lost_ranges=None):
+def read_run(bag_path, warnings=None, lost_ranges=None, notes=None):
     """(settings, planned (N, 3), targets [(t, k, P)], joints Stream, boards Stream, skipped,
     last status values, run name, q_cmd_of) from a run's bag.
 
@@ -66,7 +70,8 @@ def read_run(bag_path, warnings=None, lost_ranges=None):
     A damaged chunk or a message that does not decode is skipped, not fatal: what was lost
     is appended to `warnings` (a list) so that the caller says the result is from the rest,
     and the log times it covered to `lost_ranges`. Targets are then numbered by the planned
-    pose they name, since a lost target would shift a count.
+    pose they name, since a lost target would shift a count. A bag with no CRC is read too;
+    `notes` (a list) gets the reader's sentence that an edit in it cannot be detected.
     """
     with BagReader(bag_path) as reader:
         messages = list(reader.messages(skip_undecodable=True))
@@ -74,6 +79,8 @@ def read_run(bag_path, warnings=None, lost_ranges=None):
         if reader.truncated and not reader.skipped_chunks:
             lost.append(f"bag cut short or damaged: {reader.problem}")
         ranges = list(reader.lost_ranges)
+        if reader.unchecked and notes is not None:
+            notes.append(reader.unchecked)
     if warnings is not None:
         warnings.extend(lost)
     if lost_ranges is not None:
@@ -135,7 +142,7 @@ def _planned_index(planned, P, fallback):
     return int(np.argmin(d)) if d.min() < 1e-9 else fallback
 
 
-def samples_from_bag(bag_path, warnings=None):
+def samples_from_bag(bag_path, warnings=None, notes=None):
     """(SampleStore, settings, planned, skipped, last status, run name) rebuilt from the bag.
 
     From a bag with a hole (a skipped chunk or message) each pose is extracted on its own,
@@ -145,7 +152,7 @@ def samples_from_bag(bag_path, warnings=None):
     """
     ranges = []
     settings, planned, targets, joints, boards, skipped, last, name, q_cmd = read_run(
-        bag_path, warnings, ranges)
+        bag_path, warnings, ranges, notes)
     store = SampleStore()
     if last.get("monitor.watching") == "true":
         return (_watched(store, settings, joints, boards, last, ranges, warnings), settings,
@@ -196,7 +203,7 @@ def _watched(store, settings, joints, boards, last, ranges, warnings):
     return store
 
 
-def identify_bag(bag_path, weighted=None, encoder_sigma=None):
+def identify_bag(bag_path, weighted=None, encoder_sigma=None, notes=None):
     """The result dict (results.py schema) of a recorded run, identified offline.
 
     weighted / encoder_sigma None: as the run was (its recorded settings); else they replace
@@ -205,7 +212,7 @@ def identify_bag(bag_path, weighted=None, encoder_sigma=None):
     lost and run.reason says so.
     """
     lost = []
-    store, settings, planned, skipped, last, name = samples_from_bag(bag_path, lost)
+    store, settings, planned, skipped, last, name = samples_from_bag(bag_path, lost, notes)
     change = {k: v for k, v in (("weighted_identification", weighted),
                                 ("encoder_sigma", encoder_sigma)) if v is not None}
     if change:
@@ -230,10 +237,10 @@ def identify_bag(bag_path, weighted=None, encoder_sigma=None):
     return res
 
 
-def validate_bag(bag_path):
+def validate_bag(bag_path, notes=None):
     """The validation result (validation.py schema orthocal.validation/1) of a recorded
     validation run, recomputed offline: the same samples, the same report."""
-    store, settings, planned, skipped, last, name = samples_from_bag(bag_path)
+    store, settings, planned, skipped, last, name = samples_from_bag(bag_path, notes=notes)
     if last.get("kind") != "validation":
         raise BagError(f"{bag_path} is not a validation run's bag (calibration_status kind "
                        f"{last.get('kind', 'calibration')!r}); use orthocal identify --bag")
@@ -253,6 +260,29 @@ def validate_bag(bag_path):
                                    bag=str(bag_path), skipped=skipped)
 
 
+def _paths(a, schema):
+    """Check --out (writable, not a foreign file) and --compare (a result of `schema`) before
+    the work; returns the --compare document (or None). Raises OrthocalError."""
+    if a.out:
+        files.output_file(a.out, "--out", kind=schema)
+    if not a.compare:
+        return None
+    files.input_file(a.compare, "--compare")
+    try:
+        doc = load_result(a.compare)
+    except (OSError, ValueError, yaml.YAMLError) as err:   # ValueError: not UTF-8
+        raise InvalidInputError(f"--compare {a.compare}: cannot read it ({err})") from None
+    if not isinstance(doc, dict) or doc.get("schema") != schema:
+        raise InvalidInputError(f"--compare {a.compare} is not an orthocal result of schema "
+                                f"{schema}")
+    return doc
+
+
+def _said(prog, notes):
+    for n in notes:
+        print(f"{prog}: warning: {n}", file=sys.stderr)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="orthocal identify", description=__doc__.splitlines()[0])
     ap.add_argument("--bag", required=True, help="run bag folder (rosbag2 MCAP)")
@@ -265,11 +295,15 @@ def main(argv=None):
                          "setting (1e-5 in runs recorded before it existed)")
     ap.add_argument("--compare", help="a live result YAML to compare the parameters with")
     a = ap.parse_args(argv)
+    notes = []
     try:
-        res = identify_bag(a.bag, a.weighted, a.encoder_sigma)
+        live = _paths(a, SCHEMA)
+        res = identify_bag(a.bag, a.weighted, a.encoder_sigma, notes)
     except (OrthocalError, BridgeError) as err:
+        _said(ap.prog, notes)
         print(f"orthocal identify: {err}", file=sys.stderr)
         return 1
+    _said(ap.prog, notes)
     P = parameters_array(res)
     for w in res.get("warnings", []):
         print(f"orthocal identify: warning: {w}", file=sys.stderr)
@@ -291,7 +325,7 @@ def main(argv=None):
         write_result(a.out, res)
         print(f"result: {a.out}")
     if a.compare:
-        d = float(np.max(np.abs(P - parameters_array(load_result(a.compare)))))
+        d = float(np.max(np.abs(P - parameters_array(live))))
         print(f"max |offline - live| = {d:.3g} (m or rad)")
         return 0 if d <= 1e-9 else 3
     return 0
@@ -305,18 +339,22 @@ def validate_main(argv=None):
     ap.add_argument("--out", help="write the validation YAML here")
     ap.add_argument("--compare", help="the live validation YAML to compare the report with")
     a = ap.parse_args(argv)
+    notes = []
     try:
-        res = validate_bag(a.bag)
+        live = _paths(a, VALIDATION_SCHEMA)
+        res = validate_bag(a.bag, notes)
     except (OrthocalError, BridgeError) as err:
+        _said(ap.prog, notes)
         print(f"orthocal validate: {err}", file=sys.stderr)
         return 1
+    _said(ap.prog, notes)
     model = res["model_in_use"]["file"] or "nominal model"
     print(f"{a.bag} ({model}): {report_text(res['report'])}")
     if a.out:
         write_result(a.out, res)
         print(f"result: {a.out}")
     if a.compare:
-        live = load_result(a.compare)["report"]
+        live = live["report"]
         keys = ("rms_m", "max_m", "rms_corrected_m")
         d = max(abs(res["report"][k] - live[k]) for k in keys if k in live)
         print(f"max |offline - live| = {d:.3g} m")

@@ -18,17 +18,18 @@ import sys
 
 import numpy as np
 
+from .. import files
 from ..errors import BridgeError, InvalidInputError, OrthocalError
 from ..estimate.systematic import GROUPS, estimate, in_situ_covariance
 from ..noise.configurations import context
-from ..noise.qualify import load_noise_model, save_noise_model
+from ..noise.qualify import TOP_KEY, load_noise_model, save_noise_model
 from .offline import read_run, samples_from_bag
 
 
-def bag_samples(bag_path):
+def bag_samples(bag_path, notes=None):
     """(configuration, chains, X_cam (N, 3), q (N, 3), X_cov (N, 3, 3), encoder_var (N,),
-    cov_dof (N,), mechanism) of one run's bag."""
-    store, settings, *_ = samples_from_bag(bag_path)
+    cov_dof (N,), mechanism) of one run's bag (`notes`: a bag with no CRC, said)."""
+    store, settings, *_ = samples_from_bag(bag_path, notes=notes)
     if len(store) == 0:
         raise InvalidInputError(f"{bag_path}: no sample to estimate from")
     _, _, _, joints, boards, *_ = read_run(bag_path)
@@ -48,9 +49,9 @@ def bag_samples(bag_path):
             np.array(covs), ev, np.array(dofs), settings.mechanism)
 
 
-def estimate_from_bags(bags, noise_model, groups="shared"):
+def estimate_from_bags(bags, noise_model, groups="shared", notes=None):
     """SystematicEstimate from one or more runs of the same configuration and chains."""
-    parts = [bag_samples(b) for b in bags]
+    parts = [bag_samples(b, notes) for b in bags]
     configs = {(p[7], p[0], p[1]) for p in parts}
     if len(configs) != 1:
         raise InvalidInputError("the bags are runs of different mechanisms, configurations or "
@@ -63,6 +64,11 @@ def estimate_from_bags(bags, noise_model, groups="shared"):
                     scaling=s, groups=groups, cov_dof=dof)
 
 
+def _said(notes):
+    for n in notes:
+        print(f"orthocal systematic: warning: {n}", file=sys.stderr)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="orthocal systematic", description=__doc__.splitlines()[0])
     ap.add_argument("--bag", action="append", required=True, help="calibration run bag folder "
@@ -73,15 +79,20 @@ def main(argv=None):
     ap.add_argument("--groups", default="shared", choices=tuple(GROUPS),
                     help="which axes share one ratio (default: all)")
     a = ap.parse_args(argv)
+    notes = []
     try:
-        model = load_noise_model(a.noise_model)
-        est = estimate_from_bags(a.bag, model, a.groups)
+        model = load_noise_model(files.input_file(a.noise_model, "--noise-model"))
+        files.output_file(a.out or a.noise_model, "--out" if a.out else
+                          "--noise-model (rewritten: no --out)", kind=TOP_KEY)
+        est = estimate_from_bags(a.bag, model, a.groups, notes)
         part = est.part()
         part.estimate["bags"] = [str(b) for b in a.bag]
         out = save_noise_model(a.out or a.noise_model, model.with_(systematic=part))
     except (OrthocalError, BridgeError) as err:
+        _said(notes)
         print(f"orthocal systematic: {err}", file=sys.stderr)
         return 1
+    _said(notes)
     sd = np.sqrt(np.diag(est.theta_cov))
     print(f"{est.n_residuals} residuals ({est.dof} dof) from {len(a.bag)} run(s): RSS "
           f"{est.rss:.4g} m^2, {est.rss_random:.4g} expected from the repeatability "

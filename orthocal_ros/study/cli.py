@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import files
 from . import vision_compare
 from .figures import flatness_figure, pose_sets_figure, qualification_figure
 from .paper import StudySettings, section5, table1
@@ -123,6 +124,11 @@ def main(argv=None):
         bad = [v for v in args.vision_variants if v not in known]
         if bad:
             ap.error(f"unknown --vision-variants {' '.join(bad)}: use some of {' '.join(known)}")
+    try:                                       # before minutes of work, not after them
+        files.output_folder(args.out, "--out")
+    except files.PathArgumentError as err:
+        print(f"orthocal study: {err}", file=sys.stderr)
+        return 1
     study = run(args.out, settings, vision_seeds=vision_seeds, vision_runs=args.vision_runs,
                 vision_first_seed=args.vision_first_seed, vision_variants=args.vision_variants)
     c = study["configurations"]
