@@ -16,6 +16,7 @@ import time
 from contextlib import closing, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import quote
 
 from ..errors import InvalidInputError, OrthocalError
 from .results import SCHEMA as CALIBRATION_SCHEMA, result_mechanism
@@ -254,6 +255,17 @@ def forget(path, robot_id, result_path):
         raise HistoryError(_problem(path, err)) from None
 
 
+def _read_only_uri(path):
+    """SQLite's read-only URI of `path` (quoted: a `?` or `#` in a name is a name). In a folder
+    that cannot be written (a read-only mount) SQLite cannot make a WAL database's -shm index,
+    so it is opened immutable there: exact when no -wal file holds changes it would skip."""
+    path = os.path.abspath(path)
+    uri = f"file:{quote(path)}?mode=ro"
+    if not os.access(os.path.dirname(path), os.W_OK) and not os.path.exists(f"{path}-wal"):
+        uri += "&immutable=1"
+    return uri
+
+
 def rows(path, robot_id=None, kind=None):
     """The rows (dicts, oldest first) of one robot (None: every robot) and kind, read only.
     HistoryError for a missing, unreadable, corrupt or foreign database."""
@@ -268,7 +280,7 @@ def rows(path, robot_id=None, kind=None):
     sql = f"SELECT {', '.join(COLUMNS)} FROM runs" + (
         f" WHERE {' AND '.join(where)}" if where else "") + " ORDER BY id"
     try:
-        with closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True,
+        with closing(sqlite3.connect(_read_only_uri(path), uri=True,
                                      timeout=BUSY_TIMEOUT_MS / 1000)) as con:
             if con.execute("PRAGMA application_id").fetchone()[0] != APPLICATION_ID:
                 raise HistoryError(f"{path} is not an orthocal history database")
