@@ -11,6 +11,7 @@ disagreeing metadata.yaml kept as metadata.yaml.orig: the result is self-consist
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import shutil
 import sys
@@ -119,7 +120,7 @@ def _keep(path: Path, copy: Path) -> None:
     except OSError as err:
         copy.unlink(missing_ok=True)
         raise BagError(f"cannot keep a copy of {path} as {copy.name} before recovering ({err}); "
-                       "free disk space and run recover again") from err
+                       f"{_advice(err)}") from err
 
 
 def _counted(messages: list[RawMessage], progress: Callable[[int, int], None]
@@ -129,6 +130,13 @@ def _counted(messages: list[RawMessage], progress: Callable[[int, int], None]
     for k, m in enumerate(messages, 1):
         yield m
         progress(n + k, 2 * n)
+
+
+def _advice(err: OSError) -> str:
+    """What to do when the bag folder cannot take the recovered files."""
+    if err.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+        return "free disk space and run recover again"
+    return "recover into a new folder instead: orthocal recover BAG --out DIR"
 
 
 def recover_bag(path: str | os.PathLike[str], output: str | os.PathLike[str] | None = None

@@ -48,6 +48,7 @@ class StreamResult(NamedTuple):
     crc_checked: bool = False       # at least one chunk carried a CRC and it was checked
     lost_ranges: tuple[tuple[int, int], ...] = ()   # log times (ns) of the skipped chunks
     metadata: tuple[tuple[str, dict[str, str]], ...] = ()   # (name, data) Metadata records
+    summary_crc: bool = True        # read through an index: its summary carried a CRC
 
 
 def read_mcap(path: Path) -> StreamResult:
@@ -181,7 +182,7 @@ def _read_indexed(f: BinaryIO, path: Path, size: int) -> StreamResult | None:
     topics = {cid: ch.topic for cid, ch in channels.items()}
     return StreamResult(schemas, channels, topics, messages, True, problem, skipped,
                         skipped_msgs, crc_checked, tuple(ranges),
-                        metadata_at(f, metadata_indexes))
+                        metadata_at(f, metadata_indexes), footer.summary_crc != 0)
 
 
 def _sort_records(records, messages: list, channels: dict, schemas: dict) -> bool:

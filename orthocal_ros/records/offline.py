@@ -32,6 +32,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from msg_bridge.bag import BagReader
 from msg_bridge.diagnostics import diagnostic_status_from_msg
@@ -39,17 +40,20 @@ from msg_bridge.joints import joint_state_from_msg, joint_trajectory_from_msg
 from msg_bridge.poses import (point_stamped_from_msg, pose_array_from_msg,
                               pose_with_covariance_from_msg, position_covariance)
 
+from .. import files
 from ..errors import BagError, BridgeError, InvalidInputError, OrthocalError
 from ..progress import Progress
 from ..estimate.result import joint_text, residual_rms_of
 from ..model.mechanism import ANGLES
+from ..estimate.validation import SCHEMA as VALIDATION_SCHEMA
 from ..estimate.validation import build_validation_result, report_from_samples, report_text
 from ..noise.configurations import commanded_joints, context, nominal
 from ..samples.settings import RunSettings
 from ..samples.still import still_samples
 from ..samples.store import SampleStore, extract_samples
 from ..samples.streams import BOARD_WIDTH, Stream, board_row
-from .results import build_result, identify_samples, load_result, parameters_array, write_result
+from .results import (SCHEMA, build_result, identify_samples, load_result, parameters_array,
+                      write_result)
 
 STATUS = "calibration_status"
 LARGE_BAG = 20_000           # messages: a few seconds of reading, so progress is shown
@@ -65,12 +69,15 @@ TRAJECTORY_TYPE = "trajectory_msgs/msg/JointTrajectory"
 def open_bag(bag_path, trust_data_file=False, checked=None):
     """BagReader of a run's bag, refused (BagError) when metadata.yaml and the data file
     disagree unless trust_data_file; `checked` (a list) gets what the check says: 'warning:
-    ...' for a trusted disagreement, 'note: ...' for what it could not compare."""
+    ...' for a trusted disagreement or a data file with no CRC, 'note: ...' for what it could
+    not compare."""
     reader = BagReader(bag_path, trust_data_file=trust_data_file)
     if checked is not None:
         if reader.disagreement:
             checked.append(f"warning: {reader.disagreement}")
         checked.extend(f"note: {n}" for n in reader.consistency.notes)
+        if reader.unchecked:             # no CRC: an edit in it cannot be detected
+            checked.append(f"warning: {reader.unchecked}")
     return reader
 
 
@@ -302,6 +309,24 @@ def print_checked(prog, checked):
         print(f"{prog}: {line}", file=sys.stderr)
 
 
+def _paths(a, schema):
+    """Check --out (writable, not a foreign file) and --compare (a result of `schema`) before
+    the work; returns the --compare document (or None). Raises OrthocalError."""
+    if a.out:
+        files.output_file(a.out, "--out", kind=schema)
+    if not a.compare:
+        return None
+    files.input_file(a.compare, "--compare")
+    try:
+        doc = load_result(a.compare)
+    except (OSError, ValueError, yaml.YAMLError) as err:   # ValueError: not UTF-8
+        raise InvalidInputError(f"--compare {a.compare}: cannot read it ({err})") from None
+    if not isinstance(doc, dict) or doc.get("schema") != schema:
+        raise InvalidInputError(f"--compare {a.compare} is not an orthocal result of schema "
+                                f"{schema}")
+    return doc
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="orthocal identify", description=__doc__.splitlines()[0])
     ap.add_argument("--bag", required=True, help="run bag folder (rosbag2 MCAP)")
@@ -317,6 +342,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     checked = []
     try:
+        live = _paths(a, SCHEMA)
         res = identify_bag(a.bag, a.weighted, a.encoder_sigma, True, a.trust_data_file,
                            checked)
     except (OrthocalError, BridgeError) as err:
@@ -345,7 +371,7 @@ def main(argv=None):
         write_result(a.out, res)
         print(f"result: {a.out}")
     if a.compare:
-        d = float(np.max(np.abs(P - parameters_array(load_result(a.compare)))))
+        d = float(np.max(np.abs(P - parameters_array(live))))
         print(f"max |offline - live| = {d:.3g} (m or rad)")
         return 0 if d <= 1e-9 else 3
     return 0
@@ -362,6 +388,7 @@ def validate_main(argv=None):
     a = ap.parse_args(argv)
     checked = []
     try:
+        live = _paths(a, VALIDATION_SCHEMA)
         res = validate_bag(a.bag, True, a.trust_data_file, checked)
     except (OrthocalError, BridgeError) as err:
         print_checked("orthocal validate", checked)
@@ -374,7 +401,7 @@ def validate_main(argv=None):
         write_result(a.out, res)
         print(f"result: {a.out}")
     if a.compare:
-        live = load_result(a.compare)["report"]
+        live = live["report"]
         keys = ("rms_m", "max_m", "rms_corrected_m")
         d = max(abs(res["report"][k] - live[k]) for k in keys if k in live)
         print(f"max |offline - live| = {d:.3g} m")

@@ -21,10 +21,11 @@ import sys
 
 import numpy as np
 
+from .. import files
 from ..errors import BridgeError, InvalidInputError, OrthocalError
 from ..estimate.systematic import GROUPS, estimate, in_situ_covariance
 from ..noise.configurations import context
-from ..noise.qualify import load_noise_model, save_noise_model
+from ..noise.qualify import TOP_KEY, load_noise_model, save_noise_model
 from .offline import TRUST_HELP, print_checked, read_run, samples_from_bag
 
 
@@ -81,7 +82,9 @@ def main(argv=None):
     a = ap.parse_args(argv)
     checked = []
     try:
-        model = load_noise_model(a.noise_model)
+        model = load_noise_model(files.input_file(a.noise_model, "--noise-model"))
+        files.output_file(a.out or a.noise_model, "--out" if a.out else
+                          "--noise-model (rewritten: no --out)", kind=TOP_KEY)
         est = estimate_from_bags(a.bag, model, a.groups, a.trust_data_file, checked)
         part = est.part()
         part.estimate["bags"] = [str(b) for b in a.bag]
