@@ -9,16 +9,11 @@ identification never hold the simulators' interpreter lock. A child whose callba
 context already shut down by the stop signal (a publish racing the shutdown) counts as
 stopped, not failed. On SIGINT, SIGTERM or SIGHUP the children are stopped one at a time, last
 started first: each gets SIGTERM (rclpy shuts a node down on it as on Ctrl-C; a child still
-importing just exits quietly) and has exited before the next one gets its own. Stopped all at
-once, a child deleting its DDS participant while a discovery callback ran (a sibling's
-endpoints or participant going away) could hang for good: Fast DDS 2.14 waits for the
-callback in DomainParticipant::set_listener(nullptr) with time_point::max(), which this build's
-libstdc++ (manylinux, no pthread_cond_clockwait) turns into a busy loop that keeps the mutex
-from the callback thread (gdb: main thread in set_listener -> steady_clock::now, a dds.udp
-thread in onParticipantDiscovery -> pthread_mutex_lock; once in 60 stops of all four nodes,
-killed after 10 s). Each child has its own process group, so a terminal's Ctrl-C reaches it
-only through bringup, and it gets SIGTERM if bringup itself dies. bringup waits for them and
-exits 0.
+importing just exits quietly) and has exited before the next one gets its own: stopped all
+at once, a child deleting its DDS participant while a sibling's went away could hang in Fast
+DDS for good (docs/faults.md, "Stopping the suite"). Each child has its own process group,
+so a terminal's Ctrl-C reaches it only through bringup, and it gets SIGTERM if bringup itself
+dies. bringup waits for them and exits 0.
 
 A child that exits on its own is named on stderr with its exit code and restarted with the
 same arguments after --respawn-delay s (launch's respawn / respawn_delay); the other nodes

@@ -32,7 +32,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from msg_bridge.bag import BagReader
 from msg_bridge.diagnostics import diagnostic_status_from_msg
@@ -40,7 +39,6 @@ from msg_bridge.joints import joint_state_from_msg, joint_trajectory_from_msg
 from msg_bridge.poses import (point_stamped_from_msg, pose_array_from_msg,
                               pose_with_covariance_from_msg, position_covariance)
 
-from .. import files
 from ..errors import BagError, BridgeError, InvalidInputError, OrthocalError
 from ..progress import Progress
 from ..estimate.result import joint_text, residual_rms_of
@@ -52,7 +50,8 @@ from ..samples.settings import RunSettings
 from ..samples.still import still_samples
 from ..samples.store import SampleStore, extract_samples
 from ..samples.streams import BOARD_WIDTH, Stream, board_row
-from .results import (SCHEMA, build_result, identify_samples, load_result, parameters_array,
+from .bag_args import TRUST_HELP, command_paths, print_checked
+from .results import (SCHEMA, build_result, identify_samples, parameters_array,
                       write_result)
 
 STATUS = "calibration_status"
@@ -299,34 +298,6 @@ def validate_bag(bag_path, progress=False, trust_data_file=False, checked=None):
     return res
 
 
-TRUST_HELP = ("read a bag whose metadata.yaml disagrees with its data file as the data file "
-              "says, with a warning (default: refuse it)")
-
-
-def print_checked(prog, checked):
-    """What the bag check said (open_bag), on stderr, one line each."""
-    for line in checked:
-        print(f"{prog}: {line}", file=sys.stderr)
-
-
-def _paths(a, schema):
-    """Check --out (writable, not a foreign file) and --compare (a result of `schema`) before
-    the work; returns the --compare document (or None). Raises OrthocalError."""
-    if a.out:
-        files.output_file(a.out, "--out", kind=schema)
-    if not a.compare:
-        return None
-    files.input_file(a.compare, "--compare")
-    try:
-        doc = load_result(a.compare)
-    except (OSError, ValueError, yaml.YAMLError) as err:   # ValueError: not UTF-8
-        raise InvalidInputError(f"--compare {a.compare}: cannot read it ({err})") from None
-    if not isinstance(doc, dict) or doc.get("schema") != schema:
-        raise InvalidInputError(f"--compare {a.compare} is not an orthocal result of schema "
-                                f"{schema}")
-    return doc
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="orthocal identify", description=__doc__.splitlines()[0])
     ap.add_argument("--bag", required=True, help="run bag folder (rosbag2 MCAP)")
@@ -342,7 +313,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     checked = []
     try:
-        live = _paths(a, SCHEMA)
+        live = command_paths(a, SCHEMA)
         res = identify_bag(a.bag, a.weighted, a.encoder_sigma, True, a.trust_data_file,
                            checked)
     except (OrthocalError, BridgeError) as err:
@@ -388,7 +359,7 @@ def validate_main(argv=None):
     a = ap.parse_args(argv)
     checked = []
     try:
-        live = _paths(a, VALIDATION_SCHEMA)
+        live = command_paths(a, VALIDATION_SCHEMA)
         res = validate_bag(a.bag, True, a.trust_data_file, checked)
     except (OrthocalError, BridgeError) as err:
         print_checked("orthocal validate", checked)

@@ -26,7 +26,8 @@ from ..errors import BridgeError, InvalidInputError, OrthocalError
 from ..estimate.systematic import GROUPS, estimate, in_situ_covariance
 from ..noise.configurations import context
 from ..noise.qualify import TOP_KEY, load_noise_model, save_noise_model
-from .offline import TRUST_HELP, print_checked, read_run, samples_from_bag
+from .bag_args import TRUST_HELP, print_checked
+from .offline import read_run, samples_from_bag
 
 
 def bag_samples(bag_path, trust_data_file=False, checked=None):
