@@ -101,8 +101,8 @@ def _checked_inputs(p):
     parameters p: more poses than reachable candidates, a noise_model_file outside the data root
     (p["data_root"], empty: the working directory; files.inside), or a camera noise model whose
     sigma is not a positive finite length over the candidate workspace, cannot give a plan."""
-    cfg, _ = context(p["configuration"], (0, 1, 2), p["mechanism"])
-    keep = _reachable(int(p["configuration"]), p["mechanism"])
+    cfg, _ = context(p["configuration"], (0, 1, 2), p.get("mechanism", DEFAULT_MECHANISM))
+    keep = _reachable(int(p["configuration"]), p.get("mechanism", DEFAULT_MECHANISM))
     if p["num_poses"] > len(keep):
         return (f"num_poses {p['num_poses']} exceeds the {len(keep)} candidates of "
                 f"configuration {p['configuration']} the robot reaches"), keep, None
@@ -154,7 +154,7 @@ def plan(p):
     if why:
         raise InvalidInputError(why)
     chains = tuple(int(c) for c in p["chains"])
-    cfg, s = context(p["configuration"], chains, p["mechanism"])
+    cfg, s = context(p["configuration"], chains, p.get("mechanism", DEFAULT_MECHANISM))
     cand = cfg.candidates_base[keep]
     if int(p["num_poses"]) > len(cand):
         raise InvalidInputError(f"num_poses {p['num_poses']} exceeds the {len(cand)} candidates")

@@ -326,8 +326,8 @@ def main(argv=None):
         print(f"orthocal identify: warning: {w}", file=sys.stderr)
     print(f"{a.bag}: {len(res['pose_set']['samples'])} samples, residual RMS "
           f"{joint_text(*residual_rms_of(res))}"
-          + (", weighted (encoder_sigma {:g}): reduced chi-square ".format(
-              res["settings"]["encoder_sigma"]) + ", ".join(
+          + (", weighted (encoder_sigma {:g} {}): reduced chi-square ".format(
+              res["settings"]["encoder_sigma"], res["units"].get("joint", "m")) + ", ".join(
               f"{c} {v:.3g}" for c, v in res["reduced_chi2"].items()) if res["weighted"] else ""))
 
     def unit(k):                                  # lengths in mm, angles in degrees
