@@ -188,7 +188,7 @@ def run(args, ros_args=None) -> int:
     try:
         reader = BagReader(args.bag, trust_data_file=args.trust_data_file)
     except (OrthocalError, BridgeError) as err:
-        print(f"bag_replay: {err}", file=sys.stderr)
+        print(f"orthocal replay: {err}", file=sys.stderr)
         return 1
     rclpy.init(args=["bag_replay", *(ros_args or [])])
     node = None
