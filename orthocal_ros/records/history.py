@@ -124,9 +124,12 @@ def _check(con, path):
     ok = con.execute("PRAGMA quick_check").fetchone()[0]
     if ok != "ok":
         raise sqlite3.DatabaseError(f"integrity check: {ok}")
-    app, version = (con.execute(f"PRAGMA {p}").fetchone()[0]
-                    for p in ("application_id", "user_version"))
-    tables = con.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]
+    # one statement, so one snapshot: read apart, a second creator's commit could fall between
+    # the id (still 0) and the tables (there) and make an orthocal file look like another's
+    tables, app, version = con.execute(
+        "SELECT (SELECT count(*) FROM sqlite_master), "
+        "(SELECT application_id FROM pragma_application_id()), "
+        "(SELECT user_version FROM pragma_user_version())").fetchone()
     if tables and app != APPLICATION_ID:
         raise HistoryError(f"{path} is a SQLite database of another application; orthocal "
                            "does not touch it (move it, or choose another data_root)")
