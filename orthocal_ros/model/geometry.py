@@ -29,7 +29,7 @@ from ..parameters import text
 from .delta import Delta
 from .orthoglide import Orthoglide
 from .hexapod import Hexapod
-from .workspace import box_poses
+from .workspace import box_poses, transmission
 
 MECHANISM_DIR = Path(__file__).resolve().parents[1] / "data" / "mechanisms"
 SHIPPED = ("orthoglide", "delta", "linear_delta", "hexapod")
@@ -166,7 +166,7 @@ def _check_workspace(model, source):
             raise InvalidInputError(f"mechanism file {source}: field 'workspace.home' "
                                     f"{model.home_base.tolist()} is not reachable within the "
                                     "joint limits by this geometry")
-        sv_home = np.linalg.svd(model.jacobians(home)[2], compute_uv=False)[-1]
+        sv_home = float(transmission(model, home))
         pts = box_poses(model, BOX_POINTS)
         X = model.base_to_camera(pts)
         bad = ~model.reachable(X)
@@ -176,7 +176,7 @@ def _check_workspace(model, source):
                 f"{np.round(pts[np.argmax(bad)], 4).tolist()} is not reachable within the joint "
                 "limits; shrink the box or check the geometry")
         margin = np.min(model.leg_cosines(X), axis=-1)
-        sv = np.linalg.svd(model.jacobians(X)[2], compute_uv=False)[:, -1]
+        sv = transmission(model, X)
     if np.min(margin) < MIN_SERIAL_MARGIN:
         i = int(np.argmin(margin))
         raise InvalidInputError(
