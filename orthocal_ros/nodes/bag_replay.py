@@ -1,7 +1,7 @@
 """bag_replay: republish a recorded bag on its topics, with its timing (what `ros2 bag play` does).
 
     orthocal replay BAG [--rate R] [--topics T ...] [--wait-for-subscribers N] [--wait-timeout S]
-                        [--trust-data-file]
+                        [--trust-data-file] [--namespace NS]
     bag_replay BAG ... [--ros-args -r /orthocal/joint_states:=/other]
 
 Messages go out as the raw CDR bytes stored in the bag (no deserialization), on publishers
@@ -15,6 +15,11 @@ with no CRC (an edit in it cannot be detected); a replay that publishes nothing 
 the reason. A bag whose metadata.yaml disagrees with its data file
 (msg_bridge.bag.consistency) is refused before any node starts (exit 1, every mismatch
 named), or with --trust-data-file replayed as the data file says, with a warning.
+
+Topics go out under their recorded names, so a run recorded in /cell1 replays into /cell1.
+--namespace NS moves the run's topics (those under the namespace its calibration_status is
+in, records/run_topics.py) into NS; global topics (/tf_static) keep their names. A bag with no
+calibration_status, or with it under two namespaces, has no one namespace to move: refused.
 """
 from __future__ import annotations
 
@@ -34,6 +39,7 @@ from msg_bridge.bag import BagReader
 from msg_bridge.messages import message_class
 from msg_bridge.qos import to_rclpy_qos
 from ..errors import BagError, BridgeError, OrthocalError
+from ..records.run_topics import namespace_arg, remapped, run_namespace
 
 NODE_NAME = "bag_replay"
 REPLAY_DEPTH = 1000          # publisher queue of the volatile streams: 1 s at 1 kHz
@@ -45,7 +51,7 @@ class BagReplayNode(Node):
 
     def __init__(self, bag, *, rate=1.0, topics=None, wait_for_subscribers=0,
                  wait_timeout=10.0, ack_timeout=5.0, node_name=NODE_NAME,
-                 trust_data_file=False, **node_kwargs):
+                 trust_data_file=False, namespace=None, **node_kwargs):
         if not rate > 0:
             raise BagError(f"--rate must be > 0, got {rate}")
         if wait_for_subscribers < 0:
@@ -77,14 +83,27 @@ class BagReplayNode(Node):
         else:
             wanted = sorted(available)
         self.topics = {t: available[t] for t in wanted}
+        self.out_topics = self._moved(namespace)
         self.publishers_by_topic = {}
         for name, info in self.topics.items():
             qos = to_rclpy_qos(info.qos, min_depth=1)
             if qos.durability != DurabilityPolicy.TRANSIENT_LOCAL:
                 qos.depth = max(qos.depth, REPLAY_DEPTH)
             self.publishers_by_topic[name] = self.create_publisher(
-                message_class(info.msgtype), name, qos)
+                message_class(info.msgtype), self.out_topics[name], qos)
         self.published = {t: 0 for t in self.topics}
+
+    def _moved(self, namespace):
+        """{bag topic: topic it goes out on}: as recorded, or moved into `namespace`."""
+        if namespace is None:
+            return {t: t for t in self.topics}
+        new = namespace_arg(namespace)
+        old = run_namespace(self.reader.topics, str(self.reader.path))
+        if old is None:
+            raise BagError(f"--namespace {namespace}: bag {self.reader.path} has no "
+                           "calibration_status topic telling its run's namespace; remap "
+                           "topics with --ros-args -r FROM:=TO")
+        return {t: remapped(t, old, new) for t in self.topics}
 
     # -- control
     def stop(self):
@@ -173,6 +192,9 @@ def add_arguments(parser: argparse.ArgumentParser):
     parser.add_argument("--trust-data-file", action="store_true",
                         help="replay a bag whose metadata.yaml disagrees with its data file as "
                              "the data file says, with a warning (default: refuse it)")
+    parser.add_argument("--namespace", metavar="NS",
+                        help="replay the run's topics into namespace NS (default: the one "
+                             "they were recorded in, e.g. /cell1); /tf_static stays global")
     return parser
 
 
@@ -195,7 +217,8 @@ def run(args, ros_args=None) -> int:
     try:
         node = BagReplayNode(reader, rate=args.rate, topics=args.topics,
                              wait_for_subscribers=args.wait_for_subscribers,
-                             wait_timeout=args.wait_timeout, ack_timeout=args.ack_timeout)
+                             wait_timeout=args.wait_timeout, ack_timeout=args.ack_timeout,
+                             namespace=args.namespace)
         stats = node.play()
         if stats["messages"] == 0 and not stats["stopped"]:
             why = node.reader.problem or "it holds no messages"

@@ -53,15 +53,9 @@ from ..samples.streams import BOARD_WIDTH, Stream, board_row
 from .bag_args import TRUST_HELP, command_paths, print_checked
 from .results import (SCHEMA, build_result, identify_samples, parameters_array,
                       write_result)
+from .run_topics import STATUS, relative, run_namespace
 
-STATUS = "calibration_status"
 LARGE_BAG = 20_000           # messages: a few seconds of reading, so progress is shown
-
-
-def _suffix(topic):
-    return topic.rsplit("/orthocal/", 1)[-1].lstrip("/")
-
-
 TRAJECTORY_TYPE = "trajectory_msgs/msg/JointTrajectory"
 
 
@@ -95,9 +89,12 @@ def read_run(bag_path, warnings=None, lost_ranges=None, progress=False, trust_da
     and the log times it covered to `lost_ranges`. Targets are then numbered by the planned
     pose they name, since a lost target would shift a count. progress: show the reading of a
     bag of LARGE_BAG messages or more (progress.py: a bar on a terminal, lines in a log).
-    trust_data_file, checked: see open_bag.
+    trust_data_file, checked: see open_bag. The run's topics are found in whatever namespace
+    it ran (run_topics.run_namespace: where its calibration_status is); a bag of two
+    namespaces' runs is refused, naming them.
     """
     with open_bag(bag_path, trust_data_file, checked) as reader:
+        ns = run_namespace(reader.topics, str(bag_path))    # the run's, from its topics
         messages = []
         with Progress(reader.message_count, f"reading {Path(bag_path).name}",
                       enabled=progress and reader.message_count >= LARGE_BAG) as bar:
@@ -113,7 +110,7 @@ def read_run(bag_path, warnings=None, lost_ranges=None, progress=False, trust_da
     if lost_ranges is not None:
         lost_ranges.extend(ranges)
     statuses = [diagnostic_status_from_msg(m.msg).values for m in messages
-                if _suffix(m.topic) == STATUS]
+                if relative(m.topic, ns) == STATUS]
     runs = [v for v in statuses if "setting.configuration" in v]
     if not runs and lost:
         raise BagError(f"{bag_path}: no calibration_status message with the run settings "
@@ -128,7 +125,7 @@ def read_run(bag_path, warnings=None, lost_ranges=None, progress=False, trust_da
     joints, boards = Stream(3), Stream(BOARD_WIDTH)
     targets, planned, commanded, any_trajectory = [], None, {}, False
     for m in messages:
-        name = _suffix(m.topic)
+        name = relative(m.topic, ns)
         if name == "joint_states":
             s = joint_state_from_msg(m.msg, names)
             joints.append(s.stamp_ns, s.positions)

@@ -27,7 +27,8 @@ from ..files import MARKER_BYTES, FileRefusedError
 from . import report_sections as sections
 from ..samples.settings import RunSettings
 from .html_page import page, paragraph
-from .offline import STATUS, identify_bag, validate_bag
+from .offline import identify_bag, validate_bag
+from .run_topics import STATUS, relative, run_namespace
 from .results import SCHEMA as CALIBRATION_SCHEMA
 
 MONITOR_SCHEMA = "orthocal.monitoring/1"        # calibrator/monitor.py's (a higher layer)
@@ -56,7 +57,8 @@ def bag_integrity(path):
     """(integrity facts, calibration_status values in order) of a bag, read once."""
     with BagReader(path) as r:
         custom = (r.metadata or {}).get("custom_data") or {}
-        status_topics = [t for t in r.topics if t.rsplit("/", 1)[-1] == STATUS]
+        ns = run_namespace(r.topics, str(path))          # the run's namespace, any
+        status_topics = [t for t in r.topics if relative(t, ns) == STATUS]
         statuses = [diagnostic_status_from_msg(m.msg).values
                     for m in r.messages(status_topics, skip_undecodable=True)] \
             if status_topics else []
