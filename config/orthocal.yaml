@@ -11,6 +11,7 @@
     max_speed: 0.1          # m/s, peak Cartesian speed of a move
     encoder_sigma: 1.0e-5   # m
     trajectory_topic: joint_trajectory_controller/joint_trajectory   # joint command (read only)
+    base_frame: base        # frame of target and sim/true_pose (read only; bringup --namespace cell1: cell1/base)
     # joint_names: [x_axis, y_axis, z_axis]   # default: the mechanism's joints
     model_file: ""          # the controller's model for Cartesian targets: a result YAML; "" = a-priori
     drift_leg_m: [0.0, 0.0, 0.0]   # m, true leg length change per chain (x, y, z), applied when set
@@ -21,6 +22,8 @@
     configuration: 1        # 1: cube, sigma_xy 0.13-0.23 mm; 2: singularity-bounded, 5x slope
     rate_hz: 30.0           # board_pose
     seed: 0
+    base_frame: base        # frame sim/true_pose must be in (read only)
+    camera_frame: camera    # frame of board_pose, image_raw, camera_info (read only; bringup --namespace cell1: cell1/camera)
     orientation_sigma: 0.0008726646259971648   # rad (0.05 deg)
     # vision mode: renders image_raw + camera_info like a driver (board_detector measures)
     mode: model             # model (noise model, default) or vision
@@ -60,6 +63,7 @@
     rounds: 0               # iterated-local-search rounds after the polish (0 = none)
     tempering_steps: 0      # parallel-tempering steps per walk (0 = until time_budget)
     tempering_walks: 2      # 0, 1 or 2 tempering walks, one process each (0 = no tempering)
+    base_frame: base        # frame of planned_poses and next_pose (read only)
     samples_per_pose: 10    # the calibrator's; used by C3 only with a systematic noise part
     noise_model_file: ""    # qualified camera noise model (qualify_noise output) for C3; "" = configuration's
     data_root: ""           # noise_model_file, next_pose_from must be inside it (read only); "" = working directory at start

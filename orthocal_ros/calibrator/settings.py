@@ -63,9 +63,12 @@ def _plain_name(name, v):
     return None
 
 
-def _frame(name, v):
-    return None if v and "/" not in v.strip("/") and not v.startswith("/") else (
-        f"{name} must be a tf frame name (no leading '/'), not {v!r}")
+def frame_name(name, v):
+    """A tf2 frame id: no leading '/' (tf2 refuses it); a cell's prefix is allowed, REP 105
+    style, `cell1/base` (two cells' frames on one /tf_static must differ), no empty part."""
+    return None if v and all(p.strip() == p and p for p in v.split("/")) else (
+        f"{name} must be a tf frame name (no leading '/', no empty part; a cell's prefix "
+        f"as in cell1/base), not {v!r}")
 
 
 def _names(default, description, count):
@@ -141,8 +144,9 @@ PARAMS = {
     "record_images": flag(True, "record image_raw, camera_info, camera_status (vision-mode "
                                 "camera) in the run bag when they are published"),
     "base_frame": text("base", "frame of target, planned_poses and the trajectory's poses",
-                       _frame),
-    "camera_frame": text("camera", "frame board_pose must be in (others are refused)", _frame),
+                       frame_name),
+    "camera_frame": text("camera", "frame board_pose must be in (others are refused)",
+                         frame_name),
     "joint_names": _names(JOINT_NAMES, "the controller's joints, in chain order (default: the "
                                        "mechanism's)", len(JOINT_NAMES)),
     "trajectory_topic": text(TRAJECTORY_TOPIC, "JointTrajectory command topic (relative to the "

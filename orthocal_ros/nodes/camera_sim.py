@@ -45,10 +45,11 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 
 from msg_bridge import poses, stamps
+from ..calibrator.settings import frame_name
 from ..model.geometry import MECHANISM_PARAM
 from ..noise.configurations import configuration
 from ..errors import BridgeError, OrthocalError
-from ..parameters import check_values, choice, flag, integer, real, reals
+from ..parameters import check_values, choice, flag, integer, real, reals, text
 from ..vision import PinholeCamera as _PinholeCamera
 from ..vision import RenderSettings as _RenderSettings
 
@@ -71,6 +72,11 @@ PARAMS = {
                             (1, 2)),
     "rate_hz": real(30.0, "board_pose rate in model mode [Hz]", low=0, open_low=True),
     "seed": integer(0, "seed of the camera noise", low=0),
+    "base_frame": text("base", "frame sim/true_pose must be in (a cell's prefix as in "
+                               "cell1/base: bringup --namespace sets it)", frame_name,
+                       read_only=True),
+    "camera_frame": text("camera", "frame of board_pose, image_raw and camera_info (a cell's "
+                                   "prefix as in cell1/camera)", frame_name, read_only=True),
     "orientation_sigma": real(float(ORIENTATION_SIGMA), "board orientation noise, 1 sigma [rad]",
                               low=0),
     "vision_rate_hz": real(VISION_RATE_HZ, "frame rate in vision mode [Hz]", low=0,
@@ -187,7 +193,7 @@ class CameraSimNode(Node):
                         initializer=vision_worker_init, initargs=(p,))
                 else:
                     self.vision = VisionCamera(p, self.camera.nominal)
-                self.info = camera_from_params(p).to_camera_info(stamps.FRAME_CAMERA)
+                self.info = camera_from_params(p).to_camera_info(p["camera_frame"])
                 # latched at once: a detector has the intrinsics before the first frame
                 self.pub_info.publish(camera_info_msg(self.info,
                                                       self.get_clock().now().nanoseconds))
@@ -258,7 +264,7 @@ class CameraSimNode(Node):
         if msg is None:
             return
         try:
-            s = poses.pose_stamped_from_msg(msg, frame_id=stamps.FRAME_BASE)
+            s = poses.pose_stamped_from_msg(msg, frame_id=self.p["base_frame"])
         except (OrthocalError, BridgeError) as err:
             self.get_logger().error(f"bad sim/true_pose: {err}", throttle_duration_sec=1.0)
             return
@@ -270,7 +276,7 @@ class CameraSimNode(Node):
             return
         p, q, cov = self.camera.measure(np.asarray(s.point))
         self.pub.publish(poses.pose_with_covariance_to_msg(s.stamp_ns, p, q, cov,
-                                                           frame_id=stamps.FRAME_CAMERA))
+                                                           frame_id=self.p["camera_frame"]))
 
     def _vision_frame(self, s):
         self.frames += 1
@@ -286,7 +292,7 @@ class CameraSimNode(Node):
         if img is None:
             self.get_logger().warn(f"no image: {reason}", throttle_duration_sec=2.0)
             return
-        self.pub_image.publish(image_msg(img, stamp_ns))
+        self.pub_image.publish(image_msg(img, stamp_ns, self.p["camera_frame"]))
         self.pub_info.publish(camera_info_msg(self.info, stamp_ns))
 
 

@@ -38,7 +38,7 @@ from msg_bridge import joints, poses, stamps
 from ..errors import BridgeError, OrthocalError
 from ..noise.measurement import ENCODER_SIGMA
 from ..calibrator.settings import PARAMS as CALIBRATOR_PARAMS
-from ..calibrator.settings import TRAJECTORY_TOPIC
+from ..calibrator.settings import TRAJECTORY_TOPIC, frame_name
 from ..parameters import check_values, integer, real, reals, text
 from ..model.geometry import MECHANISM_PARAM
 from ..records.results import model_from_result
@@ -55,6 +55,9 @@ PARAMS = {
     "max_speed": real(0.1, "peak Cartesian speed of a move [m/s]", low=0, open_low=True),
     "encoder_sigma": real(ENCODER_SIGMA, "encoder noise, 1 sigma [m; rad]", low=0),
     "trajectory_topic": CALIBRATOR_PARAMS["trajectory_topic"],
+    "base_frame": text("base", "frame of target and sim/true_pose (a cell's prefix as in "
+                               "cell1/base: bringup --namespace sets it)", frame_name,
+                       read_only=True),
     "joint_names": CALIBRATOR_PARAMS["joint_names"],
     "model_file": text("", "the controller's model: a calibration result YAML (orthocal."
                            "calibration/1) of the mechanism; empty: the a-priori model"),
@@ -88,6 +91,7 @@ class EncoderSim(Node):
         self._drift()
         self._said_bound = False
         self.joint_stamps = deque(maxlen=16)     # stamps of the latest joint trajectories
+        self.base_frame = p["base_frame"]
         self.pub_joints = self.create_publisher(JointState, "joint_states",
                                                 TOPICS["joint_states"][1])
         self.pub_true = self.create_publisher(PoseStamped, "sim/true_pose",
@@ -210,7 +214,7 @@ class EncoderSim(Node):
         if t and t in self.joint_stamps:
             return                       # the Cartesian twin of a joint command already taken
         try:
-            P = poses.point_stamped_from_msg(msg, frame_id=stamps.FRAME_BASE).point
+            P = poses.point_stamped_from_msg(msg, frame_id=self.base_frame).point
             self.robot.command(P, time.monotonic())
         except (OrthocalError, BridgeError) as err:
             self.get_logger().error(f"target refused, the robot stays where it is: {err}")
@@ -230,7 +234,7 @@ class EncoderSim(Node):
         t = self.get_clock().now().nanoseconds
         try:
             X = self.robot.true_position_base()
-            self.pub_true.publish(poses.pose_stamped_to_msg(t, X, frame_id=stamps.FRAME_BASE))
+            self.pub_true.publish(poses.pose_stamped_to_msg(t, X, frame_id=self.base_frame))
         except (OrthocalError, BridgeError) as err:
             # should not happen: paths are checked beforehand
             self.get_logger().error(f"simulation: {err}", throttle_duration_sec=1.0)

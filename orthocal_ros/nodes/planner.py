@@ -50,12 +50,13 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped, PoseArray
 from rclpy.node import Node
 
-from msg_bridge import diagnostics, poses, stamps
+from msg_bridge import diagnostics, poses
 from ..design.criteria import PLANNER_CRITERIA as CRITERIA
 from ..errors import BridgeError, OrthocalError
 from ..files import data_root, inside
 from ..estimate.online import ACCURACY
 from ..calibrator.adaptive import next_pose_query, samples_of
+from ..calibrator.settings import frame_name
 from ..parameters import chain_list, check_values, choice, flag, integer, real, text
 from ..design.planning import SEARCH_DEFAULTS as SEARCH  # ROS-free planning
 from ..design.planning import plan, plan_refusal, search_summary
@@ -100,6 +101,9 @@ PARAMS = {
                                                           "nearer the optimum in the same wall "
                                                           "time; 0 = no tempering)",
                                low=0, high=2),
+    "base_frame": text("base", "frame of planned_poses and next_pose (a cell's prefix as in "
+                               "cell1/base: bringup --namespace sets it)", frame_name,
+                       read_only=True),
     "samples_per_pose": integer(10, "board poses the calibrator averages per pose (its "
                                     "samples_per_pose): with a noise model that has a "
                                     "systematic part, C3's random camera bound is divided by "
@@ -203,7 +207,7 @@ class Planner(Node):
             response.success, response.message = False, f"planning failed: {err}"
             self.get_logger().error(response.message)
             return response
-        msg = poses.pose_array_to_msg(X, self.get_clock().now().nanoseconds, stamps.FRAME_BASE)
+        msg = poses.pose_array_to_msg(X, self.get_clock().now().nanoseconds, p["base_frame"])
         self.pub.publish(msg)
         vals = " ".join(f"{k}={rep[k]:.6g}" for k in ("C1", "C2", "C3", "D", "noise_bound"))
         response.success = True
@@ -237,7 +241,7 @@ class Planner(Node):
             return response
         P, acc = a["pose_base"], a["accuracy"]
         self.pub_next.publish(poses.point_stamped_to_msg(
-            self.get_clock().now().nanoseconds, P, stamps.FRAME_BASE))
+            self.get_clock().now().nanoseconds, P, p["base_frame"]))
         cost = (f"with it {a['cost'] * 1e3:.4g} mm" if a["criterion"] == ACCURACY else
                 f"{a['criterion']} with it {a['cost']:.6g}")
         response.success = True
