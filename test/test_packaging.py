@@ -163,7 +163,7 @@ def test_orthocal_run_accepts_every_node_setup_py_installs(setup_kwargs, capsys)
 @pytest.mark.parametrize("vision", ["false", "true"])
 def test_launch_starts_each_node_once_with_the_params_file(launch, installed, vision):
     args = arg_defaults(launch)
-    assert set(args) == {"params_file", "vision", "mechanism", "markers"}
+    assert set(args) == {"params_file", "vision", "mechanism", "markers", "namespace"}
     assert "visualizer" not in {n.get("exec") for n in started_nodes(
         launch, dict(args, vision=vision, markers="false"))}
     args["vision"] = vision
@@ -171,7 +171,8 @@ def test_launch_starts_each_node_once_with_the_params_file(launch, installed, vi
     expected = LAUNCHED_VISION if vision == "true" else LAUNCHED
     assert sorted(n.get("exec") for n in nodes) == sorted(expected)
     for node in nodes:
-        assert node.get("namespace") == "orthocal" and node.get("name") == node.get("exec")
+        assert substitute(node.get("namespace"), args, "orthocal_ros") == "orthocal"
+        assert node.get("name") == node.get("exec")
         files = [substitute(p.get("from"), args, "orthocal_ros")
                  for p in node.findall("param") if p.get("from") is not None]
         assert len(files) == 1, files
@@ -193,7 +194,8 @@ def test_launch_parameters_exist_in_the_params_file(launch):
     from orthocal_ros.nodes.camera_sim import MODES
     params = yaml.safe_load((ROOT / "config" / "orthocal.yaml").read_text())
     for node in launch.iter("node"):
-        section = f"/{node.get('namespace')}/{node.get('name')}"
+        ns = substitute(node.get("namespace"), arg_defaults(launch), "orthocal_ros")
+        section = f"/{ns}/{node.get('name')}"
         assert section in params, f"config/orthocal.yaml has no {section} for the launched node"
         declared = params[section]["ros__parameters"]
         for p in node.findall("param"):

@@ -1,7 +1,8 @@
 """bringup: every orthocal node at once, one process each (as a launch file would start them).
 
     orthocal bringup [--params FILE] [--mechanism NAME] [--nodes a,b,...] [--single-process]
-                     [--respawn-delay S] [--max-restarts N] [--restart-window S] [--ros-args ...]
+                     [--respawn-delay S] [--max-restarts N] [--restart-window S]
+                     [--namespace NS [--write-params OUT]] [--ros-args ...]
 
 Default: one child process per node, running the node's own main() (as `ros2 run` does) with
 `--ros-args --params-file FILE ...`, so the planner's DETMAX and the calibrator's
@@ -32,6 +33,11 @@ of the source tree, when present). board_detector is started (by default) when F
 camera_sim in vision mode; with it, the calibrator records its decimated `image_recorded` in
 place of the full-rate image_raw (a remapping). visualizer (the live markers) is started by
 default; leave it out with --nodes, or set its `markers` parameter false.
+
+--namespace NS: the suite as one cell of several on a network, every node in NS (default
+/orthocal) and every frame prefixed with it (cell1/base, cell1/camera), FILE's sections
+rewritten for it (cell_params.py); --write-params OUT writes that file and exits (for
+`ros2 launch ... namespace:=NS params_file:=OUT`).
 """
 import argparse
 import ctypes
@@ -41,14 +47,17 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
-import yaml
 
 from .. import files, ros_env
-from ..errors import InvalidInputError, OrthocalError
+from ..errors import OrthocalError
 from ..model import load_mechanism
 from ..paths import default_params_file
+from ..records.run_topics import namespace_arg
+from .cell_params import camera_mode, write_cell_params
+from .restart_policy import MAX_RESTARTS, RESPAWN_DELAY_S, RESTART_WINDOW_S, RestartPolicy
 
 NODES = ("encoder_sim", "camera_sim", "board_detector", "planner", "calibrator", "visualizer")
 DEFAULT_PARAMS = default_params_file()
@@ -57,27 +66,6 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 STOP_NUDGE_S = 5.0          # a child still running this long after SIGTERM gets another
 STOP_GRACE_S = 10.0         # a child still running this long after SIGTERM is killed
 PR_SET_PDEATHSIG = 1
-RESPAWN_DELAY_S = 1.0       # defaults of --respawn-delay, --max-restarts, --restart-window
-MAX_RESTARTS = 3
-RESTART_WINDOW_S = 60.0
-BAD_CONFIGURATION = 2       # a node's exit status for bad parameters (common.run)
-
-
-def camera_mode(params):
-    """camera_sim's `mode` in a parameters file (default model)."""
-    if params is None:
-        return "model"
-    try:
-        with open(params) as f:
-            doc = yaml.safe_load(f) or {}
-    except yaml.YAMLError as err:
-        raise InvalidInputError(f"--params {params}: not YAML ({type(err).__name__})") from None
-    if not isinstance(doc, dict):
-        raise InvalidInputError(f"--params {params}: not a node: ros__parameters mapping")
-    for key, val in doc.items():
-        if str(key).strip("/").split("/")[-1] == "camera_sim" and isinstance(val, dict):
-            return (val.get("ros__parameters") or {}).get("mode", "model")
-    return "model"
 
 
 def _factories():
@@ -119,7 +107,13 @@ def parse(argv):
                          "up and stops everything (default %(default)d; 0: never restart)")
     ap.add_argument("--restart-window", type=_non_negative, default=RESTART_WINDOW_S,
                     metavar="S", help="window of --max-restarts [s] (default %(default)g)")
+    ap.add_argument("--namespace", type=_namespace, metavar="NS",
+                    help="run the suite as the cell in namespace NS (frames NS/base, NS/camera)")
+    ap.add_argument("--write-params", metavar="OUT",
+                    help="with --namespace: write the cell's parameters file to OUT and exit")
     a = ap.parse_args(argv)
+    if a.write_params and not a.namespace:
+        ap.error("--write-params needs --namespace")
     if a.params is None and DEFAULT_PARAMS.exists():
         a.params = str(DEFAULT_PARAMS)
     if a.params is not None:
@@ -149,6 +143,13 @@ def _non_negative(text):
     if not v >= 0 or v == float("inf"):
         raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0, not {text!r}")
     return v
+
+
+def _namespace(text):
+    try:
+        return namespace_arg(text)
+    except OrthocalError as err:
+        raise argparse.ArgumentTypeError(str(err).removeprefix("--namespace ")) from None
 
 
 def _count(text):
@@ -182,30 +183,6 @@ def _exit_text(code):
 
 def _say(text):
     print(f"orthocal bringup: {text}", file=sys.stderr, flush=True)
-
-
-class RestartPolicy:
-    """When a dead child is restarted (launch's respawn): after `delay` s, at most `limit`
-    times within `window` s; never after exit status 2 (bad parameters)."""
-
-    def __init__(self, delay=RESPAWN_DELAY_S, limit=MAX_RESTARTS, window=RESTART_WINDOW_S):
-        self.delay, self.limit, self.window = float(delay), int(limit), float(window)
-        self.times = {}                      # node -> monotonic times of its restarts
-
-    def give_up(self, node, code, now):
-        """None (restart it), or why not."""
-        if code == BAD_CONFIGURATION:
-            return "its parameters are bad, a restart cannot help"
-        recent = [t for t in self.times.get(node, ()) if now - t <= self.window]
-        self.times[node] = recent
-        if len(recent) >= self.limit:
-            return (f"restarted {len(recent)} times within {self.window:g} s (--max-restarts "
-                    f"{self.limit})" if self.limit else "restarts are off (--max-restarts 0)")
-        return None
-
-    def restarted(self, node, now):
-        self.times.setdefault(node, []).append(now)
-        return len(self.times[node])
 
 
 def run_processes(nodes, args, policy=None):
@@ -385,7 +362,18 @@ def main(argv=None):
         a, extra = parse(argv)
     except OrthocalError as err:
         sys.exit(f"orthocal bringup: {err}")      # one line on stderr, exit 1
-    args = ros_args(a.params, extra)
+    if a.namespace is None:
+        return _run(a, ros_args(a.params, extra))
+    if a.write_params:
+        write_cell_params(files.output_file(a.write_params, "--write-params"), a.params,
+                          a.namespace, a.nodes)
+        return 0
+    with tempfile.TemporaryDirectory(prefix="orthocal_cell_") as d:   # read by each restart
+        cell = write_cell_params(os.path.join(d, "params.yaml"), a.params, a.namespace, a.nodes)
+        return _run(a, ros_args(cell, ["-r", f"__ns:={a.namespace}", *extra]))
+
+
+def _run(a, args):
     if a.single_process:
         return run_in_process(a.nodes, args)
     return run_processes(a.nodes, args, RestartPolicy(a.respawn_delay, a.max_restarts,
