@@ -145,3 +145,51 @@ def test_an_active_qualification_ends_with_error(tmp_path):
     assert r is qu and not qu.active and qu.state == "error" and qu.level == ERROR
     assert actions[-1].values["reason"] == "stopped: another calibrator is running"
     assert not qu.path.exists()
+
+
+# ---------------------------------------------------------------- several cells on one network
+STREAMS = ("joint_states", "board_pose")
+
+
+def _cell(ns, second_writer=None, follow=False):
+    """cell `ns`'s Sources after 2 s of its own writers (and a second one on `second_writer`
+    of its topics, interleaving); (sources, topic_of, the graph's names, now)."""
+    from orthocal_ros.calibrator.sources import Sources
+    src = Sources(f"calibrator of {ns}", STREAMS)
+    now = 0.0
+    for k in range(200):
+        now = k * 0.01
+        for n in src.consumed(follow):
+            src.message(n, 1 + k, now, publishers=1)
+            if n == second_writer:
+                src.message(n, 5000 + k, now, publishers=2)
+    src.calibrators.status(src.calibrators.own, now)
+
+    def topic_of(n):
+        return f"{ns}/{n}"
+    names = {f"/{c}/{n}": [f"/{c}/writer"] for c in ("cell1", "cell2")
+             for n in src.consumed(follow)}          # both cells' topics are in the graph
+    if second_writer:
+        names[topic_of(second_writer)].append(f"{ns}/intruder")
+    return src, topic_of, names, now
+
+
+def test_a_namespaced_neighbour_is_never_a_second_suite():
+    """cell1 and cell2 in one domain: every topic and service name apart; the graph holds
+    the other's publishers of the same short names, its calibrate server and its status
+    (on its own topic: cell1's calibrator never hears it)."""
+    for follow in (False, True):
+        src, topic_of, names, now = _cell("/cell1", follow=follow)
+        assert src.conflicts(now, topic_of, names, servers=1, follow=follow) == []
+
+
+def test_a_second_writer_on_the_cells_own_topics_is_still_flagged():
+    for follow in (False, True):
+        for topic in _cell("/cell1", follow=follow)[0].consumed(follow):
+            src, topic_of, names, now = _cell("/cell1", topic, follow)
+            (why,) = src.conflicts(now, topic_of, names, servers=1, follow=follow)
+            assert why.startswith(f"2 publishers on /cell1/{topic} (/cell1/writer, "
+                                  "/cell1/intruder)"), why
+            assert why.endswith("a second planner in this domain?" if topic == "planned_poses"
+                                else "a bag replay and a live source, or a second replay?"
+                                if follow else "a second suite in this domain?"), why
