@@ -32,6 +32,7 @@ from .model import load_mechanism
 from .noise.configurations import DEFAULT_MECHANISM
 from .paths import default_params_file
 from .records.results import load_result, parameters_array
+from .records.run_topics import namespace_arg
 from .study.truth_report import (flatness_report, model_in_use, print_report, print_validation,
                                  true_positioning_rms, truth_params)
 
@@ -101,7 +102,7 @@ def suite_params(base=None, configuration=1, criterion="C3", poses=18, chains=(0
 class Suite:
     """The nodes as child processes (`bringup --processes`); stop() kills the whole group."""
 
-    def __init__(self, params, nodes=None, processes=True, log=None):
+    def __init__(self, params, nodes=None, processes=True, log=None, namespace=None):
         self.dir = tempfile.mkdtemp(prefix="orthocal_suite_")
         self.params_path = Path(self.dir) / "params.yaml"
         with open(self.params_path, "w") as f:
@@ -112,6 +113,8 @@ class Suite:
             cmd.append("--processes")
         if nodes:
             cmd += ["--nodes", ",".join(nodes)]
+        if namespace:                    # a cell of several: its names and frames (bringup)
+            cmd += ["--namespace", namespace]
         self.log = open(Path(self.dir) / "suite.log", "w") if log is None else log
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT,
                                      start_new_session=True, env=dict(os.environ))
@@ -258,11 +261,14 @@ def main(argv=None):
     ap.add_argument("--bag-dir", default="bags")
     ap.add_argument("--output-dir", default="results")
     ap.add_argument("--timeout", type=float, default=600.0)
+    ap.add_argument("--namespace", metavar="NS", help="run the suite as the cell in NS "
+                                                      "(bringup --namespace; default /orthocal)")
     a = ap.parse_args(argv)
     try:                        # before the suite starts: its nodes would fail minutes later
         for opt, folder in (("--bag-dir", a.bag_dir), ("--output-dir", a.output_dir)):
             files.output_folder(folder, opt)
         load_mechanism(a.mechanism)
+        a.namespace = a.namespace and namespace_arg(a.namespace)
     except OrthocalError as err:
         print(f"orthocal demo: {err}", file=sys.stderr)
         return 1
@@ -276,11 +282,11 @@ def main(argv=None):
     print(f"orthocal demo: ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} (loopback), "
           f"{a.mechanism}, configuration {a.configuration}, {a.criterion}, {a.poses} poses, "
           f"seed {a.seed}")
-    suite = Suite(params)
+    suite = Suite(params, namespace=a.namespace)
     client = None
     t0 = time.monotonic()
     try:
-        client = Client("orthocal_demo")
+        client = Client("orthocal_demo", namespace=a.namespace)
         print("planning (DETMAX) ...", flush=True)
         res = client.call("plan_poses", timeout=300.0)
         print(("  " if res.success else "  FAILED: ") + res.message)

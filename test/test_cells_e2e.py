@@ -2,9 +2,10 @@
 
 /cell1 (one process per node) and /cell2 (--single-process) each plan and calibrate to done at
 the same time; neither takes the other for a second suite; both run bags re-identify offline
-to their live results; both cells' base -> camera transforms are on /tf_static (frames
-cell1/base, cell2/base...). Then a real second writer on /cell1/joint_states is flagged by
-cell1's calibrator, and by cell1's alone.
+to their live results (and cell1's validation bag to its live report); both cells' base ->
+camera transforms are on /tf_static (frames cell1/base, cell2/base...), cell2's markers in
+cell2/base. Then a real second writer on /cell1/joint_states is flagged by cell1's
+calibrator, and by cell1's alone.
 """
 import subprocess
 import sys
@@ -18,7 +19,8 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))   # bench_bringup
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-CELLS = {"/cell1": [], "/cell2": ["--single-process"]}
+CELLS = {"/cell1": ["--nodes", "encoder_sim,camera_sim,planner,calibrator"],
+         "/cell2": ["--single-process"]}
 CONFLICT = ("publishers on", "another calibrator", "second suite", "second planner")
 
 
@@ -93,10 +95,11 @@ def test_two_namespaced_cells_calibrate_at_once_and_keep_apart(tmp_path, fault):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
     from tf2_msgs.msg import TFMessage
+    from visualization_msgs.msg import MarkerArray
 
     from bench_bringup import stop_bringup
     from msg_bridge.joints import joint_state_to_msg
-    from orthocal_ros.records.offline import identify_bag
+    from orthocal_ros.records.offline import identify_bag, validate_bag
     from orthocal_ros.records.results import load_result, parameters_array
 
     procs = {ns: _bringup(tmp_path / ns.strip("/"), ns, f) for ns, f in CELLS.items()}
@@ -110,6 +113,12 @@ def test_two_namespaced_cells_calibrate_at_once_and_keep_apart(tmp_path, fault):
             lambda m: tf.update({(t.header.frame_id, t.child_frame_id): t
                                  for t in m.transforms}),
             QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        marker_frames = set()                # cell2's visualizer (cell1 runs none)
+        cells[1].client.node.create_subscription(
+            MarkerArray, "markers/poses",
+            lambda m: marker_frames.update(x.header.frame_id for x in m.markers),
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL))
         _spin_all(cells, None, lambda: all(c.statuses for c in cells), 120,
                   "idle status from both cells")
@@ -145,9 +154,18 @@ def test_two_namespaced_cells_calibrate_at_once_and_keep_apart(tmp_path, fault):
             with BagReader(bag) as r:
                 assert f"{c.ns}/calibration_status" in r.topics and "/tf_static" in r.topics
                 assert not [t for t in r.topics if t.startswith("/orthocal/")], sorted(r.topics)
+        _spin_all(cells, None, lambda: marker_frames, 30, "cell2's pose markers")
+        assert marker_frames == {"cell2/base"}, marker_frames
         for ns in CELLS:
             t = tf[(f"{ns.strip('/')}/base", f"{ns.strip('/')}/camera")]
             assert np.isfinite(t.transform.translation.z)
+
+        # a validation run in cell1: its bag, too, is read back offline in /cell1
+        st = cells[0].client.run_until_end("validate", timeout=300)
+        assert st.values["state"] == "validated", st.values
+        offline, live = validate_bag(st.values["bag"]), load_result(st.values["result"])
+        assert max(abs(offline["report"][k] - live["report"][k])
+                   for k in ("rms_m", "max_m")) <= 1e-12
 
         # a real second writer on cell1's joint_states: cell1's calibrator says so, cell2's not
         rogue = rclpy.create_node("rogue_joint_states")
