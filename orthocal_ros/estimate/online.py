@@ -161,18 +161,29 @@ def positioning_jacobian(model, X_cam):
     return -np.linalg.solve(A, Bfull)
 
 
-def _covariance_parts(model, X_cam, camera_noise, encoder_noise):
+def _covariance_parts(model, X_cam, camera_noise, encoder_noise, scale=None):
     """H (c, p, p) = (B_j^T B_j)^-1 per chain and S (c p, c p) = B^T R B over the poses, so the
-    sandwich covariance of eq. 2's unweighted least squares is C = H S H (H block diagonal)."""
+    sandwich covariance of eq. 2's unweighted least squares is C = H S H (H block diagonal).
+    With `scale` (c, p), of the parameters xi / scale (columns B * scale)."""
     X = np.atleast_2d(np.asarray(X_cam, float))
     _, B, A = model.jacobians(X)                                    # (n, c, p), (n, c, 3)
     n, c, p = B.shape
     if n <= p:
         raise DegeneratePoseSetError(f"{n} poses: the covariance needs at least {p + 1}")
+    if scale is not None:
+        B = B * scale
     R = residual_covariance(X, A, camera_noise, encoder_noise)     # (n, c, c)
     H = np.linalg.inv(np.einsum("nji,njk->jik", B, B))
     S = np.einsum("nji,njk,nkl->jikl", B, R, B).reshape(c * p, c * p)
     return H, S
+
+
+def _column_scale(model, X_cam):
+    """1 / the column norms of dq/dxi over the poses (c, p): tr(M C) is the same in xi / scale,
+    and the rank-one update's cancellations lose ~100x fewer digits there (the hexapod's Gram
+    blocks have condition numbers ~1e7 in SI units)."""
+    _, B, _ = model.jacobians(np.atleast_2d(np.asarray(X_cam, float)))
+    return 1.0 / np.maximum(np.sqrt(np.einsum("njp,njp->jp", B, B)), 1e-300)
 
 
 def residual_covariance(X, A, camera_noise, encoder_noise):
@@ -182,8 +193,7 @@ def residual_covariance(X, A, camera_noise, encoder_noise):
     chains of a pose, so the result (n, c, c) is full. [m^2]
     """
     SX = camera_noise.covariance(X)
-    return (np.einsum("njk,nkl,nml->njm", A, SX, A)
-            + encoder_noise.sigma ** 2 * np.eye(A.shape[1]))
+    return A @ SX @ np.swapaxes(A, 1, 2) + encoder_noise.sigma ** 2 * np.eye(A.shape[1])
 
 
 def _block_diag(H):
@@ -212,25 +222,27 @@ def accuracy_additions(model, candidates_cam, collected_cam, camera_noise, encod
     residual covariance (c x c) and K = S H M:
         tr(M C') = tr(M C) - 2 sum_j d_j (U^T K U)_jj + tr(D P D Q) + tr(D Q D R_m).
     NaN-free candidates only; an unreachable one gets +inf."""
-    H, S = _covariance_parts(model, collected_cam, camera_noise, encoder_noise)
+    sc = _column_scale(model, collected_cam)
+    H, S = _covariance_parts(model, collected_cam, camera_noise, encoder_noise, sc)
     Mw, _ = workspace_metric(model, workspace_cam)
+    Mw = Mw * sc.reshape(-1)[:, None] * sc.reshape(-1)[None, :]    # D M D, D = diag(scale)
     Xm = np.atleast_2d(np.asarray(candidates_cam, float))
     with np.errstate(invalid="ignore"):
         _, B, A = model.jacobians(Xm)                               # (m, c, p), (m, c, 3)
     m, c, p = B.shape
+    B = B * sc
     bad = ~(np.all(np.isfinite(B), axis=(1, 2)) & np.all(np.isfinite(A), axis=(1, 2)))
     B = np.where(bad[:, None, None], 0.0, B)
     A = np.where(bad[:, None, None], 0.0, A)
     Rm = residual_covariance(Xm, A, camera_noise, encoder_noise)   # (m, c, c)
     Hb = _block_diag(H)
     tr0 = np.trace(Mw @ Hb @ S @ Hb)
-    K = (S @ Hb @ Mw).reshape(c, p, c, p)
-    S4, M4 = S.reshape(c, p, c, p), Mw.reshape(c, p, c, p)
-    U = np.einsum("jpq,mjq->mjp", H, B)                             # (m, c, p)
+    U = np.matmul(H, B[..., None])[..., 0]                          # (m, c, p): H_j b_j
     d = 1.0 / (1.0 + np.einsum("mjp,mjp->mj", B, U))
-    Kjj = np.einsum("mjp,jpjq,mjq->mj", U, K, U)
-    P = np.einsum("mjp,jpkq,mkq->mjk", U, S4, U)
-    Q = np.einsum("mjp,jpkq,mkq->mjk", U, M4, U)
+    # U^T X U for X in (S, M, K) with U block columns: one (m, c p) x (c p, c p) product each,
+    # then the block-wise dot with U (the 4-index einsums were 90 % of a 9317-candidate call)
+    P, Q, Kjj = (_block_form(U, Z) for Z in (S, Mw, S @ Hb @ Mw))
+    Kjj = np.einsum("mjj->mj", Kjj)
     DPD = d[:, :, None] * P * d[:, None, :]
     DQD = d[:, :, None] * Q * d[:, None, :]
     tr = (tr0 - 2.0 * np.sum(d * Kjj, 1) + np.einsum("mjk,mkj->m", DPD, Q)
@@ -238,6 +250,14 @@ def accuracy_additions(model, candidates_cam, collected_cam, camera_noise, encod
     out = np.sqrt(np.clip(tr, 0.0, None))
     out[bad] = np.inf
     return out
+
+
+def _block_form(U, Z):
+    """(U^T Z U)_jk = u_j^T Z_jk u_k per candidate (m, c, c): U (m, c, p) the block columns of
+    the rank-one updates, Z (c p, c p). One batched product per chain, then a dot per block."""
+    m, c, p = U.shape
+    V = np.matmul(U.transpose(1, 0, 2), Z.reshape(c, p, c * p))     # (c, m, c p): u_j^T Z_j.
+    return np.einsum("jmkq,mkq->mjk", V.reshape(c, m, c, p), U)
 
 
 def _psd_sqrt(C):
