@@ -14,6 +14,7 @@ from orthocal_ros.estimate.validation import held_out_poses
 from orthocal_ros.noise import configurations
 from orthocal_ros.noise.qualify import QualifiedNoiseModel, save_noise_model
 from orthocal_ros.noise.measurement import SystematicPart
+from orthocal_ros.noise.pose_noise import PerAxisRotationNoise
 from orthocal_ros.records import results
 from orthocal_ros.samples.settings import RunSettings
 from orthocal_ros.samples.store import Sample, SampleStore
@@ -175,10 +176,12 @@ def write_case(path, good, edit):
 
 # ------------------------------------------------------------------------- noise models
 def noise_doc(tmp_path):
-    """A version 2 per-axis noise model with a qualified range and a systematic part."""
+    """A version 2 per-axis noise model with a qualified range, a systematic and a rotation
+    part."""
     path = save_noise_model(tmp_path / "noise_good.yaml", QualifiedNoiseModel(
         (2e-5, 2e-5, 5e-5), (1e-4, 1e-4, 3e-4), (0.3, 1.0), "test",
-        systematic=SystematicPart((0.3, 0.3, 0.3), (0.05, 0.05, 0.05))))
+        systematic=SystematicPart((0.3, 0.3, 0.3), (0.05, 0.05, 0.05)),
+        rotation=PerAxisRotationNoise((1e-4, 1e-4, 3e-5), (5e-4, 5e-4, 1.5e-4), (0.3, 1.0))))
     return yaml.safe_load(path.read_text())
 
 
@@ -230,6 +233,25 @@ NOISE_CASES = [
     ("systematic_missing_axis", _body("systematic.ratio.z", DROP), "systematic.ratio.z"),
     ("systematic_std_nan", _body("systematic.ratio_std.x", math.nan), "systematic.ratio_std.x"),
     ("systematic_estimate", _body("systematic.estimate", [1, 2]), "systematic.estimate"),
+    ("rotation_not_mapping", _body("rotation", [1, 2]), "rotation is [1, 2]"),
+    ("rotation_kind", _body("rotation.kind", "quaternion"), "unknown rotation noise kind"),
+    ("rotation_axes_missing", _body("rotation.axes", DROP), "rotation.axes is None"),
+    ("rotation_axis_missing", _body("rotation.axes.z", DROP), "rotation.axes.z is None"),
+    ("rotation_intercept_text", _body("rotation.axes.x.intercept_rad", "abc"),
+     "rotation.axes.x.intercept_rad is 'abc'"),
+    ("rotation_slope_nan", _body("rotation.axes.y.slope_rad_per_m", math.nan),
+     "rotation.axes.y.slope_rad_per_m is nan"),
+    ("rotation_sigma_negative", _body("rotation.axes.z.intercept_rad", -1e-2),
+     "rotation sigma_z"),
+    ("rotation_range_reversed", _body("rotation.valid_distance_m", [1.0, 0.3]),
+     "rotation.valid_distance_m"),
+    ("rotation_extrapolate_text", _body("rotation.extrapolate", "no"),
+     "rotation.extrapolate is 'no'"),
+    ("rotation_inplane_ratio_zero", _body("rotation", {
+        "kind": "xy_inplane_ratio", "intercept_rad": 1e-4, "slope_rad_per_m": 5e-4,
+        "inplane_ratio": 0.0}), "rotation.inplane_ratio is 0"),
+    ("rotation_xy_missing", _body("rotation", {"kind": "xy_inplane_ratio", "intercept_rad": 1e-4}),
+     "rotation.slope_rad_per_m is None"),
     ("depth_ratio_zero", lambda d: {"orthocal_noise_model": {
         "format_version": 1, "kind": "xy_depth_ratio", "intercept": 5e-5, "slope": 1e-4,
         "depth_ratio": 0.0}}, "depth_ratio is 0"),

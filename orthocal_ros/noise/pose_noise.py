@@ -48,9 +48,51 @@ class RotationNoiseModel:
             raise InvalidInputError("the rotation noise model gives a non-positive sigma here")
         return np.stack([s, s, self.inplane_ratio * s], axis=-1)
 
+    def averaged(self, n):
+        """The noise of the mean of n independent draws: every sigma / sqrt(n)."""
+        k = np.sqrt(int(n))
+        return RotationNoiseModel(self.intercept / k, self.slope / k, self.inplane_ratio)
+
     def as_dict(self):
         return {"intercept_rad": self.intercept, "slope_rad_per_m": self.slope,
                 "inplane_ratio": self.inplane_ratio}
+
+
+@dataclass(frozen=True)
+class PerAxisRotationNoise:
+    """sigma_theta_axis(d) = intercepts[axis] + slopes[axis] * d [rad], camera axes: what the
+    noise qualification fits (qualify_rotation.py). Inside valid_distance (d_min, d_max) unless
+    `extrapolate`, d held at the nearest end outside it, as QualifiedNoiseModel does."""
+
+    intercepts: tuple
+    slopes: tuple
+    valid_distance: tuple = None
+    extrapolate: bool = False
+
+    def sigma(self, X_cam):
+        """Per-axis sigma (..., 3) [rad] of dtheta at board position(s) X_cam[..., :3]."""
+        d = np.linalg.norm(np.asarray(X_cam, float)[..., :3], axis=-1)[..., None]
+        if self.valid_distance is not None and not self.extrapolate:
+            d = np.clip(d, *self.valid_distance)
+        s = np.asarray(self.intercepts, float) + np.asarray(self.slopes, float) * d
+        if np.any(s <= 0):
+            raise InvalidInputError("the rotation noise model gives a non-positive sigma here "
+                                    f"(qualified range {self.valid_distance})")
+        return s
+
+    def averaged(self, n):
+        k = np.sqrt(int(n))
+        return PerAxisRotationNoise(tuple(a / k for a in self.intercepts),
+                                    tuple(b / k for b in self.slopes), self.valid_distance,
+                                    self.extrapolate)
+
+    def as_dict(self):
+        out = {"axes": {a: {"intercept_rad": self.intercepts[i],
+                            "slope_rad_per_m": self.slopes[i]} for i, a in enumerate("xyz")}}
+        if self.valid_distance is not None:
+            out["valid_distance_m"] = list(self.valid_distance)
+            out["extrapolate"] = bool(self.extrapolate)
+        return out
 
 
 @dataclass(frozen=True)
@@ -58,7 +100,7 @@ class PoseNoiseModel:
     """The camera's noise on a board pose (..., 6): position model + rotation model."""
 
     position: object                 # a measurement.PerAxisNoise (e.g. CameraNoiseModel)
-    rotation: RotationNoiseModel
+    rotation: object                 # RotationNoiseModel or PerAxisRotationNoise
     measurement_dim = 6
 
     def sigma(self, X_cam):
@@ -97,9 +139,8 @@ class PoseNoiseModel:
 
     def averaged(self, n):
         """The noise of the mean of n independent poses: both parts' sigma / sqrt(n)."""
-        r, k = self.rotation, np.sqrt(int(n))
         return PoseNoiseModel(AveragedNoise(self.position, int(n)),
-                              RotationNoiseModel(r.intercept / k, r.slope / k, r.inplane_ratio))
+                              self.rotation.averaged(n))
 
     def as_dict(self):
         return {"position": self.position.as_dict(), "rotation": self.rotation.as_dict()}

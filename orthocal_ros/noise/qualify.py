@@ -37,6 +37,10 @@ takes either. YAML file (SI units; `load_noise_model` reads it)::
         ratio: {x: ..., y: ..., z: ...}
         ratio_std: {x: ..., y: ..., z: ...}
         estimate: {...}              # how (systematic.py), informational
+      rotation:                      # optional: the board orientation's noise (6-D mechanisms)
+        kind: per_axis_linear        # (qualify_rotation.py) or xy_inplane_ratio (pose_noise.py)
+        axes: {x: {intercept_rad: ..., slope_rad_per_m: ...}, y: ..., z: ...}
+        valid_distance_m: [d_min, d_max]
       qualification: {...}           # fit quality, informational
 
 Version 1 files (no frame but camera, no random_bound, no systematic) load unchanged as the
@@ -52,7 +56,8 @@ from ..errors import InvalidInputError, require_finite
 from ..files import NOISE_MODEL_MARKER, write_atomic
 from .measurement import (FRAMES, RANDOM_BOUNDS, CameraNoiseModel, PerAxisNoise, SystematicPart,
                           line_of_sight_axes)
-from .noise_file import AXES, checked_body
+from .noise_file import AXES, checked_body, rotation_section
+from .pose_noise import PoseNoiseModel
 
 FORMAT_VERSION = 2
 TOP_KEY = NOISE_MODEL_MARKER      # the marker files.write_atomic lets a noise model replace
@@ -82,6 +87,7 @@ class QualifiedNoiseModel(PerAxisNoise):
     frame: str = "camera"              # measurement.FRAMES
     random_bound: str = "box"          # measurement.RANDOM_BOUNDS
     systematic: SystematicPart = None
+    rotation: object = None            # pose_noise's rotation model of the board orientation
 
     def __post_init__(self):
         if self.frame not in FRAMES:
@@ -107,6 +113,13 @@ class QualifiedNoiseModel(PerAxisNoise):
     def with_(self, **changes):
         """A copy with fields changed (e.g. systematic=SystematicPart(...), random_bound=...)."""
         return replace(self, **changes)
+
+    def pose_model(self):
+        """The 6-D PoseNoiseModel (position: this model without its rotation part)."""
+        if self.rotation is None:
+            raise InvalidInputError(f"noise model {self.source or ''}: no rotation part, a 6-D "
+                                    "(pose) measurement needs one (qualify_rotation)")
+        return PoseNoiseModel(self.with_(rotation=None), self.rotation)
 
     def to_camera_noise_model(self, d_ref=None):
         """The nearest CameraNoiseModel: x/y lines averaged, z as a ratio (at d_ref)."""
@@ -153,6 +166,8 @@ class QualifiedNoiseModel(PerAxisNoise):
             out["source"] = self.source
         if self.systematic is not None:
             out["systematic"] = self.systematic.as_dict()
+        if self.rotation is not None:
+            out["rotation"] = rotation_section(self.rotation)
         return out
 
 
@@ -229,7 +244,7 @@ class Qualification:
         return "\n".join(lines)
 
 
-def _fit_line(d, y, k, iterations=20):
+def fit_line(d, y, k, iterations=20):
     """IRLS fit of y = a + b d with var(y_i) = (a + b d_i)^2 v(k_i)."""
     v = (1.0 - c4(k) ** 2) / c4(k) ** 2          # relative variance of s / c4
     A = np.column_stack([np.ones_like(d), d])
@@ -293,7 +308,7 @@ def qualify(poses, min_samples=5, source="qualification", frame="camera"):
         raise InvalidInputError("a pose has zero spread on some axis: repeated samples identical?")
     fits, se = {}, np.zeros_like(s)
     for j, ax in enumerate(AXES):
-        fits[ax], se[:, j] = _fit_line(d, s[:, j], k)
+        fits[ax], se[:, j] = fit_line(d, s[:, j], k)
     model = QualifiedNoiseModel(tuple(fits[a].intercept for a in AXES),
                                 tuple(fits[a].slope for a in AXES),
                                 (float(d.min()), float(d.max())), source, frame=frame)
@@ -332,4 +347,4 @@ def load_noise_model(path):
     return QualifiedNoiseModel(b["intercepts"], b["slopes"], b["valid"], b["source"],
                                b["extrapolate"], frame=b["frame"], random_bound=b["random_bound"],
                                systematic=None if b["systematic"] is None
-                               else SystematicPart(*b["systematic"]))
+                               else SystematicPart(*b["systematic"]), rotation=b["rotation"])
