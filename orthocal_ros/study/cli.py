@@ -13,7 +13,9 @@ import numpy as np
 
 from ..records.html_page import markdown_page
 from .. import files
-from . import vision_compare
+from ..model.geometry import load_mechanism
+from ..model.workspace import measurement_dim
+from . import hexapod, vision_compare
 from .figures import flatness_figure, pose_sets_figure, qualification_figure
 from .paper import DEFAULT_MECHANISM, StudySettings, section5, table1
 from .report import write_report
@@ -165,6 +167,8 @@ def main(argv=None):
     except files.PathArgumentError as err:
         print(f"orthocal study: {err}", file=sys.stderr)
         return 1
+    if measurement_dim(load_mechanism(args.mechanism)) == 6:   # board poses: study/hexapod.py
+        return hexapod.run(out, settings)
     study = run(out, settings, vision_seeds=vision_seeds, vision_runs=args.vision_runs,
                 vision_first_seed=args.vision_first_seed, vision_variants=args.vision_variants)
     c = study["configurations"]
