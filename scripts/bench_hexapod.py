@@ -11,7 +11,8 @@ Median and range over `--repeat` rounds, CPU seconds of this process (process_ti
              restarts then the planner's 10 restarts + polish + 2000 tempering steps)
   next_best  one next-best-pose choice of the adaptive mode over configuration 1's 9317
              candidates after 12 samples: ACCURACY (the predicted workspace RMS, the default)
-             and C3, wall ms
+             and C3, wall and CPU ms (CPU of all BLAS threads: on a loaded machine the wall
+             time is the one that says what a user waits)
 
     .venv/bin/python scripts/bench_hexapod.py [--repeat 5] [--seeds 5] [--json FILE]
 """
@@ -111,15 +112,17 @@ def bench_next_best(cfg, s, truth, repeat):
     X = cam.sample(truth.base_to_camera(cfg.candidates_base[idx]), rng)
     W = cfg.candidates_cam[rng.choice(len(cfg.candidates_cam), 300, replace=False)]
     out = {}
+    cpu = {}
     for crit in (online.ACCURACY, "C3"):
-        ts = []
+        ts, cs = [], []
         for _ in range(repeat):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             online.next_best(truth, cfg.candidates_base, X, cam, enc, s, criterion=crit,
                              exclude=idx, workspace_cam=W)
             ts.append((time.perf_counter() - t0) * 1e3)
-        out[crit] = stats(ts)
-    return {"wall_ms": out, "candidates": len(cfg.candidates_base)}
+            cs.append((time.process_time() - c0) * 1e3)
+        out[crit], cpu[crit] = stats(ts), stats(cs)
+    return {"wall_ms": out, "cpu_ms": cpu, "candidates": len(cfg.candidates_base)}
 
 
 def main(argv=None):

@@ -241,8 +241,10 @@ def accuracy_additions(model, candidates_cam, collected_cam, camera_noise, encod
     d = 1.0 / (1.0 + np.einsum("mjp,mjp->mj", B, U))
     # U^T X U for X in (S, M, K) with U block columns: one (m, c p) x (c p, c p) product each,
     # then the block-wise dot with U (the 4-index einsums were 90 % of a 9317-candidate call)
-    P, Q, Kjj = (_block_form(U, Z) for Z in (S, Mw, S @ Hb @ Mw))
-    Kjj = np.einsum("mjj->mj", Kjj)
+    P, Q = (_block_form(U, Z) for Z in (S, Mw))
+    K4 = (S @ Hb @ Mw).reshape(c, p, c, p)
+    Kd = K4[np.arange(c), :, np.arange(c), :]                       # (c, p, p): K_jj only
+    Kjj = np.einsum("mjq,mjq->mj", np.matmul(U[:, :, None, :], Kd)[:, :, 0, :], U)
     DPD = d[:, :, None] * P * d[:, None, :]
     DQD = d[:, :, None] * Q * d[:, None, :]
     tr = (tr0 - 2.0 * np.sum(d * Kjj, 1) + np.einsum("mjk,mkj->m", DPD, Q)
