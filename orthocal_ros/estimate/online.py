@@ -180,8 +180,7 @@ def _covariance_parts(model, X_cam, camera_noise, encoder_noise, scale=None):
 
 def _column_scale(model, X_cam):
     """1 / the column norms of dq/dxi over the poses (c, p): tr(M C) is the same in xi / scale,
-    and the rank-one update's cancellations lose ~100x fewer digits there (the hexapod's Gram
-    blocks have condition numbers ~1e7 in SI units)."""
+    where the update rounds less (hexapod, Gram condition ~1e7: ~2e-8 against ~5e-8)."""
     _, B, _ = model.jacobians(np.atleast_2d(np.asarray(X_cam, float)))
     return 1.0 / np.maximum(np.sqrt(np.einsum("njp,njp->jp", B, B)), 1e-300)
 
@@ -239,11 +238,10 @@ def accuracy_additions(model, candidates_cam, collected_cam, camera_noise, encod
     tr0 = np.trace(Mw @ Hb @ S @ Hb)
     U = np.matmul(H, B[..., None])[..., 0]                          # (m, c, p): H_j b_j
     d = 1.0 / (1.0 + np.einsum("mjp,mjp->mj", B, U))
-    # U^T X U for X in (S, M, K) with U block columns: one (m, c p) x (c p, c p) product each,
-    # then the block-wise dot with U (the 4-index einsums were 90 % of a 9317-candidate call)
+    # U^T Z U, U block columns: one (m, c p) x (c p, c p) product, a dot per block (K: its
+    # diagonal blocks only); the 4-index einsums they replace were 90 % of a call
     P, Q = (_block_form(U, Z) for Z in (S, Mw))
-    K4 = (S @ Hb @ Mw).reshape(c, p, c, p)
-    Kd = K4[np.arange(c), :, np.arange(c), :]                       # (c, p, p): K_jj only
+    Kd = (S @ Hb @ Mw).reshape(c, p, c, p)[np.arange(c), :, np.arange(c), :]     # (c, p, p)
     Kjj = np.einsum("mjq,mjq->mj", np.matmul(U[:, :, None, :], Kd)[:, :, 0, :], U)
     DPD = d[:, :, None] * P * d[:, None, :]
     DQD = d[:, :, None] * Q * d[:, None, :]
