@@ -10,6 +10,7 @@ from scipy.spatial.transform import Rotation
 from orthocal_ros.noise import configurations
 from orthocal_ros.study import cli
 from orthocal_ros.study import hexapod as hx
+from orthocal_ros.study.paper import StudySettings
 
 
 @pytest.fixture(scope="module")
@@ -75,3 +76,27 @@ def test_quick_hexapod_study_writes_its_report(tmp_path, capsys):
     report = (tmp_path / "report.md").read_text()
     assert "Hexapod study" in report and "E(points)/E(pose) - 1" in report
     assert "E(C3)/E(C2) - 1" in capsys.readouterr().out
+
+
+# docs/results.md's hexapod claims, on optimizer seeds its runs did not include (101-104, Monte
+# Carlo noise seed 201; the --quick search, 1000 simulations per set, as the documented runs):
+# (a) measuring three board points instead of the board's pose raises E by far more than half
+#     on every set (measured over seeds 1-16: +82 .. +105 % per configuration and criterion,
+#     t intervals a few % wide);
+# (b) C3's 6-D sets have a lower E than C2's under the pose measurement.
+POINTS_OVER_POSE_MIN_REL = 0.5
+C3_OVER_C2_MAX_REL = {"1": 0.03, "2": -0.05}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["1", "2"])
+def test_hexapod_claims_on_fresh_optimizer_seeds(name):
+    """4 quick-search seeds per criterion: this file's three slow tests took 346 s together on
+    2 cores shared with other work (load ~14)."""
+    st = StudySettings.quick(mechanism="hexapod", n_seeds=4, seed=101, n_sim=1000)
+    r = hx.configuration_study(name, st, progress=False)
+    for c in ("C2", "C3"):
+        p = r[f"points-pose_{c}"]
+        assert p["n"] == 4 and p["rel_low"] > POINTS_OVER_POSE_MIN_REL, p
+    p = r["C3-C2_pose"]
+    assert p["rel_mean"] < C3_OVER_C2_MAX_REL[name], [t["rel"] for t in p["per_seed"]]

@@ -1,7 +1,8 @@
 """`orthocal study`: run the paper reproduction and write report.md, study.json and the PNGs.
 
 `--mechanism NAME` runs the same study on another mechanism (a shipped name or a mechanism
-file); the comparison through the vision pipeline is the Orthoglide's only."""
+file); the comparison through the vision pipeline is the Orthoglide's only. A mechanism measured
+in 6-D (the hexapod) runs its own study instead (study/hexapod.py)."""
 import argparse
 import json
 import sys
@@ -118,8 +119,8 @@ def main(argv=None):
                     help="output folder (default: study_out, study_out_NAME for another "
                          "mechanism)")
     ap.add_argument("--mechanism", default=DEFAULT_MECHANISM,
-                    help="a shipped mechanism (orthoglide, delta, linear_delta) or a mechanism "
-                         "file (default: orthoglide, the paper's)")
+                    help="a shipped mechanism (orthoglide, delta, linear_delta, hexapod) or a "
+                         "mechanism file (default: orthoglide, the paper's)")
     ap.add_argument("--chain", type=int, default=None,
                     help="Table 1's chain, 0-2 (default 0: the Orthoglide's x, a Delta's arm_1)")
     ap.add_argument("--n-seeds", type=int, default=None,
