@@ -114,7 +114,8 @@ def test_a_running_node_refuses_every_broken_file_and_stays_alive(live, node, pa
     refused = [a for a in answers if not a[1] and a[3] in a[2] and "\n" not in a[2]]
     fault(f"{node} `{param}` set to {len(cases)} broken files, one field each",
           "schema, state, mechanism, names, order, values, lengths, home" if param !=
-          "noise_model_file" else "schema, version, frame, kind, sigmas, range, systematic",
+          "noise_model_file" else "schema, version, frame, kind, sigmas, range, systematic, "
+          "rotation",
           f"{len(refused)} of {len(cases)} refused with the reason; node "
           f"{'alive' if alive else 'dead'}", wrong_as_good=any(a[1] for a in answers))
     assert alive, procs[node].stderr.read() if not alive else ""
