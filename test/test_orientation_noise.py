@@ -1,5 +1,5 @@
 """Issue 19, item 2 (ROS-free part): the board orientation's noise. The mean of a window's
-orientations (samples/orientation.py) against component-wise averaging, its covariance against
+orientations (noise/orientation.py) against component-wise averaging, its covariance against
 Monte Carlo; the rotation qualification (noise/qualify_rotation.py) recovering anisotropic,
 distance-dependent sigmas drawn through the simulated camera (sim/camera.py); noise files with
 a rotation part round trip, older ones load, broken rotation fields are refused in one line
@@ -15,7 +15,7 @@ from orthocal_ros.noise.pose_noise import (PerAxisRotationNoise, PoseNoiseModel,
                                            RotationNoiseModel)
 from orthocal_ros.noise.qualify import QualifiedNoiseModel, load_noise_model, save_noise_model
 from orthocal_ros.noise.qualify_rotation import qualify_rotation
-from orthocal_ros.samples.orientation import mean_orientation
+from orthocal_ros.noise.orientation import mean_orientation
 from orthocal_ros.sim.camera import CameraSim, pose_reading
 
 ROTATION = RotationNoiseModel.through(0.4, np.radians(0.02), 1.0, np.radians(0.08))
@@ -105,7 +105,7 @@ def test_rotation_qualification_refuses_bad_input():
     for poses, says in [([good, good], "at least 3"), ([good] * 3, "same distance"),
                         ([good, good, (X[:3] * 2, good[1][:3])], "need at least 5"),
                         ([good, good, (X[:3] * 2, good[1] * 2)], "norm 2"),
-                        ([good, good, (X[:3] * 2, good[1][:, :3])], "(k, 4)")]:
+                        ([good, good, (X[:3] * 2, good[1][:, :3])], "(n, 4) quaternions")]:
         with pytest.raises(InvalidInputError) as err:
             qualify_rotation(poses)
         assert says in str(err.value), (says, err.value)

@@ -17,10 +17,10 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import InvalidInputError, require_finite
 from .noise_file import AXES
+from .orientation import checked_quaternions, left_residuals
 from .pose_noise import PerAxisRotationNoise
 from .qualify import c4, fit_line
 
-UNIT_TOLERANCE = 1e-3      # |q| - 1 beyond this: the reading is not a rotation
 
 
 @dataclass
@@ -56,17 +56,9 @@ class RotationQualification:
 
 def orientation_spread(quaternions, what="pose"):
     """Unbiased per-axis sd (3,) [rad] of the left small rotations about the readings' mean."""
-    q = require_finite(f"{what} orientations", quaternions)
-    if q.ndim != 2 or q.shape[1] != 4:
-        raise InvalidInputError(f"{what}: orientations must be (k, 4) quaternions x, y, z, w, "
-                                f"got {q.shape}")
-    norm = np.linalg.norm(q, axis=1)
-    if np.any(np.abs(norm - 1.0) > UNIT_TOLERANCE):
-        worst = norm[np.argmax(np.abs(norm - 1.0))]
-        raise InvalidInputError(f"{what}: a quaternion has norm {worst:.6g}, not 1")
-    R = Rotation.from_quat(q / norm[:, None])
-    d_theta = (R * R.mean().inv()).as_rotvec()
-    return d_theta.std(axis=0, ddof=1) / c4(len(q))
+    R = Rotation.from_quat(checked_quaternions(require_finite(f"{what} orientations",
+                                                              quaternions), what))
+    return left_residuals(R, R.mean()).std(axis=0, ddof=1) / c4(len(R))
 
 
 def qualify_rotation(poses, min_samples=5):
