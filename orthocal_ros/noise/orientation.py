@@ -35,7 +35,8 @@ def checked_quaternions(quaternions, what="quaternions"):
     """(n, 4) x, y, z, w of unit norm (to UNIT_TOLERANCE), finite, n >= 1; InvalidInputError."""
     q = np.asarray(quaternions, float)
     if q.ndim != 2 or q.shape[1] != 4 or len(q) == 0:
-        raise InvalidInputError(f"{what}: expected (n, 4) quaternions x, y, z, w, got shape {q.shape}")
+        raise InvalidInputError(f"{what}: expected (n, 4) quaternions x, y, z, w, "
+                                f"got shape {q.shape}")
     if not np.all(np.isfinite(q)):
         raise InvalidInputError(f"{what}: a quaternion is not finite")
     norm = np.linalg.norm(q, axis=1)
