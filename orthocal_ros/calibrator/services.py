@@ -388,13 +388,13 @@ class CalibratorServices:
                 return None, ans.actions
             r = ans.run
             return r, ans.actions + [Then(lambda: self._target(r, frame_why, stamp_ns, P, raw,
-                                                                t_ns))]
-        return r, self._target(r, frame_why, stamp_ns, P, raw, t_ns)
+                                                                t_ns, view))]
+        return r, self._target(r, frame_why, stamp_ns, P, raw, t_ns, view)
 
-    def _target(self, r, frame_why, stamp_ns, P, raw, t_ns):
+    def _target(self, r, frame_why, stamp_ns, P, raw, t_ns, view):
         if not r.active:
             return []
         if frame_why:
             return [Log("error", f"ignoring a target message: {frame_why}", throttle_s=1.0)]
-        return [Record("target", raw, t_ns), Then(lambda: r.target(stamp_ns, P, time.monotonic()))]
+        return [Record("target", raw, t_ns), Then(lambda: r.target(stamp_ns, P, view.clock()[0]))]
 

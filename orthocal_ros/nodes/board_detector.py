@@ -29,7 +29,6 @@ adaptive, sb), max_tilt_deg, min_square_px, max_rms_px (vision.VisibilityLimits)
 record_every.
 """
 import threading
-import time
 from concurrent.futures import ThreadPoolExecutor
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -47,6 +46,7 @@ from ..vision import Chessboard, VisibilityLimits
 from ..vision.detect import DETECTORS
 from ..vision.detector import BoardDetector, camera_from_info
 
+from .clock import now_s
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
 
 STATUS_NAME = "orthocal/board_detector"
@@ -227,7 +227,7 @@ class BoardDetectorNode(Node):
 
     def _status(self, reason, msg, det=None, force=False):
         """camera_status on a change of state, else at most once a second."""
-        now = time.monotonic()
+        now = now_s(self)
         last_reason, last_t = self.last_status
         if not force and reason == last_reason and now - last_t < 1.0:
             return

@@ -8,7 +8,6 @@ hands its decoded message or request to it in one call and carries out the actio
 """
 import os
 import socket
-import time
 from datetime import datetime
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -41,6 +40,7 @@ from ..files import data_root
 from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, PolledGroup,
                      declare_for_mechanism, log, merged, run, take_all, trigger_service,
                      validating_callback)
+from .clock import log_ns, now_s, receive_ns
 
 RECORDED = ("planned_poses", "target", "trajectory", "joint_states", "board_pose",
             "calibration_status", "calibration")
@@ -111,7 +111,7 @@ class Calibrator(Node):
         """(message, (raw, t_ns)) of the model in use's (or an identification's) frame."""
         msg, raw = camera_tf_static(*self.sv.camera_frame(params), self._stamp(),
                                     self.p["base_frame"], self.p["camera_frame"])
-        return msg, (raw, time.time_ns())
+        return msg, (raw, log_ns(self))
 
     def _publish_frame(self):
         """The model in use's frame on /tf_static (latched; recorded in an open bag)."""
@@ -135,13 +135,13 @@ class Calibrator(Node):
                                   for i in self.get_publishers_info_by_topic(self._topic(n))]
                  for n in self.sources.consumed(follow)}
         servers = self.count_services(f"{self.get_namespace().rstrip('/')}/calibrate")
-        return self.sources.conflicts(time.monotonic(), self._topic, names, servers, follow)
+        return self.sources.conflicts(now_s(self), self._topic, names, servers, follow)
 
     def _view(self):
         """What the services need of this node for a start (services.NodeView)."""
         return NodeView(self._suite_reasons, self._topic("planned_poses"),
                         self._topic("calibration_status"), self._streams, self._open_bag,
-                        lambda: (time.monotonic(), self._stamp()),
+                        lambda: (now_s(self), self._stamp()),
                         datetime.now().strftime("orthocal_%Y%m%d_%H%M%S"))
 
     def _streams(self):
@@ -163,7 +163,7 @@ class Calibrator(Node):
     def _on_status(self, msg):
         """calibration_status, ours or another calibrator's (then it has another instance)."""
         self.sources.calibrators.status(next((kv.value for kv in msg.values
-                                              if kv.key == "instance"), ""), time.monotonic())
+                                              if kv.key == "instance"), ""), now_s(self))
 
     def _apply(self, params):
         names = {x.name for x in params}
@@ -185,23 +185,23 @@ class Calibrator(Node):
         return self.get_clock().now().nanoseconds
 
     def _record(self, name, raw, t_ns=None):
-        self.bag.write(self._topic(name), raw, t_ns)       # the open run bag's (OSError)
+        self.bag.write(self._topic(name), raw, t_ns or log_ns(self))   # the run bag (OSError)
 
     def _on_camera(self, name, raw):
         """Vision-mode camera topics: only recorded (nothing is computed from them)."""
-        if self.bag.camera_message(name, raw, time.time_ns()):
-            self._carry_out(self.sv.active(), [Record(name, raw, time.time_ns())])
+        if self.bag.camera_message(name, raw, log_ns(self)):
+            self._carry_out(self.sv.active(), [Record(name, raw, log_ns(self))])
 
     def _on_plan(self, raw, info):
         self.sources.message("planned_poses", info.get("publication_sequence_number"),
-                             time.monotonic())
+                             now_s(self))
         msg = deserialize_message(raw, PoseArray)
         try:
             plan = pose_array_from_msg(msg, frame_id=None)
         except (OrthocalError, BridgeError) as err:
             plan = err
         self._carry_out(*self.sv.plan_received(self.p, msg.header.frame_id, plan, raw,
-                                               time.time_ns()))
+                                               log_ns(self)))
 
     def _take(self, name, sub):
         """The messages waiting in a stream subscription, in order, each with its writer's
@@ -210,10 +210,10 @@ class Calibrator(Node):
 
         def taken(raw, info):
             gap, warn = self.sources.message(name, info.get("publication_sequence_number"),
-                                             time.monotonic(), publishers)
+                                             now_s(self), publishers)
             if warn:
                 log(self, "warn", f"{self._topic(name)}: {warn}")
-            self._on_stream(name, raw, info.get("received_timestamp") or time.time_ns(), gap)
+            self._on_stream(name, raw, receive_ns(self, info), gap)
         take_all(sub, taken)
 
     def _on_stream(self, name, raw, t_ns=None, gap=0):
@@ -231,23 +231,23 @@ class Calibrator(Node):
                 s = s.stamp_ns, s.positions, None
         except (OrthocalError, BridgeError) as err:
             s = None, None, err
-        m = Message(name, stamp_ns(msg), msg.header.frame_id, *s, raw, t_ns or time.time_ns())
-        self._carry_out(*self.sv.stream(self.p, m, gap, time.monotonic()))
+        m = Message(name, stamp_ns(msg), msg.header.frame_id, *s, raw, t_ns or log_ns(self))
+        self._carry_out(*self.sv.stream(self.p, m, gap, now_s(self)))
 
     def _on_target(self, raw, info):
         """Only in follow_targets mode: someone else (a bag replay) drives the poses."""
         if not self.p["follow_targets"]:
             return
-        self.sources.message("target", info.get("publication_sequence_number"), time.monotonic())
+        self.sources.message("target", info.get("publication_sequence_number"), now_s(self))
         msg = deserialize_message(raw, PointStamped)
         t = point_stamped_from_msg(msg)
         self._carry_out(*self.sv.target_received(self.p, self._view(), msg.header.frame_id,
-                                                 t.stamp_ns, t.point, raw, time.time_ns()))
+                                                 t.stamp_ns, t.point, raw, log_ns(self)))
 
     def _tick(self):
         r = self.sv.active()
         if r is not None:
-            self._carry_out(r, r.tick(time.monotonic(), self._stamp()))
+            self._carry_out(r, r.tick(now_s(self), self._stamp()))
 
     def _serve(self, answer, response):
         """A service's answer: its actions carried out, then (success, message)."""
@@ -288,7 +288,7 @@ class Calibrator(Node):
         frame = None if a.frame is None else self._frame_msg(a.frame)
         last = [] if frame is None else [(self._topic("tf_static"), *frame[1])]
         self.bag.finish(last + [(self._topic("calibration_status"), serialize_message(msg),
-                                 time.time_ns())])
+                                 log_ns(self))])
         if frame is not None:
             self.bag.latch("tf_static", *frame[1])
             self.pubs["tf_static"].publish(frame[0])

@@ -22,6 +22,7 @@ from msg_bridge.qos import matching_reliability
 
 from ..model.workspace import measurement_dim
 from ..noise import configurations
+from .clock import watch_clock
 
 NAMESPACE = "orthocal"
 
@@ -341,6 +342,7 @@ def run(node_factory, argv=None, specs=None):
                 raise
             print(line, file=sys.stderr, flush=True)
             return BAD_PARAMETERS
+        watch_clock(node)       # use_sim_time with no /clock: said, not a silent node
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()

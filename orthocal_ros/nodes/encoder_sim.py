@@ -24,7 +24,6 @@ within +-5 mm, where the ramp stops; robot.LegDrift). Changing
 seed/perturbation re-draws the truth in place (keeping drift_leg_m and the ramp's rate, not
 what it accumulated) and homes the robot (benchmarks run many robots on one graph).
 """
-import time
 
 import numpy as np
 from collections import deque
@@ -43,6 +42,7 @@ from ..parameters import check_values, integer, real, reals, text
 from ..model.geometry import MECHANISM_PARAM
 from ..records.results import model_from_result
 
+from .clock import now_s
 from .common import NAMESPACE, TOPICS, declare_for_mechanism, merged, run, validating_callback
 from ..sim.robot import LegDrift, RobotSim
 
@@ -84,7 +84,7 @@ class EncoderSim(Node):
         self.legs = LegDrift(MAX_DRIFT)          # drift_leg_m + the ramp: the truth's change
         self.leg_drift = np.zeros(3)             # what the truth holds of it
         self.legs.set_step(p["drift_leg_m"])
-        self.legs.set_rate(p["drift_rate_leg_m_s"], time.monotonic())
+        self.legs.set_rate(p["drift_rate_leg_m_s"], now_s(self))
         self._drift()
         self._said_bound = False
         self.joint_stamps = deque(maxlen=16)     # stamps of the latest joint trajectories
@@ -137,13 +137,13 @@ class EncoderSim(Node):
             try:
                 self.robot.reseed(p["seed"], p["perturbation"], p["encoder_sigma"])
                 self.leg_drift[:] = 0.0
-                self.legs.reset_ramp(time.monotonic())
+                self.legs.reset_ramp(now_s(self))
             except OrthocalError as err:
                 self.get_logger().error(f"new truth cannot stand at the current joints: {err}")
         if "drift_leg_m" in names:
             self.legs.set_step(p["drift_leg_m"])
         if "drift_rate_leg_m_s" in names:
-            self.legs.set_rate(p["drift_rate_leg_m_s"], time.monotonic())
+            self.legs.set_rate(p["drift_rate_leg_m_s"], now_s(self))
             self._said_bound = False
             self.get_logger().warning(f"true leg lengths now changing at "
                                       f"{list(p['drift_rate_leg_m_s'])} m/s (drift_rate_leg_m_s)")
@@ -198,7 +198,7 @@ class EncoderSim(Node):
         try:
             g = joints.joint_trajectory_from_msg(msg, tuple(self.get_parameter(
                 "joint_names").value))
-            self.robot.command_joints(g.positions, time.monotonic(), g.times)
+            self.robot.command_joints(g.positions, now_s(self), g.times)
         except (OrthocalError, BridgeError) as err:
             self.get_logger().error(f"joint trajectory refused, the robot stays where it is: "
                                     f"{err}")
@@ -211,14 +211,14 @@ class EncoderSim(Node):
             return                       # the Cartesian twin of a joint command already taken
         try:
             P = poses.point_stamped_from_msg(msg, frame_id=stamps.FRAME_BASE).point
-            self.robot.command(P, time.monotonic())
+            self.robot.command(P, now_s(self))
         except (OrthocalError, BridgeError) as err:
             self.get_logger().error(f"target refused, the robot stays where it is: {err}")
             return
         self.get_logger().debug(f"moving to {np.round(P, 4).tolist()} m")
 
     def _tick(self):
-        now = time.monotonic()
+        now = now_s(self)
         if np.any(self.legs.rate):
             self.legs.advance(now)
             self._drift()
