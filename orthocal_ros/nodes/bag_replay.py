@@ -1,7 +1,7 @@
 """bag_replay: republish a recorded bag on its topics, with its timing (what `ros2 bag play` does).
 
     orthocal replay BAG [--rate R] [--topics T ...] [--wait-for-subscribers N] [--wait-timeout S]
-                        [--trust-data-file]
+                        [--trust-data-file] [--clock [HZ]]
     bag_replay BAG ... [--ros-args -r /orthocal/joint_states:=/other]
 
 Messages go out as the raw CDR bytes stored in the bag (no deserialization), on publishers
@@ -15,10 +15,13 @@ with no CRC (an edit in it cannot be detected); a replay that publishes nothing 
 the reason. A bag whose metadata.yaml disagrees with its data file
 (msg_bridge.bag.consistency) is refused before any node starts (exit 1, every mismatch
 named), or with --trust-data-file replayed as the data file says, with a warning.
+With --clock [HZ] (40 Hz alone) the bag's time goes out on /clock at --rate, as `ros2 bag
+play --clock` does (replay_clock.py), for nodes with use_sim_time.
 """
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 import threading
 import time
@@ -34,6 +37,7 @@ from msg_bridge.bag import BagReader
 from msg_bridge.messages import message_class
 from msg_bridge.qos import to_rclpy_qos
 from ..errors import BagError, BridgeError, OrthocalError
+from .replay_clock import CLOCK_TOPIC, DEFAULT_HZ, ReplayClock
 
 NODE_NAME = "bag_replay"
 REPLAY_DEPTH = 1000          # publisher queue of the volatile streams: 1 s at 1 kHz
@@ -45,11 +49,13 @@ class BagReplayNode(Node):
 
     def __init__(self, bag, *, rate=1.0, topics=None, wait_for_subscribers=0,
                  wait_timeout=10.0, ack_timeout=5.0, node_name=NODE_NAME,
-                 trust_data_file=False, **node_kwargs):
+                 trust_data_file=False, clock_hz=0.0, **node_kwargs):
         if not rate > 0:
             raise BagError(f"--rate must be > 0, got {rate}")
         if wait_for_subscribers < 0:
             raise BagError("--wait-for-subscribers must be >= 0")
+        if clock_hz is not None and clock_hz < 0:
+            raise BagError(f"--clock must be > 0 Hz, got {clock_hz}")
         super().__init__(node_name, **node_kwargs)
         self.rate = float(rate)
         self.wait_for_subscribers_count = int(wait_for_subscribers)
@@ -67,7 +73,12 @@ class BagReplayNode(Node):
                                    f"{self.reader.problem}")
         if self.reader.unchecked:
             self.get_logger().warn(self.reader.unchecked)
-        available = self.reader.topics
+        available = dict(self.reader.topics)
+        if clock_hz:             # the bag's own /clock is not replayed (ros2 bag play --clock)
+            if topics and any(t.lstrip("/") == CLOCK_TOPIC[1:] for t in topics):
+                raise BagError(f"--clock publishes {CLOCK_TOPIC} itself: leave it out of "
+                               "--topics")
+            available.pop(CLOCK_TOPIC, None)
         if topics:
             wanted = [t if t.startswith("/") else "/" + t for t in topics]
             unknown = [t for t in wanted if t not in available]
@@ -85,6 +96,7 @@ class BagReplayNode(Node):
             self.publishers_by_topic[name] = self.create_publisher(
                 message_class(info.msgtype), name, qos)
         self.published = {t: 0 for t in self.topics}
+        self.clock = ReplayClock(self, clock_hz, self.rate) if clock_hz else None
 
     # -- control
     def stop(self):
@@ -115,16 +127,22 @@ class BagReplayNode(Node):
     def play(self) -> dict:
         """Publish the bag with its timing / rate; returns counts and timing statistics."""
         t_wait = time.monotonic()
+        messages = self.reader.messages(list(self.topics), decode=False)
+        head = next(messages, None)
+        if self.clock is not None and head is not None:
+            self.clock.hold(head.log_time_ns)       # waiting subscribers' clocks start there
         subscribers_ok = self.wait_for_subscribers()
         waited = time.monotonic() - t_wait
         first_log = None
         wall0 = None
         late_max = 0.0
-        for m in self.reader.messages(list(self.topics), decode=False):
+        for m in itertools.chain([head] if head is not None else [], messages):
             if self._stop.is_set() or not self.context.ok():
                 break
             if first_log is None:
                 first_log, wall0 = m.log_time_ns, time.monotonic()
+                if self.clock is not None:
+                    self.clock.run_from(first_log, wall0)
             due = wall0 + (m.log_time_ns - first_log) * 1e-9 / self.rate
             while True:
                 ahead = due - time.monotonic()
@@ -146,15 +164,28 @@ class BagReplayNode(Node):
                  "wall_s": played, "bag_s": self.reader.duration_ns * 1e-9, "rate": self.rate,
                  "late_max_s": late_max, "waited_s": waited, "subscribers_ok": subscribers_ok,
                  "acked": acked, "truncated": self.reader.truncated,
-                 "stopped": self._stop.is_set()}
+                 "stopped": self._stop.is_set(),
+                 "clock_published": 0 if self.clock is None else self.clock.published}
         self.get_logger().info(
             f"replayed {stats['messages']} messages on {len(self.topics)} topics in "
             f"{played:.2f} s (bag {stats['bag_s']:.2f} s, rate {self.rate:g})")
         return stats
 
     def destroy_node(self):
+        if self.clock is not None:
+            self.clock.close()
         self.reader.close()
         return super().destroy_node()
+
+
+def _positive_hz(text):
+    try:
+        hz = float(text)
+    except ValueError:
+        hz = float("nan")
+    if not hz > 0 or hz == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a frequency > 0 Hz, got {text!r}")
+    return hz
 
 
 def add_arguments(parser: argparse.ArgumentParser):
@@ -173,6 +204,10 @@ def add_arguments(parser: argparse.ArgumentParser):
     parser.add_argument("--trust-data-file", action="store_true",
                         help="replay a bag whose metadata.yaml disagrees with its data file as "
                              "the data file says, with a warning (default: refuse it)")
+    parser.add_argument("--clock", type=_positive_hz, nargs="?", const=DEFAULT_HZ, default=0.0,
+                        metavar="HZ", help="publish the bag's time on /clock at HZ (alone: "
+                        f"{DEFAULT_HZ:g}), at --rate, as `ros2 bag play --clock` does, for "
+                        "nodes with use_sim_time")
     return parser
 
 
@@ -195,7 +230,8 @@ def run(args, ros_args=None) -> int:
     try:
         node = BagReplayNode(reader, rate=args.rate, topics=args.topics,
                              wait_for_subscribers=args.wait_for_subscribers,
-                             wait_timeout=args.wait_timeout, ack_timeout=args.ack_timeout)
+                             wait_timeout=args.wait_timeout, ack_timeout=args.ack_timeout,
+                             clock_hz=args.clock)
         stats = node.play()
         if stats["messages"] == 0 and not stats["stopped"]:
             why = node.reader.problem or "it holds no messages"
