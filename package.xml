@@ -19,6 +19,7 @@
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <!-- launch/orthocal.launch.xml (ros2 launch orthocal_ros orthocal.launch.xml) -->
   <exec_depend>launch</exec_depend>

@@ -8,9 +8,11 @@ INPUT_TOPICS = ["/orthocal/planned_poses", "/orthocal/target", "/orthocal/joint_
                 "/orthocal/board_pose"]
 
 
-def replay_into_fresh_calibrator(bag, tmp_path, ns="/rp", topics=INPUT_TOPICS, params=()):
+def replay_into_fresh_calibrator(bag, tmp_path, ns="/rp", topics=INPUT_TOPICS, params=(),
+                                 replay_args=(), replay_timeout=120):
     """bag_replay republishes the run's inputs under `ns`; a calibrator there follows them
-    (with `params`, e.g. the live run's model_file:=...).
+    (with `params`, e.g. the live run's model_file:=...; bag_replay with `replay_args`, e.g.
+    --rate 2 --clock).
 
     Returns (the replayed result dict, the bag_replay CompletedProcess).
     """
@@ -29,8 +31,9 @@ def replay_into_fresh_calibrator(bag, tmp_path, ns="/rp", topics=INPUT_TOPICS, p
     try:
         rep = subprocess.run(
             [sys.executable, "-m", "orthocal_ros.nodes.bag_replay", str(bag), "--topics",
-             *topics, "--wait-for-subscribers", "1", "--wait-timeout", "30", "--ros-args", *remaps],
-            capture_output=True, text=True, timeout=120)
+             *topics, "--wait-for-subscribers", "1", "--wait-timeout", "30", *replay_args,
+             "--ros-args", *remaps],
+            capture_output=True, text=True, timeout=replay_timeout)
         assert rep.returncode == 0, rep.stderr[-2000:]
         out = tmp_path / "results" / "replayed.yaml"
         end = time.monotonic() + 30

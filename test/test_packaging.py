@@ -35,6 +35,7 @@ ROSDEP_KEY = {
     "sensor_msgs": "sensor_msgs", "std_srvs": "std_srvs", "diagnostic_msgs": "diagnostic_msgs",
     "trajectory_msgs": "trajectory_msgs", "tf2_msgs": "tf2_msgs",
     "visualization_msgs": "visualization_msgs", "std_msgs": "std_msgs",
+    "rosgraph_msgs": "rosgraph_msgs",       # /clock (orthocal replay --clock)
     "ament_index_python": "ament_index_python",
     "numpy": "python3-numpy", "scipy": "python3-scipy", "matplotlib": "python3-matplotlib",
     "yaml": "python3-yaml", "ruamel": "python3-ruamel.yaml", "cv2": "python3-opencv",

@@ -42,7 +42,7 @@ from ..parameters import check_values, integer, real, reals, text
 from ..model.geometry import MECHANISM_PARAM
 from ..records.results import model_from_result
 
-from .clock import now_s
+from .clock import clock_started, now_s
 from .common import NAMESPACE, TOPICS, declare_for_mechanism, merged, run, validating_callback
 from ..sim.robot import LegDrift, RobotSim
 
@@ -85,6 +85,7 @@ class EncoderSim(Node):
         self.leg_drift = np.zeros(3)             # what the truth holds of it
         self.legs.set_step(p["drift_leg_m"])
         self.legs.set_rate(p["drift_rate_leg_m_s"], now_s(self))
+        self._ramp_on_first_tick = not clock_started(self)   # sim time, no /clock yet: t = 0
         self._drift()
         self._said_bound = False
         self.joint_stamps = deque(maxlen=16)     # stamps of the latest joint trajectories
@@ -219,6 +220,9 @@ class EncoderSim(Node):
 
     def _tick(self):
         now = now_s(self)
+        if self._ramp_on_first_tick:         # the ramp starts at the first /clock, not at 0
+            self._ramp_on_first_tick = False
+            self.legs.reset_ramp(now)
         if np.any(self.legs.rate):
             self.legs.advance(now)
             self._drift()
