@@ -46,7 +46,7 @@ from ..vision import Chessboard, VisibilityLimits
 from ..vision.detect import DETECTORS
 from ..vision.detector import BoardDetector, camera_from_info
 
-from .clock import now_s
+from .clock import now_s, wall_clock
 from .common import NAMESPACE, TOPICS, declare, merged, run, validating_callback
 
 STATUS_NAME = "orthocal/board_detector"
@@ -111,7 +111,7 @@ class BoardDetectorNode(Node):
                               ("image_raw", Image, self._on_image)):
             self._subscribe(name, cls, cb, matched_qos([], DEPTH[name]))
         self._match_qos()
-        self.create_timer(QOS_CHECK_S, self._match_qos)
+        self.create_timer(QOS_CHECK_S, self._match_qos, clock=wall_clock())   # graph, not robot
         validating_callback(self, lambda new: self._check(merged(self, PARAMS, new)))
         self.add_post_set_parameters_callback(self._apply)
         self._status("no image yet", None, force=True)

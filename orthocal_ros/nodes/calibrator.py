@@ -40,7 +40,7 @@ from ..files import data_root
 from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, PolledGroup,
                      declare_for_mechanism, log, merged, run, take_all, trigger_service,
                      validating_callback)
-from .clock import log_ns, now_s, receive_ns
+from .clock import log_ns, now_s, receive_ns, wall_clock
 
 RECORDED = ("planned_poses", "target", "trajectory", "joint_states", "board_pose",
             "calibration_status", "calibration")
@@ -96,9 +96,9 @@ class Calibrator(Node):
                             ("identify", self.sv.identify), ("cancel", self.sv.cancel)):
             trigger_service(self, name, lambda _, res, f=serve: self._serve(f(), res))
         self.timer = self.create_timer(1.0 / p["tick_hz"], self._tick)
-        self.qos_timer = self.create_timer(1.0, self._match_qos)
+        self.qos_timer = self.create_timer(1.0, self._match_qos, clock=wall_clock())
         self.poll_timer = self.create_timer(POLL_S, lambda: [self._take(n, self.subs[n])
-                                                             for n in STREAMS])
+                                                             for n in STREAMS], clock=wall_clock())
         self.pubs["calibration_status"].publish(self._status_msg(
             Status(OK, "idle", {"state": "idle"})))
         self._publish_frame()

@@ -48,6 +48,13 @@ def receive_ns(node, info):
     return (info or {}).get("received_timestamp") or time.time_ns()
 
 
+def wall_clock():
+    """The clock of a timer that schedules work, not the robot's time (taking queued
+    messages, matching QoS to the graph's publishers): it runs with no /clock, or a stopped
+    one, and at the wall's pace whatever the replay's rate."""
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
 def watch_clock(node, period_s=NO_CLOCK_S):
     """A wall-clock timer that says, every `period_s` until the first /clock arrives, that a
     node on simulated time is waiting for one (rclpy's own timers stand still meanwhile, so
@@ -55,4 +62,4 @@ def watch_clock(node, period_s=NO_CLOCK_S):
     def check():
         if simulated(node) and not clock_started(node):
             node.get_logger().warning(NO_CLOCK)
-    return node.create_timer(period_s, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
+    return node.create_timer(period_s, check, clock=wall_clock())
