@@ -95,7 +95,7 @@ class Calibrator(Node):
                             ("qualify_noise", lambda: self.sv.qualify_noise(self.p, self._view())),
                             ("identify", self.sv.identify), ("cancel", self.sv.cancel)):
             trigger_service(self, name, lambda _, res, f=serve: self._serve(f(), res))
-        self.timer = self.create_timer(1.0 / p["tick_hz"], self._tick)
+        self.timer = self.create_timer(1.0 / p["tick_hz"], self._tick, clock=wall_clock())
         self.qos_timer = self.create_timer(1.0, self._match_qos, clock=wall_clock())
         self.poll_timer = self.create_timer(POLL_S, lambda: [self._take(n, self.subs[n])
                                                              for n in STREAMS], clock=wall_clock())
@@ -176,7 +176,7 @@ class Calibrator(Node):
             self.sources.trackers["target"].reset()
         if "tick_hz" in names:
             self.destroy_timer(self.timer)
-            self.timer = self.create_timer(1.0 / self.p["tick_hz"], self._tick)
+            self.timer = self.create_timer(1.0 / self.p["tick_hz"], self._tick, clock=wall_clock())
 
     def _topic(self, name):
         return (self.pubs.get(name) or self.subs[name]).topic_name
