@@ -158,6 +158,42 @@ def test_every_node_on_sim_time_without_clock_says_so(name, tmp_path, fault):
             proc.kill()
 
 
+@pytest.mark.fault
+def test_calibrate_on_sim_time_waits_for_the_clock(ctx, tmp_path, fault):
+    """calibrate before the first /clock is refused with the reason (a run begun at t = 0
+    would time out the moment the clock arrives); once /clock ticks, that reason is gone."""
+    from std_srvs.srv import Trigger
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "orthocal_ros.nodes.calibrator", "--ros-args",
+         "-r", "__ns:=/clockwait", "-p", "use_sim_time:=true", "-p", f"data_root:={tmp_path}"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    node = Node("clockwait_probe", context=ctx)
+    cli = node.create_client(Trigger, "/clockwait/calibrate")
+    pub = node.create_publisher(Clock, "/clock", CLOCK_QOS)
+
+    def call():
+        fut = cli.call_async(Trigger.Request())
+        assert spin_until(node, fut.done, 60)
+        return fut.result()
+    try:
+        assert cli.wait_for_service(timeout_sec=120)
+        before = call()
+        fault("calibrate on sim time before any /clock", "no /clock publisher",
+              f"success={before.success}: {before.message}")
+        assert not before.success
+        assert before.message == "refused: use_sim_time is true and no /clock has arrived"
+        spin_until(node, lambda: (publish_clock(pub, 10**18), False)[1], 2.0)
+        after = call()               # no plan yet: refused, and no longer for the clock
+        assert not after.success and "no /clock" not in after.message, after.message
+    finally:
+        node.destroy_node()
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
 def test_simulators_stamp_with_the_clock(ctx):
     """encoder_sim and camera_sim on sim time: every joint_states, sim/true_pose and
     board_pose is stamped within the /clock published (year 2001), none on the wall."""

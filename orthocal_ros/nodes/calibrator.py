@@ -40,7 +40,7 @@ from ..files import data_root
 from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, PolledGroup,
                      declare_for_mechanism, log, merged, run, take_all, trigger_service,
                      validating_callback)
-from .clock import log_ns, now_s, receive_ns, wall_clock
+from .clock import clock_refusal, log_ns, now_s, receive_ns, wall_clock
 
 RECORDED = ("planned_poses", "target", "trajectory", "joint_states", "board_pose",
             "calibration_status", "calibration")
@@ -139,9 +139,9 @@ class Calibrator(Node):
 
     def _view(self):
         """What the services need of this node for a start (services.NodeView)."""
-        return NodeView(self._suite_reasons, self._topic("planned_poses"),
-                        self._topic("calibration_status"), self._streams, self._open_bag,
-                        lambda: (now_s(self), self._stamp()),
+        return NodeView(lambda: clock_refusal(self) + self._suite_reasons(),
+                        self._topic("planned_poses"), self._topic("calibration_status"),
+                        self._streams, self._open_bag, lambda: (now_s(self), self._stamp()),
                         datetime.now().strftime("orthocal_%Y%m%d_%H%M%S"))
 
     def _streams(self):

@@ -27,6 +27,12 @@ def clock_started(node):
     return not simulated(node) or node.get_clock().now().nanoseconds > 0
 
 
+def clock_refusal(node):
+    """[why] a run may not start now, or []: on sim time before the first /clock (its
+    durations would start at 0 and every timeout fire when the clock arrives)."""
+    return [] if clock_started(node) else [NO_CLOCK.split(":")[0]]
+
+
 def now_s(node):
     """Seconds for durations: the ROS clock under use_sim_time, else time.monotonic()."""
     if simulated(node):
