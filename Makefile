@@ -10,7 +10,8 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test check study bench clean
 
 INTERFACES := requirements-interfaces.txt scripts/build_interfaces.py scripts/wheel_targets.cmake \
-	$(wildcard vendor/tf2_msgs/* vendor/tf2_msgs/msg/*)
+	$(wildcard vendor/tf2_msgs/* vendor/tf2_msgs/msg/*) \
+	$(wildcard vendor/control_msgs/* vendor/control_msgs/msg/* vendor/control_msgs/action/*)
 
 $(STAMP): requirements.txt requirements-test.txt setup.py package.xml $(INTERFACES)
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)

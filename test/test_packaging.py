@@ -33,7 +33,7 @@ ROSDEP_KEY = {
     "rclpy": "rclpy", "rcl_interfaces": "rcl_interfaces",
     "builtin_interfaces": "builtin_interfaces", "geometry_msgs": "geometry_msgs",
     "sensor_msgs": "sensor_msgs", "std_srvs": "std_srvs", "diagnostic_msgs": "diagnostic_msgs",
-    "trajectory_msgs": "trajectory_msgs", "tf2_msgs": "tf2_msgs",
+    "trajectory_msgs": "trajectory_msgs", "tf2_msgs": "tf2_msgs", "control_msgs": "control_msgs",
     "visualization_msgs": "visualization_msgs", "std_msgs": "std_msgs",
     "ament_index_python": "ament_index_python",
     "numpy": "python3-numpy", "scipy": "python3-scipy", "matplotlib": "python3-matplotlib",
