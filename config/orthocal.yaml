@@ -12,6 +12,8 @@
     encoder_sigma: 1.0e-5   # m
     trajectory_topic: joint_trajectory_controller/joint_trajectory   # joint command (read only)
     # joint_names: [x_axis, y_axis, z_axis]   # default: the mechanism's joints
+    position_limit: 0.0     # m, follow_joint_trajectory goals beyond +-this are rejected (0 = no limit)
+    tracking_error: 0.0     # m, injected servo error on action goals (what their tolerances see)
     model_file: ""          # the controller's model for Cartesian targets: a result YAML; "" = a-priori
     drift_leg_m: [0.0, 0.0, 0.0]   # m, true leg length change per chain (x, y, z), applied when set
     drift_rate_leg_m_s: [0.0, 0.0, 0.0]   # m/s, true leg length ramp per chain from when set (held at +-5 mm total)
@@ -92,6 +94,11 @@
     camera_frame: camera    # board_pose in another frame is refused (set this to its frame)
     # joint_names: [x_axis, y_axis, z_axis]   # default: the mechanism's joints
     trajectory_topic: joint_trajectory_controller/joint_trajectory   # JointTrajectory command (read only)
+    command_interface: topic   # topic (JointTrajectory) or action (FollowJointTrajectory goals) (read only)
+    trajectory_action: joint_trajectory_controller/follow_joint_trajectory   # FollowJointTrajectory (read only)
+    goal_tolerance: 0.0001  # m, action: each joint's goal position tolerance (0 = the controller's default)
+    path_tolerance: 0.0     # m, action: each joint's path position tolerance (0 = the controller's default)
+    goal_time_tolerance: 1.0   # s, action: after the trajectory's end (0 = the controller waits on)
     move_duration: 1.0      # s, time_from_start of each commanded pose
     model_file: ""          # the model in use: a calibration result YAML; history:last = robot_id's last done calibration; "" = a-priori model
     robot_id: robot         # each result also gets a row in data_root/orthocal.db under this name (read only); "" = no history

@@ -16,6 +16,7 @@ from ..samples.streams import BOARD_WIDTH, NS, Stream
 from .actions import (CANCELLED, ERROR, OK, WARN, Finish, Log, RemoveFile, Status, Target,
                       WriteFile, estimate_of, retarget)
 from .loss import LossLedger
+from .motion import TOPIC
 from .readings import STREAM_SOURCES, append_reading
 
 
@@ -59,6 +60,7 @@ class CalibrationRun:
         self.wrote_result = self.result_on_disk = self.bag_lost = False   # written, ours, failed
         self.lost = LossLedger(STREAM_SOURCES)   # messages sent to us and never processed
         self._scan, self._scan_key = None, None   # the pending pose's SettleScan
+        self.motion = TOPIC              # the controller's word on the pose (motion.GoalGate)
 
     @property
     def n_planned(self):
@@ -118,12 +120,14 @@ class CalibrationRun:
             if (self.active and self.q_cmd is None and not self.pending and self.planned is not None
                     and self.k + 1 >= len(self.planned)):
                 out += self._finish()
-        elif self.q_cmd is not None:
-            got = self._try_sample()
+        elif self.q_cmd is not None:     # reached: the goal's result (if any), then settled
+            reached, why = self.motion.verdict(self.targets[-1][0])
+            got = self._try_sample() if reached else None
             if got is not None:
                 out += got + self._next_pose(now, stamp_ns)
-            elif self._timed_out(now):
-                out += self._skip_timed_out() + self._next_pose(now, stamp_ns)
+            elif why or self._timed_out(now):
+                out += ((self._skip(why) if why else self._skip_timed_out())
+                        + self._next_pose(now, stamp_ns))
         elif self.k < self.n_planned and self.state == "moving":
             out += self._next_pose(now, stamp_ns)      # the last pose had no inverse model
         return out
@@ -394,7 +398,3 @@ class CalibrationRun:
         return [Finish(self.status(), frame),
                 Log("info", f"run {self.name} {self.state}: {len(self.store)} samples, bag "
                             f"{self.bag}" + (f", result {self.result_path}" if done else ""))]
-
-
-
-# ------------------------------------------------------------------------ follow prebuffer

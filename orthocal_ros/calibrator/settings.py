@@ -16,6 +16,7 @@ from ..model.geometry import MECHANISM_PARAM
 from ..samples.settings import check_settings, RunSettings
 
 TRAJECTORY_TOPIC = "joint_trajectory_controller/joint_trajectory"
+TRAJECTORY_ACTION = "joint_trajectory_controller/follow_joint_trajectory"
 # joint_names' default is the mechanism's joints (nodes/common.declare_for_mechanism); the
 # default mechanism's here
 JOINT_NAMES = tuple(configurations.nominal().chain_names)
@@ -148,6 +149,22 @@ PARAMS = {
     "trajectory_topic": text(TRAJECTORY_TOPIC, "JointTrajectory command topic (relative to the "
                                                "namespace), as joint_trajectory_controller "
                                                "takes it", non_empty, read_only=True),
+    "command_interface": choice("topic", "how each pose is commanded: topic (JointTrajectory on "
+                                         "trajectory_topic; the settle test alone decides) or "
+                                         "action (a FollowJointTrajectory goal on "
+                                         "trajectory_action: its result and the settle test)",
+                                ("topic", "action"), read_only=True),
+    "trajectory_action": text(TRAJECTORY_ACTION, "FollowJointTrajectory action (relative to "
+                                                 "the namespace), as joint_trajectory_"
+                                                 "controller serves it", non_empty,
+                              read_only=True),
+    "goal_tolerance": real(1e-4, "action: each joint's goal position tolerance [m; rad] "
+                                 "(0: the controller's default)", low=0),
+    "path_tolerance": real(0.0, "action: each joint's path position tolerance [m; rad] "
+                                "(0: the controller's default)", low=0),
+    "goal_time_tolerance": real(1.0, "action: time after the trajectory's end the joints may "
+                                     "take to be within goal_tolerance [s] (0: the "
+                                     "controller waits on)", low=0),
     "move_duration": real(1.0, "time_from_start of each commanded pose [s] (the controller's "
                                "minimum move time)", low=0, open_low=True),
     "model_file": text("", "the model in use: a calibration result YAML (orthocal.calibration"

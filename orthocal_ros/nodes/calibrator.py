@@ -2,9 +2,10 @@
 
 Services (std_srvs/Trigger, answering at once): calibrate, identify, validate, cancel,
 qualify_noise. Subscribes planned_poses, joint_states, board_pose (raw, recorded as received);
-publishes target, the joint command (JointTrajectory on trajectory_topic), calibration_status,
-calibration, /tf_static. Every decision is ROS-free (calibrator/services.py): each callback
-hands its decoded message or request to it in one call and carries out the actions returned.
+publishes target, the joint command (joint_command.py: JointTrajectory on trajectory_topic, or
+a FollowJointTrajectory goal), calibration_status, calibration, /tf_static. Every decision is
+ROS-free (calibrator/services.py): each callback hands its decoded message or request to it in
+one call and carries out the actions returned.
 """
 import os
 import socket
@@ -17,11 +18,9 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from tf2_msgs.msg import TFMessage
-from trajectory_msgs.msg import JointTrajectory
 
-from msg_bridge.cdr import joint_trajectory_cdr
 from msg_bridge.diagnostics import OK, diagnostic_status_to_msg
-from msg_bridge.joints import joint_state_from_msg, joint_trajectory_to_msg
+from msg_bridge.joints import joint_state_from_msg
 from msg_bridge.poses import (point_stamped_from_msg, point_stamped_to_msg, pose_array_from_msg,
                               pose_array_to_msg, pose_with_covariance_from_msg,
                               position_covariance)
@@ -38,6 +37,7 @@ from ..calibrator.settings import PARAMS, TRAJECTORY_TOPIC, check_params
 from ..calibrator.sources import Sources
 from ..errors import BridgeError, OrthocalError
 from ..files import data_root
+from .joint_command import JointCommand
 from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, PolledGroup,
                      declare_for_mechanism, log, merged, run, take_all, trigger_service,
                      validating_callback)
@@ -71,8 +71,8 @@ class Calibrator(Node):
         self.pubs = {n: self.create_publisher(c, n, TOPICS[n][1]) for n, c in (
             ("target", PointStamped), ("calibration_status", DiagnosticStatus),
             ("calibration", DiagnosticStatus))}
-        self.pubs["trajectory"] = self.create_publisher(
-            JointTrajectory, p["trajectory_topic"], TOPICS[TRAJECTORY_TOPIC][1])
+        self.command = JointCommand(self, p)       # topic or action
+        self.pubs["trajectory"] = self.command.pub
         self.pubs["tf_static"] = self.create_publisher(
             TFMessage, TF_STATIC_TOPIC, to_rclpy_qos([tf_static_qos()]))
         self.instance = f"calibrator pid {os.getpid()} on {socket.gethostname()}"
@@ -139,7 +139,8 @@ class Calibrator(Node):
 
     def _view(self):
         """What the services need of this node for a start (services.NodeView)."""
-        return NodeView(self._suite_reasons, self._topic("planned_poses"),
+        return NodeView(lambda: self._suite_reasons() + self.command.refusals(self.p),
+                        self._topic("planned_poses"),
                         self._topic("calibration_status"), self._streams, self._open_bag,
                         lambda: (time.monotonic(), self._stamp()),
                         datetime.now().strftime("orthocal_%Y%m%d_%H%M%S"))
@@ -268,8 +269,7 @@ class Calibrator(Node):
         elif isinstance(a, Target):
             self._send("target", point_stamped_to_msg(a.stamp_ns, a.point, self.p["base_frame"]))
             if a.joints is not None:     # stamped as its target: the same pose, in joints
-                self._send("trajectory", joint_trajectory_to_msg(
-                    a.stamp_ns, a.joints, self.p["move_duration"], self.p["joint_names"]))
+                self.command.send(a.stamp_ns, a.joints, self.p, self.sv.active(), self._record)
         elif isinstance(a, Status):
             self._send("calibration_status", self._status_msg(a))
         elif isinstance(a, Estimate):
@@ -284,6 +284,7 @@ class Calibrator(Node):
 
     def _finish(self, a):
         """A run's end, as actions.Finish says: the bag finalised, only then the status out."""
+        self.command.cancel()                 # a goal still running: the run is over
         msg = self._status_msg(a.status)
         frame = None if a.frame is None else self._frame_msg(a.frame)
         last = [] if frame is None else [(self._topic("tf_static"), *frame[1])]
@@ -295,10 +296,9 @@ class Calibrator(Node):
         self.pubs["calibration_status"].publish(msg)
 
     def _send(self, name, msg):
-        """Publish and record (a trajectory as rosbags serializes it: cdr.joint_trajectory_cdr)."""
+        """Publish and record."""
         try:
-            self._record(name, joint_trajectory_cdr(msg) if name == "trajectory" else
-                         serialize_message(msg))
+            self._record(name, serialize_message(msg))
         finally:
             self.pubs[name].publish(msg)
 

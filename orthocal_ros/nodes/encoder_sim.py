@@ -11,6 +11,11 @@ does (joints.joint_trajectory_from_msg: the same refusals; robot.RobotSim.comman
 `target` stamped like a received trajectory is that trajectory's Cartesian twin (the
 calibrator sends both for each pose): the joint command wins, whichever arrives first.
 
+Serves joint_trajectory_controller/follow_joint_trajectory (control_msgs/FollowJointTrajectory)
+as the controller does (trajectory_server.py: accept or reject, feedback, result, cancel, goal
+and path tolerances); position_limit rejects goals beyond it, tracking_error injects a servo
+error that the tolerances see.
+
 Parameters: seed (int, truth + encoder noise), perturbation (scale of the truth's error:
 1.0 = 2 mm on L and MB', 1 deg on psi/theta per parameter, 1 sigma), rate_hz (100),
 max_speed (m/s, 0.1), encoder_sigma (m, 1e-5), joint_names, trajectory_topic (read only),
@@ -45,6 +50,7 @@ from ..records.results import model_from_result
 
 from .common import NAMESPACE, TOPICS, declare_for_mechanism, merged, run, validating_callback
 from ..sim.robot import LegDrift, RobotSim
+from .trajectory_server import TrajectoryServer
 
 PARAMS = {
     "mechanism": MECHANISM_PARAM,
@@ -56,6 +62,12 @@ PARAMS = {
     "encoder_sigma": real(ENCODER_SIGMA, "encoder noise, 1 sigma [m; rad]", low=0),
     "trajectory_topic": CALIBRATOR_PARAMS["trajectory_topic"],
     "joint_names": CALIBRATOR_PARAMS["joint_names"],
+    "position_limit": real(0.0, "action goals with a joint position beyond +-this are rejected "
+                                "[m; rad] (0: no limit; the robot's reach still applies)",
+                           low=0),
+    "tracking_error": real(0.0, "the servo's steady error on every joint of an action goal "
+                                "[m; rad] (0: it follows exactly), what its tolerances see",
+                           low=0),
     "model_file": text("", "the controller's model: a calibration result YAML (orthocal."
                            "calibration/1) of the mechanism; empty: the a-priori model"),
     "drift_leg_m": reals([0.0, 0.0, 0.0], "change of each chain's true leg length from the "
@@ -95,6 +107,7 @@ class EncoderSim(Node):
         self.create_subscription(PointStamped, "target", self._on_target, TOPICS["target"][1])
         self.create_subscription(JointTrajectory, p["trajectory_topic"], self._on_trajectory,
                                  TOPICS[TRAJECTORY_TOPIC][1])
+        self.action = TrajectoryServer(self, self.robot, lambda n: self.get_parameter(n).value)
         self.timer = self.create_timer(1.0 / p["rate_hz"], self._tick)
         validating_callback(self, self._validate)
         self.add_post_set_parameters_callback(self._apply)
@@ -227,6 +240,7 @@ class EncoderSim(Node):
                 self.get_logger().warning(f"leg drift ramp held at {self.legs.total.tolist()} m "
                                           f"(+-{MAX_DRIFT:g} m from the seed's truth)")
         self.robot.advance(now)
+        self.action.tick(now)
         t = self.get_clock().now().nanoseconds
         try:
             X = self.robot.true_position_base()
