@@ -19,7 +19,10 @@ NAMES = ("x_axis", "y_axis", "z_axis")
     ([("response", True), ("result", SUCCEEDED, 0, "Goal successfully reached!")], True, None),
     ([("response", True)], False, None),                     # accepted, no result yet
     ([], False, None),                                       # sent, no answer yet
-    ([("response", False)], False, "goal rejected by " + ACTION),
+    ([("response", False)], False, f"goal rejected by {ACTION}: (a rejection carries no "
+                                   "reason, and the controller logged none)"),
+    ([("response", False, "Empty trajectory received.")], False,
+     f"goal rejected by {ACTION}: Empty trajectory received."),
     ([("response", True), ("result", ABORTED, -5, "Aborted due to goal_time_tolerance")],
      False, f"goal aborted by {ACTION}: GOAL_TOLERANCE_VIOLATED: Aborted due to goal_time"),
     ([("response", True), ("result", ABORTED, -4, "Aborted due to path tolerance violation")],

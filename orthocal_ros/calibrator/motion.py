@@ -42,10 +42,12 @@ class GoalGate:
         """The goal could not be sent (no server now)."""
         self._fail(t_ns, f"goal not sent to {self.action}: {why}")
 
-    def response(self, t_ns, accepted):
-        if not accepted:                 # a ROS 2 rejection carries no reason
-            return self._fail(t_ns, f"goal rejected by {self.action} (a rejection carries no "
-                                    "reason: the controller's log says why)")
+    def response(self, t_ns, accepted, words=""):
+        """Accepted or rejected; `words`: the controller's reason for a rejection (a ROS 2
+        rejection carries none: the node reads the controller's log, nodes/server_log.py)."""
+        if not accepted:
+            return self._fail(t_ns, f"goal rejected by {self.action}: " + (
+                words or "(a rejection carries no reason, and the controller logged none)"))
         if self.goals.get(int(t_ns)) == "sent":
             self.goals[int(t_ns)] = "accepted"
 

@@ -6,6 +6,8 @@ consults it (planned.CalibrationRun.motion). A goal still running when a run end
 failed, cancelled) is cancelled on the controller; a new pose's goal replaces the last one
 (the controller preempts it).
 """
+import time
+
 from builtin_interfaces.msg import Duration
 from control_msgs.action import FollowJointTrajectory
 from control_msgs.msg import JointTolerance
@@ -17,8 +19,10 @@ from msg_bridge.joints import joint_trajectory_to_msg
 from ..calibrator.motion import TOPIC, GoalGate
 from ..calibrator.settings import TRAJECTORY_TOPIC
 from .common import TOPICS
+from .server_log import ServerLog
 
 NS_PER_S = 1_000_000_000
+REASON_WAIT_S = 0.5      # a rejection's reason may come on /rosout after the rejection
 
 
 class JointCommand:
@@ -31,6 +35,8 @@ class JointCommand:
                        if self.action else None)
         name = self.client and f"{node.get_namespace().rstrip('/')}/{p['trajectory_action']}"
         self.gate = GoalGate(name) if self.action else TOPIC
+        self.log = ServerLog(node, name) if self.action else None
+        self.sent_at = {}                # t_ns -> monotonic time its goal was sent
         self.handle = None               # the latest accepted goal's handle
         self.t_sent = self.t_ended = None    # the latest goal's stamp; the latest at a run's end
 
@@ -43,18 +49,21 @@ class JointCommand:
                 f"{self.gate.action} (is the controller running?)"]
 
     def send(self, t_ns, q, p, run, record):
-        """Command pose `q` for target t_ns of `run`; `record(name, raw)`: the run bag's."""
+        """Command pose `q` for target t_ns of `run`; `record(name, raw)`: the run bag's. The
+        bag's trajectory topic holds the joints commanded either way (a goal's trajectory
+        too: ros2 bag records no action), so that `orthocal identify --bag` equals the run."""
         msg = joint_trajectory_to_msg(t_ns, q, p["move_duration"], p["joint_names"])
-        if not self.action:
-            try:
-                record("trajectory", joint_trajectory_cdr(msg))
-            finally:
+        try:
+            record("trajectory", joint_trajectory_cdr(msg))
+        finally:
+            if not self.action:
                 self.pub.publish(msg)
+        if not self.action:
             return
         if run is not None:
             run.motion = self.gate
         self.gate.sent(t_ns)
-        self.t_sent = t_ns
+        self.t_sent, self.sent_at = t_ns, {t_ns: time.monotonic()}
         if not self.client.server_is_ready():
             return self.gate.unsent(t_ns, "the action server is gone")
         names = list(p["joint_names"])
@@ -69,15 +78,28 @@ class JointCommand:
 
     def _response(self, t_ns, future):
         handle = future.result()
-        self.gate.response(t_ns, handle.accepted)
         if not handle.accepted:
-            self.node.get_logger().warning(f"{self.gate.verdict(t_ns)[1]}")
-            return
+            return self._rejected(t_ns)
+        self.gate.response(t_ns, True)
         if self.t_ended is not None and t_ns <= self.t_ended:
             handle.cancel_goal_async()           # its run ended before the controller answered
             return
         self.handle = handle
         handle.get_result_async().add_done_callback(lambda f: self._result(t_ns, f))
+
+    def _rejected(self, t_ns):
+        """The pose fails with the controller's logged reason, waiting REASON_WAIT_S for it."""
+        since = self.sent_at.get(t_ns, time.monotonic())
+        timer = None
+
+        def decide():
+            if timer is not None:
+                self.node.destroy_timer(timer)
+            self.gate.response(t_ns, False, self.log.words_since(since))
+            self.node.get_logger().warning(self.gate.verdict(t_ns)[1])
+        if self.log.words_since(since):
+            return decide()
+        timer = self.node.create_timer(REASON_WAIT_S, decide)
 
     def _result(self, t_ns, future):
         res = future.result()

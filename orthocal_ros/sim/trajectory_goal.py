@@ -45,8 +45,8 @@ def limit_refusal(names, positions, limit):
     if not len(bad):
         return None
     k, j = bad[0]
-    return (f"point {k}: joint {names[j]} at {q[k, j]:.6g} is outside its limit "
-            f"+-{limit:g}")
+    return (f"point {k}: joint {names[j]} at {q[k, j]:.9g} is outside its limit "
+            f"+-{limit:.9g}")
 
 
 def _violations(names, error, tol):
