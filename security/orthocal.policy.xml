@@ -4,7 +4,8 @@
      every rclpy node uses (rosout, parameter_events, clock, its parameter and type
      description services). sros2 policy format 0.2.0 (policy.xsd); generate the DDS
      permissions with `ros2 security create_permission KEYSTORE /orthocal/NODE this-file`.
-     Services are not allowed to be requested: add an enclave for the operator's client. -->
+     Services are not allowed to be requested (but the calibrator's FollowJointTrajectory goals,
+     an action's services): add an enclave for the operator's client. -->
 <policy version="0.2.0">
   <enclaves>
     <!-- simulated encoders: joint_states at 100 Hz and the true pose, driven by target -->
@@ -19,6 +20,10 @@
             <topic>/orthocal/target</topic>
             <topic>/orthocal/joint_trajectory_controller/joint_trajectory</topic>
           </topics>
+          <!-- joint_trajectory_controller's action, served as the controller does -->
+          <actions execute="ALLOW">
+            <action>/orthocal/joint_trajectory_controller/follow_joint_trajectory</action>
+          </actions>
           <!-- common to every node: logging, time, parameters -->
           <topics publish="ALLOW">
             <topic>/rosout</topic>
@@ -177,6 +182,13 @@
             <service>/orthocal/validate</service>
             <service>/orthocal/cancel</service>
           </services>
+          <!-- command_interface action: the goals, and the controller's words on /rosout -->
+          <actions call="ALLOW">
+            <action>/orthocal/joint_trajectory_controller/follow_joint_trajectory</action>
+          </actions>
+          <topics subscribe="ALLOW">
+            <topic>/rosout</topic>
+          </topics>
           <!-- common to every node: logging, time, parameters -->
           <topics publish="ALLOW">
             <topic>/rosout</topic>

@@ -67,6 +67,13 @@ def check_structure(el, path="policy"):
         check_structure(k, f"{path}/{k.tag}")
 
 
+# an action as the graph shows it: its services and its topics (rcl_action's hidden names);
+# the server replies and publishes, the client requests and subscribes
+ACTION_SERVICES = ("_action/send_goal", "_action/cancel_goal", "_action/get_result")
+ACTION_TOPICS = ("_action/feedback", "_action/status")
+ACTION_RULES = {"execute": ("reply", "publish"), "call": ("request", "subscribe")}
+
+
 def load_policy():
     root = ET.parse(POLICY).getroot()
     assert root.tag == "policy" and root.attrib["version"] == "0.2.0"
@@ -74,10 +81,16 @@ def load_policy():
     out = {}
     for enclave in root.iter("enclave"):
         (profile,) = enclave.iter("profile")
-        rules = {k: set() for k in ("publish", "subscribe", "reply", "request")}
+        rules = {k: set() for k in ("publish", "subscribe", "reply", "request", "actions")}
         for group in profile:
             for key, value in group.attrib.items():
-                if value == "ALLOW":
+                if value == "ALLOW" and key in ACTION_RULES:
+                    services, topics = ACTION_RULES[key]
+                    for a in (e.text.strip() for e in group):
+                        rules[services] |= {f"{a}/{n}" for n in ACTION_SERVICES}
+                        rules[topics] |= {f"{a}/{n}" for n in ACTION_TOPICS}
+                        rules["actions"].add(a)
+                elif value == "ALLOW":
                     rules[key] |= {e.text.strip() for e in group}
         out[enclave.attrib["path"]] = (profile.attrib["ns"], profile.attrib["node"], rules)
     return out
@@ -91,7 +104,9 @@ def test_policy_is_well_formed_with_one_enclave_per_node():
         fq = f"{ns.rstrip('/')}/{node}"
         assert {f"{fq}/{s}" for s in NODE_SERVICES} <= rules["reply"]
         assert COMMON_PUB <= rules["publish"] and COMMON_SUB <= rules["subscribe"]
-        assert not rules["request"]            # no node calls a service of another
+        # no node calls a service of another, but for an action's
+        assert rules["request"] <= {f"{a}/{n}" for a in rules["actions"]
+                                    for n in ACTION_SERVICES}
     with pytest.raises(AssertionError):        # the checker does reject a wrong structure
         check_structure(ET.fromstring('<policy version="0.2.0"><enclaves><enclave path="/a">'
                                       '<profiles><profile ns="/" node="a"><topics '
@@ -140,6 +155,8 @@ def test_every_topic_and_service_the_real_nodes_use_is_allowed(tmp_path):
                 kw["parameter_overrides"] = [Parameter("mode", value="vision"),
                                              Parameter("vision_worker", value=False),
                                              Parameter("vision_rate_hz", value=1.0)]
+            if name == "calibrator":        # with the action client (and /rosout read)
+                kw["parameter_overrides"] = [Parameter("command_interface", value="action")]
             made[name] = factories[name](**kw)
         made["bag_replay"] = BagReplayNode(sample, context=ctx)
         probe = made["planner"]
