@@ -62,13 +62,14 @@ class TrajectoryServer:
         return GoalResponse.ACCEPT
 
     async def _execute(self, handle):
-        g, path_tol, goal_tol = self._checked(handle.request)
         if self.active is not None:
             self._end(Result(error_code=Result.SUCCESSFUL, error_string=PREEMPTED), abort=True)
         offset = float(self.setting("tracking_error"))
-        try:
+        try:        # checked again: position_limit or joint_names may have changed since
+            g, path_tol, goal_tol = self._checked(handle.request)
             self.robot.command_joints(g.positions + offset, time.monotonic(), g.times)
         except (OrthocalError, BridgeError) as err:
+            self.node.get_logger().error(f"follow_joint_trajectory goal aborted: {err}")
             handle.abort()
             return Result(error_code=INVALID_GOAL, error_string=f"{err}")
         t = handle.request.goal_time_tolerance
