@@ -258,6 +258,9 @@ def main(argv=None):
     ap.add_argument("--bag-dir", default="bags")
     ap.add_argument("--output-dir", default="results")
     ap.add_argument("--timeout", type=float, default=600.0)
+    ap.add_argument("--command-interface", default="topic", choices=("topic", "action"),
+                    help="how the calibrator commands the poses: the JointTrajectory topic "
+                         "(default) or FollowJointTrajectory goals")
     a = ap.parse_args(argv)
     try:                        # before the suite starts: its nodes would fail minutes later
         for opt, folder in (("--bag-dir", a.bag_dir), ("--output-dir", a.output_dir)):
@@ -273,6 +276,7 @@ def main(argv=None):
                           bag_dir=os.path.abspath(a.bag_dir),
                           output_dir=os.path.abspath(a.output_dir),
                           fast=a.fast, mechanism=a.mechanism)
+    params[NODE_KEYS["calibrator"]]["ros__parameters"]["command_interface"] = a.command_interface
     print(f"orthocal demo: ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} (loopback), "
           f"{a.mechanism}, configuration {a.configuration}, {a.criterion}, {a.poses} poses, "
           f"seed {a.seed}")

@@ -105,6 +105,13 @@ def test_a_run_over_the_action_is_done(done, tmp_path):
     assert done.values["skipped"] == "", done.message
     assert int(done.values["samples_collected"]) == 12
     assert len(_commanded(done.values["bag"])) == 12     # the goals' trajectories, recorded
+    from msg_bridge.bag import read_bag
+    from msg_bridge.diagnostics import diagnostic_status_from_msg
+    outcomes = {v["goal.stamp_ns"]: v["goal.outcome"] for v in (
+        diagnostic_status_from_msg(m.msg).values for m in read_bag(done.values["bag"])
+        if m.topic.endswith("calibration_status")) if "goal.outcome" in v}
+    assert len(outcomes) == 12 and set(outcomes.values()) == {
+        "succeeded SUCCESSFUL: Goal successfully reached!"}     # each goal's end, in the bag
     _offline_equals_live(done, tmp_path)
 
 

@@ -4,7 +4,7 @@ in a run on simulated time (test_runs.Cell), and encoder_sim's goal judge
 import numpy as np
 import pytest
 
-from orthocal_ros.calibrator.actions import Target
+from orthocal_ros.calibrator.actions import Status, Target
 from orthocal_ros.calibrator.motion import ABORTED, CANCELED, SUCCEEDED, GoalGate
 from orthocal_ros.errors import InvalidInputError
 from orthocal_ros.sim import trajectory_goal as tg
@@ -54,7 +54,7 @@ class ControllerCell(Cell):
     def __init__(self, run, outcome, delay_s=0.0):
         super().__init__(run)
         self.gate, self.outcome, self.delay_s = GoalGate(ACTION), outcome, delay_s
-        run.motion = self.gate
+        self.gate.attach(run)
         self.waiting = []            # (answer time ns, stamp, k)
 
     def carry_out(self, actions):
@@ -84,6 +84,12 @@ def test_an_aborted_goal_skips_its_pose_at_once_with_the_words_and_the_run_goes_
         == warn.text
     t2, t3 = run.targets[2][0], run.targets[3][0]
     assert t3 - t2 < 0.1e9                   # at once, not after move_timeout 30 s
+    # every status says the interface, and the latest goal's end with its target's stamp
+    statuses = [a.values for a in cell.of(Status)]
+    assert all(v["command_interface"] == "action" for v in statuses)
+    after = [v for v in statuses if v.get("goal.stamp_ns") == str(t2)]
+    assert after and after[0]["goal.outcome"] == f"aborted PATH_TOLERANCE_VIOLATED: {words}"
+    assert statuses[-1]["goal.outcome"] == "succeeded SUCCESSFUL: ok"
 
 
 def test_a_pose_waits_for_its_result():

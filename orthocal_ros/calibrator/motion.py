@@ -32,6 +32,15 @@ class GoalGate:
     def __init__(self, action):
         self.action = action             # the action's name, for the words of a failure
         self.goals = {}                  # t_ns -> "sent" | "accepted" | "reached" | why failed
+        self.info = {}                   # the run's status values (attach)
+
+    def attach(self, run):
+        """`run` consults this gate; its statuses (so its bag) carry the latest goal's end:
+        goal.stamp_ns (its target's stamp) and goal.outcome (a ROS 2 bag records no
+        action)."""
+        run.motion = self
+        self.info = getattr(run, "info", {})
+        self.info["command_interface"] = "action"
 
     def sent(self, t_ns):
         self.goals[int(t_ns)] = "sent"
@@ -46,6 +55,8 @@ class GoalGate:
         """Accepted or rejected; `words`: the controller's reason for a rejection (a ROS 2
         rejection carries none: the node reads the controller's log, nodes/server_log.py)."""
         if not accepted:
+            self.info["goal.stamp_ns"] = str(int(t_ns))
+            self.info["goal.outcome"] = f"rejected: {words}"
             return self._fail(t_ns, f"goal rejected by {self.action}: " + (
                 words or "(a rejection carries no reason, and the controller logged none)"))
         if self.goals.get(int(t_ns)) == "sent":
@@ -53,6 +64,10 @@ class GoalGate:
 
     def result(self, t_ns, status, error_code, error_string):
         """The goal's end: status (GoalStatus) and the Result's error_code, error_string."""
+        self.info["goal.stamp_ns"] = str(int(t_ns))
+        self.info["goal.outcome"] = (f"{STATUS_NAMES.get(status, f'status {status}')} "
+                                     f"{RESULT_CODES.get(int(error_code), str(error_code))}: "
+                                     f"{error_string}")
         if status == SUCCEEDED and error_code == 0:
             self.goals[int(t_ns)] = "reached"
             return

@@ -61,7 +61,7 @@ class JointCommand:
         if not self.action:
             return
         if run is not None:
-            run.motion = self.gate
+            self.gate.attach(run)
         self.gate.sent(t_ns)
         self.t_sent, self.sent_at = t_ns, {t_ns: time.monotonic()}
         if not self.client.server_is_ready():
