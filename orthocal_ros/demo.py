@@ -263,6 +263,9 @@ def main(argv=None):
     ap.add_argument("--timeout", type=float, default=600.0)
     ap.add_argument("--namespace", metavar="NS", help="run the suite as the cell in NS "
                                                       "(bringup --namespace; default /orthocal)")
+    ap.add_argument("--command-interface", default="topic", choices=("topic", "action"),
+                    help="how the calibrator commands the poses: the JointTrajectory topic "
+                         "(default) or FollowJointTrajectory goals")
     a = ap.parse_args(argv)
     try:                        # before the suite starts: its nodes would fail minutes later
         for opt, folder in (("--bag-dir", a.bag_dir), ("--output-dir", a.output_dir)):
@@ -279,6 +282,7 @@ def main(argv=None):
                           bag_dir=os.path.abspath(a.bag_dir),
                           output_dir=os.path.abspath(a.output_dir),
                           fast=a.fast, mechanism=a.mechanism)
+    params[NODE_KEYS["calibrator"]]["ros__parameters"]["command_interface"] = a.command_interface
     print(f"orthocal demo: ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} (loopback), "
           f"{a.mechanism}, configuration {a.configuration}, {a.criterion}, {a.poses} poses, "
           f"seed {a.seed}")
