@@ -43,6 +43,7 @@ from .criteria import gram
 SOLVERS = ("CLARABEL", "SCS")
 ROUNDING = 1e-9          # relative inflation of A (and deflation of B, V) against rounding
 BINS = 6                 # slices of the noise and lam_max ranges (one SDP each)
+ACTIVE_START, ACTIVE_ADD, ACTIVE_ROUNDS, ACTIVE_TOL = 600, 300, 12, 1e-4   # _active's set
 
 
 @dataclass
@@ -122,16 +123,45 @@ def _psd(mats):
 
 def lam_min_upper(blocks, nu, n_poses, Z, W=None, mu=0.0, tau=None, beta=None):
     """A certified upper bound on lam_min(G_S) over the N-sets S with nu_S <= tau and
-    lam_max(G_S) <= beta (None: no such condition), for any Z, W and mu >= 0 (lemma 2 of the
-    module docstring): top_N(<Z, M_i> - <W, M_i> - mu nu_i) + beta tr W + mu tau."""
-    Z = _psd_trace_one(Z)
-    W = np.zeros_like(Z) if W is None or beta is None else _psd(W)
-    mu = 0.0 if tau is None else max(float(mu), 0.0)
+    lam_max(G_S) <= beta (None: no such condition), for any Z, W and mu >= 0 (the module
+    docstring's lemma): top_N(<Z, M_i> - <W, M_i> - mu nu_i) + beta tr W + mu tau, with Z
+    projected to the PSD cone and scaled to trace 1, W to the PSD cone, W and mu scaled alike."""
+    Zp = _psd(Z)
+    tr = np.trace(Zp, axis1=-2, axis2=-1).sum()
+    if not tr > 0:
+        raise InvalidInputError("the relaxation returned no usable certificate (zero dual)")
+    Z = Zp / tr
+    W = np.zeros_like(Z) if W is None or beta is None else _psd(W) / tr
+    mu = 0.0 if tau is None else max(float(mu), 0.0) / tr
     a = np.einsum("mcij,cij->m", blocks, Z - W) - mu * nu
     extra = (0.0 if beta is None else beta * np.trace(W, axis1=-2, axis2=-1).sum()) + \
         (0.0 if tau is None else mu * tau)
     top = np.sort(a)[-int(n_poses):].sum() + extra
     return float(top + ROUNDING * (abs(top) + abs(extra)))
+
+
+def _active(blocks, nu, n_poses, solver, largest=False, tau=None, beta=None):
+    """_relaxation's duals over an active set of candidates grown until no candidate outside
+    it would raise the certificate by more than ACTIVE_TOL (column generation): the interior
+    point solve is the cost, and it grows steeply with the candidates. Any duals give a valid
+    certificate over all candidates (lam_min_upper); this only makes them good ones."""
+    m = len(blocks)
+    if m <= ACTIVE_START:
+        return _relaxation(blocks, nu, n_poses, solver, largest, tau, beta)
+    tr = np.trace(blocks, axis1=-2, axis2=-1).sum(-1)
+    q = ACTIVE_START // 4
+    keep = np.unique(np.concatenate([np.argsort(tr)[-q:], np.argsort(tr)[:q],
+                                     np.argsort(nu)[:q], np.linspace(0, m - 1, q).astype(int)]))
+    for _ in range(ACTIVE_ROUNDS):
+        Z, W, mu = _relaxation(blocks[keep], nu[keep], n_poses, solver, largest, tau, beta)
+        score = np.einsum("mcij,cij->m", blocks, Z - W) - mu * nu
+        score = -score if largest else score          # min lam_max: the smallest matter
+        inside = np.sort(score[keep])[-n_poses:].sum()
+        if np.sort(score)[-n_poses:].sum() <= inside + ACTIVE_TOL * abs(inside):
+            break
+        out = np.setdiff1d(np.argsort(score)[-ACTIVE_ADD:], keep)
+        keep = np.union1d(keep, out)
+    return Z, W, mu
 
 
 def lam_max_lower(blocks, n_poses, Y):
@@ -165,8 +195,8 @@ def lower_bound(data, n_poses, bins=BINS):
     nu_raw = np.sum(data.noise ** 2, axis=-1)
     nscale = float(nu_raw.max())
     nu = nu_raw / nscale
-    (Z, _, _), solver = _solve(lambda s: _relaxation(blocks, nu, n, s))
-    (Y, _, _), _ = _solve(lambda s: _relaxation(blocks, nu, n, s, largest=True))
+    (Z, _, _), solver = _solve(lambda s: _active(blocks, nu, n, s))
+    (Y, _, _), _ = _solve(lambda s: _active(blocks, nu, n, s, largest=True))
     A = lam_min_upper(blocks, nu, n, Z)
     B = lam_max_lower(blocks, n, Y)
     V = float(np.sort(nu)[:n].sum() * (1 - ROUNDING))
@@ -175,7 +205,7 @@ def lower_bound(data, n_poses, bins=BINS):
     top = float(np.sort(np.linalg.eigvalsh(blocks).max(-1).max(-1))[-n:].sum())
     # (and lam_min <= lam_max <= beta_k+1 there)
     def a_beta(hi):
-        (Zk, Wk, _), _ = _solve(lambda s: _relaxation(blocks, nu, n, s, beta=hi))
+        (Zk, Wk, _), _ = _solve(lambda s: _active(blocks, nu, n, s, beta=hi))
         return min(lam_min_upper(blocks, nu, n, Zk, Wk, beta=hi), hi)
     c2 = _sliced(_edges(B, top, bins), A, a_beta, lambda lo, a: np.sqrt(max(lo, a)) / a)
     # C3: slices [tau_k, tau_k+1] of nu_S from V up to the sum of the N largest nu_i;
@@ -183,7 +213,7 @@ def lower_bound(data, n_poses, bins=BINS):
     edges = _edges(V, float(np.sort(nu)[-n:].sum()), bins)
 
     def a_tau(hi):
-        (Zk, _, mu), _ = _solve(lambda s: _relaxation(blocks, nu, n, s, tau=hi))
+        (Zk, _, mu), _ = _solve(lambda s: _active(blocks, nu, n, s, tau=hi))
         return lam_min_upper(blocks, nu, n, Zk, mu=mu, tau=hi)
     c3 = _sliced(edges, A, a_tau, lambda lo, a: np.sqrt(max(B, a) * lo) / a)
     root = np.sqrt(scale)             # back to the unscaled blocks: C2 ~ lam^(-1/2)
