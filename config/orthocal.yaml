@@ -60,6 +60,8 @@
     rounds: 0               # iterated-local-search rounds after the polish (0 = none)
     tempering_steps: 0      # parallel-tempering steps per walk (0 = until time_budget)
     tempering_walks: 2      # 0, 1 or 2 tempering walks, one process each (0 = no tempering)
+    certify: true           # the certified lower bound on the optimum C2/C3 and the set's gap to it
+    bound_slices: 2         # slices of the bound (one SDP each): more is tighter and slower
     samples_per_pose: 10    # the calibrator's; used by C3 only with a systematic noise part
     noise_model_file: ""    # qualified camera noise model (qualify_noise output) for C3; "" = configuration's
     data_root: ""           # noise_model_file, next_pose_from must be inside it (read only); "" = working directory at start

@@ -9,6 +9,9 @@ import pytest
 
 pytestmark = pytest.mark.ros
 
+BOUND = re.compile(r"; (?P<crit>C[23]) = (?P<value>[0-9.e+-]+), at most (?P<gap>[0-9.]+) % above "
+                   r"the optimum \(certified lower bound (?P<bound>[0-9.e+-]+), (?P<slices>\d+) "
+                   r"slices, (?P<time>[0-9.]+) s\)")
 SEARCH = re.compile(r"; (?P<search>[^,]+), (?P<time>[0-9.]+) s of a (?P<budget>[0-9.]+) s "
                     r"budget, status (?P<status>\d+): (?P<message>[^)]+)\)$")
 
@@ -64,7 +67,8 @@ def test_default_response_names_the_search_and_its_time_within_the_budget(planne
     # the search ends at the budget (LIMIT_EVERY steps and a final polish past it); the call
     # adds the pose data (configuration 1, 1331 candidates) and the report
     assert 2.0 <= float(m["time"]) < 2.0 + 0.5, r.message
-    assert wall < 2.0 + 3.0
+    bound_s = float(BOUND.search(r.message)["time"])     # the certified bound, first call only
+    assert wall < 2.0 + 3.0 + bound_s
     # a smaller budget is honoured too
     assert all(x.successful for x in node.set_parameters([Parameter("time_budget", value=0.5)]))
     r, wall = call()
@@ -73,3 +77,38 @@ def test_default_response_names_the_search_and_its_time_within_the_budget(planne
     assert float(m["time"]) < 0.5 + 0.5, r.message
     (bad,) = node.set_parameters([Parameter("time_budget", value=0.0)])
     assert not bad.successful and "time_budget must be a positive number" in bad.reason
+
+
+def test_the_response_and_result_carry_the_certified_bound_and_the_gap(planner):
+    """The bound of design/bound.py for the node's candidates; the gap is the set's cost over
+    it; a second call reuses it (no solve); certify false says so."""
+    import numpy as np
+    from rclpy.parameter import Parameter
+    from orthocal_ros.design import planning
+    from orthocal_ros.design.bound import lower_bound
+    node, call = planner
+    node.set_parameters([Parameter("num_poses", value=7), Parameter("chains", value=[0]),
+                         Parameter("time_budget", value=0.5), Parameter("bound_slices", value=1)])
+    r, _ = call()
+    b = BOUND.search(r.message)
+    assert r.success and b and b["crit"] == "C3", r.message
+    p = node._params()
+    _, rep, res = planning.plan(p)                    # the same data, the bound remembered
+    assert np.isclose(float(b["bound"]), rep["bound"], rtol=1e-5) and int(b["slices"]) == 1
+    assert res.bound == rep["bound"] and res.bound_gap == rep["gap_pct"] >= 0
+    assert np.isclose(float(b["gap"]), 100 * (float(b["value"]) / float(b["bound"]) - 1),
+                      atol=0.06)
+    from orthocal_ros.noise.configurations import context, reachable_candidates
+    cfg, s = context(1, (0,))
+    keep = reachable_candidates(context(1, (0, 1, 2))[0])
+    data = planning.pose_data(cfg.model, cfg.candidates_base[keep], cfg.camera_noise,
+                              cfg.encoder_noise, (0,), scaling=s)
+    assert np.isclose(lower_bound(data, 7, bins=1).C3, rep["bound"], rtol=1e-5)
+    node.set_parameters([Parameter("certify", value=False)])
+    r, _ = call()
+    assert r.success and "certified bound off" in r.message and not BOUND.search(r.message)
+    node.set_parameters([Parameter("certify", value=True), Parameter("criterion", value="D")])
+    r, _ = call()
+    assert r.success and "no certified bound for D (C2 and C3 only)" in r.message, r.message
+    (bad,) = node.set_parameters([Parameter("bound_slices", value=-1)])
+    assert not bad.successful and "bound_slices" in bad.reason

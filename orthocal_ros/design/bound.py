@@ -43,7 +43,7 @@ from .criteria import gram
 SOLVERS = ("CLARABEL", "SCS")
 ROUNDING = 1e-9          # relative inflation of A (and deflation of B, V) against rounding
 BINS = 6                 # slices of the noise and lam_max ranges (one SDP each)
-ACTIVE_START, ACTIVE_ADD, ACTIVE_ROUNDS, ACTIVE_TOL = 600, 300, 12, 1e-4   # _active's set
+ACTIVE_START, ACTIVE_ADD, ACTIVE_ROUNDS, ACTIVE_TOL = 1500, 300, 12, 1e-4   # _active's set
 
 
 @dataclass
@@ -68,6 +68,11 @@ class Bound:
     def gap(self, criterion, cost):
         """How far `cost` (of a found set) can at most be above the optimum, in % of the bound."""
         return 100.0 * (float(cost) / self.value(criterion) - 1.0)
+
+
+def warm_up():
+    """Import the solver layer ahead of the first bound (the planner node, in a thread)."""
+    import cvxpy  # inner import: heavy (~2 s), else a bound's first call pays it  # noqa: F401
 
 
 def _blocks(data):
@@ -149,7 +154,7 @@ def _active(blocks, nu, n_poses, solver, largest=False, tau=None, beta=None):
     if m <= ACTIVE_START:
         return _relaxation(blocks, nu, n_poses, solver, largest, tau, beta)
     tr = np.trace(blocks, axis1=-2, axis2=-1).sum(-1)
-    q = ACTIVE_START // 4
+    q = 150
     keep = np.unique(np.concatenate([np.argsort(tr)[-q:], np.argsort(tr)[:q],
                                      np.argsort(nu)[:q], np.linspace(0, m - 1, q).astype(int)]))
     for _ in range(ACTIVE_ROUNDS):

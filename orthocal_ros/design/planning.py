@@ -7,9 +7,11 @@ with its reachable candidates, its scaling and its noise model, or a qualified c
 model from a file (`load_camera_noise`) for C3's eq. 14 term.
 """
 from functools import lru_cache
+import hashlib
 
 import numpy as np
 
+from .bound import lower_bound
 from .criteria import pose_data, report
 from .detmax import detmax
 from .search import optimize
@@ -31,6 +33,38 @@ def load_camera_noise(path):
 # former defaults (the restarts and the polish alone, 0.3-0.9 s) ended +13.8 % and +50.0 % above.
 SEARCH_DEFAULTS = dict(restarts=10, seed=0, polish=True, rounds=0, tempering_steps=0,
                        tempering_walks=2, time_budget=2.0)
+
+
+# The certified lower bound (design/bound.py) the planner reports the set's distance from: on
+# by default, with 2 slices of the noise and lam_max ranges (7 poses x chain: 0.4-1.5 s in
+# configuration 1, 0.3-4 s in configuration 2 on a loaded 2-core machine; docs/benchmarks.md).
+# It depends on the candidates and noise only, not the seed: computed once per pose data.
+BOUND_DEFAULTS = dict(certify=True, bound_slices=2)
+BOUNDED = ("C2", "C3")
+_BOUNDS = {}
+
+
+def certified_bound(data, n_poses, slices):
+    """bound.lower_bound of the pose data, remembered per (data, n_poses, slices) (16 kept)."""
+    digest = hashlib.sha1(data.rows.tobytes() + data.noise.tobytes()).hexdigest()
+    key = (digest, int(n_poses), int(slices))
+    if key not in _BOUNDS:
+        if len(_BOUNDS) >= 16:
+            _BOUNDS.pop(next(iter(_BOUNDS)))
+        _BOUNDS[key] = lower_bound(data, int(n_poses), bins=int(slices))
+    return _BOUNDS[key]
+
+
+def bound_summary(rep, criterion):
+    """'C3 = v, at most g % above the optimum (...)' for a report with a bound, or why not."""
+    if "bound_error" in rep:
+        return f"no certified bound: {rep['bound_error']}"
+    if "bound" not in rep:
+        return (f"no certified bound for {criterion} (C2 and C3 only)" if criterion not in
+                BOUNDED else "certified bound off")
+    return (f"{criterion} = {rep[criterion]:.6g}, at most {rep['gap_pct']:.1f} % above the "
+            f"optimum (certified lower bound {rep['bound']:.6g}, {rep['bound_slices']} slices, "
+            f"{rep['bound_s']:.2f} s)")
 
 
 def search(data, n_poses, criterion="C3", restarts=10, seed=0, polish=True, rounds=0,
@@ -149,7 +183,8 @@ def frames_for(noise, p):
 
 def plan(p):
     """(positions (N, 3) base, criteria report dict, DesignResult) for planner parameters p (node
-    PARAMS; a search parameter p lacks takes its SEARCH_DEFAULTS value)."""
+    PARAMS; a search parameter p lacks takes its SEARCH_DEFAULTS value). With `certify` (C2,
+    C3) the report and the result carry the certified bound and the set's gap to it [%]."""
     why, keep, noise = _checked_inputs(p)        # noise: eq. 14's b_X_sup
     if why:
         raise InvalidInputError(why)
@@ -163,4 +198,15 @@ def plan(p):
     res = search(data, int(p["num_poses"]), p["criterion"],
                  **{k: p.get(k, v) for k, v in SEARCH_DEFAULTS.items()})
     idx = np.asarray(res.indices, int)
-    return cand[idx], report(data, idx), res
+    rep = report(data, idx)
+    opts = {k: p.get(k, v) for k, v in BOUND_DEFAULTS.items()}
+    if opts["certify"] and p["criterion"] in BOUNDED:
+        try:
+            b = certified_bound(data, int(p["num_poses"]), opts["bound_slices"])
+        except OrthocalError as err:         # no solver certified: the plan still stands
+            rep["bound_error"] = str(err)
+            return cand[idx], rep, res
+        res.bound, res.bound_gap = b.value(p["criterion"]), b.gap(p["criterion"], res.cost)
+        rep.update(bound=res.bound, gap_pct=res.bound_gap, bound_s=b.time,
+                   bound_slices=int(opts["bound_slices"]))
+    return cand[idx], rep, res

@@ -49,6 +49,10 @@ class DesignResult:
     iterations: int = 0
     # portfolio: CPU seconds of the member that first held a set within the target, up to then
     target_cpu: float = float("nan")
+    # planning.plan with certify: the certified lower bound on the optimum (design/bound.py)
+    # and how far this set's cost can at most be above it [% of the bound]; nan: not computed
+    bound: float = float("nan")
+    bound_gap: float = float("nan")
 
     @property
     def message(self):

@@ -58,7 +58,9 @@ from ..estimate.online import ACCURACY
 from ..calibrator.adaptive import next_pose_query, samples_of
 from ..parameters import chain_list, check_values, choice, flag, integer, real, text
 from ..design.planning import SEARCH_DEFAULTS as SEARCH  # ROS-free planning
-from ..design.planning import plan, plan_refusal, search_summary
+from ..design.planning import BOUND_DEFAULTS as BOUND
+from ..design.planning import bound_summary, plan, plan_refusal, search_summary
+from ..design.bound import warm_up as bound_warm_up
 from ..design.portfolio import warm_up
 from ..estimate.identifiability import MIN_SAMPLES_ONLINE, min_samples_online
 from ..model.geometry import MECHANISM_PARAM
@@ -100,6 +102,12 @@ PARAMS = {
                                                           "nearer the optimum in the same wall "
                                                           "time; 0 = no tempering)",
                                low=0, high=2),
+    "certify": flag(BOUND["certify"], "compute the certified lower bound on the optimum C2 / C3 "
+                                      "(design/bound.py, once per candidate set) and report the "
+                                      "set's gap to it"),
+    "bound_slices": integer(BOUND["bound_slices"], "slices of the noise and lam_max ranges of "
+                                                   "the bound (one SDP each: tighter, slower)",
+                            low=0, high=24),
     "samples_per_pose": integer(10, "board poses the calibrator averages per pose (its "
                                     "samples_per_pose): with a noise model that has a "
                                     "systematic part, C3's random camera bound is divided by "
@@ -172,6 +180,8 @@ class Planner(Node):
         validating_callback(self, lambda new: check_plan_params(self._params(new), new))
         if p["tempering_walks"] == 2:
             warm_up()                     # the walks' worker server imports while the node waits
+        if p["certify"]:
+            bound_warm_up()               # cvxpy's ~2 s import now, not in the first plan
 
     def _params(self, new=None):
         """The parameters with `new` on top, data_root as the absolute root in use."""
@@ -209,7 +219,8 @@ class Planner(Node):
         response.success = True
         response.message = (f"{p['criterion']} {len(X)} poses, chains "
                             f"{','.join(map(str, p['chains']))}, "
-                            f"configuration {p['configuration']}: {vals} (noise model "
+                            f"configuration {p['configuration']}: {vals}; "
+                            f"{bound_summary(rep, p['criterion'])} (noise model "
                             f"{p['noise_model_file'] or 'configuration ' + str(p['configuration'])}"
                             f", seed {p['seed']}; " + search_summary(
                                 res, p["restarts"], p["polish"], p["rounds"], p["tempering_steps"],
