@@ -13,9 +13,11 @@ import numpy as np
 
 from ..records.html_page import markdown_page
 from .. import files
+from ..errors import InvalidInputError
 from . import vision_compare
 from .figures import flatness_figure, pose_sets_figure, qualification_figure
 from .paper import DEFAULT_MECHANISM, StudySettings, section5, table1
+from .pool import runner
 from .report import write_report
 
 
@@ -41,30 +43,39 @@ def default_out(mechanism):
     return "study_out" if str(mechanism) == DEFAULT_MECHANISM else f"study_out_{name}"
 
 
+def _vision(vision_seeds, vision_runs, vision_first_seed, vision_variants, progress, map_fn):
+    """The comparison through the camera pipeline (None without campaigns)."""
+    if vision_seeds <= 0:
+        return None
+
+    def said(r):
+        if progress:
+            print("vision campaign " + vision_compare.progress_line(r), flush=True)
+    first = int(vision_first_seed)
+    return vision_compare.run(range(first, first + int(vision_seeds)), int(vision_runs),
+                              vision_variants or vision_compare.DEFAULT_VARIANTS,
+                              progress=said, map_fn=map_fn)
+
+
 def run(out_dir, settings, progress=True, vision_seeds=0, vision_runs=1000, vision_first_seed=0,
-        vision_variants=None):
+        vision_variants=None, jobs=1, scheduler=None):
     """Run the whole study into out_dir; returns the study.json content.
 
     vision_seeds > 0 adds the comparison of the criteria through the simulated camera over that
     many independent campaigns (seeds vision_first_seed.. ; study/vision_compare), with
     `vision_runs` simulated calibrations per set, for `vision_variants` (default: all of
-    vision_compare.DEFAULT_VARIANTS).
+    vision_compare.DEFAULT_VARIANTS). jobs / scheduler: where the optimizer seeds, their Monte
+    Carlo batches and the campaigns run (study/pool.runner: local processes or a Dask scheduler;
+    the results are the serial run's).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    t1 = table1(settings, progress)
-    s5 = section5(settings, progress)
-    vision = None
-    if vision_seeds > 0:
-
-        def said(r):
-            if progress:
-                print("vision campaign " + vision_compare.progress_line(r), flush=True)
-        first = int(vision_first_seed)
-        vision = vision_compare.run(range(first, first + int(vision_seeds)), int(vision_runs),
-                                    vision_variants or vision_compare.DEFAULT_VARIANTS,
-                                    progress=said)
+    with runner(jobs, scheduler) as map_fn:
+        t1 = table1(settings, progress, map_fn=map_fn)
+        s5 = section5(settings, progress)
+        vision = _vision(vision_seeds, vision_runs, vision_first_seed, vision_variants, progress,
+                         map_fn)
     elapsed = time.perf_counter() - t0
 
     figs = {}
@@ -137,7 +148,15 @@ def main(argv=None):
     ap.add_argument("--vision-variants", nargs="+", default=None, metavar="VARIANT",
                     help="criteria variants to compare (default: "
                          "C2 C3_assumed C3_rep C3_rep_avg C3_sys C3_sys_true C3_los_ell)")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="local processes for the optimizer seeds, Monte Carlo batches and "
+                         "campaigns (default 1: this process; the results do not change)")
+    ap.add_argument("--scheduler", default=None, metavar="ADDR",
+                    help="a Dask scheduler (tcp://HOST:PORT) to run them on instead; its workers "
+                         "need the same orthocal_ros installed")
     args = ap.parse_args(argv)
+    if args.jobs < 1:
+        ap.error("--jobs must be at least 1")
     settings = StudySettings.quick() if args.quick else StudySettings()
     settings.mechanism = args.mechanism
     for field, value in (("seed", args.seed), ("restarts", args.restarts), ("n_sim", args.n_sim),
@@ -165,8 +184,14 @@ def main(argv=None):
     except files.PathArgumentError as err:
         print(f"orthocal study: {err}", file=sys.stderr)
         return 1
-    study = run(out, settings, vision_seeds=vision_seeds, vision_runs=args.vision_runs,
-                vision_first_seed=args.vision_first_seed, vision_variants=args.vision_variants)
+    try:
+        study = run(out, settings, vision_seeds=vision_seeds, vision_runs=args.vision_runs,
+                    vision_first_seed=args.vision_first_seed,
+                    vision_variants=args.vision_variants, jobs=args.jobs,
+                    scheduler=args.scheduler)
+    except InvalidInputError as err:          # no scheduler at the address
+        print(f"orthocal study: {err}", file=sys.stderr)
+        return 1
     c = study["configurations"]
     for name in ("1", "2"):
         r = c[name]

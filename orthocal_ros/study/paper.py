@@ -8,6 +8,7 @@ paper's; another family gets the same study on its own configurations (noise.con
 its own minimal set size (minimal_poses) and a plane through its own workspace box.
 """
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -92,7 +93,7 @@ def _pose_set_record(cfg, data, idx, nominal, truth, scaling, settings, seed):
     }
 
 
-def _seed_record(cfg, data, run, nominal, truth, scaling, settings):
+def seed_record(cfg, data, run, nominal, truth, scaling, settings):
     """One optimization's set: its cost, E on the study's common random numbers, and the
     per-simulation errors (private) for the paired comparison."""
     mc, err = scaled_error_runs(nominal, truth, data.X_base[run.indices], settings.chain,
@@ -120,21 +121,28 @@ def seed_statistics(seeds):
     return out
 
 
-def _optimize_seeds(data, n_poses, criterion, settings, label, progress):
+def optimize_seed(seed, data, n_poses, criterion, restarts, rounds):
+    """One optimizer seed's DETMAX + iterated-local-search run (a piece study/pool maps)."""
+    return optimize(data, n_poses, criterion, restarts=restarts, seed=seed, rounds=rounds)
+
+
+def _optimize_seeds(data, n_poses, criterion, settings, label, progress, map_fn=map):
     """settings.n_seeds independent DETMAX + iterated-local-search optimizations."""
     runs = []
+    job = partial(optimize_seed, data=data, n_poses=n_poses, criterion=criterion,
+                  restarts=settings.restarts, rounds=settings.rounds)
     with Progress(settings.n_seeds * (settings.restarts + 1), f"{label} DETMAX",
                   enabled=None if progress else False) as bar:
-        for k in range(settings.n_seeds):
-            runs.append(optimize(data, n_poses, criterion, restarts=settings.restarts,
-                                 seed=settings.seed + k, rounds=settings.rounds))
+        for run in map_fn(job, [settings.seed + k for k in range(settings.n_seeds)]):
+            runs.append(run)
             bar.update(settings.restarts + 1)
     return runs
 
 
-def table1(settings, progress=True, names=("1", "2")):
+def table1(settings, progress=True, names=("1", "2"), map_fn=map):
     """Both configurations (or those named): minimal sets (7 poses for the Orthoglide) of
-    settings.chain optimized with C2 and with C3 (Table 1)."""
+    settings.chain optimized with C2 and with C3 (Table 1). map_fn: where the optimizer seeds
+    and their Monte Carlo batches run (study/pool.runner; the results do not depend on it)."""
     out = {}
     chain = settings.chain
     for name, cfg in configurations(settings, names).items():
@@ -156,14 +164,15 @@ def table1(settings, progress=True, names=("1", "2")):
         seeds = {}
         for crit in ("C2", "C3"):
             runs = _optimize_seeds(data, n_poses, crit, settings, f"config {name}: {crit}",
-                                   progress)
+                                   progress, map_fn)
             best = min(runs, key=lambda r: r.cost)
             # the same noise draws for every set (common random numbers)
             rec[crit] = _pose_set_record(cfg, data, best.indices, nominal, truth, scaling,
                                          settings, seed=settings.seed + 100)
             rec[crit]["design_time_s"] = float(sum(r.time for r in runs))
-            seeds[crit] = [_seed_record(cfg, data, r, nominal, truth, scaling, settings)
-                           for r in runs]
+            seeds[crit] = list(map_fn(partial(seed_record, cfg, data, nominal=nominal,
+                                              truth=truth, scaling=scaling, settings=settings),
+                                      runs))
             rec[crit]["seeds"] = seeds[crit]
         rec["seed_stats"] = seed_statistics(seeds)
         rec["same_sets"] = sorted(rec["C2"]["indices"]) == sorted(rec["C3"]["indices"])

@@ -28,6 +28,7 @@ this asks whether *that campaign's* sets differ); over seeds, by the paired diff
 interval, a Wilcoxon signed-rank test and the count of seeds where the first is lower.
 """
 import argparse
+from functools import partial
 import json
 import time
 
@@ -38,6 +39,7 @@ from ..design.criteria import evaluate, pose_data
 from ..design.detmax import detmax
 from ..estimate.identify import BatchIdentificationProblem, solve_batch
 from ..model.perturbation import perturbed_model
+from .pool import serial_map
 from ..model.scaling import extremal_scaling
 from ..design.spread import spread_poses
 from ..estimate.systematic import estimate, in_situ_covariance
@@ -254,15 +256,18 @@ COMPARISONS = (("C3_rep", "C2"), ("C3_assumed", "C2"), ("C3_rep", "C3_assumed"),
 
 
 def run(seeds=(0, 1, 2, 3, 4), n_runs=1000, variants=DEFAULT_VARIANTS, progress=None,
-        pool=40, frames=10, qual_poses=8, qual_samples=20, cal_poses=18, starts=2):
+        pool=40, frames=10, qual_poses=8, qual_samples=20, cal_poses=18, starts=2,
+        map_fn=serial_map):
     """The comparison over independent campaigns: {"seeds": [run_seed per seed], "paired":
-    {"a-b": paired(...)}, "weighted": weighting(...), "settings": ...}; the rest as run_seed."""
+    {"a-b": paired(...)}, "weighted": weighting(...), "settings": ...}; the rest as run_seed.
+    map_fn: where the campaigns run (study/pool.runner; the results do not depend on it)."""
     t0 = time.perf_counter()
     kw = dict(pool=int(pool), frames=int(frames), qual_poses=int(qual_poses),
               qual_samples=int(qual_samples), cal_poses=int(cal_poses), starts=int(starts))
     res = []
-    for sd in seeds:
-        res.append(run_seed(sd, n_runs, variants=tuple(variants), **kw))
+    for r in map_fn(partial(run_seed, n_runs=n_runs, variants=tuple(variants), **kw),
+                    [int(sd) for sd in seeds]):
+        res.append(r)
         if progress is not None:
             progress(res[-1])
     pairs = {f"{a}-{b}": paired(res, a, b) for a, b in COMPARISONS
