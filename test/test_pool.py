@@ -68,3 +68,21 @@ def test_a_bad_engine_is_refused_in_one_line(kw, match):
     with pytest.raises(InvalidInputError, match=match):
         with pool.runner(**kw):
             pass
+
+
+@pytest.mark.parametrize("argv,code,match", [
+    (["--jobs", "0"], 2, "--jobs must be at least 1"),
+    (["--scheduler", "tcp://127.0.0.1:9"], 1, "orthocal study: no Dask scheduler answers at "
+                                              "tcp://127.0.0.1:9"),
+    (["--scheduler", "not an address"], 1, "orthocal study: no Dask scheduler answers at")])
+def test_the_study_refuses_a_bad_engine_before_any_work(argv, code, match, tmp_path, capsys):
+    from orthocal_ros.study import cli
+    out = tmp_path / "study"
+    try:
+        got = cli.main(["--quick", "--out", str(out)] + argv)
+    except SystemExit as err:              # argparse's error: exit 2
+        got = err.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert got == code and match in err[-1], err
+    assert code == 2 or len(err) == 1, err           # argparse's usage, else one line
+    assert not (out / "study.json").exists()

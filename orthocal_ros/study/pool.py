@@ -13,6 +13,8 @@ import multiprocessing as mp
 
 from ..errors import InvalidInputError
 
+CONNECT_S = 15          # how long a --scheduler address may take to answer
+
 
 def serial_map(fn, items):
     """The default engine: this process, in order."""
@@ -29,9 +31,10 @@ def runner(jobs=1, scheduler=None):
         except ImportError as err:
             raise InvalidInputError(f"--scheduler needs dask's distributed package: {err}")
         try:
-            client = Client(scheduler, timeout=30)
-        except (OSError, TimeoutError) as err:
-            raise InvalidInputError(f"no Dask scheduler answers at {scheduler}: {err}")
+            client = Client(scheduler, timeout=CONNECT_S)
+        except (OSError, TimeoutError, ValueError) as err:    # refused, silent, or no address
+            raise InvalidInputError(f"no Dask scheduler answers at {scheduler}: "
+                                    f"{' '.join(str(err).split())}")
 
         def dask_map(fn, items):
             futures = client.map(fn, list(items), pure=False)
