@@ -37,8 +37,10 @@
        neither mcap nor zstandard (which mcap requires) has a rosdep key of its own -->
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- pip keys as well (not checked against the rosdep index from here): cvxpy with its
+       Clarabel and SCS solvers for design/bound.py, dask's distributed for the study's scheduler option -->
   <exec_depend>python3-cvxpy-pip</exec_depend>
-  <exec_depend>python3-dask-distributed</exec_depend>
+  <exec_depend>python3-distributed-pip</exec_depend>
 
   <!-- colcon test: pytest over test/ (pytest.ini), the same suite as `make test` -->
   <test_depend>python3-pytest</test_depend>

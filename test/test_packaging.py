@@ -43,6 +43,7 @@ ROSDEP_KEY = {
     "mcap_ros2": "mcap-ros2-support",       # install brings it
     "zstandard": "mcap-ros2-support",       # no key either: mcap requires it, so it comes along
     "pytest": "python3-pytest",
+    "cvxpy": "python3-cvxpy-pip", "distributed": "python3-distributed-pip",
 }
 LOCAL = {"orthocal_ros", "msg_bridge", "conftest", "replay_check"}
 
