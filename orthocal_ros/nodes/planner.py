@@ -31,7 +31,11 @@ assumed one; a file that does not load is rejected at set time; empty: the confi
 must resolve inside data_root, read-only, default the working directory at start: a path outside
 gets one answer whether or not it exists), samples_per_pose (board poses the calibrator averages per
 pose, as its own parameter; used only when the noise model has a systematic part: eq. 14's random
-camera bound over sqrt(samples_per_pose) plus the unaveraged systematic bound).
+camera bound over sqrt(samples_per_pose) plus the unaveraged systematic bound), certify (bool,
+default true: for C2 and C3 the response also says "C3 = v, at most g % above the optimum
+(certified lower bound b, k slices, t s)", design/bound.py's proven bound over every
+num_poses-subset, computed once per candidate set: 0.7-6 s at the default bound_slices 2 on a
+loaded 2-core machine, then reused), bound_slices (0-24: tighter and slower with more).
 
 plan_poses is refused while another planner serves the same service (both would answer one
 call and publish their plans: second_planner).
