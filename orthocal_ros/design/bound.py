@@ -22,6 +22,14 @@ only raises the optimum. This holds for ANY such Z and Y: the solver's accuracy 
 bound wrong (Z, Y are projected onto the PSD cone and normalized before use, and A is inflated
 by a relative 1e-9 against rounding).
 
+Slices (the lemma conditioned). For the N-sets with sum_S nu_i <= tau and any mu >= 0,
+    lam_min(G_S) <= <Z, G_S> - mu (nu_S - tau) <= top_N(a_i - mu nu_i) + mu tau =: A(tau);
+for those with lam_max(G_S) <= beta and any PSD W, <W, beta I - G_S> >= 0 gives
+    lam_min(G_S) <= top_N(<Z - W, M_i>) + beta tr W   (and lam_min <= beta).
+Every set lies in one slice [tau_k, tau_k+1] of the noise range [V, top_N nu], where
+C3(S) >= sqrt(max(B, A_k) tau_k) / A_k, A_k = A(tau_k+1); the bound is the least over slices
+(C2 alike over slices of lam_max from B to the sum of the N largest lam_max(M_i), Weyl).
+
 Choosing Z, Y. A is smallest for the Z solving the dual of the convex relaxation
     t* = max_w lam_min(sum_i w_i M_i),  0 <= w_i <= 1,  sum_i w_i = N      (an SDP)
 (its dual is min_Z [sum of the N largest <Z, M_i>] over trace-1 PSD Z, so A = t* at the
