@@ -31,7 +31,11 @@ assumed one; a file that does not load is rejected at set time; empty: the confi
 must resolve inside data_root, read-only, default the working directory at start: a path outside
 gets one answer whether or not it exists), samples_per_pose (board poses the calibrator averages per
 pose, as its own parameter; used only when the noise model has a systematic part: eq. 14's random
-camera bound over sqrt(samples_per_pose) plus the unaveraged systematic bound).
+camera bound over sqrt(samples_per_pose) plus the unaveraged systematic bound), certify (bool,
+default true: for C2 and C3 the response also says "C3 = v, at most g % above the optimum
+(certified lower bound b, k slices, t s)", design/bound.py's proven bound over every
+num_poses-subset, computed once per candidate set: 0.7-6 s at the default bound_slices 2 on a
+loaded 2-core machine, then reused), bound_slices (0-24: tighter and slower with more).
 
 plan_poses is refused while another planner serves the same service (both would answer one
 call and publish their plans: second_planner).
@@ -59,7 +63,9 @@ from ..calibrator.adaptive import next_pose_query, samples_of
 from ..calibrator.settings import frame_name
 from ..parameters import chain_list, check_values, choice, flag, integer, real, text
 from ..design.planning import SEARCH_DEFAULTS as SEARCH  # ROS-free planning
-from ..design.planning import plan, plan_refusal, search_summary
+from ..design.planning import BOUND_DEFAULTS as BOUND
+from ..design.planning import bound_summary, plan, plan_refusal, search_summary
+from ..design.bound import warm_up as bound_warm_up
 from ..design.portfolio import warm_up
 from ..estimate.identifiability import MIN_SAMPLES_ONLINE, min_samples_online
 from ..model.geometry import MECHANISM_PARAM
@@ -104,6 +110,12 @@ PARAMS = {
     "base_frame": text("base", "frame of planned_poses and next_pose (a cell's prefix as in "
                                "cell1/base: bringup --namespace sets it)", frame_name,
                        read_only=True),
+    "certify": flag(BOUND["certify"], "compute the certified lower bound on the optimum C2 / C3 "
+                                      "(design/bound.py, once per candidate set) and report the "
+                                      "set's gap to it"),
+    "bound_slices": integer(BOUND["bound_slices"], "slices of the noise and lam_max ranges of "
+                                                   "the bound (one SDP each: tighter, slower)",
+                            low=0, high=24),
     "samples_per_pose": integer(10, "board poses the calibrator averages per pose (its "
                                     "samples_per_pose): with a noise model that has a "
                                     "systematic part, C3's random camera bound is divided by "
@@ -176,6 +188,8 @@ class Planner(Node):
         validating_callback(self, lambda new: check_plan_params(self._params(new), new))
         if p["tempering_walks"] == 2:
             warm_up()                     # the walks' worker server imports while the node waits
+        if p["certify"]:
+            bound_warm_up()               # cvxpy's ~2 s import now, not in the first plan
 
     def _params(self, new=None):
         """The parameters with `new` on top, data_root as the absolute root in use."""
@@ -213,7 +227,8 @@ class Planner(Node):
         response.success = True
         response.message = (f"{p['criterion']} {len(X)} poses, chains "
                             f"{','.join(map(str, p['chains']))}, "
-                            f"configuration {p['configuration']}: {vals} (noise model "
+                            f"configuration {p['configuration']}: {vals}; "
+                            f"{bound_summary(rep, p['criterion'])} (noise model "
                             f"{p['noise_model_file'] or 'configuration ' + str(p['configuration'])}"
                             f", seed {p['seed']}; " + search_summary(
                                 res, p["restarts"], p["polish"], p["rounds"], p["tempering_steps"],
