@@ -327,6 +327,6 @@ def test_a_board_pose_in_another_frame_goes_to_the_active_run_and_is_logged(tmp_
     assert "frame 'cam'" in logs[0].text and "camera_frame" in logs[0].text
     if kind == "planned":
         assert logs[0].text.startswith("refusing a board_pose message") and "board_pose" in (
-            run.refused)
+            run.refusals.latest)
     else:
         assert logs[0].text.startswith("ignoring a board_pose message")

@@ -182,7 +182,8 @@ class MonitorRun(CalibrationRun):
     def _close(self, state):
         self.active, self.q_cmd = False, None
         self.wrote_result = True
-        return [WriteFile(Path(self.result_path), self.report(state), results.write_result)
+        doc = dict(self.report(state), refused=self.refusals.as_dict())
+        return [WriteFile(Path(self.result_path), doc, results.write_result)
                 ] + self._finish_actions()
 
 
@@ -239,8 +240,8 @@ class WatchRun(MonitorRun):
             return []
         quiet = now - self.last_rx["joint_states"]
         if quiet > self.topic_timeout:
-            why = (f"; its last message was refused: {self.refused['joint_states']}"
-                   if "joint_states" in self.refused else "; is the encoder_sim running?")
+            why = (self.refusals.quiet_reason("joint_states")
+                   or "; is the encoder_sim running?")
             return self.fail(f"no {self.topics['joint_states']} message for {quiet:.1f} s "
                              f"(topic_timeout {self.topic_timeout:g} s){why}")
         out = self._collect()

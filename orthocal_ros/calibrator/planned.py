@@ -17,6 +17,8 @@ from .actions import (CANCELLED, ERROR, OK, WARN, Finish, Log, RemoveFile, Statu
                       WriteFile, estimate_of, retarget)
 from .loss import LossLedger
 from .readings import STREAM_SOURCES, append_reading
+from .refusals import Refusals, refuse_actions
+from .rederive import rederive_refusal
 
 
 class CalibrationRun:
@@ -40,7 +42,7 @@ class CalibrationRun:
         # the model in use's inverse (the joints each pose is commanded and judged settled at)
         self.q_cmd_of = q_cmd_of or (lambda P: configurations.commanded_joints(
             settings.configuration, P, settings.mechanism))
-        self.refused = {}                # topic -> why its latest message was refused
+        self.refusals = Refusals()       # refused messages, by topic and reason (intake.py)
         self.info = dict(info or {})     # str values the status carries (frames, joint names)
         self.planned = None if planned is None else np.array(planned, float).reshape(-1, 3)
         self.move_timeout, self.topic_timeout = float(move_timeout), float(topic_timeout)
@@ -104,9 +106,8 @@ class CalibrationRun:
                     if self.planned is None and self.q_cmd is None and not self.pending:
                         return self._finish()    # a replay of a bag with no plan (adaptive,
                     break                # monitor) has ended; else nothing more to wait for
-                why = (f"; its last message was refused: {self.refused[topic]}"
-                       if topic in self.refused else
-                       f"; is the {STREAM_SOURCES[topic]} running?")
+                why = (self.refusals.quiet_reason(topic)
+                       or f"; is the {STREAM_SOURCES[topic]} running?")
                 return self.fail(f"no {self.topics[topic]} message for {quiet:.1f} s "
                                  f"(topic_timeout {self.topic_timeout:g} s){why}")
         out = []
@@ -171,10 +172,9 @@ class CalibrationRun:
         return self.lost.samples_refusal(self.store.samples, self.settings.settle_time)
 
     def refuse(self, topic, why):
-        """A `topic` message the node refused (another frame, other joints): said in the
-        reason if the topic then times out."""
-        self.refused[topic] = why
-        return [Log("error", f"refusing a {topic} message: {why}", throttle_s=1.0)]
+        """A `topic` message the node refused (intake.Refusal; a text: another frame):
+        refusals.refuse_actions counts it and ends the sample a clock jump is in."""
+        return refuse_actions(self, topic, why)
 
     def cancel(self):
         """The `cancel` service: end now, state cancelled; the samples stay (identify works on
@@ -242,7 +242,7 @@ class CalibrationRun:
                 "result": str(self.result_path) if self.wrote_result else "",
                 "samples_collected": len(self.store), "samples_planned": self.n_planned,
                 "pose_index": self.k, "skipped": ",".join(map(str, self.skipped)),
-                "reason": self.reason, **self.lost.values()}
+                "reason": self.reason, **self.lost.values(), **self.refusals.values()}
         vals.update(self.settings.to_strings())
         vals.update(self.info)
         if self.last_sample is not None:
@@ -250,7 +250,8 @@ class CalibrationRun:
         text = (f"{self.state}: {len(self.store)}/{self.n_planned} samples"
                 + (f", {len(self.skipped)} skipped" if self.skipped else "")
                 + (f" ({self.reason})" if self.reason else "")
-                + (f"; {self.lost.text()}" if self.lost else ""))
+                + (f"; {self.lost.text()}" if self.lost else "")
+                + (f"; {self.refusals.text()}" if self.refusals else ""))
         return Status(self.level, text, vals, self.name)
 
     def estimate(self, ident, final):
@@ -264,7 +265,7 @@ class CalibrationRun:
         if bad:
             return bad
         self.last_rx[topic] = now
-        self.refused.pop(topic, None)
+        self.refusals.taken(topic)
         return []
 
     def _timed_out(self, now):
@@ -301,6 +302,8 @@ class CalibrationRun:
         self.level = WARN
         self.reason = f"pose {self.k} skipped: {why}"
         return [Log("warn", self.reason), self.status()]
+
+    skip_pose = _skip      # public: refusals.refuse_actions ends a pose a clock jump is in
 
     def _try_sample(self):
         """The actions of a newly decided sample, or None while the pose is pending."""
@@ -357,7 +360,7 @@ class CalibrationRun:
         ident, why = self.identify()
         if ident is None:
             return self.fail(f"identification impossible: {why}")
-        lossy = self._loss_refusal()
+        lossy = self._loss_refusal() or rederive_refusal(self)
         if lossy:
             return self.fail(lossy)
         self.ident = ident
@@ -383,9 +386,10 @@ class CalibrationRun:
         if self.ident is None:
             return None
         planned = self.planned if self.planned is not None else [P for _, _, P in self.targets]
-        return results.build_result(self.ident, self.store, self.settings, planned,
-                                    name=self.name, state=state, reason=self.reason,
-                                    bag=self.bag, skipped=self.skipped)
+        return dict(results.build_result(self.ident, self.store, self.settings, planned,
+                                         name=self.name, state=state, reason=self.reason,
+                                         bag=self.bag, skipped=self.skipped),
+                    refused=self.refusals.as_dict())
 
     def _finish_actions(self):
         done = self.state == "done" and not self.bag_lost
@@ -394,7 +398,3 @@ class CalibrationRun:
         return [Finish(self.status(), frame),
                 Log("info", f"run {self.name} {self.state}: {len(self.store)} samples, bag "
                             f"{self.bag}" + (f", result {self.result_path}" if done else ""))]
-
-
-
-# ------------------------------------------------------------------------ follow prebuffer

@@ -12,7 +12,9 @@ from ..samples.settle import try_static_window
 from ..samples.streams import Stream
 from .actions import CANCELLED, ERROR, OK, WARN, Log, Status, Target, WriteFile
 from .loss import LossLedger
+from .intake import Refusal
 from .readings import STREAM_SOURCES, append_reading
+from .refusals import Refusals
 
 
 class QualificationRun:
@@ -39,6 +41,7 @@ class QualificationRun:
         self.result = {}
         self.active = True
         self.lost = LossLedger(STREAM_SOURCES)
+        self.refusals = Refusals()       # refused messages, by topic and reason (intake.py)
 
     def messages_lost(self, gap, now):
         """Lost stream messages (loss.Gap): counted on the status, WARN (a qualification
@@ -89,12 +92,13 @@ class QualificationRun:
                 "qualify.pose_index": self.k, "qualify.measured": len(self.measured),
                 "qualify.samples": self.samples,
                 "qualify.skipped": ",".join(map(str, self.skipped)), "reason": self.reason,
-                **self.lost.values()}
+                **self.lost.values(), **self.refusals.values()}
         vals.update(self.result)
         text = (f"noise qualification {self.state}: {len(self.measured)}/{len(self.poses)} poses"
                 + (f", {len(self.skipped)} skipped" if self.skipped else "")
                 + (f" ({self.reason})" if self.reason else "")
-                + (f"; {self.lost.text()}" if self.lost else ""))
+                + (f"; {self.lost.text()}" if self.lost else "")
+                + (f"; {self.refusals.text()}" if self.refusals else ""))
         if self.state == "qualified":
             r = self.result
             text += (f"; sigma_z/sigma_xy {r['qualify.z_over_xy_mean']:.2f}, R^2 x "
@@ -121,9 +125,11 @@ class QualificationRun:
             return [Target(self.t_target, P.copy(), self.q_cmd.copy()), self.status()]
 
     def refuse(self, topic, why):
-        """A `topic` message the node refused (another frame): only logged (a qualification
-        measures no reason into a timeout)."""
-        return [Log("error", f"ignoring a {topic} message: {why}", throttle_s=1.0)]
+        """A `topic` message the node refused (intake.Refusal; a text: another frame): counted
+        on the status and logged (a qualification measures no reason into a timeout)."""
+        why = why if isinstance(why, Refusal) else Refusal("frame", str(why))
+        self.refusals.add(topic, why)
+        return [Log("error", f"ignoring a {topic} message: {why.text}", throttle_s=1.0)]
 
     def cancel(self):
         """The `cancel` service: stop, state cancelled, no model written."""

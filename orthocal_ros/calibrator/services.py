@@ -14,7 +14,7 @@ from .. import files
 from ..errors import BridgeError, InvalidInputError, OrthocalError
 from ..estimate.validation import held_out_poses
 from ..noise import configurations
-from . import model_in_use
+from . import intake, model_in_use
 from .actions import OK, WARN, Log, Record, RecordPlan, Status, Then
 from .adaptive import AdaptiveCalibrationRun
 from .loss import Gap
@@ -351,20 +351,18 @@ class CalibratorServices:
 
     def stream(self, p, m, gap, now):
         """A joint_states / board_pose message (readings.Message), `gap` messages of its
-        writer lost just before it (the active run counts them: loss.Gap). A board pose in
-        another frame than camera_frame is refused, a bad message logged; the others go to
+        writer lost just before it (the active run counts them: loss.Gap). A message intake.py
+        refuses (bad values, another frame, stamps) goes to the run's count; the others go to
         the active run, recorded in its bag first (a qualification records nothing), or with
         no run (follow mode) to the prebuffer. (run, actions)."""
         after, self.last_stamp[m.name] = self.last_stamp.get(m.name), m.header_ns
         r = self.active()
         out = ([] if not gap or r is None else
                r.messages_lost(Gap(m.name, gap, after, m.header_ns), now))
-        why = m.name == "board_pose" and frame_refusal(m.name, m.frame_id, "camera_frame", p)
+        why = intake.refusal(m, p, r)
         if why:
             return r, out + (r.refuse(m.name, why) if r is not None
-                             else [Log("error", f"ignoring a {m.name} message: {why}", 1.0)])
-        if m.error is not None:
-            return r, out + [Log("error", f"ignoring a bad {m.name} message: {m.error}", 1.0)]
+                             else [Log("error", f"ignoring a {m.name} message: {why.text}", 1.0)])
         if r is None:
             self.prebuffer.add(m.name, m.stamp, m.value, (m.raw, m.t_ns))
             return None, out

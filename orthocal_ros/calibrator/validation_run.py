@@ -48,10 +48,10 @@ class ValidationRun(CalibrationRun):
     def _result_doc(self, state):
         if self.report is None:
             return None
-        return validation.build_validation_result(
+        return dict(validation.build_validation_result(
             self.report, self.store, self.settings, self.planned, self.model,
             self.model_label, name=self.name, state=state, reason=self.reason,
-            bag=self.bag, skipped=self.skipped)
+            bag=self.bag, skipped=self.skipped), refused=self.refusals.as_dict())
 
     def status(self):
         st = super().status()

@@ -21,16 +21,16 @@ from trajectory_msgs.msg import JointTrajectory
 
 from msg_bridge.cdr import joint_trajectory_cdr
 from msg_bridge.diagnostics import OK, diagnostic_status_to_msg
-from msg_bridge.joints import joint_state_from_msg, joint_trajectory_to_msg
+from msg_bridge.joints import joint_trajectory_to_msg
 from msg_bridge.poses import (point_stamped_from_msg, point_stamped_to_msg, pose_array_from_msg,
-                              pose_array_to_msg, pose_with_covariance_from_msg,
-                              position_covariance)
+                              pose_array_to_msg)
 from msg_bridge.stamps import stamp_ns
 from msg_bridge.qos import tf_static_qos, to_rclpy_qos
 from msg_bridge.tf import TF_MESSAGE_TYPE, TF_STATIC_TOPIC, camera_tf_static
 from ..calibrator.actions import (Estimate, Finish, Log, Record, RecordPlan, Status, Target,
                                   carry_out)
 from ..calibrator.history_hook import HistoryHook
+from ..calibrator.intake import decode
 from ..calibrator.readings import Message
 from ..calibrator.recording import RunBag
 from ..calibrator.services import CalibratorServices, NodeView
@@ -222,15 +222,7 @@ class Calibrator(Node):
         if self.sv.active() is None and not self.p["follow_targets"]:
             return
         msg = deserialize_message(raw, STREAMS[name])
-        try:
-            if name == "board_pose":      # position and its covariance's (3, 3) block
-                s = pose_with_covariance_from_msg(msg, frame_id=None)
-                s = s.stamp_ns, (s.position, position_covariance(s.covariance)), None
-            else:
-                s = joint_state_from_msg(msg, tuple(self.p["joint_names"]))
-                s = s.stamp_ns, s.positions, None
-        except (OrthocalError, BridgeError) as err:
-            s = None, None, err
+        s = decode(name, msg, self.p["joint_names"])     # or why it is refused (intake.py)
         m = Message(name, stamp_ns(msg), msg.header.frame_id, *s, raw, t_ns or time.time_ns())
         self._carry_out(*self.sv.stream(self.p, m, gap, time.monotonic()))
 
