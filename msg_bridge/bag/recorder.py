@@ -5,8 +5,9 @@ then one Message record per received message, flushed to the OS as it arrives: a
 loses at most the message being written; no fsync, so not a power cut), and metadata.yaml
 exists from the start (custom_data orthocal.bag_state: recording), refreshed every
 `metadata_interval` seconds, so even a killed bag is listed by `ros2 bag info` with nearly
-right counts. close() rewrites the journal as an indexed, chunked MCAP (writer.write_bag),
-swaps it in atomically and writes the final metadata.yaml (bag_state: complete). Both files
+right counts. close() rewrites the journal as an indexed, chunked MCAP (writer.write_bag,
+streamed: journal.py), swaps it in atomically and writes the final metadata.yaml (bag_state:
+complete). Both files
 record the bag's run id (custom_data orthocal.run_id, random unless given; the data file in
 its first metadata record), so a data file swapped for another bag's is found
 (consistency.py).
@@ -30,7 +31,7 @@ from ..errors import BagError
 from ..qos import to_rosbags_qos
 from .metadata import (IDENTITY_RECORD, RUN_ID_KEY, STATE_KEY, TOP_KEY, TopicInfo, atomic_write,
                        bag_information, dump_yaml, identity_record, qos_text)
-from .stream import read_mcap_stream
+from .journal import journal_messages
 from .typesys import check_msgtype, message_definition, type_hash
 from .writer import write_bag
 
@@ -198,13 +199,8 @@ class BagRecorder:
                                f"was written stays (orthocal recover {self.path})") from err
             self._file.close()
             topics = dict(self._topics)
-        journal = read_mcap_stream(self.mcap_path)
-        if journal.problem:
-            raise BagError(f"journal {self.mcap_path} is damaged: {journal.problem}")
-        messages = itertools.chain(
-            ((journal.channel_topics[m.channel_id], m.log_time, m.data)
-             for m in journal.messages),
-            ((topic, ts, data) for topic, data, ts in final))
+        messages = itertools.chain(      # streamed: the bag is never held in memory
+            journal_messages(self.mcap_path), ((topic, ts, data) for topic, data, ts in final))
         write_bag(self.path, topics, messages, {**self.custom_data, STATE_KEY: "complete"})
         return self.path
 

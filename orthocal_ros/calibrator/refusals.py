@@ -16,6 +16,7 @@ class Refusals:
         self.counts = Counter()
         self.latest = {}                 # topic -> (reason, text)
         self.since_taken = Counter()     # topic -> refusals since its last taken message
+        self.jumped = set()              # topics refused for their clock since their last taken
 
     def add(self, topic, refusal):
         self.counts[(topic, refusal.reason)] += 1
@@ -24,6 +25,15 @@ class Refusals:
 
     def taken(self, topic):
         self.since_taken.pop(topic, None)
+        self.jumped.discard(topic)
+
+    def clock_jump_begins(self, topic, refusal):
+        """Whether `refusal` is the first of a clock jump (its later ones end no sample: what
+        they would have mixed is not in the streams)."""
+        if refusal.reason not in CLOCK_REASONS or topic in self.jumped:
+            return False
+        self.jumped.add(topic)
+        return True
 
     def __bool__(self):
         return bool(self.counts)
@@ -67,6 +77,6 @@ def refuse_actions(run, topic, why):
     out = [Log("error", f"refusing a {topic} message: {why.text}", throttle_s=1.0)]
     if not run.active:
         return out
-    if run.q_cmd is not None and why.reason in CLOCK_REASONS:
+    if run.refusals.clock_jump_begins(topic, why) and run.q_cmd is not None:
         return out + run.skip_pose(f"{topic}'s {why.reason.replace('_', ' ')}: {why.text}")
     return out + ([run.status()] if run.refusals.counts[(topic, why.reason)] == 1 else [])
