@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.fault]
 
 SEED = 7
 NS = "/orthocal"

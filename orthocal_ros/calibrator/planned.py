@@ -18,7 +18,7 @@ from .actions import (CANCELLED, ERROR, OK, WARN, Finish, Log, RemoveFile, Statu
 from .loss import LossLedger
 from .readings import STREAM_SOURCES, append_reading
 from .refusals import Refusals, refuse_actions
-from .rederive import rederive_refusal
+from .rederive import forget_before, prove_sample, rederive_refusal
 
 
 class CalibrationRun:
@@ -61,6 +61,7 @@ class CalibrationRun:
         self.wrote_result = self.result_on_disk = self.bag_lost = False   # written, ours, failed
         self.lost = LossLedger(STREAM_SOURCES)   # messages sent to us and never processed
         self._scan, self._scan_key = None, None   # the pending pose's SettleScan
+        self.unproven = []               # rederive.prove_sample: samples offline would not give
 
     @property
     def n_planned(self):
@@ -171,10 +172,7 @@ class CalibrationRun:
         """Why the samples cannot be trusted (messages lost inside a sample's span), or None."""
         return self.lost.samples_refusal(self.store.samples, self.settings.settle_time)
 
-    def refuse(self, topic, why):
-        """A `topic` message the node refused (intake.Refusal; a text: another frame):
-        refusals.refuse_actions counts it and ends the sample a clock jump is in."""
-        return refuse_actions(self, topic, why)
+    refuse = refuse_actions      # a refused message: counted, ends a clock jump's sample
 
     def cancel(self):
         """The `cancel` service: end now, state cancelled; the samples stay (identify works on
@@ -278,6 +276,7 @@ class CalibrationRun:
     def _begin_pose(self, k, P, t_ns, now):
         self.k = k
         self.targets.append((int(t_ns), k, np.asarray(P, float)))
+        forget_before(self, t_ns)        # every sample before is decided and proven
         self.t_pose = now
         try:
             self.q_cmd = np.asarray(self.q_cmd_of(P), float)
@@ -316,6 +315,7 @@ class CalibrationRun:
                         self._scan)
         if s is None:
             return None
+        prove_sample(self, s, t_ns, P)
         self.store.add(s)
         self.last_sample = s
         self.q_cmd = None

@@ -34,6 +34,7 @@ class Stream:
         self._n = 0
         self._sorted = True
         self.reorders = 0              # times a row stamped out of order moved rows
+        self.dropped = 0               # rows forgotten (drop_before)
 
     def append(self, t_ns, value):
         v = np.asarray(value, float).reshape(self.width)
@@ -68,6 +69,19 @@ class Stream:
 
     def __len__(self):
         return self._n
+
+    def drop_before(self, t_ns):
+        """Forget the rows stamped before t_ns (what no later sample can use: memory stays
+        what the open sample needs); their number. Rows move: `reorders` counts it, so an
+        index kept into the stream (settle.SettleScan) starts again."""
+        k = int(np.searchsorted(self.t, int(t_ns), side="left"))
+        if k:
+            n = self._n - k
+            self._tb[:n], self._vb[:n] = self._tb[k:self._n], self._vb[k:self._n]
+            self._n, self.dropped, self.reorders = n, self.dropped + k, self.reorders + 1
+            if len(self._tb) > 256 and n < len(self._tb) // 4:       # give memory back
+                self._tb, self._vb = self._tb[:2 * n + 64].copy(), self._vb[:2 * n + 64].copy()
+        return k
 
     def last_stamp(self):
         t = self.t
