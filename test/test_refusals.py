@@ -13,6 +13,7 @@ from orthocal_ros.samples.streams import Stream
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from test_runs import CORNERS, Cell, live_run  # noqa: E402
+from test_watch import calibrated  # noqa: E402,F401  (the fixture)
 
 S = 10**9
 
@@ -111,3 +112,23 @@ def test_drop_before_keeps_order_and_gives_memory_back():
     assert st.v[:, 0].tolist() == list(range(9_990, 10_000)) and len(st._tb) < 100
     st.append(10_000, [1, 2, 3])
     assert st.t[-1] == 10_000 and st.drop_before(0) == 0
+
+
+def test_a_watch_session_keeps_a_bounded_count_of_readings(calibrated):  # noqa: F811
+    """A long still period (the anchor kept by value) and moves: the streams hold the
+    pending window's readings at most, and the samples equal the offline rule's on all."""
+    from orthocal_ros.samples.still import still_samples
+    from test_watch import SEED, SETTINGS, THRESHOLD, Program, cycle, watch
+    model, _ = calibrated
+    run = watch(calibrated)
+    cell = Cell(run, seed=SEED).start()
+    prog = Program(cell, model)
+    sizes = []
+    for k, P in enumerate(cycle(6)):
+        prog.go(P, 2.0 if k == 2 else 0.3)
+        sizes.append(len(run.joints))
+    assert len(run.store) >= 5
+    assert max(sizes) < 50 and len(cell.joints_log) > 400, (sizes, len(cell.joints_log))
+    joints, boards = cell.streams()
+    assert [a.as_dict() for a in still_samples(joints, boards, SETTINGS, THRESHOLD)
+            ] == run.store.as_list()

@@ -259,6 +259,10 @@ class WatchRun(MonitorRun):
             self.store.add(s)
             self.last_sample = s
             out += self._on_sample() + [self.status()]
+        cut = self.sampler.keep_from(self.joints)    # bounded memory: forget what serves
+        if cut is not None:                          # no later sample (still.py)
+            self.joints.drop_before(cut)
+            self.boards.drop_before(cut)
         return out
 
     def _unmonitorable(self, X_cam):

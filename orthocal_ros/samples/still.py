@@ -48,8 +48,10 @@ class StillSampler:
         self._to_base = cfg.model.camera_to_base
         self.samples = []
         self.moved_in_window = 0         # still periods that ended inside their board window
+        # indices count every reading the joints Stream had, those it forgot too (dropped)
         self._i = 0                      # the next joint reading to look at
         self._anchor = None              # index of the current still period's first reading
+        self._anchor_t = self._anchor_q = None    # its stamp and joints (kept: it may go)
         self._armed_from = 0             # periods anchored at or after it may give a sample
         self._settled = None             # t_s of the sample whose window is pending
 
@@ -61,13 +63,14 @@ class StillSampler:
     def update(self, joints, boards):
         """The samples the streams decide now (a list, in order; also appended to .samples)."""
         jt, jq, bt = joints.t, joints.v, boards.t
+        off = getattr(joints, "dropped", 0)
         n_board = self.settings.samples_per_pose
         new = []
-        while self._i < len(jt):
+        while self._i - off < len(jt):
             i = self._i
-            t = int(jt[i])
+            t, q = int(jt[i - off]), jq[i - off]
             still = (self._anchor is not None
-                     and np.max(np.abs(jq[i] - jq[self._anchor])) <= self.tolerance)
+                     and np.max(np.abs(q - self._anchor_q)) <= self.tolerance)
             if self._settled is not None and still:
                 got = int(np.searchsorted(bt, t, side="right")
                           - np.searchsorted(bt, self._settled, side="right"))
@@ -80,20 +83,27 @@ class StillSampler:
             if self._settled is not None:                   # moved before the window ended
                 self.moved_in_window += 1
                 self._settled = None
-            if self._armed_from is None and np.max(np.abs(jq[i] - self.samples[-1].q)) > \
+            if self._armed_from is None and np.max(np.abs(q - self.samples[-1].q)) > \
                     self.move_threshold:
                 self._armed_from = i
             if not still:
-                self._anchor = i
+                self._anchor, self._anchor_t, self._anchor_q = i, t, q.copy()
             if (self._armed_from is not None and self._anchor >= self._armed_from
-                    and t - int(jt[self._anchor]) >= self.settle_ns):
+                    and t - self._anchor_t >= self.settle_ns):
                 self._settled = t
             self._i += 1
         return new
 
+    def keep_from(self, joints):
+        """The stamp before which no reading of either stream can serve a later sample (the
+        pending window's settle stamp, else the last joint reading looked at), or None."""
+        if self._settled is not None:
+            return self._settled
+        seen = self._i - joints.dropped
+        return int(joints.t[seen - 1]) if seen >= 1 else None
+
     def _take(self, joints, boards):
-        t_anchor = int(joints.t[self._anchor])
-        s = window_sample(len(self.samples), t_anchor, np.zeros(3), self._settled, joints,
+        s = window_sample(len(self.samples), self._anchor_t, np.zeros(3), self._settled, joints,
                           boards, self.settings)
         s.target_base = np.asarray(self._to_base(s.X_cam), float).reshape(3)
         self.samples.append(s)
