@@ -33,7 +33,7 @@ from .metadata import (IDENTITY_RECORD, RUN_ID_KEY, STATE_KEY, TOP_KEY, TopicInf
                        bag_information, dump_yaml, identity_record, qos_text)
 from .journal import journal_messages
 from .typesys import check_msgtype, message_definition, type_hash
-from .writer import write_bag
+from .writer import chunk_size_for, write_bag
 
 JOURNAL_LIBRARY = "orthocal msg_bridge journal"
 _MARK = 7_311_000_000_000_000_000          # sentinel numbers in the metadata template
@@ -201,7 +201,8 @@ class BagRecorder:
             topics = dict(self._topics)
         messages = itertools.chain(      # streamed: the bag is never held in memory
             journal_messages(self.mcap_path), ((topic, ts, data) for topic, data, ts in final))
-        write_bag(self.path, topics, messages, {**self.custom_data, STATE_KEY: "complete"})
+        write_bag(self.path, topics, messages, {**self.custom_data, STATE_KEY: "complete"},
+                  chunk_size_for(self.mcap_path.stat().st_size))
         return self.path
 
     def abort(self) -> None:

@@ -34,6 +34,15 @@ from .metadata import (IDENTITY_RECORD, TopicInfo, bag_information, dump_yaml, i
 from .typesys import message_definition
 
 CHUNK_SIZE = 32 * 1024     # ~1 s of a run; Jazzy's mcap plugin reads any size (default 768 KiB)
+# the writer keeps one index entry per chunk until the summary (~0.6 kB each): a bag of more
+# than this many CHUNK_SIZE chunks gets bigger chunks, so finalising any bag stays ~10 MB
+MAX_CHUNKS = 16384
+
+
+def chunk_size_for(data_bytes: int) -> int:
+    """The chunk size of a bag of about `data_bytes` of messages: CHUNK_SIZE, or larger so
+    that it has at most MAX_CHUNKS chunks."""
+    return max(CHUNK_SIZE, -(-int(data_bytes) // MAX_CHUNKS))
 LIBRARY = "orthocal msg_bridge"
 
 # (topic, log time ns, raw CDR bytes)
@@ -55,12 +64,13 @@ def register_topics(writer: Writer, topics: Mapping[str, TopicInfo]) -> dict[str
 
 
 def write_mcap(stream: BinaryIO, name: str, topics: Mapping[str, TopicInfo],
-               messages: Iterable[RawMessage], custom_data: Mapping[str, str]) -> dict[str, Any]:
+               messages: Iterable[RawMessage], custom_data: Mapping[str, str],
+               chunk_size: int = CHUNK_SIZE) -> dict[str, Any]:
     """Write bag `name`'s indexed data file to `stream`; returns its bag information.
 
     The returned mapping is what metadata.yaml holds (the file embeds the same).
     """
-    writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.NONE,
+    writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.NONE,
                     enable_crcs=True, enable_data_crcs=True)
     writer.start(profile="ros2", library=LIBRARY)
     writer.add_metadata(IDENTITY_RECORD, identity_record(f"{name}_0.mcap", custom_data))
@@ -80,7 +90,7 @@ def write_mcap(stream: BinaryIO, name: str, topics: Mapping[str, TopicInfo],
 
 
 def write_bag(bag_dir: Path, topics: Mapping[str, TopicInfo], messages: Iterable[RawMessage],
-              custom_data: Mapping[str, str]) -> dict[str, int]:
+              custom_data: Mapping[str, str], chunk_size: int = CHUNK_SIZE) -> dict[str, int]:
     """Write a complete bag from `messages` and swap it into `bag_dir`; per-topic counts.
 
     NAME_0.mcap and metadata.yaml are written and fsynced in a hidden sibling folder first,
@@ -94,7 +104,7 @@ def write_bag(bag_dir: Path, topics: Mapping[str, TopicInfo], messages: Iterable
             shutil.rmtree(staging)
         staging.mkdir()
         with open(staging / data_file, "xb") as f:
-            information = write_mcap(f, name, topics, messages, custom_data)
+            information = write_mcap(f, name, topics, messages, custom_data, chunk_size)
             f.flush()
             os.fsync(f.fileno())
         write_metadata(staging / "metadata.yaml", information, fsync=True)
