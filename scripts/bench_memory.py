@@ -2,7 +2,9 @@
 
     .venv/bin/python scripts/bench_memory.py watch [--seconds 120] [--joint-hz 2000]
         [--pose-hz 200] [--code DIR] [--json]
-    .venv/bin/python scripts/bench_memory.py finalise [--mb 25 100 200] [--json]
+    .venv/bin/python scripts/bench_memory.py core [--messages 1000000] [--code DIR]
+    .venv/bin/python scripts/bench_memory.py finalise [--mb 25 100 200] [--joints 3]
+        [--no-hold] [--json]
 
 watch: a real calibrator process (`python -m orthocal_ros.nodes.calibrator`, its code from
 --code: this tree by default, another checkout to compare) in run_mode watch, with a model
@@ -12,6 +14,10 @@ board_pose at --pose-hz, reliable; the joints never stand still, the worst case 
 stream keeps). The calibrator's RSS (/proc VmRSS) is sampled every second; reported: RSS
 after warm-up (the first fifth of the stream) and at the end, and the growth per million
 joint messages.
+
+core: the same session without ROS (a WatchRun fed readings in-process, ticked every 10 ms
+of stamps), so the streams' growth is measured without the losses a loaded machine causes:
+RSS and the streams' row counts every tenth of --messages.
 
 finalise: for each size, a child process records a bag of that many MB of 3-joint
 JointState messages with msg_bridge.bag.BagRecorder and closes it (the journal streamed into
@@ -33,8 +39,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+CODE = Path(os.environ.get("ORTHOCAL_BENCH_CODE", ROOT))   # core --code: another checkout's
+if str(CODE) not in sys.path:
+    sys.path.insert(0, str(CODE))
 
 from orthocal_ros import ros_env
 
@@ -152,14 +159,62 @@ def watch(seconds=120.0, joint_hz=2000.0, pose_hz=200.0, code=None):
             "status": status.message if status else None}
 
 
+# ------------------------------------------------------------------------------- core
+def _child_core(n, joint_hz=2000.0, pose_hz=200.0):
+    """Child: a WatchRun (no ROS) fed n moving joint readings and the board poses between,
+    ticked every 10 ms of stamps: RSS every n / 10 readings and the streams' row counts."""
+    import numpy as np
+    from orthocal_ros.calibrator.monitor import WatchRun, calibration_covariance
+    from orthocal_ros.noise import configurations
+    from orthocal_ros.records import results
+    from orthocal_ros.samples.settings import RunSettings
+    with tempfile.TemporaryDirectory() as d:
+        res = results.load_result(_model_file(Path(d)))
+    cfg, _ = configurations.context(1, (0, 1, 2))
+    model = cfg.model.with_params(results.parameters_array(res))
+    run = WatchRun("w", RunSettings(), 0.0, model, "cal.yaml",
+                   calibration_covariance(res, model), 10, 1e-4, 1e-3, 0, bag="b",
+                   result_path="r.yaml", topic_timeout=1e9)
+    run.start(0.0, 0)
+    q = np.array([0.0, 0.01, -0.02])
+    cov = np.eye(3) * 1e-8
+    dt, every = int(1e9 / joint_hz), int(round(joint_hz / pose_hz))
+    rows = []
+    for k in range(n):
+        t = 10**9 + k * dt
+        q[0] = 1e-3 * (k % 1000)                     # always moving
+        run.joint_reading(t, q, 1.0)
+        if k % every == 0:
+            run.board_pose(t, np.array([0.0, 0.0, 0.5]), 1.0, cov)
+        if k % int(joint_hz / 100) == 0:
+            run.tick(1.0, t)
+        if (k + 1) % (n // 10) == 0:
+            rows.append([k + 1, rss_mb(os.getpid()), len(run.joints), len(run.boards)])
+    print(json.dumps({"code": str(CODE), "rows": rows}))
+
+
+def core(n=1_000_000, code=None):
+    env = dict(os.environ, ORTHOCAL_BENCH_CODE=str(Path(code).resolve() if code else ROOT))
+    out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child-core",
+                          str(n)], capture_output=True, text=True, check=True, env=env)
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    warm, end = r["rows"][1][1], r["rows"][-1][1]
+    r.update(growth_percent=100 * (end - warm) / warm,
+             growth_mb_per_million=(end - warm) / ((r["rows"][-1][0] - r["rows"][1][0]) / 1e6))
+    return r
+
+
 # --------------------------------------------------------------------------- finalise
-def _child_record(path, mb):
-    """Child: record `mb` MB of joint_states and close; peak RSS before/after close [MB]."""
+def _child_record(path, mb, joints=3):
+    """Child: record `mb` MB of joint_states (of `joints` joints) and close; peak RSS
+    before/after close [MB]."""
+    import numpy as np
     from msg_bridge.bag import BagRecorder
     from msg_bridge.cdr import to_cdr
     from msg_bridge.joints import joint_state_to_msg
     from orthocal_ros.model.orthoglide import CHAINS
-    raw = bytes(to_cdr(joint_state_to_msg(0, [0.1, 0.2, 0.3], CHAINS)))
+    names = CHAINS if joints == 3 else [f"joint_{i}" for i in range(joints)]
+    raw = bytes(to_cdr(joint_state_to_msg(0, np.linspace(0.1, 0.3, joints), names)))
     n = int(mb * 1e6 / (len(raw) + 40))           # + the journal's per-message record
     rec = BagRecorder(path, {"/j": "sensor_msgs/msg/JointState"}, metadata_interval=None)
     for k in range(n):
@@ -199,13 +254,14 @@ def _child(args):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def finalise(sizes=(25, 100, 200)):
+def finalise(sizes=(25, 100, 200), joints=3, hold=True):
     rows = []
     for mb in sizes:
         with tempfile.TemporaryDirectory(prefix="bench_finalise_") as d:
             bag = str(Path(d) / "bag")
-            r = _child(["--child-record", bag, str(mb)])
-            h = _child(["--child-hold", bag])
+            r = _child(["--child-record", bag, str(mb), str(joints)])
+            h = _child(["--child-hold", bag]) if hold else {"peak_after_mb": float("nan"),
+                                                            "peak_before_mb": 0.0}
             rows.append({"bag_mb": r["bag_mb"], "messages": r["messages"],
                          "close_s": r["close_s"],
                          "streamed_close_extra_mb": r["peak_after_close_mb"]
@@ -218,16 +274,22 @@ def finalise(sizes=(25, 100, 200)):
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "--child-record":
-        return _child_record(argv[1], float(argv[2]))
+        return _child_record(argv[1], float(argv[2]), int(argv[3]))
+    if argv and argv[0] == "--child-core":
+        return _child_core(int(argv[1]))
     if argv and argv[0] == "--child-hold":
         return _child_hold(argv[1])
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=("watch", "finalise"))
+    ap.add_argument("what", choices=("watch", "core", "finalise"))
+    ap.add_argument("--messages", type=int, default=1_000_000, help="core: joint readings")
     ap.add_argument("--seconds", type=float, default=120.0)
     ap.add_argument("--joint-hz", type=float, default=2000.0)
     ap.add_argument("--pose-hz", type=float, default=200.0)
     ap.add_argument("--code", default=None, help="the calibrator's code (another checkout)")
     ap.add_argument("--mb", type=float, nargs="+", default=[25, 100, 200])
+    ap.add_argument("--joints", type=int, default=3,
+                    help="joints per finalise message (more: bigger messages, fewer of them)")
+    ap.add_argument("--no-hold", action="store_true", help="finalise: skip the comparison")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     if a.what == "watch":
@@ -241,7 +303,18 @@ def main(argv=None):
                   f"{r['rss_max_mb']:.1f}): {r['growth_percent']:+.1f} %, "
                   f"{r['growth_mb_per_million']:+.1f} MB per million messages; {r['status']}")
         return 0
-    rows = finalise(a.mb)
+    if a.what == "core":
+        r = core(a.messages, a.code)
+        if a.json:
+            print(json.dumps(r))
+        else:
+            for k, rss, nj, nb in r["rows"]:
+                print(f"{k:>9} joint readings: RSS {rss:.1f} MB, streams {nj} joint / {nb} "
+                      "board rows")
+            print(f"{r['code']}: {r['growth_percent']:+.1f} % after warm-up, "
+                  f"{r['growth_mb_per_million']:+.1f} MB per million readings")
+        return 0
+    rows = finalise(a.mb, a.joints, not a.no_hold)
     if a.json:
         print(json.dumps(rows))
     else:
