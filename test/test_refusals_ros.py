@@ -115,13 +115,13 @@ class Injector:
         self.pubs, self.mode, self.n = pubs, None, {"joint_states": 0, "board_pose": 0}
         self.sent = {i: 0 for i in range(len(BAD))}
         self.copy = lambda m: deserialize_message(serialize_message(m), type(m))
-        self.shift_ns, self.span_s, self.t_jump = 0, None, None
+        self.shift_ns, self.span_s, self.t_jump, self.topic = 0, None, None, "joint_states"
 
     def relay(self, topic, m):
         self.n[topic] += 1
         if self.mode == "burst" and topic == "board_pose":
             _pos(m, math.nan)
-        if self.mode == "jump" and topic == "joint_states":
+        if self.mode == "jump" and topic == self.topic:
             self.t_jump = self.t_jump or time.monotonic()
             if self.span_s is None or time.monotonic() - self.t_jump < self.span_s:
                 _stamp(m, _ns(m) + self.shift_ns)
@@ -264,22 +264,23 @@ def test_a_burst_of_nan_board_poses_ends_the_run_naming_the_refusals(cell, fault
     assert int(st.values["refused.board_pose.position_nonfinite"]) >= 30
 
 
-JUMPS = {"back 10 s for 0.4 s": (-10 * 10**9, 0.4, "stamp_backwards"),
-         "ahead 10 s for 0.4 s": (10 * 10**9, 0.4, "stamp_jump")}
+JUMPS = {f"{topic} {case}": (topic, *how) for topic in ("joint_states", "board_pose")
+         for case, how in (("back 10 s for 0.4 s", (-10 * 10**9, 0.4, "stamp_backwards")),
+                           ("ahead 10 s for 0.4 s", (10 * 10**9, 0.4, "stamp_jump")))}
 
 
 @pytest.mark.parametrize("case", JUMPS)
 def test_a_clock_glitch_is_refused_ends_the_sample_and_the_bag_re_derives_the_run(
         cell, fault, case):
-    shift, span, reason = JUMPS[case]
-    st = run_to_end(cell, "jump", shift_ns=shift, span_s=span,
+    topic, shift, span, reason = JUMPS[case]
+    st = run_to_end(cell, "jump", shift_ns=shift, span_s=span, topic=topic,
                     when=lambda s: int(s.values.get("samples_collected", 0)) >= 3)
     v = st.values
-    fault(f"encoder clock jumps {case}", "joint_states stamps shifted mid-run",
-          f"{v['state']}, refused.joint_states.{reason} = {v.get(f'refused.joint_states.{reason}')}"
-          f", skipped {v['skipped']}")
+    key = f"refused.{topic}.{reason}"
+    fault(f"clock jumps: {case}", f"{topic} stamps shifted mid-run",
+          f"{v['state']}, {key} = {v.get(key)}, skipped {v['skipped']}")
     assert v["state"] == "done", v["reason"]
-    assert int(v[f"refused.joint_states.{reason}"]) >= 1, v
+    assert int(v[key]) >= 1, v
     assert len(v["skipped"].split(",")) == 1 and reason.replace("_", " ") in v["reason"], v
     assert int(v["samples_collected"]) == POSES - 1
     _offline_matches(st)
@@ -288,7 +289,7 @@ def test_a_clock_glitch_is_refused_ends_the_sample_and_the_bag_re_derives_the_ru
 def test_a_clock_that_jumps_back_for_good_ends_the_run_naming_it(cell, fault):
     """The original case: the driver's clock jumps back 10 s and stays there; before, the run
     ended done with samples its own bag did not re-derive."""
-    st = run_to_end(cell, "jump", shift_ns=-10 * 10**9, span_s=None,
+    st = run_to_end(cell, "jump", shift_ns=-10 * 10**9, span_s=None, topic="joint_states",
                     when=lambda s: int(s.values.get("samples_collected", 0)) >= 3)
     v = st.values
     fault("encoder clock jumps back 10 s for good", "joint_states stamps -10 s from mid-run on",
