@@ -37,6 +37,17 @@ def test_an_honest_clock_is_taken_even_when_received_late_or_replayed_fast():
     assert _feed(g, [base + i * 10**7 for i in range(50)], dt=0) == [None] * 50
 
 
+def test_a_message_received_late_is_no_reason_to_refuse_the_next():
+    """Found by bench_memory at load 17: a reliable repair delivers one message 2 s late, the
+    next on time; the step between them is no clock jump."""
+    g = StampGuard()
+    base, dt = 100 * S, 10**7
+    rx = [base + i * dt for i in range(10)] + [base + 10 * dt + 2 * S, base + 11 * dt]
+    stamps = [base + i * dt for i in range(12)]
+    assert [None if g.check("j", t, r) is None else "refused"
+            for t, r in zip(stamps, rx)] == [None] * 12
+
+
 @pytest.mark.parametrize("stamp,reason", [(0, "stamp_zero"), (-5, "stamp_zero"),
                                           (100 * S + 3600 * S, "stamp_future")])
 def test_stamps_of_zero_or_far_ahead_are_refused_and_change_nothing(stamp, reason):

@@ -9,7 +9,10 @@ covariance finite, symmetric, positive semi-definite (a variance < 0 is no varia
 joint_states' names one per position, none repeated, every joint the calibrator needs
 (permuted names are fine: positions are taken by name). Stamp checks (per writer, StampGuard):
 not 0, not more than FUTURE_NS ahead of reception, never before the writer's last taken stamp,
-and not jumping forward more than JUMP_NS beyond the time that passed between the receptions.
+and not jumping forward: its offset to the reception time (stamp - received) no more than
+JUMP_NS above the largest offset of the writer's taken messages (the least delayed one: a
+message received late, a backlog taken at once or a replay run fast never raise it by a
+jump; a clock set forward does).
 """
 from dataclasses import dataclass
 
@@ -100,7 +103,7 @@ class StampGuard:
     stamp and its reception time; `check` refuses a stamp that cannot follow it."""
 
     def __init__(self):
-        self.last = {}         # topic -> (stamp_ns, received_ns) of the last taken message
+        self.last = {}         # topic -> (last taken stamp, largest stamp - received) [ns]
         self.ahead = {}        # topic -> (first, latest) (stamp, received) of a jumped clock
 
     def check(self, topic, stamp, received_ns):
@@ -115,9 +118,9 @@ class StampGuard:
         if last is not None and stamp < last[0]:
             return Refusal("stamp_backwards", f"stamp {(last[0] - stamp) / 1e9:.3f} s before "
                                               "the writer's previous one (its clock jumped back)")
-        if last is not None and (stamp - last[0]) - (rx - last[1]) > JUMP_NS:
+        if last is not None and (stamp - rx) - last[1] > JUMP_NS:
             return self._jumped(topic, stamp, rx, last)
-        self.last[topic] = (stamp, rx)
+        self.last[topic] = (stamp, stamp - rx if last is None else max(last[1], stamp - rx))
         self.ahead.pop(topic, None)
         return None
 
@@ -128,13 +131,13 @@ class StampGuard:
         if abs((stamp - prev[0]) - (rx - prev[1])) > JUMP_NS or stamp < prev[0]:
             first = (stamp, rx)                          # not the same jumped clock: restart
         if rx - first[1] >= ADOPT_NS:
-            self.last[topic] = (stamp, rx)
+            self.last[topic] = (stamp, stamp - rx)
             self.ahead.pop(topic, None)
             return None
         self.ahead[topic] = (first, (stamp, rx))
-        ahead = (stamp - last[0]) - (rx - last[1])
-        return Refusal("stamp_jump", f"stamp jumped {ahead / 1e9:.3f} s ahead of the time "
-                                     "between receptions (its clock jumped forward)")
+        ahead = (stamp - rx) - last[1]
+        return Refusal("stamp_jump", f"stamp {ahead / 1e9:.3f} s further ahead of its reception "
+                                     "than the writer's ever were (its clock jumped forward)")
 
 
 def refusal(m, p, run=None):
