@@ -95,10 +95,12 @@ def watch(seconds=120.0, joint_hz=2000.0, pose_hz=200.0, code=None):
         "data_root": str(d), "bag_dir": str(d / "bags"), "output_dir": str(d / "results"),
         "run_name": "watch", "run_mode": "watch", "model_file": str(model),
         "topic_timeout": 60.0}}}))
-    env = dict(os.environ, PYTHONPATH=str(Path(code).resolve() if code else ROOT))
+    src = Path(code).resolve() if code else ROOT
+    env = dict(os.environ, PYTHONPATH=str(src))
+    # cwd too: `python -m` puts the working directory before PYTHONPATH on sys.path
     cal = subprocess.Popen([sys.executable, "-m", "orthocal_ros.nodes.calibrator", "--ros-args",
                             "--params-file", str(pfile)], stdout=subprocess.DEVNULL,
-                           stderr=subprocess.STDOUT, start_new_session=True, env=env)
+                           stderr=subprocess.STDOUT, start_new_session=True, env=env, cwd=src)
     pub = subprocess.Popen([sys.executable, str(LOAD), "--publisher", "--seconds", str(seconds),
                             "--joint-hz", str(joint_hz), "--pose-hz", str(pose_hz)],
                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
