@@ -13,11 +13,14 @@ from ..records import results
 from ..samples.settle import SettleScan
 from ..samples.store import SampleStore, try_extract
 from ..samples.streams import BOARD_WIDTH, NS, Stream
-from .actions import (CANCELLED, ERROR, OK, WARN, Finish, Log, RemoveFile, Status, Target,
-                      WriteFile, estimate_of, retarget)
+from .actions import (CANCELLED, ERROR, OK, WARN, Finish, Log, Status, Target,
+                      WriteFile, estimate_of)
 from .loss import LossLedger
 from .motion import TOPIC
 from .readings import STREAM_SOURCES, append_reading
+from .refusals import Refusals, refuse_actions
+from .run_io import io_error_actions
+from .rederive import forget_before, prove_sample, rederive_refusal
 
 
 class CalibrationRun:
@@ -41,7 +44,7 @@ class CalibrationRun:
         # the model in use's inverse (the joints each pose is commanded and judged settled at)
         self.q_cmd_of = q_cmd_of or (lambda P: configurations.commanded_joints(
             settings.configuration, P, settings.mechanism))
-        self.refused = {}                # topic -> why its latest message was refused
+        self.refusals = Refusals()       # refused messages, by topic and reason (intake.py)
         self.info = dict(info or {})     # str values the status carries (frames, joint names)
         self.planned = None if planned is None else np.array(planned, float).reshape(-1, 3)
         self.move_timeout, self.topic_timeout = float(move_timeout), float(topic_timeout)
@@ -61,6 +64,7 @@ class CalibrationRun:
         self.lost = LossLedger(STREAM_SOURCES)   # messages sent to us and never processed
         self._scan, self._scan_key = None, None   # the pending pose's SettleScan
         self.motion = TOPIC              # the controller's word on the pose (motion.GoalGate)
+        self.unproven = []               # rederive.prove_sample: samples offline would not give
 
     @property
     def n_planned(self):
@@ -106,9 +110,8 @@ class CalibrationRun:
                     if self.planned is None and self.q_cmd is None and not self.pending:
                         return self._finish()    # a replay of a bag with no plan (adaptive,
                     break                # monitor) has ended; else nothing more to wait for
-                why = (f"; its last message was refused: {self.refused[topic]}"
-                       if topic in self.refused else
-                       f"; is the {STREAM_SOURCES[topic]} running?")
+                why = (self.refusals.quiet_reason(topic)
+                       or f"; is the {STREAM_SOURCES[topic]} running?")
                 return self.fail(f"no {self.topics[topic]} message for {quiet:.1f} s "
                                  f"(topic_timeout {self.topic_timeout:g} s){why}")
         out = []
@@ -174,11 +177,7 @@ class CalibrationRun:
         """Why the samples cannot be trusted (messages lost inside a sample's span), or None."""
         return self.lost.samples_refusal(self.store.samples, self.settings.settle_time)
 
-    def refuse(self, topic, why):
-        """A `topic` message the node refused (another frame, other joints): said in the
-        reason if the topic then times out."""
-        self.refused[topic] = why
-        return [Log("error", f"refusing a {topic} message: {why}", throttle_s=1.0)]
+    refuse = refuse_actions      # a refused message: counted, ends a clock jump's sample
 
     def cancel(self):
         """The `cancel` service: end now, state cancelled; the samples stay (identify works on
@@ -193,52 +192,7 @@ class CalibrationRun:
         self.state, self.level, self.reason = "error", ERROR, reason
         return [Log("error", f"run {self.name}: {reason}")] + self._close("error")
 
-    def io_error(self, action, err, rest):
-        """What to do instead of `rest` after carrying out `action` raised OSError `err`
-        (action None: recording a received message). Every I/O error ends the run with ERROR:
-        - a bag write (a received message, or a published one): the run fails now, so it never
-          decides anything from a message its bag lacks; the bag is closed as it is;
-        - the end (Finish: the final status into the bag, the bag finalised): the bag is kept
-          as written (recoverable) and a result already written as done is rewritten as error
-          (removed if even that fails: `orthocal identify --bag` rebuilds it);
-        - the result: the end reports it instead of done."""
-        note = f"what was recorded stays in {self.bag} (orthocal recover {self.bag})"
-        if isinstance(action, RemoveFile):
-            return [Log("error", f"cannot remove {action.path}: {err}")] + list(rest)
-        if isinstance(action, WriteFile):
-            self.wrote_result = False
-            if self.bag_lost:                # rewriting a done result as error failed
-                self.result_on_disk = False
-                self.reason += (f"; the result {action.path} said done and could not be "
-                                f"rewritten ({err}): removed")
-                return [RemoveFile(action.path)] + self._finish_actions()
-            self.result_on_disk = False      # atomic writes: a failed one leaves no file
-            if self.state == "error":        # the error result after another failure
-                self.reason += f"; the result {action.path} could not be written either: {err}"
-            else:
-                self.state, self.level = "error", ERROR
-                self.reason = f"cannot write the result {action.path}: {err}"
-            return retarget(rest, self._finish_actions())
-        if isinstance(action, Finish):
-            if self.bag_lost:                # a second end, with no bag: nothing to redo
-                return [Log("error", f"{action!r} failed: {err}")]
-            self.bag_lost, self.active, self.q_cmd = True, False, None
-            claimed = self.state != "error"
-            if claimed:
-                self.state, self.level = "error", ERROR
-                self.reason = f"the bag could not be finalised: {err}; {note}"
-            elif note not in self.reason:
-                self.reason += f"; the bag could not be finalised either ({err}); {note}"
-            out = [Log("error", f"run {self.name}: {self.reason}")]
-            if self.result_on_disk and claimed:
-                doc = self._result_doc("error")
-                if doc is not None:
-                    out.append(WriteFile(Path(self.result_path), doc, results.write_result))
-            self.wrote_result = False
-            return out + [Finish(self.status())]
-        if not self.active:
-            return [Log("error", f"bag write failed: {err}", throttle_s=1.0)] + list(rest)
-        return self.fail(f"bag write failed: {err}; {note}")
+    io_error = io_error_actions   # what an OSError while carrying out an action does
 
     # -- outputs --------------------------------------------------------------------------
     def status(self):
@@ -246,7 +200,7 @@ class CalibrationRun:
                 "result": str(self.result_path) if self.wrote_result else "",
                 "samples_collected": len(self.store), "samples_planned": self.n_planned,
                 "pose_index": self.k, "skipped": ",".join(map(str, self.skipped)),
-                "reason": self.reason, **self.lost.values()}
+                "reason": self.reason, **self.lost.values(), **self.refusals.values()}
         vals.update(self.settings.to_strings())
         vals.update(self.info)
         if self.last_sample is not None:
@@ -254,7 +208,8 @@ class CalibrationRun:
         text = (f"{self.state}: {len(self.store)}/{self.n_planned} samples"
                 + (f", {len(self.skipped)} skipped" if self.skipped else "")
                 + (f" ({self.reason})" if self.reason else "")
-                + (f"; {self.lost.text()}" if self.lost else ""))
+                + (f"; {self.lost.text()}" if self.lost else "")
+                + (f"; {self.refusals.text()}" if self.refusals else ""))
         return Status(self.level, text, vals, self.name)
 
     def estimate(self, ident, final):
@@ -268,7 +223,7 @@ class CalibrationRun:
         if bad:
             return bad
         self.last_rx[topic] = now
-        self.refused.pop(topic, None)
+        self.refusals.taken(topic)
         return []
 
     def _timed_out(self, now):
@@ -281,6 +236,7 @@ class CalibrationRun:
     def _begin_pose(self, k, P, t_ns, now):
         self.k = k
         self.targets.append((int(t_ns), k, np.asarray(P, float)))
+        forget_before(self, t_ns)        # every sample before is decided and proven
         self.t_pose = now
         try:
             self.q_cmd = np.asarray(self.q_cmd_of(P), float)
@@ -306,6 +262,8 @@ class CalibrationRun:
         self.reason = f"pose {self.k} skipped: {why}"
         return [Log("warn", self.reason), self.status()]
 
+    skip_pose = _skip      # public: refusals.refuse_actions ends a pose a clock jump is in
+
     def _try_sample(self):
         """The actions of a newly decided sample, or None while the pose is pending."""
         t_ns, k, P = self.targets[-1]
@@ -317,6 +275,7 @@ class CalibrationRun:
                         self._scan)
         if s is None:
             return None
+        prove_sample(self, s, t_ns, P)
         self.store.add(s)
         self.last_sample = s
         self.q_cmd = None
@@ -361,7 +320,7 @@ class CalibrationRun:
         ident, why = self.identify()
         if ident is None:
             return self.fail(f"identification impossible: {why}")
-        lossy = self._loss_refusal()
+        lossy = self._loss_refusal() or rederive_refusal(self)
         if lossy:
             return self.fail(lossy)
         self.ident = ident
@@ -377,21 +336,22 @@ class CalibrationRun:
         if ident is not None:
             self.ident, self.wrote_result = ident, state in ("done", CANCELLED)
             self.result_on_disk = True
-            out += [WriteFile(Path(self.result_path), self._result_doc(state),
+            out += [WriteFile(Path(self.result_path), self.result_doc(state),
                               results.write_result),
                     self.estimate(ident, final=(state == "done"))]
-        return out + self._finish_actions()
+        return out + self.finish_actions()
 
-    def _result_doc(self, state):
+    def result_doc(self, state):
         """The result document (results.build_result) of the identification, in `state`."""
         if self.ident is None:
             return None
         planned = self.planned if self.planned is not None else [P for _, _, P in self.targets]
-        return results.build_result(self.ident, self.store, self.settings, planned,
-                                    name=self.name, state=state, reason=self.reason,
-                                    bag=self.bag, skipped=self.skipped)
+        return dict(results.build_result(self.ident, self.store, self.settings, planned,
+                                         name=self.name, state=state, reason=self.reason,
+                                         bag=self.bag, skipped=self.skipped),
+                    refused=self.refusals.as_dict())
 
-    def _finish_actions(self):
+    def finish_actions(self):
         done = self.state == "done" and not self.bag_lost
         frame = (self.ident.params if done and self.identifies and self.ident is not None
                  else None)

@@ -41,17 +41,17 @@ class ValidationRun(CalibrationRun):
         if len(self.store):
             self.report = validation.report_from_samples(self.store.samples, self.model)
             self.wrote_result = self.result_on_disk = True
-            out.append(WriteFile(Path(self.result_path), self._result_doc(state),
+            out.append(WriteFile(Path(self.result_path), self.result_doc(state),
                                  results.write_result))
-        return out + self._finish_actions()
+        return out + self.finish_actions()
 
-    def _result_doc(self, state):
+    def result_doc(self, state):
         if self.report is None:
             return None
-        return validation.build_validation_result(
+        return dict(validation.build_validation_result(
             self.report, self.store, self.settings, self.planned, self.model,
             self.model_label, name=self.name, state=state, reason=self.reason,
-            bag=self.bag, skipped=self.skipped)
+            bag=self.bag, skipped=self.skipped), refused=self.refusals.as_dict())
 
     def status(self):
         st = super().status()
