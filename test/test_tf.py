@@ -203,8 +203,9 @@ def test_build_script_says_what_is_missing(tmp_path):
         assert pip_name in str(err.value)
     # The installed package's inputs hash is this venv's (what `make` checks to skip work).
     stamp = Path(sys.prefix) / "share" / "tf2_msgs" / build.STAMP_NAME
-    assert stamp.read_text().strip() == build._inputs_digest(Path(sys.prefix))
-    assert build._inputs_digest(tmp_path) != build._inputs_digest(Path(sys.prefix))
+    assert stamp.read_text().strip() == build._inputs_digest("tf2_msgs", Path(sys.prefix))
+    ours = build._inputs_digest("tf2_msgs", Path(sys.prefix))
+    assert build._inputs_digest("tf2_msgs", tmp_path) != ours
 
 
 # -------------------------------------------------------------------------------- bags

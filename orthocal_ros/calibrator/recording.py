@@ -23,12 +23,16 @@ class RunBag:
             self.latch(name, raw, t_ns)
         return name in self.camera
 
-    def open(self, path, topics, run_name, camera=()):
+    def open(self, path, topics, run_name, camera=(), t_ns=None):
         """Open a bag at `path` for {topic: (type, QoS)}; the latched messages it records first
-        [(name, raw, t_ns)]: the frame, then the camera's. Raises OSError, BagError."""
+        [(name, raw, t_ns)]: the frame, then the camera's, logged at the opening (`t_ns`, now),
+        as `ros2 bag record` logs a latched message when it subscribes (their stamps are their
+        own): a bag's time range is the run's, not the node's life. Raises OSError, BagError."""
         self.bag = BagRecorder(path, topics, custom_data={"orthocal.run": run_name})
         self.camera = tuple(camera)
-        return [(n, *self.latched[n]) for n in ("tf_static", *self.camera) if n in self.latched]
+        t_ns = time.time_ns() if t_ns is None else t_ns
+        return [(n, self.latched[n][0], t_ns) for n in ("tf_static", *self.camera)
+                if n in self.latched]
 
     def write(self, topic, raw, t_ns=None):
         """A message into the open bag, if any, at log time t_ns (now; raises OSError)."""

@@ -158,7 +158,7 @@ class Calibrator(Node):
             offers = [i.qos_profile for i in self.get_publishers_info_by_topic(
                 self._topic(n))] if n in ADAPTIVE else []
             topics[self._topic(n)] = (typ, offers or qos)
-        return self.bag.open(path, topics, name, camera)
+        return self.bag.open(path, topics, name, camera, log_ns(self))
 
     def _on_status(self, msg):
         """calibration_status, ours or another calibrator's (then it has another instance)."""
