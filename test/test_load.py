@@ -192,3 +192,31 @@ def test_settle_scan_equals_settle_stamp_as_a_stream_grows():
                 s.append(stamp, rng.normal(0, 1e-2 if bad else 1e-5, 3))
             want = settle_stamp(s.t, s.v, 100, q_cmd, settle, tol)
             assert scan(s) == want, (trial, step)
+
+
+def test_loss_ledger_stays_bounded_over_a_million_gaps():
+    """Issue 22: one entry per gap grew without bound on an overloaded machine; merged past
+    max_gaps, every count kept and every window a gap touched still touched."""
+    led = LossLedger(("joint_states", "board_pose"), max_gaps=512)
+    kept = []
+    for k in range(1_000_000):
+        t = 1_000 * k                                    # one gap per microsecond of stamps
+        topic = "board_pose" if k % 10 == 3 else "joint_states"
+        led.add(Gap(topic, 2, t, t + 500), now=k * 1e-6)
+        if k % 100_000 == 7:
+            kept.append(t + 250)
+        assert len(led.gaps) <= 512
+    total = 2 * 1_000_000
+    assert sum(led.counts.values()) == total and sum(g.count for g in led.gaps) == total
+    assert all(led.in_spans({"w": (t, t + 1)}) for t in kept)        # no loss hidden
+    assert led.in_spans({"x": (10**12, 10**12 + 5)}) == {}           # after every gap: none
+
+
+def test_loss_ledger_merge_keeps_isolated_gaps_exact():
+    gaps = [Gap("joint_states", 1, 10 * k, 10 * k + 1) for k in range(6)] + \
+        [Gap("board_pose", 5, 10**9, 10**9 + 1)]
+    led = LossLedger(("joint_states", "board_pose"), max_gaps=4)
+    for g in gaps:
+        led.add(g, 0.0)
+    assert len(led.gaps) <= 4 and Gap("board_pose", 5, 10**9, 10**9 + 1) in led.gaps
+    assert led.in_spans({"a": (10**8, 10**8 + 10)}) == {}             # between: not touched
