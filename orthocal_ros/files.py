@@ -21,6 +21,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import yaml
+
 from .errors import InvalidInputError, OrthocalError
 
 MARKER_BYTES = 4096                  # how much of a file is read to find its orthocal marker
@@ -242,3 +244,46 @@ def ros_arg_files(argv):
     for opt, value in zip(args, args[1:]):
         if opt in ROS_ARG_FILES:
             input_file(value, opt)
+            if opt == "--params-file":
+                params_yaml(value, opt)
+
+
+def _params_tree(doc):
+    """Whether `doc` is rcl's layout: namespaces / node names down to `ros__parameters: {}`."""
+    return isinstance(doc, dict) and bool(doc) and all(
+        isinstance(v, (dict, type(None))) if k == "ros__parameters" else _params_tree(v)
+        for k, v in doc.items())
+
+
+def _mixed_list(doc, at=""):
+    """The first parameter whose list mixes types (rcl takes only uniform arrays), or None."""
+    for k, v in (doc.items() if isinstance(doc, dict) else ()):
+        name = f"{at}.{k}" if at and k != "ros__parameters" else ("" if k == "ros__parameters"
+                                                               else k)
+        if isinstance(v, list) and len({type(x) for x in v}) > 1:
+            return name or k
+        found = _mixed_list(v, name)
+        if found:
+            return found
+    return None
+
+
+def params_yaml(path, what="--params-file"):
+    """A parameters file rcl can read (YAML, `NODE: {ros__parameters: {...}}`): rcl's parse
+    error is a traceback from rclpy.init; a value of the wrong type is the node's to say."""
+    try:
+        doc = yaml.safe_load(Path(path).read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        first = " ".join(str(getattr(err, "problem", None) or err).split())
+        raise PathArgumentError(f"{what} {path}: not YAML ({first}{where})") from None
+    except OSError as err:
+        raise PathArgumentError(f"{what} {path} cannot be read: {_reason(err)}") from None
+    if not _params_tree(doc):
+        raise PathArgumentError(f"{what} {path}: not a ROS parameters file (expected "
+                                "NODE_NAME: {ros__parameters: {NAME: VALUE}})")
+    mixed = _mixed_list(doc)
+    if mixed:
+        raise PathArgumentError(f"{what} {path}: {mixed} mixes types in one list (a ROS "
+                                "parameter array holds one type)")

@@ -14,15 +14,19 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.callback_groups import CallbackGroup
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
+from rclpy.impl.implementation_singleton import rclpy_implementation as rcl_impl
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from msg_bridge.qos import matching_reliability
 
+from .. import files
 from ..model.workspace import measurement_dim
 from ..noise import configurations
 from .clock import watch_clock
+
+RCLError = rcl_impl.RCLError        # rclpy.init's error for arguments rcl cannot take
 
 NAMESPACE = "orthocal"
 
@@ -324,12 +328,26 @@ def node_label(node_factory):
     return (spec.name if spec is not None else node_factory.__module__).rsplit(".", 1)[-1]
 
 
+def rcl_error(err):
+    """rcl's error for its arguments in one line: `--params-file F: what rcl found`."""
+    text = " ".join(str(err).split())
+    m = re.search(r"Couldn't parse params file: '(.*?)'\. Error: (.*?)(?:, at /|$)", text)
+    return f"{m.group(1)}: {m.group(2)}" if m else text.split(", at /")[0]
+
+
 def run(node_factory, argv=None, specs=None):
     """main() of a node: rclpy.init with the ROS args (as `ros2 run` passes them), spin.
 
     Bad parameters at start end the process with status 2 and one line (startup_error),
-    `specs` being the node's parameters.Spec table (default: its module's PARAMS)."""
-    rclpy.init(args=init_args(argv))
+    `specs` being the node's parameters.Spec table (default: its module's PARAMS); so does a
+    --params-file that is missing or that rcl cannot parse (files.params_yaml, rcl_error)."""
+    try:
+        files.ros_arg_files(init_args(argv))
+        rclpy.init(args=init_args(argv))
+    except (files.PathArgumentError, RCLError) as err:
+        print(f"orthocal {node_label(node_factory)}: {rcl_error(err)}", file=sys.stderr,
+              flush=True)
+        return BAD_PARAMETERS
     node = executor = None
     if specs is None:
         specs = getattr(sys.modules.get(node_factory.__module__), "PARAMS", {})
