@@ -236,3 +236,39 @@ def test_samples_the_model_cannot_judge_are_counted_by_reason(calibrated):
     p[:, 0] *= 0.3                         # legs too short to reach the workspace
     run.model = model.with_params(p)
     assert run._unmonitorable(inside) == "no_inverse"
+
+
+@pytest.mark.parametrize("topic,reason", [("joint_states", "stamp_backwards"),
+                                          ("joint_states", "stamp_jump"),
+                                          ("board_pose", "stamp_backwards"),
+                                          ("board_pose", "stamp_jump")])
+def test_a_clock_jump_ends_the_pending_still_window_live_and_offline(calibrated, topic, reason):
+    """Issue 22: a writer's clock jump ended a planned run's sample in progress but not a watch
+    session's pending window; now it cuts it (the still period anchors anew after the jump),
+    the cut is on the status, and the offline rule given the cuts gives the live samples."""
+    from orthocal_ros.calibrator.intake import Refusal
+    model, _ = calibrated
+    run = watch(calibrated)
+    cell = Cell(run, seed=SEED).start()
+    prog = Program(cell, model)
+    P = cycle(3)
+    prog.go(P[0], 0.3)                          # a first sample, then a move
+    prog.go(P[1], 0.05)                         # settled, its board window pending
+    assert run.sampler.pending and len(run.store) == 1
+    t_jump = run.joints.last_stamp()
+    acts = run.refuse(topic, Refusal(reason, "the writer's clock jumped"))
+    assert any("pending sample window dropped" in getattr(a, "text", "") for a in acts), acts
+    assert run.refuse(topic, Refusal(reason, "still jumped")) is not None   # one cut a jump
+    assert run.sampler.cuts == [t_jump]
+    prog.go(P[1], 0.4)                          # still standing: a new period, a new sample
+    prog.go(P[2], 0.3)
+    s = run.store.samples
+    assert len(s) == 3 and s[1].t_target > t_jump, [x.t_target for x in s]
+    st = run.status().values
+    assert st["watch.clock_cuts"] == str(t_jump) and st["watch.cut_in_window"] == 1
+    joints, boards = cell.streams()
+    again = still_samples(joints, boards, SETTINGS, THRESHOLD,
+                          [int(c) for c in st["watch.clock_cuts"].split(",")])
+    assert [a.as_dict() for a in again] == run.store.as_list()
+    uncut = still_samples(joints, boards, SETTINGS, THRESHOLD)
+    assert uncut[1].t_target < t_jump           # without the cut: the window across the jump

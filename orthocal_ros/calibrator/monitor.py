@@ -265,6 +265,18 @@ class WatchRun(MonitorRun):
             self.boards.drop_before(cut)
         return out
 
+    def cut_still_window(self, why):
+        """A writer's clock jumped (refusals.refuse_actions): the still period and any pending
+        window end at the last joint reading taken (still.py's clock cut), as a planned run's
+        sample in progress ends."""
+        t = self.joints.last_stamp()
+        if t is None or (self.sampler.cuts and t <= self.sampler.cuts[-1]):
+            return []
+        pending = self.sampler.pending
+        self.sampler.cut(t)
+        return [Log("warn", f"run {self.name}: {why}: the still period ends there"
+                            + (", its pending sample window dropped" if pending else ""))]
+
     def _unmonitorable(self, X_cam):
         """The REASONS key why a sample at X_cam cannot be tested, or None."""
         d, _ = self._tree.query(self.model.camera_to_base(X_cam))
@@ -290,6 +302,8 @@ class WatchRun(MonitorRun):
         return {"monitor.watching": True,
                 "watch.move_threshold_m": self.sampler.move_threshold,
                 "watch.moved_in_window": self.sampler.moved_in_window,
+                "watch.clock_cuts": ",".join(map(str, self.sampler.cuts)),
+                "watch.cut_in_window": self.sampler.cut_in_window,
                 "watch.unmonitored": ",".join(map(str, sorted(
                     i for v in self.unmonitored.values() for i in v))),
                 **{f"watch.unmonitored_{r}": len(v) for r, v in self.unmonitored.items()}}
@@ -310,6 +324,7 @@ class WatchRun(MonitorRun):
         rep = super().report(state)
         rep["watch"] = {"move_threshold_m": self.sampler.move_threshold,
                         "moved_in_window": self.sampler.moved_in_window,
+                        "clock_cuts": list(self.sampler.cuts),
                         "unmonitored": {r: list(v) for r, v in self.unmonitored.items()}}
         return rep
 

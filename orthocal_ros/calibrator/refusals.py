@@ -71,12 +71,18 @@ class Refusals:
 def refuse_actions(run, topic, why):
     """A run's actions for a `topic` message the node refused (intake.Refusal; a text: another
     frame): counted (the status goes out at a reason's first refusal) and logged; a clock jump
-    ends the sample in progress (its pose skipped), so no window mixes two clocks."""
+    ends the sample in progress (its pose skipped; a watch session's still window: cut), so
+    no window mixes two clocks."""
     why = why if isinstance(why, Refusal) else Refusal("frame", str(why))
     run.refusals.add(topic, why)
     out = [Log("error", f"refusing a {topic} message: {why.text}", throttle_s=1.0)]
     if not run.active:
         return out
-    if run.refusals.clock_jump_begins(topic, why) and run.q_cmd is not None:
-        return out + run.skip_pose(f"{topic}'s {why.reason.replace('_', ' ')}: {why.text}")
+    if run.refusals.clock_jump_begins(topic, why):
+        said = f"{topic}'s {why.reason.replace('_', ' ')}: {why.text}"
+        if run.q_cmd is not None:
+            return out + run.skip_pose(said)
+        cut = getattr(run, "cut_still_window", None)       # a watch session (monitor.py)
+        if cut is not None:
+            out += cut(said)
     return out + ([run.status()] if run.refusals.counts[(topic, why.reason)] == 1 else [])

@@ -209,10 +209,11 @@ def _watched(store, settings, joints, boards, last, ranges, warnings):
     try:
         threshold = float(last["watch.move_threshold_m"])
         limit = int(last.get("samples_planned", 0))
+        cuts = [int(c) for c in last.get("watch.clock_cuts", "").split(",") if c]
     except (KeyError, ValueError) as err:
         raise BagError(f"a watching session's status lacks its move threshold ({err!r})"
                        ) from None
-    samples = still_samples(joints, boards, settings, threshold)
+    samples = still_samples(joints, boards, settings, threshold, cuts)
     samples = samples[:limit] if limit else samples
     jt = np.asarray(joints.t)
     dropped = 0

@@ -18,6 +18,10 @@ from the bag with `still_samples`:
   * at most one sample per still period: after a sample, the next one comes only from a
     still period anchored after the joints moved more than move_threshold (any joint) from
     the sample's mean joints.
+  * clock cut at t_c (a writer's clock jumped: calibrator/refusals.py): the first reading
+    after t_c ends the still period and any pending window (counted in `cut_in_window`), as
+    a planned run's sample in progress ends, so no window mixes two clocks; the cuts are on
+    the status (`watch.clock_cuts`) for `still_samples` to apply offline.
 A sample's index counts the samples; its t_target is its still period's anchor stamp and its
 target_base the board position it saw, in base coordinates through the configuration's
 a-priori camera frame (there was no target). Each topic is assumed to arrive in stamp order
@@ -54,6 +58,9 @@ class StillSampler:
         self._anchor_t = self._anchor_q = None    # its stamp and joints (kept: it may go)
         self._armed_from = 0             # periods anchored at or after it may give a sample
         self._settled = None             # t_s of the sample whose window is pending
+        self.cuts = []                   # clock cuts [ns], in order (module doc)
+        self.cut_in_window = 0           # pending windows a clock cut ended
+        self._next_cut = 0               # index in cuts of the first not yet applied
 
     @property
     def pending(self):
@@ -69,6 +76,7 @@ class StillSampler:
         while self._i - off < len(jt):
             i = self._i
             t, q = int(jt[i - off]), jq[i - off]
+            self._apply_cuts(t)
             still = (self._anchor is not None
                      and np.max(np.abs(q - self._anchor_q)) <= self.tolerance)
             if self._settled is not None and still:
@@ -94,6 +102,22 @@ class StillSampler:
             self._i += 1
         return new
 
+    def cut(self, t_ns):
+        """End the still period and any pending window at the first reading after t_ns."""
+        t_ns = int(t_ns)
+        if self.cuts and t_ns < self.cuts[-1]:
+            raise InvalidInputError(f"clock cut at {t_ns} ns before the previous one")
+        self.cuts.append(t_ns)
+
+    def _apply_cuts(self, t):
+        hit = False
+        while self._next_cut < len(self.cuts) and t > self.cuts[self._next_cut]:
+            self._next_cut, hit = self._next_cut + 1, True
+        if hit:
+            if self._settled is not None:
+                self.cut_in_window += 1
+            self._settled = self._anchor = None
+
     def keep_from(self, joints):
         """The stamp before which no reading of either stream can serve a later sample (the
         pending window's settle stamp, else the last joint reading looked at), or None."""
@@ -111,6 +135,10 @@ class StillSampler:
         return s
 
 
-def still_samples(joints, boards, settings, move_threshold):
-    """Offline: every sample the recorded streams decide (the live rule, on the whole bag)."""
-    return StillSampler(settings, move_threshold).update(joints, boards)
+def still_samples(joints, boards, settings, move_threshold, cuts=()):
+    """Offline: every sample the recorded streams decide (the live rule, on the whole bag,
+    with the live session's clock cuts)."""
+    sampler = StillSampler(settings, move_threshold)
+    for t in cuts:
+        sampler.cut(t)
+    return sampler.update(joints, boards)
