@@ -187,6 +187,7 @@ def test_validate_with_the_nominal_then_the_identified_model(cell, calibrated):
     # offline from the bag: the same report
     off = offline.validate_bag(st.values["bag"])
     assert off["report"] == res["report"] and off["samples"] == res["samples"]
+    assert off["refused"] == res["refused"]                       # issue 22: as the live one
     # the identified model in use. Only the calibrator's: encoder_sim's controller keeps the
     # a-priori model for Cartesian targets, so the poses settle only if it follows the joint
     # trajectory (the identified inverse) rather than the target sent with it

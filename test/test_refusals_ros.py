@@ -214,6 +214,7 @@ def _offline_matches(status):
     again = offline.identify_bag(status.values["bag"])
     assert len(again["pose_set"]["samples"]) == len(live["pose_set"]["samples"])
     assert np.allclose(parameters_array(again), parameters_array(live), atol=1e-9)
+    assert again["refused"] == live["refused"], (again["refused"], live["refused"])
     return live
 
 

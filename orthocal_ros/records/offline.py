@@ -52,7 +52,7 @@ from ..samples.store import SampleStore, extract_samples
 from ..samples.streams import BOARD_WIDTH, Stream, board_row
 from .bag_args import TRUST_HELP, command_paths, print_checked
 from .results import (SCHEMA, build_result, identify_samples, parameters_array,
-                      write_result)
+                      refused_mismatch, refused_of_status, write_result)
 from .run_topics import STATUS, relative, run_namespace
 
 LARGE_BAG = 20_000           # messages: a few seconds of reading, so progress is shown
@@ -261,6 +261,7 @@ def identify_bag(bag_path, weighted=None, encoder_sigma=None, progress=False,
     res = build_result(ident, store, settings, planned, name=name,
                        state=state if state in ("done", "error", "cancelled") else "partial",
                        reason=reason, bag=str(bag_path), skipped=skipped)
+    res["refused"] = refused_of_status(last)      # the live result's (results.py: why)
     trusted = [c.removeprefix("warning: ") for c in checked if c.startswith("warning: ")]
     if lost or trusted:
         res["warnings"] = trusted + lost
@@ -290,6 +291,7 @@ def validate_bag(bag_path, progress=False, trust_data_file=False, checked=None):
                                   state=state if state in ("validated", "error", "cancelled")
                                   else "partial", reason=last.get("reason", ""),
                                   bag=str(bag_path), skipped=skipped)
+    res["refused"] = refused_of_status(last)
     trusted = [c.removeprefix("warning: ") for c in checked or () if c.startswith("warning: ")]
     if trusted:
         res["warnings"] = trusted
@@ -342,7 +344,7 @@ def main(argv=None):
     if a.compare:
         d = float(np.max(np.abs(P - parameters_array(live))))
         print(f"max |offline - live| = {d:.3g} (m or rad)")
-        return 0 if d <= 1e-9 else 3
+        return 0 if d <= 1e-9 and not said_mismatch(res, live) else 3
     return 0
 
 
@@ -370,12 +372,20 @@ def validate_main(argv=None):
         write_result(a.out, res)
         print(f"result: {a.out}")
     if a.compare:
-        live = live["report"]
+        whole, live = live, live["report"]
         keys = ("rms_m", "max_m", "rms_corrected_m")
         d = max(abs(res["report"][k] - live[k]) for k in keys if k in live)
         print(f"max |offline - live| = {d:.3g} m")
-        return 0 if d <= 1e-12 else 3
+        return 0 if d <= 1e-12 and not said_mismatch(res, whole) else 3
     return 0
+
+
+def said_mismatch(res, live):
+    """Whether the refused counts differ from the live file's (said on stdout)."""
+    text = refused_mismatch(res, live)
+    if text:
+        print(text)
+    return bool(text)
 
 
 if __name__ == "__main__":

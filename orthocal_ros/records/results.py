@@ -147,6 +147,29 @@ def result_mechanism(result):
         settings, dict) else None) or DEFAULT_MECHANISM)
 
 
+def refused_of_status(values):
+    """{topic: {reason: count}} of a calibration_status's `refused.<topic>.<reason>` values:
+    the live result's `refused`. Read from the bag's final status, not re-derived: a refused
+    message is neither recorded nor fed (calibrator/intake.py), so the status is its only
+    trace in the bag (messages refused after the run closed are in neither)."""
+    out = {}
+    for key, n in sorted(values.items()):
+        parts = key.split(".")
+        if len(parts) == 3 and parts[0] == "refused":
+            out.setdefault(parts[1], {})[parts[2]] = int(n)
+    return out
+
+
+def refused_mismatch(offline, live):
+    """'' when the live result's `refused` equals the offline one (or the live file predates
+    the counts), else one line with both."""
+    if not isinstance(live, dict) or "refused" not in live:
+        return ""
+    theirs = live["refused"] or {}
+    mine = offline.get("refused") or {}
+    return "" if theirs == mine else f"refused counts differ: offline {mine}, live {theirs}"
+
+
 # a model in use comes from a run that ended done: an error result's parameters are what the
 # run had when it failed, a cancelled or partial one's are of fewer poses than planned
 DONE = ("done",)
