@@ -3,11 +3,8 @@ line: the --trust-data-file help, the bag check's lines on stderr, and their pat
 checked before the work (files.py: one line, not a traceback)."""
 import sys
 
-import yaml
-
 from .. import files
-from ..errors import InvalidInputError
-from .results import load_result
+from .result_files import checked_document
 
 
 TRUST_HELP = ("read a bag whose metadata.yaml disagrees with its data file as the data file "
@@ -21,18 +18,12 @@ def print_checked(prog, checked):
 
 
 def command_paths(a, schema):
-    """Check --out (writable, not a foreign file) and --compare (a result of `schema`) before
-    the work; returns the --compare document (or None). Raises OrthocalError."""
+    """Check --out (writable, not a foreign file) and --compare (a whole result of `schema`,
+    result_files.py) before the work; returns the --compare document (or None). Raises
+    OrthocalError."""
     if a.out:
         files.output_file(a.out, "--out", kind=schema)
     if not a.compare:
         return None
     files.input_file(a.compare, "--compare")
-    try:
-        doc = load_result(a.compare)
-    except (OSError, ValueError, yaml.YAMLError) as err:   # ValueError: not UTF-8
-        raise InvalidInputError(f"--compare {a.compare}: cannot read it ({err})") from None
-    if not isinstance(doc, dict) or doc.get("schema") != schema:
-        raise InvalidInputError(f"--compare {a.compare} is not an orthocal result of schema "
-                                f"{schema}")
-    return doc
+    return checked_document(a.compare, f"--compare {a.compare}", (schema,))   # whole file

@@ -53,6 +53,7 @@ from ..samples.streams import BOARD_WIDTH, Stream, board_row
 from .bag_args import TRUST_HELP, command_paths, print_checked
 from .results import (SCHEMA, build_result, identify_samples, parameters_array,
                       refused_mismatch, refused_of_status, write_result)
+from .result_files import same_run
 from .run_topics import STATUS, relative, run_namespace
 
 LARGE_BAG = 20_000           # messages: a few seconds of reading, so progress is shown
@@ -316,6 +317,8 @@ def main(argv=None):
         live = command_paths(a, SCHEMA)
         res = identify_bag(a.bag, a.weighted, a.encoder_sigma, True, a.trust_data_file,
                            checked)
+        if live is not None:
+            same_run(live, res, f"--compare {a.compare}")
     except (OrthocalError, BridgeError) as err:
         print_checked("orthocal identify", checked)
         print(f"orthocal identify: {err}", file=sys.stderr)
@@ -361,6 +364,8 @@ def validate_main(argv=None):
     try:
         live = command_paths(a, VALIDATION_SCHEMA)
         res = validate_bag(a.bag, True, a.trust_data_file, checked)
+        if live is not None:
+            same_run(live, res, f"--compare {a.compare}")
     except (OrthocalError, BridgeError) as err:
         print_checked("orthocal validate", checked)
         print(f"orthocal validate: {err}", file=sys.stderr)

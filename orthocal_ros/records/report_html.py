@@ -14,8 +14,6 @@ import os
 import sys
 from pathlib import Path
 
-import yaml
-
 from msg_bridge.bag import BagReader
 from msg_bridge.bag.metadata import STATE_KEY
 from msg_bridge.bag.recovery import RECOVERY_KEY
@@ -29,6 +27,7 @@ from ..samples.settings import RunSettings
 from .html_page import page, paragraph
 from .offline import identify_bag, validate_bag
 from .run_topics import STATUS, relative, run_namespace
+from .result_files import checked_document
 from .results import SCHEMA as CALIBRATION_SCHEMA
 
 MONITOR_SCHEMA = "orthocal.monitoring/1"        # calibrator/monitor.py's (a higher layer)
@@ -38,19 +37,9 @@ REPORT_MARK = "<!-- orthocal.report/1 -->"      # a page that a new report may r
 
 
 def load_document(path):
-    """The YAML document at `path` if it is one of KINDS' schemas (InvalidInputError else)."""
-    try:
-        with open(path) as f:
-            doc = yaml.safe_load(f)
-    except (OSError, yaml.YAMLError) as err:
-        why = " ".join(str(err).split())            # YAML errors span lines: one line
-        raise InvalidInputError(f"cannot read {path}: {why}") from None
-    schema = doc.get("schema") if isinstance(doc, dict) else None
-    if schema not in KINDS:
-        raise InvalidInputError(f"{path} is not an orthocal result, validation or monitoring "
-                                f"report (schema {schema!r}; expected one of "
-                                f"{', '.join(KINDS)})")
-    return doc
+    """The YAML document at `path` if it is one of KINDS' schemas, checked whole
+    (result_files.py; InvalidInputError, one line, else)."""
+    return checked_document(path, str(path), tuple(KINDS))
 
 
 def bag_integrity(path):
