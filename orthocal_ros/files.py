@@ -200,6 +200,25 @@ def _writable_in(folder, what, path):
     os.unlink(probe)
 
 
+def write_refusal(path, what, folder=True):
+    """Why nothing can be written at `path` (a folder with `folder`, else a file), naming `what`
+    and the folder, or None: the nearest existing folder on the way must take a new file (a
+    missing folder is made there later). For a node's path parameters at start and at set."""
+    p = Path(path)
+    if not folder and p.is_dir():
+        return f"{what} {p} is a folder, not a file"
+    up = p if folder and p.is_dir() else p.parent
+    while not up.is_dir():
+        if os.path.lexists(up):
+            return f"{what} {p}: {up} is a file, not a folder"
+        up = up.parent
+    try:
+        _writable_in(up, what, p)
+    except PathArgumentError as err:
+        return str(err)
+    return None
+
+
 def output_file(path, what, kind=None):
     """Path of a file a command may write: not a folder, in an existing folder that takes a new
     file, and (with an orthocal marker `kind`) not a file write_atomic would refuse."""

@@ -244,6 +244,9 @@ def check_params(p, changed=None):
         why = files.overwrite_refusal(paths["noise_model_file"], files.NOISE_MODEL_MARKER)
         if why:
             return f"noise_model_file: {why}"
+    why = unwritable(p, paths, changed)
+    if why:
+        return why
     try:
         check_settings(settings_from(p))
     except (OrthocalError, TypeError, ValueError) as err:
@@ -252,6 +255,29 @@ def check_params(p, changed=None):
     if p["max_poses"] < need:
         return (f"max_poses must be at least {need} for the mechanism {p['mechanism']} (its "
                 f"parameters per chain plus one redundant pose), not {p['max_poses']}")
+    return None
+
+
+# what the calibrator writes into (the history database only with a robot_id): checked at
+# start and when one of WRITE_CHECKED changes, so a read-only folder is said then, not at
+# the end of a run; model_file and the planner's inputs may be in read-only folders
+WRITE_CHECKED = {"bag_dir", "output_dir", "noise_model_file", "data_root", "robot_id"}
+
+
+def unwritable(p, paths, changed=None):
+    """Why the calibrator could not write where parameters p say (files.write_refusal: the
+    parameter and the folder named), or None."""
+    if changed is not None and not set(changed) & WRITE_CHECKED:
+        return None
+    targets = [("bag_dir", paths["bag_dir"], True), ("output_dir", paths["output_dir"], True),
+               ("noise_model_file", paths["noise_model_file"], False)]
+    if p.get("robot_id"):
+        targets.append(("data_root", files.data_root(p.get("data_root", "")).real, True))
+    for name, path, folder in targets:
+        why = path is not None and files.write_refusal(path, name, folder)
+        if why:
+            return why + (" (the history database orthocal.db; robot_id:='' turns it off)"
+                          if name == "data_root" else "")
     return None
 
 
