@@ -52,7 +52,8 @@ from ..samples.store import SampleStore, extract_samples
 from ..samples.streams import BOARD_WIDTH, Stream, board_row
 from .bag_args import TRUST_HELP, command_paths, print_checked
 from .results import (SCHEMA, build_result, identify_samples, parameters_array,
-                      write_result)
+                      refused_mismatch, refused_of_status, write_result)
+from .result_files import same_run
 from .run_topics import STATUS, relative, run_namespace
 
 LARGE_BAG = 20_000           # messages: a few seconds of reading, so progress is shown
@@ -209,10 +210,11 @@ def _watched(store, settings, joints, boards, last, ranges, warnings):
     try:
         threshold = float(last["watch.move_threshold_m"])
         limit = int(last.get("samples_planned", 0))
+        cuts = [int(c) for c in last.get("watch.clock_cuts", "").split(",") if c]
     except (KeyError, ValueError) as err:
         raise BagError(f"a watching session's status lacks its move threshold ({err!r})"
                        ) from None
-    samples = still_samples(joints, boards, settings, threshold)
+    samples = still_samples(joints, boards, settings, threshold, cuts)
     samples = samples[:limit] if limit else samples
     jt = np.asarray(joints.t)
     dropped = 0
@@ -260,6 +262,7 @@ def identify_bag(bag_path, weighted=None, encoder_sigma=None, progress=False,
     res = build_result(ident, store, settings, planned, name=name,
                        state=state if state in ("done", "error", "cancelled") else "partial",
                        reason=reason, bag=str(bag_path), skipped=skipped)
+    res["refused"] = refused_of_status(last)      # the live result's (results.py: why)
     trusted = [c.removeprefix("warning: ") for c in checked if c.startswith("warning: ")]
     if lost or trusted:
         res["warnings"] = trusted + lost
@@ -289,6 +292,7 @@ def validate_bag(bag_path, progress=False, trust_data_file=False, checked=None):
                                   state=state if state in ("validated", "error", "cancelled")
                                   else "partial", reason=last.get("reason", ""),
                                   bag=str(bag_path), skipped=skipped)
+    res["refused"] = refused_of_status(last)
     trusted = [c.removeprefix("warning: ") for c in checked or () if c.startswith("warning: ")]
     if trusted:
         res["warnings"] = trusted
@@ -313,6 +317,8 @@ def main(argv=None):
         live = command_paths(a, SCHEMA)
         res = identify_bag(a.bag, a.weighted, a.encoder_sigma, True, a.trust_data_file,
                            checked)
+        if live is not None:
+            same_run(live, res, f"--compare {a.compare}")
     except (OrthocalError, BridgeError) as err:
         print_checked("orthocal identify", checked)
         print(f"orthocal identify: {err}", file=sys.stderr)
@@ -341,7 +347,7 @@ def main(argv=None):
     if a.compare:
         d = float(np.max(np.abs(P - parameters_array(live))))
         print(f"max |offline - live| = {d:.3g} (m or rad)")
-        return 0 if d <= 1e-9 else 3
+        return 0 if d <= 1e-9 and not said_mismatch(res, live) else 3
     return 0
 
 
@@ -358,6 +364,8 @@ def validate_main(argv=None):
     try:
         live = command_paths(a, VALIDATION_SCHEMA)
         res = validate_bag(a.bag, True, a.trust_data_file, checked)
+        if live is not None:
+            same_run(live, res, f"--compare {a.compare}")
     except (OrthocalError, BridgeError) as err:
         print_checked("orthocal validate", checked)
         print(f"orthocal validate: {err}", file=sys.stderr)
@@ -369,12 +377,20 @@ def validate_main(argv=None):
         write_result(a.out, res)
         print(f"result: {a.out}")
     if a.compare:
-        live = live["report"]
+        whole, live = live, live["report"]
         keys = ("rms_m", "max_m", "rms_corrected_m")
         d = max(abs(res["report"][k] - live[k]) for k in keys if k in live)
         print(f"max |offline - live| = {d:.3g} m")
-        return 0 if d <= 1e-12 else 3
+        return 0 if d <= 1e-12 and not said_mismatch(res, whole) else 3
     return 0
+
+
+def said_mismatch(res, live):
+    """Whether the refused counts differ from the live file's (said on stdout)."""
+    text = refused_mismatch(res, live)
+    if text:
+        print(text)
+    return bool(text)
 
 
 if __name__ == "__main__":
