@@ -111,8 +111,13 @@ def evaluate(chain, eta, s, X, q):
 
 
 def _normal(J, r):
-    """J^T J and J^T eps of eq. 5 (J^T eps is half the gradient of chi^2)."""
-    return np.matmul(J.transpose(0, 2, 1), J), np.matmul(r[:, None, :], J)[:, 0, :]
+    """J^T J and J^T eps of eq. 5 (J^T eps is half the gradient of chi^2).
+
+    J^T is copied to C order first: matmul of a transposed view takes numpy's slow loop (5x
+    on the Monte Carlo's (1000, 7, 6) batch), the contiguous copy its fast one, same bits.
+    """
+    Jt = np.ascontiguousarray(J.transpose(0, 2, 1))
+    return np.matmul(Jt, J), np.matmul(r[:, None, :], J)[:, 0, :]
 
 
 def _gradient_small(A, g, chi2, gtol):
@@ -166,18 +171,15 @@ def _lm_loop(chain, eta0, s, X, q, max_iter, tol, gtol, start):
     # (whitened problems: the same times the largest weight D_i)
     wscale = chain.rounding(eta0 / s, X, q)
 
+    # the working set's per-problem arrays, compacted together when problems finish
+    state = [w, eta, ws, wX, wq, wscale, chi2, A, g, mu, cap, nu, it, reason]
     for k in range(max_iter + 1):
         done = reason != _RUNNING
         if done.any():                                 # retire finished problems
-            wd = w[done]
-            out_eta[wd], out_reason[wd], out_iter[wd] = eta[done], reason[done], it[done]
-            keep = ~done
-            if not keep.any():
+            state = _retire(state, done, out_eta, out_reason, out_iter)
+            if state is None:
                 break
-            w, eta, ws, wX, wq = w[keep], eta[keep], ws[keep], wX[keep], wq[keep]
-            wscale = wscale[keep]
-            chi2, A, g = chi2[keep], A[keep], g[keep]
-            mu, cap, nu, it, reason = mu[keep], cap[keep], nu[keep], it[keep], reason[keep]
+            w, eta, ws, wX, wq, wscale, chi2, A, g, mu, cap, nu, it, reason = state
         if k == max_iter:
             out_eta[w], out_reason[w], out_iter[w] = eta, STATUS_MAXITER, it
             break
@@ -190,49 +192,54 @@ def _lm_loop(chain, eta0, s, X, q, max_iter, tol, gtol, start):
         if small.any():                                # converged: take the last, tiny step
             eta[small] += h[small]
             reason[small] = STATUS_XTOL
-            if small.all():
-                continue
-            e = np.flatnonzero(~small)
-            he, mue, ge, chi2e, nue = h[e], mu[e], g[e], chi2[e], nu[e]
-            r_new, J_new, chi2_new = evaluate(chain, eta[e] + he, ws[e], wX[e], wq[e])
-        else:
-            e = slice(None)
-            he, mue, ge, chi2e, nue = h, mu, g, chi2, nu
-            r_new, J_new, chi2_new = evaluate(chain, eta + h, ws, wX, wq)
+            # retired at once, so the trial step below runs on the whole (smaller) set
+            state = _retire(state + [h], small, out_eta, out_reason, out_iter)
+            if state is None:
+                break
+            w, eta, ws, wX, wq, wscale, chi2, A, g, mu, cap, nu, it, reason, h = state
+            state = state[:-1]
+        r_new, J_new, chi2_new = evaluate(chain, eta + h, ws, wX, wq)
         A_new, g_new = _normal(J_new, r_new)
-        pred = np.einsum("bk,bk->b", he, mue[:, None] * he - ge)   # chi2 - ||eps + J h||^2
-        dchi2 = chi2e - chi2_new
+        pred = np.einsum("bk,bk->b", h, mu[:, None] * h - g)     # chi2 - ||eps + J h||^2
+        dchi2 = chi2 - chi2_new
         rho = dchi2 / pred                                        # gain ratio
         # Below the rounding floor of chi^2 its change says nothing (rho is noise): there the
         # step is judged by the gradient J^T eps, which is still resolved, so Gauss-Newton
         # keeps converging instead of being rejected into ever larger damping.
-        sure = np.abs(dchi2) > _ROUND * np.sqrt(chi2e) * wscale[e]
+        sure = np.abs(dchi2) > _ROUND * np.sqrt(chi2) * wscale
         better = np.where(sure, rho > 0,
-                          np.einsum("bk,bk->b", g_new, g_new) < np.einsum("bk,bk->b", ge, ge))
+                          np.einsum("bk,bk->b", g_new, g_new) < np.einsum("bk,bk->b", g, g))
         ok = (pred > 0) & better & np.isfinite(np.einsum("bkk->b", A_new))
         # accepted steps: move, shrink mu (Nielsen; by 3 when rho is noise); rejected: grow mu
         fac = np.where(ok, np.where(sure, np.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3),
-                                    1.0 / 3.0), nue)
-        mu[e] = mue * fac
-        nu[e] = np.where(ok, 2.0, 2.0 * nue)
-        re = np.where(ok, _RUNNING, np.where(mu[e] > cap[e], STATUS_STALL, _RUNNING))
-        if ok.all():
-            eta[e] += he
-            if isinstance(e, slice):                   # the common case: rebind, no copies
-                chi2, g, A = chi2_new, g_new, A_new
-            else:
-                chi2[e], g[e], A[e] = chi2_new, g_new, A_new
-            re[_gradient_small(A_new, g_new, chi2_new, gtol)] = STATUS_GTOL
-            re[chi2_new == 0.0] = STATUS_ZERO
+                                    1.0 / 3.0), nu)
+        mu *= fac
+        nu[...] = np.where(ok, 2.0, 2.0 * nu)
+        reason[...] = np.where(ok, _RUNNING, np.where(mu > cap, STATUS_STALL, _RUNNING))
+        if ok.all():                                   # the common case: rebind, no copies
+            eta += h
+            chi2, g, A = chi2_new, g_new, A_new
+            state[6:9] = chi2, A, g
+            reason[_gradient_small(A_new, g_new, chi2_new, gtol)] = STATUS_GTOL
+            reason[chi2_new == 0.0] = STATUS_ZERO
         elif ok.any():
-            a = np.flatnonzero(ok) if isinstance(e, slice) else e[ok]
-            eta[a] += he[ok]
-            chi2[a], g[a], A[a] = chi2_new[ok], g_new[ok], A_new[ok]
+            eta[ok] += h[ok]
+            chi2[ok], g[ok], A[ok] = chi2_new[ok], g_new[ok], A_new[ok]
             gs = _gradient_small(A_new[ok], g_new[ok], chi2_new[ok], gtol)
-            re[np.flatnonzero(ok)[gs]] = STATUS_GTOL
-            re[ok & (chi2_new == 0.0)] = STATUS_ZERO
-        reason[e] = re
+            reason[np.flatnonzero(ok)[gs]] = STATUS_GTOL
+            reason[ok & (chi2_new == 0.0)] = STATUS_ZERO
     return out_eta, out_reason, out_iter
+
+
+def _retire(state, done, out_eta, out_reason, out_iter):
+    """Write the finished problems (mask `done`) out and drop them from every working-set
+    array; None when none is left. state[0] are their indices, then eta, ..., it, reason."""
+    wd = state[0][done]
+    out_eta[wd], out_reason[wd], out_iter[wd] = state[1][done], state[13][done], state[12][done]
+    keep = ~done
+    if not keep.any():
+        return None
+    return [a[keep] for a in state]
 
 
 def _rank_deficient(chain, eta0, s, X, A):

@@ -30,9 +30,14 @@ N_CHAIN_PARAMS = 6
 def actuator_direction(psi, theta):
     """u(psi, theta) of eq. 17 and its two partial derivatives, each (..., 3)."""
     sp, cp, st, ct = np.sin(psi), np.cos(psi), np.sin(theta), np.cos(theta)
-    u = np.stack([st * sp, -st * cp, ct], axis=-1)
-    du_dpsi = np.stack([st * cp, st * sp, np.zeros_like(st * sp)], axis=-1)
-    du_dtheta = np.stack([ct * sp, -ct * cp, -st], axis=-1)
+    stsp, stcp = st * sp, st * cp
+    # one buffer filled in place: np.stack's per-call cost dominated the Monte Carlo's late LM
+    # iterations, which carry few problems (the same products, so the same bits)
+    u, du_dpsi, du_dtheta = out = np.empty((3,) + np.shape(stsp) + (3,))
+    u[..., 0], u[..., 1], u[..., 2] = stsp, -stcp, ct
+    du_dpsi[..., 0], du_dpsi[..., 1], du_dpsi[..., 2] = stcp, stsp, 0.0
+    du_dtheta[..., 0], du_dtheta[..., 1], du_dtheta[..., 2] = ct * sp, -(ct * cp), -st
+    del out
     return u, du_dpsi, du_dtheta
 
 
@@ -88,11 +93,10 @@ def chain_jacobians(xi, X):
     here the isotropic point), which is why the choice of encoder zero matters.
     """
     L, u, du_dpsi, du_dtheta, d, R, disc = _solve(xi, X)
-    with np.errstate(invalid="ignore"):
-        root = np.sqrt(disc)
-    q = R + root
-    qmr = root                                        # q - R = sqrt(disc) = (dF/dq) / 2
     with np.errstate(divide="ignore", invalid="ignore"):
+        root = np.sqrt(disc)
+        q = R + root
+        qmr = root                                    # q - R = sqrt(disc) = (dF/dq) / 2
         inv = 1.0 / qmr
         leg = d - q[..., None] * u                    # A - X, the leg vector
         dq_dL = L * inv
