@@ -28,6 +28,7 @@ import numpy as np
 
 from ..errors import DegeneratePoseSetError, InfeasiblePoseError
 from ..model import rank
+from .spd_solve import solve_spd
 
 # Default stopping tolerance: relative size of the last step in scaled parameters,
 # ||h|| <= tol (||eta|| + tol). Noise-free data converge quadratically (the tests recover eta
@@ -185,7 +186,7 @@ def _lm_loop(chain, eta0, s, X, q, max_iter, tol, gtol, start):
             break
 
         # damped eq. 5; it is the Gauss-Newton step of eq. 7 as mu -> 0
-        h = np.linalg.solve(A + mu[:, None, None] * eye, -g[..., None])[..., 0]
+        h = solve_spd(A + mu[:, None, None] * eye, -g)
         it += 1
         hh = np.einsum("bk,bk->b", h, h)
         small = hh <= tol2 * (np.sqrt(np.einsum("bk,bk->b", eta, eta)) + tol) ** 2
