@@ -164,7 +164,6 @@ def _lm_loop(chain, eta0, s, X, q, max_iter, tol, gtol, start):
     reason = np.zeros(B, dtype=int)
     reason[_gradient_small(A, g, chi2, gtol)] = STATUS_GTOL
     reason[chi2 == 0.0] = STATUS_ZERO
-    eye = np.eye(eta0.shape[-1])
     tol2 = tol * tol
     # |rounding of chi^2| <~ 2 sum_i |eps_i| |delta q_c,i| <= 2 sqrt(N chi^2) max|delta q_c|, and
     # q_c is rounded to a few ulps of the mechanism's rounding scale + |X| + |q| (for eq. 17:
@@ -186,7 +185,7 @@ def _lm_loop(chain, eta0, s, X, q, max_iter, tol, gtol, start):
             break
 
         # damped eq. 5; it is the Gauss-Newton step of eq. 7 as mu -> 0
-        h = solve_spd(A + mu[:, None, None] * eye, -g)
+        h = solve_spd(A, -g, mu)
         it += 1
         hh = np.einsum("bk,bk->b", h, h)
         small = hh <= tol2 * (np.sqrt(np.einsum("bk,bk->b", eta, eta)) + tol) ** 2

@@ -13,13 +13,18 @@ import numpy as np
 MIN_BATCH = 200
 
 
-def solve_spd(A, b):
-    """h (B, p) with A[k] h[k] = b[k], A (B, p, p) symmetric positive definite, b (B, p)."""
+def solve_spd(A, b, mu=None):
+    """h (B, p) with (A[k] + mu[k] I) h[k] = b[k], A (B, p, p) symmetric positive
+    semi-definite, mu (B,) > 0 (None: 0, A definite), b (B, p)."""
     B, p = b.shape
     if B < MIN_BATCH:
+        if mu is not None:
+            A = A + mu[:, None, None] * np.eye(p)
         return np.linalg.solve(A, b[..., None])[..., 0]
-    M = np.empty((p, p + 1, B))                      # [A | b], problems last
+    M = np.empty((p, p + 1, B))                      # [A + mu I | b], problems last
     M[:, :p] = A.transpose(1, 2, 0)
+    if mu is not None:
+        M[range(p), range(p)] += mu
     M[:, p] = b.T
     for k in range(p - 1):                           # forward elimination, no pivoting
         f = M[k + 1:, k] / M[k, k]
