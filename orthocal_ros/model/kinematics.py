@@ -99,11 +99,12 @@ def chain_jacobians(xi, X):
         qmr = root                                    # q - R = sqrt(disc) = (dF/dq) / 2
         inv = 1.0 / qmr
         leg = d - q[..., None] * u                    # A - X, the leg vector
-        dq_dL = L * inv
-        dq_dP = -leg * inv[..., None]
-        dq_dpsi = q * np.einsum("...k,...k->...", du_dpsi, d) * inv
-        dq_dtheta = q * np.einsum("...k,...k->...", du_dtheta, d) * inv
         dq_dX = leg * inv[..., None]
-    dq_dxi = np.concatenate(
-        [dq_dL[..., None], dq_dP, dq_dpsi[..., None], dq_dtheta[..., None]], axis=-1)
+        # the columns written into one buffer (np.concatenate cost more than the arithmetic in
+        # the Monte Carlo's late LM iterations); -(leg inv) is (-leg) inv to the bit
+        dq_dxi = np.empty(np.shape(q) + (6,))
+        dq_dxi[..., 0] = L * inv
+        np.negative(dq_dX, out=dq_dxi[..., 1:4])
+        dq_dxi[..., 4] = q * np.einsum("...k,...k->...", du_dpsi, d) * inv
+        dq_dxi[..., 5] = q * np.einsum("...k,...k->...", du_dtheta, d) * inv
     return q, dq_dxi, dq_dX
