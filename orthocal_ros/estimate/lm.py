@@ -16,7 +16,7 @@ There the step is accepted when the gradient J^T eps shrinks, which stays well r
 One core serves one identification (identify.solve, B = 1 per chain) and a Monte Carlo of
 many independent identifications of one chain (identify.solve_batch): residuals and Jacobians
 for all problems come from one broadcast call of the mechanism's `chain_jacobians`, the p x p
-systems are solved as one stacked `np.linalg.solve`, and each problem keeps its own mu.
+systems are solved together (spd_solve.py), and each problem keeps its own mu.
 
 Every problem ends with an integer status, as scipy.optimize.least_squares reports it:
 success is status > 0 (a convergence test passed), and STATUS_MESSAGES is the one table of
