@@ -360,3 +360,44 @@ def test_simulator_moves_on_sim_time(ctx):
             proc.wait(10)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+@pytest.mark.fault
+def test_a_followed_target_before_the_first_clock_waits_for_it(ctx, tmp_path, fault):
+    """follow_targets on sim time: a target that arrives before the replay's first /clock (the
+    two publishers are discovered in any order) is not refused but held, and handled once
+    /clock ticks: the run it starts begins on the clock (refused before this, and a replay
+    whose /clock was discovered after its target topic lost the run's first pose)."""
+    from geometry_msgs.msg import PointStamped
+    from rcl_interfaces.msg import Log
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "orthocal_ros.nodes.calibrator", "--ros-args",
+         "-r", "__ns:=/clockfollow", "-p", "use_sim_time:=true", "-p", "follow_targets:=true",
+         "-p", f"data_root:={tmp_path}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    node = Node("clockfollow_probe", context=ctx)
+    said = []
+    node.create_subscription(Log, "/rosout", lambda m: said.append(f"{m.name}: {m.msg}"), 100)
+    pub = node.create_publisher(PointStamped, "/clockfollow/target", 10)
+    clock = node.create_publisher(Clock, "/clock", CLOCK_QOS)
+    try:
+        assert spin_until(node, lambda: pub.get_subscription_count() > 0, 120)
+        target = PointStamped()
+        target.header.frame_id, target.header.stamp.sec = "base", 1000
+        for _ in range(30):       # a volatile topic: repeated until the node surely matched
+            pub.publish(target)
+            spin_until(node, lambda: False, 0.1)
+        spin_until(node, lambda: False, 1.0)
+        early = [m for m in said if "not following" in m or "started run" in m]
+        spin_until(node, lambda: (publish_clock(clock, 1000 * 10**9), False)[1], 3.0)
+        late = [m for m in said if "not following" in m or "started run" in m]
+        fault("a followed target before the first /clock", "the replay's /clock discovered "
+              "after its target topic", f"before the clock: {early or 'held'}; after: {late}")
+        assert early == [], early
+        assert len(late) == 1 and "started run" in late[0], (late, said)
+    finally:
+        node.destroy_node()
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()

@@ -39,7 +39,7 @@ from .joint_command import JointCommand
 from .common import (NAMESPACE, TOPICS, MatchedSubscriptions, PolledGroup,
                      declare_for_mechanism, log, merged, run, take_all, trigger_service,
                      validating_callback)
-from .clock import clock_refusal, log_ns, now_s, receive_ns, wall_clock
+from .clock import clock_refusal, clock_started, log_ns, now_s, receive_ns, wall_clock
 
 RECORDED = ("planned_poses", "target", "trajectory", "joint_states", "board_pose",
             "calibration_status", "calibration")
@@ -60,6 +60,7 @@ class Calibrator(Node):
         super().__init__("calibrator", namespace=kw.pop("namespace", NAMESPACE), **kw)
         self.root = data_root(declare_for_mechanism(self, PARAMS)[0]["data_root"])   # "": cwd
         self.p = p = self._params()
+        self.early = []             # followed targets waiting for the first /clock
         why = check_params(p)
         if why:
             raise ValueError(why)
@@ -227,16 +228,24 @@ class Calibrator(Node):
         self._carry_out(*self.sv.stream(self.p, m, gap, now_s(self)))
 
     def _on_target(self, raw, info):
-        """Only in follow_targets mode: someone else (a bag replay) drives the poses."""
-        if not self.p["follow_targets"]:
-            return
-        self.sources.message("target", info.get("publication_sequence_number"), now_s(self))
-        msg = deserialize_message(raw, PointStamped)
-        t = point_stamped_from_msg(msg)
-        self._carry_out(*self.sv.target_received(self.p, self._view(), msg.header.frame_id,
-                                                 t.stamp_ns, t.point, raw, log_ns(self)))
+        """Only in follow_targets mode: someone else (a bag replay) drives the poses. On sim
+        time a target before the first /clock waits for it (its run would start at t = 0)."""
+        if self.p["follow_targets"]:
+            self.early = (self.early + [(raw, info)])[-1000:]
+            self._follow()
+
+    def _follow(self):
+        while self.early and clock_started(self):
+            raw, info = self.early.pop(0)
+            self.sources.message("target", info.get("publication_sequence_number"), now_s(self))
+            msg = deserialize_message(raw, PointStamped)
+            t = point_stamped_from_msg(msg)
+            self._carry_out(*self.sv.target_received(
+                self.p, self._view(), msg.header.frame_id, t.stamp_ns, t.point, raw,
+                log_ns(self)))
 
     def _tick(self):
+        self._follow()                    # targets that waited for the first /clock
         r = self.sv.active()
         if r is not None:
             self._carry_out(r, r.tick(now_s(self), self._stamp()))
