@@ -48,6 +48,17 @@ def spin_until(node, done, timeout):
     return done()
 
 
+def stop(*procs):
+    """SIGINT to every node process (a clean rclpy shutdown), then a kill after 10 s each."""
+    for proc in procs:
+        proc.send_signal(signal.SIGINT)
+    for proc in procs:
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
 def publish_clock(pub, t_ns):
     msg = Clock()
     msg.clock.sec, msg.clock.nanosec = divmod(int(t_ns), 10**9)
@@ -151,11 +162,7 @@ def test_every_node_on_sim_time_without_clock_says_so(name, tmp_path, fault):
               "says so every 2 s" if node_clock.NO_CLOCK in seen else "silent")
         assert node_clock.NO_CLOCK in seen, seen[-2000:]
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop(proc)
 
 
 @pytest.mark.fault
@@ -187,11 +194,7 @@ def test_calibrate_on_sim_time_waits_for_the_clock(ctx, tmp_path, fault):
         assert not after.success and "no /clock" not in after.message, after.message
     finally:
         node.destroy_node()
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop(proc)
 
 
 def test_simulators_stamp_with_the_clock(ctx):
@@ -226,13 +229,7 @@ def test_simulators_stamp_with_the_clock(ctx):
             assert all(t0 <= t <= clock["t"] for t in st), (topic, min(st), max(st), clock)
     finally:
         node.destroy_node()
-        for proc in procs:
-            proc.send_signal(signal.SIGINT)
-        for proc in procs:
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop(*procs)
 
 
 # -- a live run replayed on sim time
@@ -355,11 +352,7 @@ def test_simulator_moves_on_sim_time(ctx):
         assert np.linalg.norm(x2 - x1) < 0.3 * rate * 1.0, np.linalg.norm(x2 - x1)
     finally:
         node.destroy_node()
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop(proc)
 
 
 @pytest.mark.fault
@@ -396,8 +389,4 @@ def test_a_followed_target_before_the_first_clock_waits_for_it(ctx, tmp_path, fa
         assert len(late) == 1 and "started run" in late[0], (late, said)
     finally:
         node.destroy_node()
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop(proc)
